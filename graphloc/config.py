@@ -22,6 +22,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal, TypeVar, get_args, get_origin, get_type_hints
 
+import numpy as np
+
 from graphloc.errors import FieldError, GraphlocError
 
 __all__ = [
@@ -139,20 +141,93 @@ class EstimatorsConfig:
     ----------
     gate_probability
         χ²₂ quantile of the validation gate (0.99 → d² < 9.21).
+    ambiguity_margin
+        A feature whose two best map candidates are both inside the gate with squared
+        Mahalanobis distances less than this apart is rejected as ambiguous.
+    visibility_margin_m
+        Candidate walls are those visible from the predicted position or from points this
+        far from it along x or y (pose uncertainty), within the sonar range plus the margin.
     robust_kernel
         ``"none"``, ``"huber"`` or ``"cauchy"`` on the sonar factors.
+    robust_kernel_param
+        The kernel's threshold in whitened units (standard deviations).
+    map_sigma_alpha_deg, map_sigma_rho_m
+        Standard deviations of every map line's ``[α, ρ]``. Both 0: the map is known
+        exactly. Both > 0: the graph estimators make the lines variables with this prior
+        and refine them; the EKF adds the line covariance to each innovation (eq. 5).
+    initial_sigma_xy_m, initial_sigma_theta_deg
+        Standard deviations of the initial pose (prior on the first pose).
+    relinearize_threshold
+        iSAM2 relinearizes a variable whose tangent update exceeds this.
+    relinearize_skip
+        iSAM2 checks for relinearization every this many updates.
     fixed_lag_steps
         Window of the fixed-lag smoother, in steps.
+    kidnap_nis_threshold
+        A step is suspicious when the median over its features of the nearest candidate's
+        squared Mahalanobis distance exceeds this (χ²₂ at 0.999 → 13.8).
+    kidnap_steps
+        A kidnapping is declared after this many consecutive suspicious steps.
     """
 
     gate_probability: float = 0.99
+    ambiguity_margin: float = 1.0
+    visibility_margin_m: float = 0.3
     robust_kernel: Literal["none", "huber", "cauchy"] = "none"
+    robust_kernel_param: float = 1.345
+    map_sigma_alpha_deg: float = 0.0
+    map_sigma_rho_m: float = 0.0
+    initial_sigma_xy_m: float = 0.02
+    initial_sigma_theta_deg: float = 1.0
+    relinearize_threshold: float = 1e-3
+    relinearize_skip: int = 1
     fixed_lag_steps: int = 20
+    kidnap_nis_threshold: float = 13.8
+    kidnap_steps: int = 3
 
     def __post_init__(self) -> None:
         _probability("gate_probability", self.gate_probability, open_interval=True)
+        _non_negative("ambiguity_margin", self.ambiguity_margin)
+        _non_negative("visibility_margin_m", self.visibility_margin_m)
+        if self.robust_kernel not in ("none", "huber", "cauchy"):
+            raise FieldError(
+                "robust_kernel",
+                f"must be one of 'none', 'huber', 'cauchy', got {self.robust_kernel!r}",
+            )
+        _positive("robust_kernel_param", self.robust_kernel_param)
+        _non_negative("map_sigma_alpha_deg", self.map_sigma_alpha_deg)
+        _non_negative("map_sigma_rho_m", self.map_sigma_rho_m)
+        if (self.map_sigma_alpha_deg > 0) != (self.map_sigma_rho_m > 0):
+            raise FieldError(
+                "map_sigma_rho_m" if self.map_sigma_alpha_deg > 0 else "map_sigma_alpha_deg",
+                "map_sigma_alpha_deg and map_sigma_rho_m must both be 0 (known map) or both > 0",
+            )
+        _positive("initial_sigma_xy_m", self.initial_sigma_xy_m)
+        _positive("initial_sigma_theta_deg", self.initial_sigma_theta_deg)
+        _positive("relinearize_threshold", self.relinearize_threshold)
+        if self.relinearize_skip < 1:
+            raise FieldError("relinearize_skip", f"must be >= 1, got {self.relinearize_skip}")
         if self.fixed_lag_steps < 1:
             raise FieldError("fixed_lag_steps", f"must be >= 1, got {self.fixed_lag_steps}")
+        _positive("kidnap_nis_threshold", self.kidnap_nis_threshold)
+        if self.kidnap_steps < 1:
+            raise FieldError("kidnap_steps", f"must be >= 1, got {self.kidnap_steps}")
+
+    @property
+    def map_line_known(self) -> bool:
+        """True when the map lines are exact (no line variables)."""
+        return self.map_sigma_alpha_deg == 0.0
+
+    @property
+    def map_line_covariance(self) -> np.ndarray:
+        """2x2 covariance of a map line ``[α_rad, ρ_m]`` (zeros for a known map)."""
+        return np.diag([math.radians(self.map_sigma_alpha_deg) ** 2, self.map_sigma_rho_m**2])
+
+    @property
+    def initial_covariance(self) -> np.ndarray:
+        """3x3 covariance of the initial pose in the Pose2 body tangent."""
+        s_xy, s_th = self.initial_sigma_xy_m, math.radians(self.initial_sigma_theta_deg)
+        return np.diag([s_xy**2, s_xy**2, s_th**2])
 
 
 @dataclasses.dataclass(frozen=True)
