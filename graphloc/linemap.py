@@ -1,0 +1,568 @@
+"""Line maps: wall segments, their infinite lines, corners, visibility and ray casting.
+
+A map is a set of finite wall segments in the world frame {W} (metres). Each segment
+carries its infinite line in Hessian normal form ``[α, ρ]``,
+
+    x cos α + y sin α − ρ = 0,   ρ ≥ 0,   α ∈ (−π, π],
+
+with the unit normal ``n = [cos α, sin α]`` pointing from the origin towards the line
+(for a line through the origin, ``n`` is the wall's left normal).
+
+**Orientation.** A wall's *front* is its left-hand side walking from ``start`` to
+``end``: list a room's walls counter-clockwise and its free space lies in front of every
+wall. Walls reflect sound on both sides (specular echoes are seen from anywhere); the
+front only decides how a corner is labelled.
+
+**Corners.** Two walls that share an endpoint (within 1e-6 m) and are not collinear meet
+at a corner. With ``u1``, ``u2`` the unit vectors from the corner along the two walls,
+the *interior sector* is the one between them whose angle is below 180°. A sonar inside
+that sector receives a double reflection (N = 2): seen from there the corner is concave.
+``Corner.concave`` labels the corner as seen from the walls' front: concave when the
+interior sector lies in front of the walls (the four corners of a room seen from inside),
+convex when it lies behind them (the jamb edges of a door recess seen from the corridor).
+
+**Visibility** (what a sonar at ``p`` can see). A wall is visible when the foot of the
+perpendicular from ``p`` lies on the segment, within range, and no other wall crosses the
+segment from ``p`` to the foot. A corner is visible when it is within range, ``p`` lies in
+its interior sector and no wall crosses the line of sight.
+
+**Ray casting.** A ray ``o + t d`` (``|d| = 1``) meets the segment ``s + u e`` at
+
+    t = ((s − o) × e) / (d × e),   u = ((s − o) × d) / (d × e),   0 ≤ u ≤ 1,  t > 0,
+
+with ``a × b = a_x b_y − a_y b_x``. All walls and rays are solved at once as arrays.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+import tomllib
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from graphloc.config import section_from_table
+from graphloc.errors import FieldError, GraphlocError
+
+__all__ = [
+    "DEFAULT_REFLECTIVITY",
+    "Corner",
+    "LineMap",
+    "Wall",
+    "WallSpec",
+    "load_map",
+    "map_to_toml",
+    "read_toml",
+]
+
+DEFAULT_REFLECTIVITY: float | None = None
+"""Reflectivity of a wall whose map gives none: ``None`` (the sonar's default Cr applies)."""
+
+_JOIN_TOL_M = 1e-6  # endpoints closer than this are one corner
+_MIN_WALL_M = 1e-6  # shorter walls are an input error
+_PARALLEL_EPS = 1e-12  # |d × e| below this: ray parallel to the wall
+_T_EPS = 1e-9  # intersections this close to a sight line's end belong to the target
+
+
+def read_toml(path: str | Path, *, field: str | None = None) -> dict[str, Any]:
+    """Read a TOML file, turning a missing file or a syntax error into GraphlocError.
+
+    Parameters
+    ----------
+    path
+        The file to read.
+    field
+        Field to name if the file is missing (the key that pointed at it, e.g. ``map``).
+
+    Returns
+    -------
+    dict
+        The parsed document.
+
+    Raises
+    ------
+    GraphlocError
+        If the file does not exist, cannot be read, or is not valid TOML (the message
+        carries the line and column).
+    """
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise GraphlocError("file not found", path=path, field=field) from None
+    except OSError as err:
+        raise GraphlocError(f"cannot read file ({err.strerror})", path=path, field=field) from None
+    try:
+        return tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as err:
+        raise GraphlocError(f"not UTF-8 text ({err.reason})", path=path) from None
+    except tomllib.TOMLDecodeError as err:
+        raise GraphlocError(f"invalid TOML: {err}", path=path) from None
+
+
+@dataclasses.dataclass(frozen=True)
+class WallSpec:
+    """One ``[[walls]]`` table of a map file, as written (validated on construction).
+
+    Attributes
+    ----------
+    start, end
+        Segment endpoints ``[x_m, y_m]`` in the world frame (required).
+    reflectivity
+        Reflection coefficient Cr in (0, 1]; omitted: the sonar's default applies.
+    """
+
+    start: tuple[float, float] | None = None
+    end: tuple[float, float] | None = None
+    reflectivity: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.start is None:
+            raise FieldError("start", "missing (give [x, y] in metres)")
+        if self.end is None:
+            raise FieldError("end", "missing (give [x, y] in metres)")
+        if math.hypot(self.end[0] - self.start[0], self.end[1] - self.start[1]) < _MIN_WALL_M:
+            raise FieldError("end", f"zero-length wall (end equals start {list(self.start)})")
+        if self.reflectivity is not None and not 0.0 < self.reflectivity <= 1.0:
+            raise FieldError("reflectivity", f"must lie in (0, 1], got {self.reflectivity}")
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Wall:
+    """A wall segment and its infinite line.
+
+    Attributes
+    ----------
+    start, end
+        Endpoints ``[x_m, y_m]``, world frame, shape (2,).
+    reflectivity
+        Reflection coefficient Cr in (0, 1], or ``None`` (the sonar's default).
+    line
+        The infinite line ``[α_rad, ρ_m]``, normalised (ρ ≥ 0, α ∈ (−π, π]), shape (2,).
+    """
+
+    start: np.ndarray
+    end: np.ndarray
+    reflectivity: float | None
+    line: np.ndarray
+
+    @property
+    def length_m(self) -> float:
+        """Segment length, metres."""
+        return float(np.hypot(*(self.end - self.start)))
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Corner:
+    """Two walls meeting at a shared endpoint.
+
+    Attributes
+    ----------
+    position
+        The corner ``[x_m, y_m]``, world frame, shape (2,).
+    walls
+        Indices ``(i, j)``, ``i < j``, of the two walls.
+    concave
+        True when the interior sector (< 180°) lies in front of the walls.
+    """
+
+    position: np.ndarray
+    walls: tuple[int, int]
+    concave: bool
+
+
+def _lines_of(starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
+    """Normalised ``[α, ρ]`` of the infinite lines through each segment, shape (n, 2)."""
+    d = ends - starts
+    normal = np.stack([-d[:, 1], d[:, 0]], axis=1) / np.hypot(d[:, 0], d[:, 1])[:, None]
+    rho = np.einsum("ij,ij->i", normal, starts)
+    flip = rho < 0.0
+    normal = np.where(flip[:, None], -normal, normal)
+    return np.stack([np.arctan2(normal[:, 1], normal[:, 0]), np.abs(rho)], axis=1)
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+def _find_corners(starts: np.ndarray, ends: np.ndarray) -> tuple[Corner, ...]:
+    """Corners where two walls share an endpoint and are not collinear."""
+    n = len(starts)
+    pts = np.concatenate([starts, ends])  # endpoint k: wall k % n, at its start if k < n
+    dist = np.hypot(*(pts[:, None, :] - pts[None, :, :]).transpose(2, 0, 1))
+    corners: list[Corner] = []
+    for a, b in zip(*np.nonzero(np.triu(dist < _JOIN_TOL_M, k=1)), strict=True):
+        i, j = int(a % n), int(b % n)
+        if i == j:
+            continue
+        # Unit vectors from the corner along each wall, and the walls' front normals.
+        u1 = (ends[i] - starts[i]) if a < n else (starts[i] - ends[i])
+        u2 = (ends[j] - starts[j]) if b < n else (starts[j] - ends[j])
+        u1, u2 = u1 / np.linalg.norm(u1), u2 / np.linalg.norm(u2)
+        if abs(float(_cross(u1, u2))) < 1e-9:
+            continue  # collinear (a straight continuation, or folded back): no corner
+        di, dj = ends[i] - starts[i], ends[j] - starts[j]
+        front_i, front_j = np.array([-di[1], di[0]]), np.array([-dj[1], dj[0]])
+        bisector = u1 + u2
+        # Interior sector in front of at least one wall: concave (a consistently oriented
+        # map has it in front of both or of neither).
+        concave = bool(bisector @ front_i > 0.0 or bisector @ front_j > 0.0)
+        lo, hi = min(i, j), max(i, j)
+        corners.append(Corner(position=0.5 * (pts[a] + pts[b]), walls=(lo, hi), concave=concave))
+    corners.sort(key=lambda c: c.walls)
+    return tuple(corners)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class LineMap:
+    """A map of wall segments with vectorised views for the sonar and the estimators.
+
+    Build it with :meth:`from_segments` or :func:`load_map`.
+
+    Attributes
+    ----------
+    name
+        The map's name.
+    walls
+        The wall segments, in file order.
+    corners
+        The corners, sorted by their wall indices.
+    starts, ends
+        Segment endpoints, world frame, shape (n, 2), metres.
+    lines
+        Normalised infinite lines ``[α_rad, ρ_m]``, shape (n, 2).
+    reflectivity
+        Cr per wall, shape (n,); NaN where the map gives none.
+    corner_points
+        Corner positions, world frame, shape (m, 2).
+    corner_concave
+        Concave label of each corner (see the module notes), shape (m,), bool.
+    corner_walls
+        The two wall indices of each corner, shape (m, 2), int.
+    corner_dirs
+        Unit vectors from each corner along its two walls, shape (m, 2, 2).
+    """
+
+    name: str
+    walls: tuple[Wall, ...]
+    corners: tuple[Corner, ...]
+    starts: np.ndarray = dataclasses.field(init=False, repr=False)
+    ends: np.ndarray = dataclasses.field(init=False, repr=False)
+    lines: np.ndarray = dataclasses.field(init=False, repr=False)
+    reflectivity: np.ndarray = dataclasses.field(init=False, repr=False)
+    corner_points: np.ndarray = dataclasses.field(init=False, repr=False)
+    corner_concave: np.ndarray = dataclasses.field(init=False, repr=False)
+    corner_walls: np.ndarray = dataclasses.field(init=False, repr=False)
+    corner_dirs: np.ndarray = dataclasses.field(init=False, repr=False)
+    _edges: np.ndarray = dataclasses.field(init=False, repr=False)
+    _edge_len2: np.ndarray = dataclasses.field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        def frozen(a: Any, dtype: Any = float) -> np.ndarray:
+            a = np.array(a, dtype=dtype)
+            a.setflags(write=False)
+            return a
+
+        starts = frozen([w.start for w in self.walls]).reshape(-1, 2)
+        ends = frozen([w.end for w in self.walls]).reshape(-1, 2)
+        set_ = object.__setattr__
+        set_(self, "starts", starts)
+        set_(self, "ends", ends)
+        set_(self, "lines", frozen([w.line for w in self.walls]).reshape(-1, 2))
+        refl = [np.nan if w.reflectivity is None else w.reflectivity for w in self.walls]
+        set_(self, "reflectivity", frozen(refl))
+        set_(self, "corner_points", frozen([c.position for c in self.corners]).reshape(-1, 2))
+        set_(self, "corner_concave", frozen([c.concave for c in self.corners], bool))
+        set_(self, "corner_walls", frozen([c.walls for c in self.corners], int).reshape(-1, 2))
+        dirs = np.zeros((len(self.corners), 2, 2))
+        for k, c in enumerate(self.corners):
+            for side, w in enumerate(c.walls):
+                far = ends[w] if np.hypot(*(starts[w] - c.position)) < _JOIN_TOL_M else starts[w]
+                v = far - c.position
+                dirs[k, side] = v / np.hypot(*v)
+        set_(self, "corner_dirs", frozen(dirs))
+        set_(self, "_edges", frozen(ends - starts))
+        set_(self, "_edge_len2", frozen(np.einsum("ij,ij->i", ends - starts, ends - starts)))
+
+    @classmethod
+    def from_segments(
+        cls,
+        name: str,
+        segments: Iterable[Sequence[Sequence[float]]],
+        reflectivity: Sequence[float | None] | None = None,
+    ) -> LineMap:
+        """Build a map from ``[[x0, y0], [x1, y1]]`` segments (no input validation).
+
+        Parameters
+        ----------
+        name
+            The map's name.
+        segments
+            Wall endpoints, world frame, metres: ``(n, 2, 2)`` or any nested sequence.
+        reflectivity
+            Cr per wall (``None`` entries: the sonar's default), or ``None`` for all.
+        """
+        seg = np.asarray(segments, dtype=float).reshape(-1, 2, 2)
+        starts, ends = seg[:, 0, :].copy(), seg[:, 1, :].copy()
+        refl = [None] * len(seg) if reflectivity is None else list(reflectivity)
+        lines = _lines_of(starts, ends)
+        walls = tuple(
+            Wall(start=starts[k], end=ends[k], reflectivity=refl[k], line=lines[k])
+            for k in range(len(seg))
+        )
+        return cls(name=name, walls=walls, corners=_find_corners(starts, ends))
+
+    # ----------------------------------------------------------------- geometry queries
+    @property
+    def bounds(self) -> tuple[float, float, float, float]:
+        """Bounding box of all walls ``(x_min, y_min, x_max, y_max)``, metres."""
+        pts = np.concatenate([self.starts, self.ends])
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
+
+    def _blocked(
+        self, origin_xy: np.ndarray, targets: np.ndarray, exclude: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Whether any wall crosses each sight line ``origin → target`` before the target.
+
+        ``exclude`` (k, j) lists walls each sight line ignores (``-1`` for none).
+        """
+        o = np.asarray(origin_xy, dtype=float)
+        d = targets - o  # (k, 2), not unit: t in [0, 1] along the sight line
+        e = self.ends - self.starts  # (n, 2)
+        so = self.starts - o  # (n, 2)
+        denom = _cross(d[:, None, :], e[None, :, :])  # (k, n)
+        ok = np.abs(denom) > _PARALLEL_EPS
+        safe = np.where(ok, denom, 1.0)
+        t = _cross(so[None, :, :], e[None, :, :]) / safe
+        u = _cross(so[None, :, :], d[:, None, :]) / safe
+        hit = ok & (t > _T_EPS) & (t < 1.0 - _T_EPS) & (u >= -_T_EPS) & (u <= 1.0 + _T_EPS)
+        if exclude is not None:
+            cols = np.arange(len(e))[None, None, :]
+            hit &= ~(exclude[:, :, None] == cols).any(axis=1)
+        return hit.any(axis=1)
+
+    def visible_walls(self, position_xy: np.ndarray, max_range_m: float) -> np.ndarray:
+        """Walls a sonar at ``position_xy`` can see specularly.
+
+        Parameters
+        ----------
+        position_xy
+            Sensor position ``[x_m, y_m]``, world frame.
+        max_range_m
+            Maximum perpendicular range, metres.
+
+        Returns
+        -------
+        numpy.ndarray
+            Indices (int, ascending) of walls whose perpendicular foot from the position
+            lies on the segment, at a range in ``(0, max_range_m]``, with no other wall
+            crossing the path to the foot.
+        """
+        p = np.asarray(position_xy, dtype=float)
+        e = self.ends - self.starts
+        u = np.einsum("ij,ij->i", p - self.starts, e) / np.einsum("ij,ij->i", e, e)
+        foot = self.starts + u[:, None] * e
+        dist = np.hypot(*(foot - p).T)
+        cand = np.nonzero((u >= 0.0) & (u <= 1.0) & (dist > 0.0) & (dist <= max_range_m))[0]
+        if cand.size == 0:
+            return cand
+        blocked = self._blocked(p, foot[cand], exclude=cand[:, None])
+        return cand[~blocked]
+
+    def visible_corners(self, position_xy: np.ndarray, max_range_m: float) -> np.ndarray:
+        """Corners that look concave from ``position_xy`` and are in line of sight.
+
+        Parameters
+        ----------
+        position_xy
+            Sensor position ``[x_m, y_m]``, world frame.
+        max_range_m
+            Maximum range to the corner, metres.
+
+        Returns
+        -------
+        numpy.ndarray
+            Indices (int, ascending) of corners within range, whose interior sector
+            (< 180°) strictly contains the position, with no wall crossing the sight line.
+            In a map oriented as the module notes describe, these are concave corners.
+        """
+        p = np.asarray(position_xy, dtype=float)
+        if len(self.corners) == 0:
+            return np.zeros(0, dtype=int)
+        v = p - self.corner_points
+        dist = np.hypot(v[:, 0], v[:, 1])
+        u1, u2 = self.corner_dirs[:, 0], self.corner_dirs[:, 1]
+        side = np.sign(_cross(u1, u2))  # orientation of the interior sector
+        inside = (side * _cross(u1, v) > 0.0) & (side * _cross(v, u2) > 0.0)
+        cand = np.nonzero(inside & (dist > 0.0) & (dist <= max_range_m))[0]
+        if cand.size == 0:
+            return cand
+        blocked = self._blocked(p, self.corner_points[cand], exclude=self.corner_walls[cand])
+        return cand[~blocked]
+
+    def first_hit(
+        self,
+        origin_xy: np.ndarray,
+        directions: np.ndarray,
+        max_range_m: float = math.inf,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Cast rays from one origin against every wall.
+
+        Parameters
+        ----------
+        origin_xy
+            Ray origin ``[x_m, y_m]``, world frame.
+        directions
+            Ray directions, world frame, shape (k, 2) (normalised here).
+        max_range_m
+            Walls farther than this from the origin are skipped (a speed-up; hits beyond
+            it may still be reported if their wall comes nearer elsewhere), metres.
+
+        Returns
+        -------
+        distance_m : numpy.ndarray
+            Distance to the nearest wall along each ray, shape (k,), ``inf`` if none.
+        wall_index : numpy.ndarray
+            Index of that wall, shape (k,), ``-1`` if none.
+        """
+        o = np.asarray(origin_xy, dtype=float)
+        d = np.asarray(directions, dtype=float).reshape(-1, 2)
+        d = d / np.hypot(d[:, 0], d[:, 1])[:, None]
+        walls = np.arange(len(self.walls))
+        if math.isfinite(max_range_m):
+            walls = walls[self.distance_to_walls(o) <= max_range_m]
+        if walls.size == 0:
+            return np.full(len(d), np.inf), np.full(len(d), -1, dtype=int)
+        e = self._edges[walls]
+        so = self.starts[walls] - o
+        denom = np.outer(d[:, 0], e[:, 1]) - np.outer(d[:, 1], e[:, 0])  # (k, n)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (so[:, 0] * e[:, 1] - so[:, 1] * e[:, 0]) / denom
+            u = (np.outer(d[:, 1], so[:, 0]) - np.outer(d[:, 0], so[:, 1])) / denom
+        valid = (np.abs(denom) > _PARALLEL_EPS) & (t > 0.0) & (u >= 0.0) & (u <= 1.0)
+        t = np.where(valid, t, np.inf)
+        idx = np.argmin(t, axis=1)
+        dist = t[np.arange(len(d)), idx]
+        return dist, np.where(np.isfinite(dist), walls[idx], -1)
+
+    def distance_to_walls(self, position_xy: np.ndarray) -> np.ndarray:
+        """Euclidean distance from a point to each wall segment, shape (n,), metres."""
+        p = np.asarray(position_xy, dtype=float)
+        e = self._edges
+        u = np.clip(np.einsum("ij,ij->i", p - self.starts, e) / self._edge_len2, 0.0, 1.0)
+        q = self.starts + u[:, None] * e - p
+        return np.hypot(q[:, 0], q[:, 1])
+
+    def first_crossing(self, a_xy: Sequence[float], b_xy: Sequence[float]) -> int:
+        """Index of a wall the segment ``a → b`` touches or crosses, ``-1`` if none.
+
+        Used to check that a path does not pass through (or end on) a wall.
+        """
+        a = np.asarray(a_xy, dtype=float)
+        d = np.asarray(b_xy, dtype=float) - a
+        e = self.ends - self.starts
+        so = self.starts - a
+        denom = _cross(d[None, :], e)
+        ok = np.abs(denom) > _PARALLEL_EPS
+        safe = np.where(ok, denom, 1.0)
+        t = _cross(so, e) / safe
+        u = _cross(so, d[None, :]) / safe
+        hit = ok & (t >= 0.0) & (t <= 1.0) & (u >= 0.0) & (u <= 1.0)
+        # A path running along a wall (parallel and on its line) also counts.
+        dn = d / max(float(np.hypot(*d)), 1e-300)
+        on_line = ~ok & (np.abs(_cross(so, dn[None, :])) < _JOIN_TOL_M)
+        if on_line.any():
+            s0 = so @ dn
+            s1 = (self.ends - a) @ dn
+            length = float(np.hypot(*d))
+            overlap = (np.maximum(s0, s1) >= 0.0) & (np.minimum(s0, s1) <= length)
+            hit |= on_line & overlap
+        found = np.nonzero(hit)[0]
+        return int(found[0]) if found.size else -1
+
+
+# ----------------------------------------------------------------------- file format
+_MAP_KEYS = ("name", "walls")
+
+
+def load_map(path: str | Path) -> LineMap:
+    """Load a map from its TOML file (DESIGN §5: ``name`` and ``[[walls]]`` tables).
+
+    Parameters
+    ----------
+    path
+        The map file.
+
+    Returns
+    -------
+    LineMap
+        The validated map.
+
+    Raises
+    ------
+    GraphlocError
+        Naming the file and the field: missing file, bad TOML, an unknown key (with the
+        closest known one), a missing ``start``/``end``, a wrong type, NaN or infinity, a
+        zero-length or duplicate wall, no walls, a reflectivity outside (0, 1].
+    """
+    path = Path(path)
+    doc = read_toml(path)
+    for key in doc:
+        if key not in _MAP_KEYS:
+            close = difflib.get_close_matches(key, _MAP_KEYS, n=1, cutoff=0.5)
+            hint = f" (did you mean {close[0]!r}?)" if close else " (known: name, walls)"
+            raise GraphlocError(f"unknown key{hint}", path=path, field=key)
+    name = doc.get("name", path.stem)
+    if not isinstance(name, str) or not name.strip():
+        raise GraphlocError(f"must be a non-empty string, got {name!r}", path=path, field="name")
+    if "walls" not in doc:
+        raise GraphlocError("missing (add [[walls]] tables)", path=path, field="walls")
+    walls = doc["walls"]
+    if not isinstance(walls, list) or not all(isinstance(w, dict) for w in walls):
+        raise GraphlocError("must be an array of tables ([[walls]])", path=path, field="walls")
+    if not walls:
+        raise GraphlocError("the map has no walls", path=path, field="walls")
+    specs = [
+        section_from_table(WallSpec, w, path=path, section=f"walls[{i}]")
+        for i, w in enumerate(walls)
+    ]
+    seen: dict[tuple[float, ...], int] = {}
+    for i, s in enumerate(specs):
+        # Duplicate in either direction; rounding to well below the join tolerance.
+        a, b = tuple(round(v, 7) for v in s.start), tuple(round(v, 7) for v in s.end)
+        key = a + b if a <= b else b + a
+        if key in seen:
+            raise GraphlocError(
+                f"duplicates walls[{seen[key]}] ({list(s.start)} to {list(s.end)})",
+                path=path,
+                field=f"walls[{i}]",
+            )
+        seen[key] = i
+    return LineMap.from_segments(
+        name,
+        [(s.start, s.end) for s in specs],
+        reflectivity=[s.reflectivity for s in specs],
+    )
+
+
+def map_to_toml(world_map: LineMap) -> str:
+    """The map as TOML text in the format :func:`load_map` reads (full float precision)."""
+    out = [f"name = {_toml_str(world_map.name)}", ""]
+    for w in world_map.walls:
+        out.append("[[walls]]")
+        out.append(f"start = [{float(w.start[0])!r}, {float(w.start[1])!r}]")
+        out.append(f"end = [{float(w.end[0])!r}, {float(w.end[1])!r}]")
+        if w.reflectivity is not None:
+            out.append(f"reflectivity = {float(w.reflectivity)!r}")
+        out.append("")
+    return "\n".join(out)
+
+
+def _toml_str(s: str) -> str:
+    escaped = s.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n")
+    return f'"{escaped}"'
