@@ -91,34 +91,163 @@ class PathConfig:
 
 @dataclasses.dataclass(frozen=True)
 class SonarConfig:
-    """Rotary sonar and feature extraction settings (see ``graphloc.sonar``).
+    """Rotary sonar, feature extraction and classification settings.
+
+    The simulator (``graphloc.sonar``), the extractor (``graphloc.features``) and the
+    classifiers (``graphloc.classify``) read this section. Degrees only at this edge: each
+    ``*_deg`` field has a ``*_rad`` property.
 
     Attributes
     ----------
     n_bearings
-        Bearings per 360° sweep (200: a 1.8° stepper).
+        Bearings per 360° sweep (200: a 1.8° stepper), >= 3.
     max_range_m
-        No echo is received beyond this range.
+        No echo is received beyond this range, metres.
+    min_range_m
+        Blind zone of the transducer (ringing after emission): no echo nearer, metres.
     sigma_bearing_deg, sigma_range_m
         Standard deviations of a wall feature's ``[φ, r]`` (paper eq. 11: 3°, 0.03 m).
+        The simulator perturbs each reflector's apparent normal direction and range once
+        per sweep with these (surface irregularity, sound-speed changes, stepper
+        backlash), so the extracted features carry exactly this error; the estimators use
+        ``R = diag(σφ², σr²)``.
+    beam_width_deg
+        θ0 of the beam pattern ``exp(−(4θ/θ0)²)``, degrees (amplitude falls to e⁻¹ at
+        θ = θ0/4, to e⁻⁴ at θ0/2).
+    a0
+        Transducer constant A0 of eq. 6, receiver units × metre.
+    attenuation_per_m
+        Air attenuation α1 of eq. 6 (amplitude, one way), nepers per metre.
+    reflectivity
+        Reflection coefficient Cr in (0, 1] of walls whose map gives none, and the Cr that
+        eq. 7 assumes when classifying.
+    reflectivity_jitter
+        Standard deviation of ln Cr drawn per reflector per sweep (the spot a beam hits
+        differs from stop to stop), dimensionless, >= 0.
+    detection_threshold
+        Receiver threshold: weaker echoes are not detected, receiver units, > 0.
+    n_pulses
+        Pulses per bearing whose echoes the receiver averages (16): amplitude noise is the
+        single-pulse noise divided by ``√n_pulses``.
+    amplitude_noise_rel
+        Relative amplitude noise of one pulse (speckle, interference), std, >= 0.
+    amplitude_noise_abs
+        Additive receiver noise of one pulse, std, receiver units, >= 0.
+    range_noise_m
+        Time-of-flight noise of one bearing's range (on top of the per-sweep range
+        perturbation), std, metres, >= 0.
+    miss_rate
+        Probability that a bearing's echo is lost, in [0, 1].
+    spurious_rate
+        Probability that a bearing receives a spurious echo (multipath, crosstalk) at a
+        random range, in [0, 1].
+    range_tolerance_m
+        Extraction: consecutive bearings whose ranges differ by less than this belong to
+        one region of constant depth, metres, > 0.
+    max_gap_bearings
+        Extraction: a region survives this many consecutive bearings without a consistent
+        echo (missed or spurious) inside it, >= 0.
+    min_group_bearings
+        Extraction: regions with fewer echoes are dropped (isolated spurious echoes), >= 1.
+    peak_fit_half_width
+        Extraction: bearings each side of the amplitude peak used to refine it by the
+        parabola fit of ln A, >= 1.
+    classifier
+        ``"eq7"``: the paper's eq. 7 at the amplitude peak; ``"profile"``: the
+        likelihood-ratio test over the whole region's amplitude profile (the default).
     """
 
     n_bearings: int = 200
     max_range_m: float = 8.0
+    min_range_m: float = 0.15
     sigma_bearing_deg: float = 3.0
     sigma_range_m: float = 0.03
+    beam_width_deg: float = 25.0
+    a0: float = 2000.0
+    attenuation_per_m: float = 0.15
+    reflectivity: float = 0.9
+    reflectivity_jitter: float = 0.0
+    detection_threshold: float = 1.0
+    n_pulses: int = 16
+    amplitude_noise_rel: float = 0.2
+    amplitude_noise_abs: float = 1.0
+    range_noise_m: float = 0.002
+    miss_rate: float = 0.01
+    spurious_rate: float = 0.005
+    range_tolerance_m: float = 0.06
+    max_gap_bearings: int = 1
+    min_group_bearings: int = 3
+    peak_fit_half_width: int = 4
+    classifier: Literal["eq7", "profile"] = "profile"
 
     def __post_init__(self) -> None:
-        if self.n_bearings < 1:
-            raise FieldError("n_bearings", f"must be >= 1, got {self.n_bearings}")
+        if self.n_bearings < 3:
+            raise FieldError("n_bearings", f"must be >= 3, got {self.n_bearings}")
         _positive("max_range_m", self.max_range_m)
+        _non_negative("min_range_m", self.min_range_m)
+        if not self.min_range_m < self.max_range_m:
+            raise FieldError(
+                "min_range_m", f"must be < max_range_m ({self.max_range_m}), got {self.min_range_m}"
+            )
         _positive("sigma_bearing_deg", self.sigma_bearing_deg)
         _positive("sigma_range_m", self.sigma_range_m)
+        _positive("beam_width_deg", self.beam_width_deg)
+        if not self.beam_width_deg <= 360.0:
+            raise FieldError("beam_width_deg", f"must be <= 360, got {self.beam_width_deg}")
+        _positive("a0", self.a0)
+        _non_negative("attenuation_per_m", self.attenuation_per_m)
+        if not 0.0 < self.reflectivity <= 1.0:
+            raise FieldError("reflectivity", f"must lie in (0, 1], got {self.reflectivity}")
+        _non_negative("reflectivity_jitter", self.reflectivity_jitter)
+        _positive("detection_threshold", self.detection_threshold)
+        if self.n_pulses < 1:
+            raise FieldError("n_pulses", f"must be >= 1, got {self.n_pulses}")
+        _non_negative("amplitude_noise_rel", self.amplitude_noise_rel)
+        _non_negative("amplitude_noise_abs", self.amplitude_noise_abs)
+        _non_negative("range_noise_m", self.range_noise_m)
+        _probability("miss_rate", self.miss_rate)
+        _probability("spurious_rate", self.spurious_rate)
+        _positive("range_tolerance_m", self.range_tolerance_m)
+        if self.max_gap_bearings < 0:
+            raise FieldError("max_gap_bearings", f"must be >= 0, got {self.max_gap_bearings}")
+        if self.min_group_bearings < 1:
+            raise FieldError("min_group_bearings", f"must be >= 1, got {self.min_group_bearings}")
+        if self.peak_fit_half_width < 1:
+            raise FieldError("peak_fit_half_width", f"must be >= 1, got {self.peak_fit_half_width}")
+        if self.classifier not in ("eq7", "profile"):
+            raise FieldError(
+                "classifier", f"must be one of 'eq7', 'profile', got {self.classifier!r}"
+            )
 
     @property
     def sigma_bearing_rad(self) -> float:
         """σφ in radians."""
         return math.radians(self.sigma_bearing_deg)
+
+    @property
+    def beam_width_rad(self) -> float:
+        """θ0 in radians."""
+        return math.radians(self.beam_width_deg)
+
+    @property
+    def bearing_step_rad(self) -> float:
+        """Angle between consecutive bearings, radians (2π / n_bearings)."""
+        return 2.0 * math.pi / self.n_bearings
+
+    @property
+    def amplitude_noise_rel_mean(self) -> float:
+        """Relative amplitude noise of the ``n_pulses`` average, std."""
+        return self.amplitude_noise_rel / math.sqrt(self.n_pulses)
+
+    @property
+    def amplitude_noise_abs_mean(self) -> float:
+        """Additive amplitude noise of the ``n_pulses`` average, std, receiver units."""
+        return self.amplitude_noise_abs / math.sqrt(self.n_pulses)
+
+    @property
+    def noise_covariance(self) -> np.ndarray:
+        """``R = diag(σφ², σr²)`` of a wall feature ``[φ_rad, r_m]`` (paper eq. 11)."""
+        return np.diag([self.sigma_bearing_rad**2, self.sigma_range_m**2])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -232,7 +361,61 @@ class EstimatorsConfig:
 
 @dataclasses.dataclass(frozen=True)
 class FaultsConfig:
-    """Injected faults, all off by default (see ``graphloc.faults``)."""
+    """Injected faults, all off by default (see ``graphloc.faults``).
+
+    Steps are stop indices (0 is the start pose); a negative step turns a fault off.
+
+    Attributes
+    ----------
+    dropout_start_step, dropout_steps
+        The sonar returns nothing for ``dropout_steps`` stops from ``dropout_start_step``.
+    ghost_rate
+        Mean number of ghost walls (multipath: a real wall seen mirrored about another,
+        at a longer range) added to each sweep's features, >= 0.
+    misclassification_rate
+        Probability that a feature's class is flipped (wall reported as corner and back),
+        in [0, 1].
+    slip_step, slip_m, slip_rad
+        Wheel slip: at ``slip_step`` the odometry increment gains a forward error of
+        ``slip_m`` metres and a heading error of ``slip_rad`` radians that the robot did
+        not move.
+    kidnap_step, kidnap_skip_steps
+        Kidnapping: before ``kidnap_step`` the robot is carried ``kidnap_skip_steps`` stops
+        ahead along its path; odometry reports only the ordinary step.
+    """
+
+    dropout_start_step: int = -1
+    dropout_steps: int = 0
+    ghost_rate: float = 0.0
+    misclassification_rate: float = 0.0
+    slip_step: int = -1
+    slip_m: float = 0.0
+    slip_rad: float = 0.0
+    kidnap_step: int = -1
+    kidnap_skip_steps: int = 0
+
+    def __post_init__(self) -> None:
+        _non_negative("dropout_steps", self.dropout_steps)
+        _non_negative("ghost_rate", self.ghost_rate)
+        _probability("misclassification_rate", self.misclassification_rate)
+        _non_negative("kidnap_skip_steps", self.kidnap_skip_steps)
+        if self.dropout_steps > 0 and self.dropout_start_step < 1:
+            raise FieldError("dropout_start_step", "must be >= 1 when dropout_steps > 0")
+        if self.kidnap_step == 0:
+            raise FieldError("kidnap_step", "must be >= 1 (step 0 is the start pose)")
+        if self.kidnap_step > 0 and self.kidnap_skip_steps < 1:
+            raise FieldError("kidnap_skip_steps", "must be >= 1 when kidnap_step is set")
+
+    @property
+    def any_active(self) -> bool:
+        """Whether any fault is switched on."""
+        return (
+            self.dropout_steps > 0
+            or self.ghost_rate > 0
+            or self.misclassification_rate > 0
+            or (self.slip_step > 0 and (self.slip_m != 0 or self.slip_rad != 0))
+            or self.kidnap_step > 0
+        )
 
 
 def _type_name(tp: Any) -> str:
@@ -265,7 +448,10 @@ def _convert(value: Any, tp: Any, field: str) -> Any:
             return tuple(_convert(v, args[0], f"{field}[{i}]") for i, v in enumerate(value))
         if len(value) != len(args):
             raise FieldError(field, f"must have {len(args)} elements, got {len(value)}")
-        return tuple(_convert(v, a, f"{field}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
+        return tuple(
+            _convert(v, a, f"{field}[{i}]")
+            for i, (v, a) in enumerate(zip(value, args, strict=True))
+        )
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise FieldError(field, f"must be a number, got {type(value).__name__} {value!r}")
@@ -287,9 +473,7 @@ def _convert(value: Any, tp: Any, field: str) -> Any:
     raise TypeError(f"unsupported config type {tp!r} for {field}")  # a bug, not user input
 
 
-def section_from_table(
-    cls: type[T], table: Any, *, path: str | Path, section: str
-) -> T:
+def section_from_table(cls: type[T], table: Any, *, path: str | Path, section: str) -> T:
     """Build config section ``cls`` from a TOML table, with defaults for missing keys.
 
     Parameters
@@ -311,8 +495,9 @@ def section_from_table(
     table = {} if table is None else table
     prefix = f"{section}." if section else ""
     if not isinstance(table, Mapping):
-        raise GraphlocError(f"must be a table, got {type(table).__name__}", path=path,
-                            field=section or None)
+        raise GraphlocError(
+            f"must be a table, got {type(table).__name__}", path=path, field=section or None
+        )
     hints = get_type_hints(cls)
     known = [f.name for f in dataclasses.fields(cls) if f.init]
     kwargs: dict[str, Any] = {}
