@@ -1,0 +1,544 @@
+"""Replay a run's Rerun recording: in the viewer, or rendered headless to a PNG.
+
+Without a screenshot path the recording opens in the Rerun viewer that ships inside the
+``rerun-sdk`` wheel, in the foreground, until the user closes it.
+
+With a screenshot path nothing is shown on screen. The same viewer binary runs with
+``--headless``: it draws through an offscreen ``egui_kittest`` harness on ``wgpu``, and
+keeps its gRPC viewer-control server, which ``rerun.experimental.ViewerClient`` drives:
+
+1. start ``rerun --headless --bind 127.0.0.1 --port P --window-size WxH`` in its own
+   process group, and connect to ``rerun+http://127.0.0.1:P/proxy``;
+2. open the ``.rrd`` and wait until it has loaded;
+3. collapse the blueprint and selection panels (the recording's own views are kept);
+4. move the time cursor to step K of the timeline ``step`` and pause playback;
+5. let the viewer settle: paint small frames until two in a row are identical (data
+   loaded, start-up notifications expired), then take the full-size screenshot;
+6. write the PNG atomically, then quit the viewer and reap its whole process group.
+
+On a machine without a GPU the viewer renders in software through Mesa's Vulkan driver
+(lavapipe, Debian package ``mesa-vulkan-drivers``) and the Vulkan loader (``libvulkan1``).
+No X server is needed. The OpenGL backend does not work headless (the viewer panics
+with "Failed to get render context"), so Vulkan is selected unless ``WGPU_BACKEND`` says
+otherwise. :func:`rendering_available` reports whether this machine can render, and why
+not.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import functools
+import importlib.util
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+import warnings
+from pathlib import Path
+from typing import IO, Any
+
+from graphloc.atomic import write_bytes
+from graphloc.errors import GraphlocError
+from graphloc.recording import TIMELINE
+
+__all__ = ["RRD_MAGIC", "check_recording", "rendering_available", "replay", "viewer_executable"]
+
+RRD_MAGIC = b"RRF2"
+"""The first four bytes of every Rerun 0.41 ``.rrd`` file."""
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+# Logical points; the viewer's default (1920x1080) costs twice the time in software.
+WINDOW_SIZE = (1280, 800)
+
+# Frames painted at most while waiting for the viewer to settle before the screenshot.
+MAX_SETTLE_FRAMES = 40
+
+_VULKAN_ICD_DIRS = (
+    "/usr/share/vulkan/icd.d",
+    "/etc/vulkan/icd.d",
+    "/usr/local/share/vulkan/icd.d",
+)
+
+
+# ---------------------------------------------------------------------------------------
+# Input validation
+# ---------------------------------------------------------------------------------------
+
+
+def check_recording(rrd_path: str | Path) -> Path:
+    """Check that ``rrd_path`` is a complete, readable Rerun recording.
+
+    Reads the magic bytes, then every message with ``rerun.chunk.RrdReader`` (a file
+    cut short fails with a "payload exceeds file size" frame error).
+
+    Parameters
+    ----------
+    rrd_path
+        The ``.rrd`` file.
+
+    Returns
+    -------
+    Path
+        The path, resolved.
+
+    Raises
+    ------
+    GraphlocError
+        Naming the file when it is missing, not a Rerun recording, truncated, or holds no
+        recording.
+    """
+    path = Path(rrd_path)
+    if not path.exists():
+        raise GraphlocError("no such recording", path=path)
+    if not path.is_file():
+        raise GraphlocError("not a file", path=path)
+    try:
+        with path.open("rb") as f:
+            head = f.read(len(RRD_MAGIC))
+    except OSError as err:
+        raise GraphlocError(
+            f"cannot read the recording ({err.strerror or err})", path=path
+        ) from None
+    if not head:
+        raise GraphlocError("empty file, not a Rerun recording (.rrd)", path=path)
+    if head != RRD_MAGIC:
+        raise GraphlocError("not a Rerun recording (.rrd): wrong magic bytes", path=path)
+
+    from rerun.chunk import RrdReader
+
+    try:
+        with warnings.catch_warnings():
+            # A recording whose writer was killed has no footer; it still plays, and a
+            # cut inside a message is caught by the full read below.
+            warnings.simplefilter("ignore")
+            reader = RrdReader(path)
+            recordings = reader.recordings()
+            if recordings:
+                for _chunk in reader.stream():
+                    pass
+    except (RuntimeError, ValueError, OSError) as err:
+        reason = str(err).split(": ", 1)[-1] if str(path) in str(err) else str(err)
+        raise GraphlocError(
+            f"unreadable or truncated Rerun recording ({reason})", path=path
+        ) from None
+    if not recordings:
+        raise GraphlocError("the file holds no Rerun recording (only blueprints?)", path=path)
+    return path.resolve()
+
+
+# ---------------------------------------------------------------------------------------
+# The viewer binary and the platform
+# ---------------------------------------------------------------------------------------
+
+
+def viewer_executable() -> Path | None:
+    """The Rerun viewer binary of the installed ``rerun-sdk``, or ``None`` if absent.
+
+    The wheel ships the native binary inside the ``rerun_cli`` package; the ``rerun``
+    script on PATH is a Python shim that starts it as a child process. Running the
+    binary itself leaves one process to manage instead of two.
+    """
+    override = os.environ.get("RERUN_CLI_PATH")
+    if override and Path(override).is_file():
+        return Path(override)
+    suffix = ".exe" if sys.platform.startswith("win") else ""
+    spec = importlib.util.find_spec("rerun_cli")
+    if spec is not None and spec.origin is not None:
+        candidate = Path(spec.origin).parent / f"rerun{suffix}"
+        if candidate.is_file():
+            return candidate
+    # Fall back to the shim next to this interpreter, then to PATH.
+    beside = Path(sys.executable).parent / f"rerun{suffix}"
+    if beside.is_file():
+        return beside
+    found = shutil.which("rerun")
+    return Path(found) if found else None
+
+
+def _vulkan_problem() -> str | None:
+    """Why Vulkan cannot work on this Linux machine, or ``None`` if it may."""
+    if os.environ.get("WGPU_BACKEND", "vulkan").lower() != "vulkan":
+        return None
+    try:
+        ctypes.CDLL("libvulkan.so.1")
+    except OSError:
+        return "no Vulkan loader (libvulkan.so.1): install the Debian package libvulkan1"
+    icd_env = os.environ.get("VK_DRIVER_FILES") or os.environ.get("VK_ICD_FILENAMES")
+    if icd_env:
+        if not any(Path(p).is_file() for p in icd_env.split(os.pathsep) if p):
+            return f"the Vulkan driver files named by VK_ICD_FILENAMES do not exist ({icd_env})"
+        return None
+    if not any(Path(d).is_dir() and any(Path(d).glob("*.json")) for d in _VULKAN_ICD_DIRS):
+        return (
+            "no Vulkan driver installed: install the Debian package mesa-vulkan-drivers "
+            "(the lavapipe software renderer)"
+        )
+    return None
+
+
+@functools.lru_cache(maxsize=1)
+def rendering_available() -> tuple[bool, str]:
+    """Whether this machine can render a recording headless, and if not, why.
+
+    Checks for the viewer binary, then (on Linux) for the Vulkan loader and a Vulkan
+    driver, then starts a headless viewer and takes one small screenshot. The answer is
+    cached for the life of the process.
+
+    Returns
+    -------
+    tuple[bool, str]
+        ``(True, "")`` or ``(False, reason)``, the reason naming what is missing.
+    """
+    exe = viewer_executable()
+    if exe is None:
+        return False, "the Rerun viewer binary is missing from the rerun-sdk installation"
+    if sys.platform.startswith("linux"):
+        problem = _vulkan_problem()
+        if problem is not None:
+            return False, problem
+    try:
+        with _HeadlessViewer(exe, timeout_s=30.0, size=(320, 200)) as viewer:
+            png = viewer.client.take_screenshot(max_size=64)
+    except GraphlocError as err:
+        return False, err.message
+    if not png.startswith(PNG_MAGIC):
+        return False, "the headless viewer returned no PNG image"
+    return True, ""
+
+
+# ---------------------------------------------------------------------------------------
+# The headless viewer session
+# ---------------------------------------------------------------------------------------
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _viewer_env(headless: bool) -> dict[str, str]:
+    env = dict(os.environ)
+    # Marks the viewer as started by an application: no analytics opt-in banner.
+    env.setdefault("RERUN_APP_ONLY", "true")
+    if headless:
+        # INFO and WARN log lines become toasts over the picture; keep only errors.
+        env.setdefault("RUST_LOG", "error")
+        if sys.platform.startswith("linux"):
+            env.setdefault("WGPU_BACKEND", "vulkan")
+    return env
+
+
+def _reason_from_log(log: IO[bytes]) -> str:
+    """The most telling line of the viewer's stderr: its panic message or last error."""
+    log.flush()
+    log.seek(0)
+    lines = [ln.strip() for ln in log.read().decode("utf-8", "replace").splitlines()]
+    for i, line in enumerate(lines):
+        if "panicked" in line:
+            # Rust prints the message on the panic line or the one after it.
+            detail = line if "'" in line else " ".join(lines[i : i + 2])
+            return detail[:300]
+    errors = [ln for ln in lines if "ERROR" in ln or ln.startswith("Error")]
+    if errors:
+        return errors[-1][:300]
+    return lines[-1][:300] if lines else "no output"
+
+
+class _HeadlessViewer:
+    """A headless Rerun viewer process and a control client, as a context manager.
+
+    Leaving the block quits the viewer and reaps its process group, whatever happened.
+    """
+
+    def __init__(self, exe: Path, *, timeout_s: float, size: tuple[int, int] = WINDOW_SIZE):
+        self.exe = exe
+        self.deadline = time.monotonic() + timeout_s
+        self.size = size
+        self.process: subprocess.Popen[bytes] | None = None
+        self.log: IO[bytes] | None = None
+        self.client: Any = None
+
+    def __enter__(self) -> _HeadlessViewer:
+        from rerun.experimental import ViewerClient
+
+        self.log = tempfile.TemporaryFile(prefix="graphloc-viewer-")
+        port = _free_port()
+        args = [
+            str(self.exe),
+            "--headless",
+            "--bind",
+            "127.0.0.1",
+            "--port",
+            str(port),
+            "--window-size",
+            f"{self.size[0]}x{self.size[1]}",
+            "--hide-welcome-screen",
+        ]
+        try:
+            self.process = subprocess.Popen(
+                args,
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.DEVNULL,
+                stderr=self.log,
+                env=_viewer_env(headless=True),
+                start_new_session=True,  # its own process group, reaped as one on exit
+            )
+        except OSError as err:
+            self.log.close()
+            raise GraphlocError(f"cannot start the Rerun viewer ({err})", path=self.exe) from None
+        url = f"rerun+http://127.0.0.1:{port}/proxy"
+        try:
+            while True:
+                if self.process.poll() is not None:
+                    raise GraphlocError(
+                        "the headless Rerun viewer cannot render on this machine "
+                        f"(exit status {self.process.returncode}: {_reason_from_log(self.log)})"
+                    )
+                try:
+                    client = ViewerClient(url)
+                    client.get_state()
+                    self.client = client
+                    break
+                except (ConnectionError, RuntimeError, OSError):
+                    pass
+                if time.monotonic() > self.deadline:
+                    raise GraphlocError(
+                        "the headless Rerun viewer did not start in time "
+                        f"({_reason_from_log(self.log)})"
+                    )
+                time.sleep(0.1)
+        except BaseException:
+            self._shutdown()
+            raise
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self._shutdown()
+
+    def check_alive(self) -> None:
+        """Raise a GraphlocError naming the viewer's reason if it has died."""
+        if self.process is not None and self.process.poll() is not None and self.log is not None:
+            raise GraphlocError(
+                f"the headless Rerun viewer stopped (exit status {self.process.returncode}: "
+                f"{_reason_from_log(self.log)})"
+            )
+
+    def _shutdown(self) -> None:
+        process, self.process = self.process, None
+        if process is not None and process.poll() is None:
+            if self.client is not None:
+                # A polite quit first: the headless loop exits on the Close command.
+                with contextlib.suppress(Exception):
+                    self.client.run_command("ui.quit")
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    process.wait(timeout=3.0)
+            for sig, wait_s in ((signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
+                if process.poll() is not None:
+                    break
+                with contextlib.suppress(ProcessLookupError, PermissionError):
+                    os.killpg(process.pid, sig)
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    process.wait(timeout=wait_s)
+        if process is not None:
+            # Anything the viewer left in its group goes with it.
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(process.pid, signal.SIGKILL)
+        self.client = None
+        if self.log is not None:
+            self.log.close()
+            self.log = None
+
+
+# ---------------------------------------------------------------------------------------
+# Rendering
+# ---------------------------------------------------------------------------------------
+
+
+def _wait_loaded(viewer: _HeadlessViewer, rrd: Path) -> Any:
+    """Open ``rrd`` and return the viewer's recording once it has fully loaded."""
+    client = viewer.client
+    opened = client.open(str(rrd))
+    if not opened.store_ids:
+        raise GraphlocError("the Rerun viewer could not open the recording", path=rrd)
+    store_id = opened.store_ids[0]
+    while True:
+        state = client.get_state()
+        recording = next((r for r in state.recordings if r.store_id == store_id), None)
+        timeline = None
+        if recording is not None:
+            timeline = next((t for t in recording.timelines if t.name == TIMELINE), None)
+        if not state.loading and recording is not None:
+            if timeline is None or timeline.end is None:
+                raise GraphlocError(f"the recording has no timeline {TIMELINE!r}", path=rrd)
+            return recording, timeline
+        viewer.check_alive()
+        if time.monotonic() > viewer.deadline:
+            raise GraphlocError("the Rerun viewer did not finish loading in time", path=rrd)
+        time.sleep(0.1)
+
+
+def _collapse_side_panels(client: Any, store_id: str) -> None:
+    """Collapse the blueprint and selection panels and shrink the time panel to its bar.
+
+    The recording's own blueprint (views, layout) is read and written back with only the
+    panel states changed, so the picture shows the recording's views at full size.
+    """
+    blueprint = client.get_blueprint(store_id=store_id).blueprint
+    for panel in ("blueprint_panel", "selection_panel"):
+        blueprint.setdefault(f"/{panel}", {}).setdefault("PanelBlueprint", {})["state"] = (
+            "Collapsed"
+        )
+    time_panel = blueprint.setdefault("/time_panel", {}).setdefault("TimePanelBlueprint", {})
+    time_panel["state"] = "Collapsed"
+    client.set_blueprint(blueprint, store_id=store_id)
+
+
+def _settle(viewer: _HeadlessViewer) -> None:
+    """Paint small frames until two in a row are identical.
+
+    Start-up notifications fade out per painted frame, not per second, and an idle
+    headless viewer paints about once a second, so the frames are asked for.
+    """
+    previous = b""
+    for _ in range(MAX_SETTLE_FRAMES):
+        frame = viewer.client.take_screenshot(max_size=256)
+        if frame == previous:
+            return
+        previous = frame
+        if time.monotonic() > viewer.deadline:
+            return
+
+
+def _render(rrd: Path, png: Path, step: int | None, timeout_s: float) -> Path:
+    exe = viewer_executable()
+    if exe is None:
+        raise GraphlocError("the Rerun viewer binary is missing from the rerun-sdk installation")
+    if sys.platform.startswith("linux"):
+        problem = _vulkan_problem()
+        if problem is not None:
+            raise GraphlocError(f"cannot render headless: {problem}", path=png)
+    with _HeadlessViewer(exe, timeout_s=timeout_s) as viewer:
+        recording, timeline = _wait_loaded(viewer, rrd)
+        first, last = int(timeline.start), int(timeline.end)
+        k = last if step is None else step
+        if not first <= k <= last:
+            raise GraphlocError(
+                f"step {k} is outside the recording's steps {first}..{last}", path=rrd, field="step"
+            )
+        client = viewer.client
+        with contextlib.suppress(RuntimeError):
+            # Cosmetic only: if the viewer rejects the blueprint, render with its panels.
+            _collapse_side_panels(client, recording.store_id)
+        client.set_time(TIMELINE, sequence=k, play_state="paused", recording=recording.store_id)
+        _settle(viewer)
+        state = client.get_state()
+        now = next((r for r in state.recordings if r.store_id == recording.store_id), None)
+        if now is None or now.current_timeline != TIMELINE or now.current_time != k:
+            raise GraphlocError(f"the Rerun viewer did not move to step {k}", path=rrd)
+        image = client.take_screenshot()
+    if not image.startswith(PNG_MAGIC):
+        raise GraphlocError("the Rerun viewer returned no PNG image", path=rrd)
+    try:
+        write_bytes(png, image)
+    except OSError as err:
+        raise GraphlocError(
+            f"cannot write the screenshot ({err.strerror or err})", path=png
+        ) from None
+    return png
+
+
+def _open_viewer(rrd: Path) -> None:
+    """Show ``rrd`` in the Rerun viewer, in the foreground, until the user closes it."""
+    exe = viewer_executable()
+    if exe is None:
+        raise GraphlocError("the Rerun viewer binary is missing from the rerun-sdk installation")
+    if sys.platform.startswith("linux") and not (
+        os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+    ):
+        raise GraphlocError(
+            "no display (neither DISPLAY nor WAYLAND_DISPLAY is set); "
+            "use --screenshot PNG to render headless",
+            path=rrd,
+        )
+    with tempfile.TemporaryFile(prefix="graphloc-viewer-") as log:
+        # --new: a viewer of its own, even if another one holds the default port.
+        process = subprocess.Popen(
+            [str(exe), "--new", str(rrd)],
+            stdin=subprocess.DEVNULL,
+            stderr=log,
+            env=_viewer_env(headless=False),
+            start_new_session=True,
+        )
+        try:
+            status = process.wait()
+        except BaseException:
+            # Ctrl-C or any failure here: the viewer goes with us.
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(process.pid, signal.SIGTERM)
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                process.wait(timeout=5.0)
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(process.pid, signal.SIGKILL)
+            raise
+        if status != 0:
+            raise GraphlocError(
+                f"the Rerun viewer failed (exit status {status}: {_reason_from_log(log)})", path=rrd
+            )
+
+
+def replay(
+    rrd_path: str | Path,
+    screenshot: str | Path | None = None,
+    step: int | None = None,
+    *,
+    timeout_s: float = 60.0,
+) -> Path | None:
+    """Open a recording in the Rerun viewer, or render it headless to a PNG at a step.
+
+    Parameters
+    ----------
+    rrd_path
+        The run's ``.rrd`` recording.
+    screenshot
+        Where to write the PNG. ``None`` opens the interactive viewer instead and returns
+        when the user closes it.
+    step
+        The step of timeline ``step`` to show (default: the last one). Only with
+        ``screenshot``.
+    timeout_s
+        Longest time the headless render may take, in seconds, start-up included.
+
+    Returns
+    -------
+    Path | None
+        The PNG written, or ``None`` for the interactive viewer.
+
+    Raises
+    ------
+    GraphlocError
+        The file is missing, not a Rerun recording or truncated; the step is out of range;
+        the PNG cannot be written; or the platform cannot render (naming why).
+    """
+    rrd = check_recording(rrd_path)
+    if screenshot is None:
+        if step is not None:
+            raise GraphlocError("--step needs --screenshot", path=rrd, field="step")
+        _open_viewer(rrd)
+        return None
+    if step is not None and (isinstance(step, bool) or not isinstance(step, int) or step < 0):
+        raise GraphlocError(f"step must be a non-negative integer, got {step!r}", field="step")
+    png = Path(screenshot)
+    if png.suffix.lower() != ".png":
+        raise GraphlocError("the screenshot must be a .png file", path=png)
+    if not png.parent.is_dir():
+        raise GraphlocError("the screenshot's folder does not exist", path=png)
+    if not os.access(png.parent, os.W_OK):
+        raise GraphlocError("cannot write in the screenshot's folder", path=png)
+    return _render(rrd, png, step, timeout_s)

@@ -1,0 +1,113 @@
+"""Replay: bad inputs are refused by name; a headless render shows the chosen step."""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+import psutil
+import pytest
+import rerun as rr
+from PIL import Image
+
+from graphloc.errors import GraphlocError
+from graphloc.replay import RRD_MAGIC, check_recording, rendering_available, replay
+
+RED = (255, 0, 0)
+GREEN = (0, 255, 0)
+MARKER_STEP = 3  # the green marker exists from this step on
+N_STEPS = 5
+
+
+def _make_recording(path):
+    """A small corridor: static walls, a red robot point per step, a green marker at step 3."""
+    rec = rr.RecordingStream("graphloc_replay_test")
+    rec.save(path)
+    walls = [[[0.0, 0.0], [10.0, 0.0]], [[10.0, 0.0], [10.0, 4.0]], [[10.0, 4.0], [0.0, 4.0]]]
+    rec.log("world/walls", rr.LineStrips2D(walls, colors=[200, 200, 200]), static=True)
+    for k in range(N_STEPS):
+        rec.set_time("step", sequence=k)
+        rec.log("world/robot", rr.Points2D([[1.0 + 2.0 * k, 2.0]], radii=0.4, colors=[RED]))
+        if k == MARKER_STEP:
+            rec.log("world/marker", rr.Points2D([[8.0, 3.0]], radii=0.4, colors=[GREEN]))
+        rec.log("metrics/error", rr.Scalars(0.1 * k))
+    rec.flush()
+    rec.disconnect()
+    return path
+
+
+def _pixels_near(image: np.ndarray, color: tuple[int, int, int], tol: int = 60) -> int:
+    return int(np.all(np.abs(image.astype(int) - np.array(color)) <= tol, axis=-1).sum())
+
+
+def _load_png(path) -> np.ndarray:
+    data = path.read_bytes()
+    assert data.startswith(b"\x89PNG\r\n\x1a\n")
+    return np.asarray(Image.open(io.BytesIO(data)).convert("RGB"))
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    return _make_recording(tmp_path_factory.mktemp("replay") / "run.rrd")
+
+
+@pytest.fixture(scope="module")
+def can_render():
+    ok, why = rendering_available()
+    if not ok:
+        pytest.skip(f"headless rendering unavailable: {why}")
+
+
+def test_recording_is_accepted(recording):
+    assert recording.read_bytes()[:4] == RRD_MAGIC
+    assert check_recording(recording) == recording.resolve()
+
+
+def test_missing_file_is_named(tmp_path):
+    missing = tmp_path / "nope.rrd"
+    with pytest.raises(GraphlocError, match="no such recording") as err:
+        replay(missing, screenshot=tmp_path / "x.png")
+    assert str(missing) in str(err.value)
+
+
+def test_text_file_is_not_a_recording(tmp_path):
+    text = tmp_path / "notes.rrd"
+    text.write_text("this is not a recording\n")
+    with pytest.raises(GraphlocError, match="not a Rerun recording") as err:
+        replay(text)
+    assert str(text) in str(err.value)
+
+
+def test_truncated_recording_is_refused(recording, tmp_path):
+    cut = tmp_path / "cut.rrd"
+    data = recording.read_bytes()
+    cut.write_bytes(data[: len(data) // 2])
+    with pytest.raises(GraphlocError, match="truncated") as err:
+        replay(cut, screenshot=tmp_path / "x.png")
+    assert str(cut) in str(err.value)
+    assert not (tmp_path / "x.png").exists()
+
+
+def test_screenshot_shows_the_chosen_step(recording, tmp_path, can_render):
+    png = tmp_path / "step2.png"
+    assert replay(recording, screenshot=png, step=2) == png
+    image = _load_png(png)
+    assert image.shape[0] > 100 and image.shape[1] > 100
+    assert len(np.unique(image.reshape(-1, 3), axis=0)) > 50  # not one flat colour
+    assert _pixels_near(image, RED) > 50  # the robot is drawn
+    assert _pixels_near(image, GREEN) == 0  # the step-3 marker is not there yet
+    assert [p.name for p in tmp_path.iterdir()] == ["step2.png"]  # no temporary left
+    assert psutil.Process().children(recursive=True) == []  # the viewer is gone
+
+
+def test_screenshot_defaults_to_the_last_step(recording, tmp_path, can_render):
+    png = tmp_path / "last.png"
+    replay(recording, screenshot=png)
+    assert _pixels_near(_load_png(png), GREEN) > 50
+
+
+def test_step_outside_the_recording_is_named(recording, tmp_path, can_render):
+    with pytest.raises(GraphlocError, match=r"step 9 is outside the recording's steps 0\.\.4"):
+        replay(recording, screenshot=tmp_path / "x.png", step=9)
+    assert not (tmp_path / "x.png").exists()
+    assert psutil.Process().children(recursive=True) == []
