@@ -59,6 +59,12 @@ WINDOW_SIZE = (1280, 800)
 # Frames painted at most while waiting for the viewer to settle before the screenshot.
 MAX_SETTLE_FRAMES = 40
 
+_ADAPTER_HINT = (
+    "; without a GPU, install the Debian packages mesa-vulkan-drivers and libvulkan1"
+    if sys.platform.startswith("linux")
+    else ""
+)
+
 _VULKAN_ICD_DIRS = (
     "/usr/share/vulkan/icd.d",
     "/etc/vulkan/icd.d",
@@ -300,6 +306,7 @@ class _HeadlessViewer:
                     raise GraphlocError(
                         "the headless Rerun viewer cannot render on this machine "
                         f"(exit status {self.process.returncode}: {_reason_from_log(self.log)})"
+                        + _ADAPTER_HINT
                     )
                 try:
                     client = ViewerClient(url)
