@@ -252,14 +252,54 @@ class SonarConfig:
 
 @dataclasses.dataclass(frozen=True)
 class OdometryConfig:
-    """Differential-drive odometry (see ``graphloc.motion``)."""
+    """Differential-drive odometry (see ``graphloc.motion`` for the model).
+
+    The defaults reproduce the drift of the paper's corridor run (odometry-only end error
+    of about 0.6 m along the corridor after 150 m out and back).
+
+    Attributes
+    ----------
+    wheel_radius_m
+        Nominal wheel radius the odometry assumes, metres.
+    wheelbase_m
+        Nominal distance between the wheels the odometry assumes, metres.
+    radius_error_right, radius_error_left
+        Systematic wheel-radius scale errors, real radius / nominal − 1 (dimensionless,
+        in (−0.5, 0.5)): the encoders under-report the distance of a larger wheel.
+    wheelbase_error
+        Systematic wheelbase scale error, real / nominal − 1 (dimensionless, in
+        (−0.5, 0.5)): a wider real wheelbase makes in-place turns read too large.
+    k_right_m2_per_m, k_left_m2_per_m
+        Random error of each wheel's reading: variance per metre the wheel rolls, m²/m,
+        > 0.
+    k_slip_m2_per_m
+        Random skid of the robot's centre, forward and sideways: variance per metre the
+        wheels roll, m²/m, > 0.
+    """
 
     wheel_radius_m: float = 0.08
     wheelbase_m: float = 0.40
+    radius_error_right: float = -2.25e-4
+    radius_error_left: float = 2.25e-4
+    wheelbase_error: float = 2e-3
+    k_right_m2_per_m: float = 1e-5
+    k_left_m2_per_m: float = 1e-5
+    k_slip_m2_per_m: float = 1e-6
 
     def __post_init__(self) -> None:
         _positive("wheel_radius_m", self.wheel_radius_m)
         _positive("wheelbase_m", self.wheelbase_m)
+        for name in ("radius_error_right", "radius_error_left", "wheelbase_error"):
+            if not -0.5 < getattr(self, name) < 0.5:
+                raise FieldError(name, f"must lie in (-0.5, 0.5), got {getattr(self, name)}")
+        _positive("k_right_m2_per_m", self.k_right_m2_per_m)
+        _positive("k_left_m2_per_m", self.k_left_m2_per_m)
+        _positive("k_slip_m2_per_m", self.k_slip_m2_per_m)
+
+    @property
+    def systematic(self) -> bool:
+        """Whether any systematic (bias) error is set."""
+        return any((self.radius_error_right, self.radius_error_left, self.wheelbase_error))
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,0 +1,235 @@
+"""Scenarios: a map, a stop-and-go path, a seed and the settings of every part of a run.
+
+A scenario file (TOML) holds ``name`` (optional, default: the file's stem), ``map`` (the
+map file, relative to the scenario file), ``seed`` (a non-negative integer), an optional
+``description``, the ``[path]`` table (``waypoints``, ``step_m``, ``laps``) and the
+optional tables ``[sonar]``, ``[odometry]``, ``[estimators]`` and ``[faults]`` whose keys
+override the defaults of :mod:`graphloc.config`.
+
+Besides each section's own checks, the loader checks the path against the map: every
+waypoint inside the map's bounding box and no leg (the leg closing a lap included)
+touching or crossing a wall. Every failure is a :class:`~graphloc.errors.GraphlocError`
+naming the file and the field.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from graphloc.config import (
+    EstimatorsConfig,
+    FaultsConfig,
+    OdometryConfig,
+    PathConfig,
+    SonarConfig,
+    section_from_table,
+)
+from graphloc.errors import FieldError, GraphlocError
+from graphloc.linemap import LineMap, load_map, read_toml
+from graphloc.motion import path_legs
+
+__all__ = [
+    "Scenario",
+    "bundled_datasets_dir",
+    "default_scenario_path",
+    "load_scenario",
+]
+
+_SECTIONS: dict[str, type] = {
+    "path": PathConfig,
+    "sonar": SonarConfig,
+    "odometry": OdometryConfig,
+    "estimators": EstimatorsConfig,
+    "faults": FaultsConfig,
+}
+_TOP_KEYS = ("name", "description", "map", "seed", *_SECTIONS)
+_BBOX_TOL_M = 1e-9
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Scenario:
+    """Everything that defines a simulated run.
+
+    Attributes
+    ----------
+    name
+        The scenario's name.
+    file
+        The scenario file it was loaded from (``None`` if built in code).
+    map_path
+        The map file.
+    seed
+        Seed of the run's one random generator.
+    path
+        The stop-and-go path.
+    sonar, odometry, estimators, faults
+        The configuration sections.
+    world_map
+        The loaded map.
+    description
+        Free text from the file.
+    """
+
+    name: str
+    file: Path | None
+    map_path: Path
+    seed: int
+    path: PathConfig
+    sonar: SonarConfig
+    odometry: OdometryConfig
+    estimators: EstimatorsConfig
+    faults: FaultsConfig
+    world_map: LineMap
+    description: str = ""
+
+    def with_overrides(self, **changes: Any) -> Scenario:
+        """A copy with some fields replaced.
+
+        A configuration section may be given whole (an instance) or as a mapping of its
+        fields to change, e.g. ``with_overrides(seed=3, odometry={"wheelbase_error": 0})``.
+
+        Raises
+        ------
+        GraphlocError
+            For an unknown field or an invalid section value (the field named).
+        """
+        known = {f.name for f in dataclasses.fields(self)}
+        out: dict[str, Any] = {}
+        for key, value in changes.items():
+            if key not in known:
+                close = difflib.get_close_matches(key, sorted(known), n=1)
+                hint = f" (did you mean {close[0]!r}?)" if close else ""
+                raise GraphlocError(f"unknown scenario field{hint}", path=self.file, field=key)
+            if key in _SECTIONS and isinstance(value, Mapping):
+                section = getattr(self, key)
+                try:
+                    value = dataclasses.replace(section, **value)
+                except FieldError as err:
+                    raise GraphlocError(
+                        err.message, path=self.file, field=f"{key}.{err.field}"
+                    ) from None
+                except TypeError as err:
+                    raise GraphlocError(str(err), path=self.file, field=key) from None
+            out[key] = value
+        return dataclasses.replace(self, **out)
+
+
+def bundled_datasets_dir() -> Path:
+    """The bundled ``datasets`` folder: inside the installed package, else the source tree's."""
+    here = Path(__file__).resolve().parent
+    installed = here / "datasets"
+    if installed.is_dir():
+        return installed
+    return here.parent / "datasets"
+
+
+def default_scenario_path() -> Path:
+    """The bundled paper corridor scenario."""
+    return bundled_datasets_dir() / "scenarios" / "corridor.toml"
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Load and validate a scenario file and its map.
+
+    Parameters
+    ----------
+    path
+        The scenario TOML file.
+
+    Returns
+    -------
+    Scenario
+        The scenario, with its map loaded.
+
+    Raises
+    ------
+    GraphlocError
+        Naming the file (the scenario's, or the map's for an error inside the map) and
+        the field.
+    """
+    path = Path(path)
+    doc = read_toml(path)
+    for key in doc:
+        if key not in _TOP_KEYS:
+            close = difflib.get_close_matches(key, _TOP_KEYS, n=1, cutoff=0.5)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise GraphlocError(f"unknown key{hint}", path=path, field=key)
+
+    name = doc.get("name", path.stem)
+    if not isinstance(name, str) or not name.strip():
+        raise GraphlocError(f"must be a non-empty string, got {name!r}", path=path, field="name")
+    description = doc.get("description", "")
+    if not isinstance(description, str):
+        raise GraphlocError("must be a string", path=path, field="description")
+    if "seed" not in doc:
+        raise GraphlocError("missing (give a non-negative integer)", path=path, field="seed")
+    seed = doc["seed"]
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise GraphlocError(
+            f"must be a non-negative integer, got {seed!r}", path=path, field="seed"
+        )
+    if "map" not in doc:
+        raise GraphlocError(
+            "missing (give the map file, relative to this file)", path=path, field="map"
+        )
+    if not isinstance(doc["map"], str) or not doc["map"].strip():
+        raise GraphlocError(f"must be a file name, got {doc['map']!r}", path=path, field="map")
+    map_path = (path.parent / doc["map"]).resolve()
+    if not map_path.is_file():
+        raise GraphlocError(f"map file not found: {map_path}", path=path, field="map")
+    if "path" not in doc:
+        raise GraphlocError(
+            "missing table [path] (waypoints, step_m, laps)", path=path, field="path"
+        )
+
+    sections = {
+        key: section_from_table(cls, doc.get(key), path=path, section=key)
+        for key, cls in _SECTIONS.items()
+    }
+    world_map = load_map(map_path)
+    _check_path_in_map(sections["path"], world_map, path)
+    return Scenario(
+        name=name,
+        file=path,
+        map_path=map_path,
+        seed=seed,
+        world_map=world_map,
+        description=description,
+        **sections,
+    )
+
+
+def _check_path_in_map(path_cfg: PathConfig, world_map: LineMap, file: Path) -> None:
+    """Waypoints inside the map's bounding box; no leg touching or crossing a wall."""
+    x0, y0, x1, y1 = world_map.bounds
+    for i, (x, y) in enumerate(path_cfg.waypoints):
+        if not (
+            x0 - _BBOX_TOL_M <= x <= x1 + _BBOX_TOL_M and y0 - _BBOX_TOL_M <= y <= y1 + _BBOX_TOL_M
+        ):
+            raise GraphlocError(
+                f"[{x}, {y}] lies outside the map (x in [{x0}, {x1}], y in [{y0}, {y1}])",
+                path=file,
+                field=f"path.waypoints[{i}]",
+            )
+    n = len(path_cfg.waypoints)
+    legs = path_legs(path_cfg.waypoints, min(path_cfg.laps, 2))
+    for k, (a, b) in enumerate(legs):
+        wall = world_map.first_crossing(a, b)
+        if wall < 0:
+            continue
+        seg = f"{world_map.walls[wall].start.tolist()} to {world_map.walls[wall].end.tolist()}"
+        if k < n - 1:
+            raise GraphlocError(
+                f"the leg from waypoints[{k}] crosses walls[{wall}] ({seg})",
+                path=file,
+                field=f"path.waypoints[{k + 1}]",
+            )
+        raise GraphlocError(
+            f"the leg back to waypoints[0] for the next lap crosses walls[{wall}] ({seg})",
+            path=file,
+            field=f"path.waypoints[{n - 1}]",
+        )
