@@ -73,13 +73,19 @@ def kernel_weights(norms: np.ndarray, kernel: str, param: float | None = None) -
         ``weight``).
     """
     norms = np.asarray(norms, dtype=float)
+    return _weights_from_squared(norms * norms, kernel, param)
+
+
+def _weights_from_squared(sq_norms: np.ndarray, kernel: str, param: float | None) -> np.ndarray:
+    # From squared norms: the stacked factor then needs no square root for Cauchy.
     if kernel == "none":
-        return np.ones_like(norms)
+        return np.ones_like(sq_norms)
     k = KERNELS[kernel] if param is None else float(param)
     if kernel == "huber":
-        return np.where(norms <= k, 1.0, k / np.maximum(norms, k))
+        # min(1, k/n) written as k / max(n, k): one branch-free expression, no 0/0.
+        return k / np.maximum(np.sqrt(sq_norms), k)
     if kernel == "cauchy":
-        return 1.0 / (1.0 + (norms / k) ** 2)
+        return 1.0 / (1.0 + sq_norms * (1.0 / (k * k)))
     raise ValueError(f"unknown robust kernel {kernel!r}; expected one of {sorted(KERNELS)}")
 
 
@@ -157,7 +163,7 @@ def stacked_error_and_jacobian(
     j_blocks = []
     s_blocks = []
     if lines is not None and len(lines):
-        z_pred, J_pose, _ = predict_lines(x, y, th, lines)
+        z_pred, J_pose, _ = predict_lines(x, y, th, lines, line_jacobian=False)
         r_blocks.append(line_residual(z_pred, z))
         j_blocks.append(J_pose)
         s_blocks.append(sqrt_info)
@@ -175,9 +181,10 @@ def stacked_error_and_jacobian(
     e = np.matmul(S, r[:, :, None])  # (n, 2, 1) whitened blocks
     H = np.matmul(S, J)  # (n, 2, 3)
     if kernel != "none":
-        sw = np.sqrt(kernel_weights(np.sqrt(np.sum(e * e, axis=(1, 2))), kernel, param))
-        e = e * sw[:, None, None]
-        H = H * sw[:, None, None]
+        sq = e[:, 0, 0] * e[:, 0, 0] + e[:, 1, 0] * e[:, 1, 0]
+        sw = np.sqrt(_weights_from_squared(sq, kernel, param))[:, None, None]
+        e = e * sw
+        H = H * sw
     return e.reshape(-1), H.reshape(-1, 3)
 
 

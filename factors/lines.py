@@ -69,6 +69,7 @@ __all__ = [
 ]
 
 _TWO_PI = 2.0 * math.pi
+_INV_TWO_PI = 1.0 / _TWO_PI
 
 
 def _wrap_scalar(a: float) -> float:
@@ -100,7 +101,11 @@ def wrap_angle(a: float | np.ndarray) -> float | np.ndarray:
     if np.ndim(a) == 0:
         return _wrap_scalar(float(a))
     a = np.asarray(a, dtype=float)
-    w = a - _TWO_PI * np.ceil((a - math.pi) / _TWO_PI)
+    w = a - _TWO_PI * np.ceil(a * _INV_TWO_PI - 0.5)
+    if w.size == 0 or np.abs(w).max() < math.pi:
+        # Common case: strictly inside; an in-range input had n = 0 and is returned exactly.
+        return w
+    # Edges (|w| = π, rounding of 2π·n, inputs at ±π): fix up, keep in-range inputs as they are.
     w = np.where(w <= -math.pi, w + _TWO_PI, w)
     w = np.where(w > math.pi, w - _TWO_PI, w)
     return np.where((a > -math.pi) & (a <= math.pi), a, w)
@@ -128,8 +133,13 @@ def normalize_line(line: np.ndarray) -> np.ndarray:
 
 
 def predict_lines(
-    x_m: float, y_m: float, theta_rad: float, lines_world: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    x_m: float,
+    y_m: float,
+    theta_rad: float,
+    lines_world: np.ndarray,
+    *,
+    line_jacobian: bool = True,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """World lines seen from a pose, vectorised over ``k`` lines (the model's one derivation).
 
     Parameters
@@ -138,6 +148,8 @@ def predict_lines(
         Robot pose in the world frame.
     lines_world
         ``(k, 2)`` world lines ``[α_W, ρ_W]`` (any normalization).
+    line_jacobian
+        Whether to compute ``J_z_line`` (skipped in hot loops that do not need it).
 
     Returns
     -------
@@ -145,27 +157,33 @@ def predict_lines(
         ``(k, 2)`` normalized robot-frame lines ``[α, ρ]``.
     J_z_pose : numpy.ndarray
         ``(k, 2, 3)`` Jacobians w.r.t. the pose in GTSAM's Pose2 body tangent.
-    J_z_line : numpy.ndarray
-        ``(k, 2, 2)`` Jacobians w.r.t. the world line ``[α_W, ρ_W]``.
+    J_z_line : numpy.ndarray or None
+        ``(k, 2, 2)`` Jacobians w.r.t. the world line ``[α_W, ρ_W]``; ``None`` if not asked.
     """
     lines_world = np.asarray(lines_world, dtype=float)
     a_w = lines_world[:, 0]
     ca, sa = np.cos(a_w), np.sin(a_w)
-    ct, st = math.cos(theta_rad), math.sin(theta_rad)
     rho = lines_world[:, 1] - x_m * ca - y_m * sa
-    sign = np.where(rho < 0.0, -1.0, 1.0)
-    alpha = wrap_angle(a_w - theta_rad + np.where(rho < 0.0, math.pi, 0.0))
+    # sign = −1 where the line is to be flipped ([α + π, −ρ]); −0.0 flips too (ρ stays 0).
+    sign = np.copysign(1.0, rho)
+    # cos/sin of the robot-frame angle after the flip; atan2 of them is α_W − θ (+ π)
+    # wrapped to [−π, π], and only −π needs moving to π.
+    rel = a_w - theta_rad
+    c = sign * np.cos(rel)
+    s = sign * np.sin(rel)
     k = a_w.shape[0]
     z = np.empty((k, 2))
+    alpha = np.arctan2(s, c)
+    if k and alpha.min() <= -math.pi:
+        alpha[alpha <= -math.pi] = math.pi
     z[:, 0] = alpha
     z[:, 1] = sign * rho
-    # cos/sin(α_W − θ) by the angle-difference identities: no extra trig calls.
-    c_rel = ca * ct + sa * st
-    s_rel = sa * ct - ca * st
     J_pose = np.zeros((k, 2, 3))
     J_pose[:, 0, 2] = -1.0
-    J_pose[:, 1, 0] = -sign * c_rel
-    J_pose[:, 1, 1] = -sign * s_rel
+    np.negative(c, out=J_pose[:, 1, 0])
+    np.negative(s, out=J_pose[:, 1, 1])
+    if not line_jacobian:
+        return z, J_pose, None
     J_line = np.zeros((k, 2, 2))
     J_line[:, 0, 0] = 1.0
     J_line[:, 1, 0] = sign * (x_m * sa - y_m * ca)
