@@ -75,7 +75,8 @@ _INV_TWO_PI = 1.0 / _TWO_PI
 def _wrap_scalar(a: float) -> float:
     if -math.pi < a <= math.pi:
         return a  # exact identity inside the range keeps wrap_angle idempotent
-    w = a - _TWO_PI * math.ceil((a - math.pi) / _TWO_PI)
+    # The same arithmetic as the array path, so both give bit-identical results.
+    w = a - _TWO_PI * math.ceil(a * _INV_TWO_PI - 0.5)
     # Rounding of 2π·n can land a hair outside (−π, π]; nudge it back.
     if w <= -math.pi:
         w += _TWO_PI
@@ -242,30 +243,31 @@ def predicted_line_covariance(
     J_z_line: np.ndarray | None = None,
     C_line: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Covariance of a predicted robot-frame line (eq. 5).
+    """Covariance of a predicted robot-frame line (eq. 5), for one line or a stack.
 
     Parameters
     ----------
     J_z_pose
-        ``(2, 3)`` Jacobian from :func:`predict_line`, body tangent.
+        ``(2, 3)`` (or ``(k, 2, 3)``) Jacobian(s) from :func:`predict_line` /
+        :func:`predict_lines`, body tangent.
     P_pose
         ``(3, 3)`` pose covariance in the same body tangent.
     J_z_line, C_line
-        ``(2, 2)`` Jacobian w.r.t. the world line and the map line's covariance; both or
-        neither (an exact map line).
+        ``(2, 2)`` (or ``(k, 2, 2)``) Jacobian(s) w.r.t. the world line and the map line's
+        covariance(s); both or neither (an exact map line).
 
     Returns
     -------
     numpy.ndarray
-        ``(2, 2)`` ``J_z_line C_line J_z_lineᵀ + J_z_pose P_pose J_z_poseᵀ``.
+        ``(2, 2)`` (or ``(k, 2, 2)``) ``J_z_line C_line J_z_lineᵀ + J_z_pose P_pose J_z_poseᵀ``.
     """
-    J_z_pose = np.asarray(J_z_pose, dtype=float)
-    C = J_z_pose @ np.asarray(P_pose, dtype=float) @ J_z_pose.T
     if (J_z_line is None) != (C_line is None):
         raise ValueError("J_z_line and C_line go together: give both or neither")
+    J_z_pose = np.asarray(J_z_pose, dtype=float)
+    C = J_z_pose @ np.asarray(P_pose, dtype=float) @ np.swapaxes(J_z_pose, -1, -2)
     if J_z_line is not None:
         J_z_line = np.asarray(J_z_line, dtype=float)
-        C = C + J_z_line @ np.asarray(C_line, dtype=float) @ J_z_line.T
+        C = C + J_z_line @ np.asarray(C_line, dtype=float) @ np.swapaxes(J_z_line, -1, -2)
     return C
 
 

@@ -21,6 +21,7 @@ from factors import (
     pose_covariance_to_world,
     predict_corner,
     predict_line,
+    predict_lines,
     predicted_line_covariance,
     sqrt_information,
     stacked_error_and_jacobian,
@@ -125,6 +126,21 @@ def test_covariance_tangent_conversion_round_trip_and_eq5_invariance() -> None:
         expected = J_world @ P_world @ J_world.T + J_line @ C_line @ J_line.T
         np.testing.assert_allclose(
             predicted_line_covariance(J_pose, P_body, J_line, C_line), expected, atol=1e-12
+        )
+
+
+def test_predicted_line_covariance_of_a_stack_equals_each_line() -> None:
+    pose = gtsam.Pose2(0.4, -1.0, 2.9)
+    lines = np.array(_lines(3))
+    z, J_pose, J_line = predict_lines(pose.x(), pose.y(), pose.theta(), lines)
+    P = np.diag([0.01, 0.02, 0.003]) + 0.001
+    C_lines = np.array([np.diag([1e-4, 2e-4]) * (i + 1) for i in range(len(lines))])
+    stacked = predicted_line_covariance(J_pose, P, J_line, C_lines)
+    for i, line in enumerate(lines):
+        z_i, Jp_i, Jl_i = predict_line(pose, line)
+        np.testing.assert_array_equal(z[i], z_i)
+        np.testing.assert_allclose(
+            stacked[i], predicted_line_covariance(Jp_i, P, Jl_i, C_lines[i]), atol=1e-15
         )
 
 
