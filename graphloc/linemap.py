@@ -181,8 +181,10 @@ def _lines_of(starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
     normal = np.stack([-d[:, 1], d[:, 0]], axis=1) / np.hypot(d[:, 0], d[:, 1])[:, None]
     rho = np.einsum("ij,ij->i", normal, starts)
     flip = rho < 0.0
-    normal = np.where(flip[:, None], -normal, normal)
-    return np.stack([np.arctan2(normal[:, 1], normal[:, 0]), np.abs(rho)], axis=1)
+    normal = np.where(flip[:, None], -normal, normal) + 0.0  # + 0.0: no negative zeros
+    alpha = np.arctan2(normal[:, 1], normal[:, 0])
+    alpha = np.where(alpha <= -math.pi, alpha + 2.0 * math.pi, alpha)  # (−π, π]
+    return np.stack([alpha, np.abs(rho)], axis=1)
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
