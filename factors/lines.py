@@ -11,9 +11,9 @@ World → robot. For a pose ``x = [x, y, θ]`` (world frame {W}) and a world lin
 
     h(z_W, x) = [α_W − θ,\; ρ_W − x \cos α_W − y \sin α_W],
 
-then normalized: if the second row is negative (the robot and the origin of {W} lie on
-opposite sides of the line), ``α += π`` and ``ρ = −ρ``; the ρ rows of both Jacobians change
-sign with it (the α row is unchanged because adding π is a constant shift).
+then normalized: if the second row is negative (for a normalized world line: the robot and
+the origin of {W} lie on opposite sides of it), ``α += π`` and ``ρ = −ρ``; the ρ rows of both
+Jacobians change sign with it (the α row is unchanged: adding π is a constant shift).
 
 Jacobians. With respect to the line (an ordinary 2-vector, additive perturbation):
 
