@@ -1,7 +1,8 @@
 """Replay a run's Rerun recording: in the viewer, or rendered headless to a PNG.
 
 Without a screenshot path the recording opens in the Rerun viewer that ships inside the
-``rerun-sdk`` wheel, in the foreground, until the user closes it.
+``rerun-sdk`` wheel, in the foreground, until the user closes it; with a step, the viewer
+opens paused at that step (set through its viewer-control server, as below).
 
 With a screenshot path nothing is shown on screen. The same viewer binary runs with
 ``--headless``: it draws through an offscreen ``egui_kittest`` harness on ``wgpu``, and
@@ -18,10 +19,10 @@ keeps its gRPC viewer-control server, which ``rerun.experimental.ViewerClient`` 
 
 On a machine without a GPU the viewer renders in software through Mesa's Vulkan driver
 (lavapipe, Debian package ``mesa-vulkan-drivers``) and the Vulkan loader (``libvulkan1``).
-No X server is needed. The OpenGL backend does not work headless (the viewer panics
-with "Failed to get render context"), so Vulkan is selected unless ``WGPU_BACKEND`` says
-otherwise. :func:`rendering_available` reports whether this machine can render, and why
-not.
+No X server is needed. The OpenGL backend does not work on such a machine (headless the
+viewer panics with "Failed to get render context"; in a window llvmpipe's GL cannot draw
+to ``R32Float`` textures), so Vulkan is selected unless ``WGPU_BACKEND`` says otherwise.
+:func:`rendering_available` reports whether this machine can render, and why not.
 """
 
 from __future__ import annotations
@@ -209,7 +210,7 @@ def rendering_available() -> tuple[bool, str]:
         if problem is not None:
             return False, problem
     try:
-        with _HeadlessViewer(exe, timeout_s=30.0, size=(320, 200)) as viewer:
+        with _Viewer(exe, headless=True, timeout_s=30.0, size=(320, 200)) as viewer:
             png = viewer.client.take_screenshot(max_size=64)
     except GraphlocError as err:
         return False, err.message
@@ -257,43 +258,68 @@ def _reason_from_log(log: IO[bytes]) -> str:
     return lines[-1][:300] if lines else "no output"
 
 
-class _HeadlessViewer:
-    """A headless Rerun viewer process and a control client, as a context manager.
+def _signal_group(process: subprocess.Popen[bytes], sig: int) -> None:
+    """Send ``sig`` to the viewer's whole process group (the process alone off POSIX)."""
+    with contextlib.suppress(ProcessLookupError, PermissionError, OSError):
+        if os.name == "posix":
+            os.killpg(process.pid, sig)
+        else:
+            process.kill()
 
-    Leaving the block quits the viewer and reaps its process group, whatever happened.
+
+class _Viewer:
+    """A Rerun viewer process and a control client to it, as a context manager.
+
+    The viewer runs in a process group of its own, listens for viewer control on a free
+    local port, and is connected to before the block starts. Leaving the block quits the
+    viewer and reaps its process group, whatever happened inside.
+
+    Parameters
+    ----------
+    exe
+        The viewer binary.
+    headless
+        No window: draw offscreen at ``size`` (logical points).
+    timeout_s
+        Longest time start-up plus the work in the block may take, in seconds.
     """
 
-    def __init__(self, exe: Path, *, timeout_s: float, size: tuple[int, int] = WINDOW_SIZE):
+    def __init__(
+        self,
+        exe: Path,
+        *,
+        headless: bool,
+        timeout_s: float,
+        size: tuple[int, int] = WINDOW_SIZE,
+    ):
         self.exe = exe
+        self.headless = headless
         self.deadline = time.monotonic() + timeout_s
         self.size = size
         self.process: subprocess.Popen[bytes] | None = None
         self.log: IO[bytes] | None = None
         self.client: Any = None
 
-    def __enter__(self) -> _HeadlessViewer:
+    @property
+    def _what(self) -> str:
+        return "the headless Rerun viewer" if self.headless else "the Rerun viewer"
+
+    def __enter__(self) -> _Viewer:
         from rerun.experimental import ViewerClient
 
         self.log = tempfile.TemporaryFile(prefix="graphloc-viewer-")
         port = _free_port()
-        args = [
-            str(self.exe),
-            "--headless",
-            "--bind",
-            "127.0.0.1",
-            "--port",
-            str(port),
-            "--window-size",
-            f"{self.size[0]}x{self.size[1]}",
-            "--hide-welcome-screen",
-        ]
+        args = [str(self.exe), "--bind", "127.0.0.1", "--port", str(port)]
+        if self.headless:
+            args += ["--headless", "--window-size", f"{self.size[0]}x{self.size[1]}"]
+            args += ["--hide-welcome-screen"]
         try:
             self.process = subprocess.Popen(
                 args,
                 stdin=subprocess.DEVNULL,
                 stdout=subprocess.DEVNULL,
                 stderr=self.log,
-                env=_viewer_env(headless=True),
+                env=_viewer_env(headless=self.headless),
                 start_new_session=True,  # its own process group, reaped as one on exit
             )
         except OSError as err:
@@ -303,10 +329,10 @@ class _HeadlessViewer:
         try:
             while True:
                 if self.process.poll() is not None:
+                    hint = _ADAPTER_HINT if self.headless else ""
                     raise GraphlocError(
-                        "the headless Rerun viewer cannot render on this machine "
-                        f"(exit status {self.process.returncode}: {_reason_from_log(self.log)})"
-                        + _ADAPTER_HINT
+                        f"{self._what} cannot run on this machine (exit status "
+                        f"{self.process.returncode}: {_reason_from_log(self.log)}){hint}"
                     )
                 try:
                     client = ViewerClient(url)
@@ -317,8 +343,7 @@ class _HeadlessViewer:
                     pass
                 if time.monotonic() > self.deadline:
                     raise GraphlocError(
-                        "the headless Rerun viewer did not start in time "
-                        f"({_reason_from_log(self.log)})"
+                        f"{self._what} did not start in time ({_reason_from_log(self.log)})"
                     )
                 time.sleep(0.1)
         except BaseException:
@@ -333,30 +358,37 @@ class _HeadlessViewer:
         """Raise a GraphlocError naming the viewer's reason if it has died."""
         if self.process is not None and self.process.poll() is not None and self.log is not None:
             raise GraphlocError(
-                f"the headless Rerun viewer stopped (exit status {self.process.returncode}: "
+                f"{self._what} stopped (exit status {self.process.returncode}: "
                 f"{_reason_from_log(self.log)})"
+            )
+
+    def wait_closed(self) -> None:
+        """Wait for the user to close the viewer; raise if it failed."""
+        assert self.process is not None and self.log is not None
+        status = self.process.wait()
+        if status != 0:
+            raise GraphlocError(
+                f"the Rerun viewer failed (exit status {status}: {_reason_from_log(self.log)})"
             )
 
     def _shutdown(self) -> None:
         process, self.process = self.process, None
         if process is not None and process.poll() is None:
             if self.client is not None:
-                # A polite quit first: the headless loop exits on the Close command.
+                # A polite quit first: both the window and the headless loop close on it.
                 with contextlib.suppress(Exception):
                     self.client.run_command("ui.quit")
                 with contextlib.suppress(subprocess.TimeoutExpired):
                     process.wait(timeout=3.0)
-            for sig, wait_s in ((signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
+            for sig in (signal.SIGTERM, signal.SIGKILL):
                 if process.poll() is not None:
                     break
-                with contextlib.suppress(ProcessLookupError, PermissionError):
-                    os.killpg(process.pid, sig)
+                _signal_group(process, sig)
                 with contextlib.suppress(subprocess.TimeoutExpired):
-                    process.wait(timeout=wait_s)
+                    process.wait(timeout=5.0)
         if process is not None:
-            # Anything the viewer left in its group goes with it.
-            with contextlib.suppress(ProcessLookupError, PermissionError):
-                os.killpg(process.pid, signal.SIGKILL)
+            # Anything the viewer left behind in its group goes with it.
+            _signal_group(process, signal.SIGKILL)
         self.client = None
         if self.log is not None:
             self.log.close()
@@ -368,8 +400,8 @@ class _HeadlessViewer:
 # ---------------------------------------------------------------------------------------
 
 
-def _wait_loaded(viewer: _HeadlessViewer, rrd: Path) -> Any:
-    """Open ``rrd`` and return the viewer's recording once it has fully loaded."""
+def _load(viewer: _Viewer, rrd: Path) -> tuple[Any, Any]:
+    """Open ``rrd`` in the viewer; return its recording and timeline once fully loaded."""
     client = viewer.client
     opened = client.open(str(rrd))
     if not opened.store_ids:
@@ -378,17 +410,28 @@ def _wait_loaded(viewer: _HeadlessViewer, rrd: Path) -> Any:
     while True:
         state = client.get_state()
         recording = next((r for r in state.recordings if r.store_id == store_id), None)
-        timeline = None
-        if recording is not None:
-            timeline = next((t for t in recording.timelines if t.name == TIMELINE), None)
         if not state.loading and recording is not None:
-            if timeline is None or timeline.end is None:
+            timeline = next((t for t in recording.timelines if t.name == TIMELINE), None)
+            if timeline is None or timeline.start is None or timeline.end is None:
                 raise GraphlocError(f"the recording has no timeline {TIMELINE!r}", path=rrd)
             return recording, timeline
         viewer.check_alive()
         if time.monotonic() > viewer.deadline:
             raise GraphlocError("the Rerun viewer did not finish loading in time", path=rrd)
         time.sleep(0.1)
+
+
+def _go_to_step(viewer: _Viewer, rrd: Path, step: int | None) -> tuple[Any, int]:
+    """Load ``rrd``, move the time cursor to ``step`` (default: the last) and pause."""
+    recording, timeline = _load(viewer, rrd)
+    first, last = int(timeline.start), int(timeline.end)
+    k = last if step is None else step
+    if not first <= k <= last:
+        raise GraphlocError(
+            f"step {k} is outside the recording's steps {first}..{last}", path=rrd, field="step"
+        )
+    viewer.client.set_time(TIMELINE, sequence=k, play_state="paused", recording=recording.store_id)
+    return recording, k
 
 
 def _collapse_side_panels(client: Any, store_id: str) -> None:
@@ -407,7 +450,7 @@ def _collapse_side_panels(client: Any, store_id: str) -> None:
     client.set_blueprint(blueprint, store_id=store_id)
 
 
-def _settle(viewer: _HeadlessViewer) -> None:
+def _settle(viewer: _Viewer) -> None:
     """Paint small frames until two in a row are identical.
 
     Start-up notifications fade out per painted frame, not per second, and an idle
@@ -416,11 +459,9 @@ def _settle(viewer: _HeadlessViewer) -> None:
     previous = b""
     for _ in range(MAX_SETTLE_FRAMES):
         frame = viewer.client.take_screenshot(max_size=256)
-        if frame == previous:
+        if frame == previous or time.monotonic() > viewer.deadline:
             return
         previous = frame
-        if time.monotonic() > viewer.deadline:
-            return
 
 
 def _render(rrd: Path, png: Path, step: int | None, timeout_s: float) -> Path:
@@ -431,19 +472,12 @@ def _render(rrd: Path, png: Path, step: int | None, timeout_s: float) -> Path:
         problem = _vulkan_problem()
         if problem is not None:
             raise GraphlocError(f"cannot render headless: {problem}", path=png)
-    with _HeadlessViewer(exe, timeout_s=timeout_s) as viewer:
-        recording, timeline = _wait_loaded(viewer, rrd)
-        first, last = int(timeline.start), int(timeline.end)
-        k = last if step is None else step
-        if not first <= k <= last:
-            raise GraphlocError(
-                f"step {k} is outside the recording's steps {first}..{last}", path=rrd, field="step"
-            )
+    with _Viewer(exe, headless=True, timeout_s=timeout_s) as viewer:
+        recording, k = _go_to_step(viewer, rrd, step)
         client = viewer.client
         with contextlib.suppress(RuntimeError):
             # Cosmetic only: if the viewer rejects the blueprint, render with its panels.
             _collapse_side_panels(client, recording.store_id)
-        client.set_time(TIMELINE, sequence=k, play_state="paused", recording=recording.store_id)
         _settle(viewer)
         state = client.get_state()
         now = next((r for r in state.recordings if r.store_id == recording.store_id), None)
@@ -461,7 +495,7 @@ def _render(rrd: Path, png: Path, step: int | None, timeout_s: float) -> Path:
     return png
 
 
-def _open_viewer(rrd: Path) -> None:
+def _show(rrd: Path, step: int | None, timeout_s: float) -> None:
     """Show ``rrd`` in the Rerun viewer, in the foreground, until the user closes it."""
     exe = viewer_executable()
     if exe is None:
@@ -474,30 +508,17 @@ def _open_viewer(rrd: Path) -> None:
             "use --screenshot PNG to render headless",
             path=rrd,
         )
-    with tempfile.TemporaryFile(prefix="graphloc-viewer-") as log:
-        # --new: a viewer of its own, even if another one holds the default port.
-        process = subprocess.Popen(
-            [str(exe), "--new", str(rrd)],
-            stdin=subprocess.DEVNULL,
-            stderr=log,
-            env=_viewer_env(headless=False),
-            start_new_session=True,
-        )
+    with _Viewer(exe, headless=False, timeout_s=timeout_s) as viewer:
+        if step is None:
+            _load(viewer, rrd)
+        else:
+            _go_to_step(viewer, rrd, step)
         try:
-            status = process.wait()
-        except BaseException:
-            # Ctrl-C or any failure here: the viewer goes with us.
-            with contextlib.suppress(ProcessLookupError, PermissionError):
-                os.killpg(process.pid, signal.SIGTERM)
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                process.wait(timeout=5.0)
-            with contextlib.suppress(ProcessLookupError, PermissionError):
-                os.killpg(process.pid, signal.SIGKILL)
-            raise
-        if status != 0:
-            raise GraphlocError(
-                f"the Rerun viewer failed (exit status {status}: {_reason_from_log(log)})", path=rrd
-            )
+            viewer.wait_closed()
+        except KeyboardInterrupt:
+            # Ctrl-C in the terminal is a way to close a foreground viewer: leaving the
+            # block quits it (it has its own process group, so it never saw the signal).
+            return
 
 
 def replay(
@@ -517,10 +538,10 @@ def replay(
         Where to write the PNG. ``None`` opens the interactive viewer instead and returns
         when the user closes it.
     step
-        The step of timeline ``step`` to show (default: the last one). Only with
-        ``screenshot``.
+        The step of timeline ``step`` to show, paused (default: the last one).
     timeout_s
-        Longest time the headless render may take, in seconds, start-up included.
+        Longest time the viewer may take to start and load the recording, plus (headless)
+        to render, in seconds.
 
     Returns
     -------
@@ -531,16 +552,15 @@ def replay(
     ------
     GraphlocError
         The file is missing, not a Rerun recording or truncated; the step is out of range;
-        the PNG cannot be written; or the platform cannot render (naming why).
+        the PNG cannot be written; there is no display for the interactive viewer; or the
+        platform cannot render (naming why).
     """
     rrd = check_recording(rrd_path)
-    if screenshot is None:
-        if step is not None:
-            raise GraphlocError("--step needs --screenshot", path=rrd, field="step")
-        _open_viewer(rrd)
-        return None
     if step is not None and (isinstance(step, bool) or not isinstance(step, int) or step < 0):
         raise GraphlocError(f"step must be a non-negative integer, got {step!r}", field="step")
+    if screenshot is None:
+        _show(rrd, step, timeout_s)
+        return None
     png = Path(screenshot)
     if png.suffix.lower() != ".png":
         raise GraphlocError("the screenshot must be a .png file", path=png)

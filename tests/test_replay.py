@@ -88,6 +88,19 @@ def test_truncated_recording_is_refused(recording, tmp_path):
     assert not (tmp_path / "x.png").exists()
 
 
+def test_viewer_without_a_display_says_so(recording, monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    with pytest.raises(GraphlocError, match=r"no display.*--screenshot") as err:
+        replay(recording)
+    assert str(recording.resolve()) in str(err.value)
+
+
+def test_bad_step_is_refused(recording, tmp_path):
+    with pytest.raises(GraphlocError, match="non-negative integer"):
+        replay(recording, screenshot=tmp_path / "x.png", step=-1)
+
+
 def test_screenshot_shows_the_chosen_step(recording, tmp_path, can_render):
     png = tmp_path / "step2.png"
     assert replay(recording, screenshot=png, step=2) == png
