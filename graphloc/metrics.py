@@ -32,7 +32,6 @@ from dataclasses import dataclass
 
 import gtsam
 import numpy as np
-from scipy import stats
 
 from factors import wrap_angle
 
@@ -180,6 +179,8 @@ def chi2_band(dof: int, n: int, probability: float = 0.95) -> tuple[float, float
     """
     if n < 1 or dof < 1:
         raise ValueError(f"need n >= 1 and dof >= 1, got n={n}, dof={dof}")
+    from scipy import stats  # about 0.5 s to import: only the comparison needs it
+
     tail = (1.0 - probability) / 2.0
     total = n * dof
     return float(stats.chi2.ppf(tail, total) / n), float(stats.chi2.ppf(1.0 - tail, total) / n)

@@ -184,12 +184,17 @@ def _feature_kind(feature: Any) -> str:
 def _association_pairs(associations: Any) -> list[tuple[int, str, int]]:
     """Normalize an estimator's associations to ``(feature_index, kind, map_index)``.
 
-    Accepts pairs ``(feature_index, map_index)`` (a wall), triples
+    Accepts an ``Association`` (its ``matches``), pairs ``(feature_index, map_index)``
+    (a wall), triples
     ``(feature_index, kind, map_index)``, or objects with ``feature_index`` and
     ``map_index`` (and optional ``kind``) attributes.
     """
     out: list[tuple[int, str, int]] = []
-    for a in associations or ():
+    if associations is None:
+        return out
+    # graphloc.association.Association keeps its accepted pairings in ``matches``.
+    items = getattr(associations, "matches", associations)
+    for a in items:
         if hasattr(a, "feature_index"):
             kind = getattr(a, "kind", "wall")
             out.append((int(a.feature_index), str(getattr(kind, "value", kind)), int(a.map_index)))

@@ -1,0 +1,273 @@
+"""The ``graphloc`` command line: parse, call the library, report.
+
+Subcommands (each a thin wrapper over one library function):
+
+- ``graphloc run [SCENARIO]``: :func:`graphloc.runner.run_scenario`;
+- ``graphloc compare [SCENARIO]``: :func:`graphloc.compare.compare_scenario`;
+- ``graphloc replay RUN.rrd``: :func:`graphloc.replay.replay`.
+
+A user error (:class:`~graphloc.errors.GraphlocError`, a bad argument, an OS error on a
+file) prints one line, ``graphloc: error: <message>``, on stderr and exits with status 2;
+never a traceback. An interrupt exits with 130 (a comparison first saves what finished).
+Set ``GRAPHLOC_DEBUG=1`` to see the traceback of an unexpected failure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import traceback
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import NoReturn
+
+from graphloc import __version__
+from graphloc.errors import GraphlocError
+
+__all__ = ["build_parser", "main"]
+
+EXIT_OK = 0
+EXIT_FAILURE = 1
+EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130
+
+
+class _UsageError(Exception):
+    """An argument the parser refused."""
+
+
+class _Parser(argparse.ArgumentParser):
+    # argparse prints the usage and exits on its own; graphloc wants one line and exit 2.
+    def error(self, message: str) -> NoReturn:
+        raise _UsageError(message)
+
+
+def _non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
+def _positive_int(text: str) -> int:
+    value = _non_negative_int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def _jobs(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+    if value == 0 or value < -1:
+        raise argparse.ArgumentTypeError(f"must be >= 1 or -1 (every core), got {value}")
+    return value
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from graphloc.runner import check_estimator_name, run_scenario
+
+    check_estimator_name(args.estimator, field="--estimator")
+    result = run_scenario(
+        args.scenario,
+        estimator=args.estimator,
+        seed=args.seed,
+        out_dir=args.out,
+        rerun=not args.no_rerun,
+        progress=not args.quiet,
+        timing=not args.no_timing,
+    )
+    print(result.table)
+    if not args.quiet:
+        names = ", ".join(sorted(result.files))
+        print(f"\nwrote {result.out_dir}/: {names}")
+    return EXIT_OK
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from graphloc.compare import compare_scenario
+
+    result = compare_scenario(
+        args.scenario,
+        trials=args.trials,
+        jobs=args.jobs,
+        out_dir=args.out,
+        scheduler=args.scheduler,
+        seed=args.seed,
+        progress=not args.quiet,
+        resume=args.resume,
+    )
+    r = result.results
+    if not args.quiet:
+        print(f"{r['trials_completed']} of {r['trials_requested']} trials: {result.out_dir}/")
+        for name, est in r["estimators"].items():
+            e, nees = est["end_error"], est["nees"]
+            print(
+                f"  {name:<17} εx median {e['x_m']['median']:.4f} m  "
+                f"ATE median {est['ate_rmse_m']['median']:.4f} m  "
+                f"NEES {nees['mean']:.2f} ({'pass' if nees['pass'] else 'fail'})"
+            )
+    if result.interrupted:
+        print(
+            f"graphloc: interrupted; kept {r['trials_completed']} finished trial(s) "
+            f"in {result.out_dir}",
+            file=sys.stderr,
+        )
+        return EXIT_INTERRUPTED
+    return EXIT_OK
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from graphloc.replay import replay
+
+    out = replay(args.recording, screenshot=args.screenshot, step=args.step)
+    if out is not None:
+        print(out)
+    return EXIT_OK
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser (subcommands ``run``, ``compare``, ``replay``)."""
+    parser = _Parser(
+        prog="graphloc",
+        description="Line-map robot localization from a rotary sonar and odometry on GTSAM.",
+    )
+    parser.add_argument("--version", action="version", version=f"graphloc {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+
+    run = sub.add_parser("run", help="localize one simulated run, write recording and summary")
+    run.add_argument(
+        "scenario",
+        nargs="?",
+        type=Path,
+        metavar="SCENARIO",
+        help="scenario TOML file (default: the bundled paper corridor)",
+    )
+    run.add_argument(
+        "--estimator",
+        default="isam2",
+        metavar="NAME",
+        help="odometry, ekf, isam2 (default), batch or fixed_lag",
+    )
+    run.add_argument(
+        "--seed",
+        type=_non_negative_int,
+        metavar="N",
+        help="seed of the run (default: the scenario's)",
+    )
+    run.add_argument(
+        "--out",
+        type=Path,
+        metavar="DIR",
+        help="output folder (default: runs/<scenario>-<estimator>-<seed>)",
+    )
+    run.add_argument("--no-rerun", action="store_true", help="do not write run.rrd")
+    run.add_argument(
+        "--no-timing",
+        action="store_true",
+        help="leave wall times out of summary.json (byte-reproducible)",
+    )
+    run.add_argument("--quiet", "-q", action="store_true", help="no progress bar, no file list")
+    run.set_defaults(handler=_cmd_run)
+
+    cmp_ = sub.add_parser("compare", help="Monte Carlo comparison of every estimator")
+    cmp_.add_argument(
+        "scenario",
+        nargs="?",
+        type=Path,
+        metavar="SCENARIO",
+        help="scenario TOML file (default: the bundled paper corridor)",
+    )
+    cmp_.add_argument(
+        "--trials",
+        type=_positive_int,
+        default=20,
+        metavar="N",
+        help="Monte Carlo trials (default 20)",
+    )
+    cmp_.add_argument(
+        "--jobs",
+        type=_jobs,
+        default=1,
+        metavar="J",
+        help="parallel workers, -1 for every core (default 1)",
+    )
+    cmp_.add_argument(
+        "--seed",
+        type=_non_negative_int,
+        metavar="N",
+        help="seed of the first trial (default: the scenario's)",
+    )
+    cmp_.add_argument(
+        "--out",
+        type=Path,
+        metavar="DIR",
+        help="output folder (default: runs/<scenario>-compare-<seed>)",
+    )
+    cmp_.add_argument(
+        "--scheduler",
+        metavar="ADDR",
+        help="dask.distributed scheduler address (needs graphloc[distributed])",
+    )
+    cmp_.add_argument(
+        "--resume", action="store_true", help="keep the finished trials already in DIR"
+    )
+    cmp_.add_argument("--quiet", "-q", action="store_true", help="no progress bar, no summary")
+    cmp_.set_defaults(handler=_cmd_compare)
+
+    rep = sub.add_parser("replay", help="open a recording in the Rerun viewer, or screenshot it")
+    rep.add_argument("recording", type=Path, metavar="RUN.rrd", help="a run's recording")
+    rep.add_argument(
+        "--screenshot", type=Path, metavar="PNG", help="render headless to this PNG and exit"
+    )
+    rep.add_argument(
+        "--step",
+        type=_non_negative_int,
+        metavar="K",
+        help="step to show in the screenshot (default: the last)",
+    )
+    rep.set_defaults(handler=_cmd_replay)
+    return parser
+
+
+def _fail(message: str, code: int = EXIT_USAGE) -> int:
+    # One line, whatever the message holds.
+    print(f"graphloc: error: {' '.join(str(message).split())}", file=sys.stderr)
+    return code
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit status (the console script exits with it)."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+        handler: Callable[[argparse.Namespace], int] = args.handler
+        return handler(args)
+    except _UsageError as err:
+        return _fail(str(err))
+    except GraphlocError as err:
+        return _fail(str(err))
+    except KeyboardInterrupt:
+        print("graphloc: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except OSError as err:
+        where = f"{err.filename}: " if getattr(err, "filename", None) else ""
+        return _fail(f"{where}{err.strerror or err}")
+    except Exception as err:  # a bug, not user input: still one line unless debugging
+        if os.environ.get("GRAPHLOC_DEBUG"):
+            traceback.print_exc()
+        return _fail(
+            f"internal error: {type(err).__name__}: {err} (GRAPHLOC_DEBUG=1 shows the traceback)",
+            EXIT_FAILURE,
+        )
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

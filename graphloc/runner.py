@@ -1,0 +1,537 @@
+"""``graphloc run``: simulate one run, localize it step by step, write what a user opens.
+
+One run: the scenario's world is simulated once (:func:`graphloc.simulation.simulate_run`,
+one seeded generator); the chosen estimator and dead reckoning (the paper's baseline) are
+fed the same steps in order; the runner, not the estimators, logs to Rerun and times each
+``step`` call. Outputs in the run folder, each written atomically:
+
+- ``run.rrd``: the Rerun recording (see :mod:`graphloc.recording`);
+- ``truth.tum``, ``<estimator>.tum``, ``odometry.tum``: trajectories (final estimates:
+  smoothed for the smoothers), TUM format, ``t`` = step index;
+- ``summary.json`` and ``summary.md``: accuracy, consistency and feature statistics;
+- ``timing.json``: per-step wall times;
+- ``config.json``: the resolved scenario and settings the run used.
+
+Timing and determinism: the same scenario and seed give byte-identical TUM files,
+``config.json`` and ``summary.md``. ``summary.json`` also carries each estimator's
+``step_ms`` (median and p99 wall time per step), which no two runs share; with
+``timing=False`` (``--no-timing``) it leaves them out and is byte-identical too. The
+timings always go to ``timing.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gtsam
+import numpy as np
+
+from graphloc import metrics
+from graphloc.atomic import ensure_writable_dir, write_text
+from graphloc.config import config_to_dict
+from graphloc.errors import GraphlocError
+from graphloc.measurements import FeatureKind, StepData
+from graphloc.recording import NullLogger, RerunLogger
+from graphloc.report import format_run_table
+from graphloc.trajectory_io import write_tum
+
+__all__ = [
+    "ESTIMATOR_NAMES",
+    "EstimatorRun",
+    "RunResult",
+    "dumps_json",
+    "estimator_metrics",
+    "feature_statistics",
+    "localize",
+    "resolve_scenario",
+    "run_scenario",
+    "simulate",
+]
+
+#: Every estimator graphloc ships, in the order tables list them.
+ESTIMATOR_NAMES = ("odometry", "ekf", "isam2", "batch", "fixed_lag")
+BASELINE = "odometry"
+
+
+@dataclass(frozen=True)
+class EstimatorRun:
+    """One estimator's output over one run.
+
+    Attributes
+    ----------
+    name
+        Estimator name.
+    online_poses, online_covariances
+        ``(n, 3)`` world poses and ``(n, 3, 3)`` body-tangent covariances returned by
+        ``step`` (the causal estimate of the newest pose at each step).
+    poses, covariances
+        The final trajectory from ``finish`` (smoothed for the smoothers).
+    step_s
+        ``(n,)`` wall time of each ``step`` call, seconds.
+    finish_s
+        Wall time of ``finish``, seconds.
+    n_accepted, n_gated, n_ambiguous
+        ``(n,)`` feature counts per step.
+    nis_mean
+        ``(n,)`` mean NIS of the step's matches (``nan`` without a match).
+    kidnap_steps
+        Steps at which a kidnapping was declared.
+    """
+
+    name: str
+    online_poses: np.ndarray
+    online_covariances: np.ndarray
+    poses: np.ndarray
+    covariances: np.ndarray
+    step_s: np.ndarray
+    finish_s: float
+    n_accepted: np.ndarray
+    n_gated: np.ndarray
+    n_ambiguous: np.ndarray
+    nis_mean: np.ndarray
+    kidnap_steps: tuple[int, ...] = ()
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """What :func:`run_scenario` produced."""
+
+    scenario: str
+    seed: int
+    out_dir: Path | None
+    poses_true: np.ndarray
+    estimators: Mapping[str, EstimatorRun]
+    summary: Mapping[str, Any]
+    table: str
+    files: Mapping[str, Path] = field(default_factory=dict)
+
+
+def resolve_scenario(scenario: Any) -> Any:
+    """A ``Scenario`` from a ``Scenario``, a path to a scenario file, or ``None`` (default)."""
+    from graphloc.scenario import default_scenario_path, load_scenario
+
+    if scenario is None:
+        return load_scenario(default_scenario_path())
+    if isinstance(scenario, str | Path):
+        path = Path(scenario)
+        if not path.is_file():
+            raise GraphlocError("scenario file not found", path=path)
+        return load_scenario(path)
+    return scenario
+
+
+def check_estimator_name(name: str, field: str = "estimator") -> str:
+    """Refuse an unknown estimator name, naming the field and the known names."""
+    if name not in ESTIMATOR_NAMES:
+        import difflib
+
+        close = difflib.get_close_matches(name, ESTIMATOR_NAMES, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise GraphlocError(
+            f"unknown estimator {name!r}{hint}; choose from {', '.join(ESTIMATOR_NAMES)}",
+            field=field,
+        )
+    return name
+
+
+def _make_estimator(name: str, scenario: Any) -> Any:
+    from graphloc import estimators
+
+    return estimators.create(name, scenario)
+
+
+@dataclass(frozen=True)
+class _Run:
+    steps: tuple[StepData, ...]
+    poses_true: np.ndarray
+    faults: tuple[Any, ...] = ()
+
+
+def simulate(scenario: Any, seed: int) -> _Run:
+    """Simulate a run and inject the scenario's faults, if any.
+
+    The faults draw from their own stream, ``SeedSequence(seed, spawn_key=(2,))``: a
+    sibling of the simulation's odometry and sonar streams (spawn keys 0 and 1), so
+    switching a fault on leaves the clean run's random numbers unchanged. A kidnapping
+    drops stops, so the truth is taken from the steps that remain.
+    """
+    from graphloc.simulation import simulate_run
+
+    run = simulate_run(scenario, seed=seed)
+    faults_cfg = getattr(scenario, "faults", None)
+    if faults_cfg is None or not getattr(faults_cfg, "any_active", False):
+        return _Run(tuple(run.steps), np.asarray(run.poses_true, dtype=float).reshape(-1, 3))
+    from graphloc.faults import apply_faults
+
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(2,)))
+    steps, events = apply_faults(
+        tuple(run.steps),
+        faults_cfg,
+        rng,
+        sigma_bearing_rad=scenario.sonar.sigma_bearing_rad,
+        sigma_range_m=scenario.sonar.sigma_range_m,
+    )
+    truth = np.array([s.pose_true for s in steps], dtype=float).reshape(-1, 3)
+    return _Run(tuple(steps), truth, tuple(events))
+
+
+def _initial_pose(run: Any) -> np.ndarray:
+    return np.asarray(getattr(run, "initial_pose", run.poses_true[0]), dtype=float)
+
+
+def localize(
+    scenario: Any,
+    run: Any,
+    names: Sequence[str],
+    *,
+    logger: NullLogger | None = None,
+    primary: str | None = None,
+    progress: Any = None,
+) -> dict[str, EstimatorRun]:
+    """Feed every step of a simulated run to each named estimator, in step order.
+
+    Parameters
+    ----------
+    scenario
+        The scenario (its estimator settings and map).
+    run
+        A ``SimulatedRun`` (``steps``, ``poses_true``).
+    names
+        Estimators to run; each gets its own instance and the same steps.
+    logger
+        Receives poses, scans, features and events per step (default: nothing logged).
+    primary
+        The estimator whose pose places the scan and features in the recording
+        (default: the first name).
+    progress
+        An object with ``update(n)`` (a tqdm bar), advanced once per step.
+    """
+    log = logger if logger is not None else NullLogger()
+    primary = primary or names[0]
+    cov0 = np.asarray(scenario.estimators.initial_covariance, dtype=float)
+    x0 = _initial_pose(run)
+    pose0 = gtsam.Pose2(float(x0[0]), float(x0[1]), float(x0[2]))
+    ests = {n: _make_estimator(n, scenario) for n in names}
+    for e in ests.values():
+        e.initialize(pose0, cov0)
+    steps: Sequence[StepData] = run.steps
+    n = len(steps)
+    out: dict[str, dict[str, list]] = {
+        name: {k: [] for k in ("pose", "cov", "t", "acc", "gated", "amb", "nis")} for name in names
+    }
+    world_map = scenario.world_map
+    for data in steps:
+        log.set_step(data.index)
+        if data.pose_true is not None:
+            log.log_truth(data.pose_true)
+        prim = None
+        for name, est in ests.items():
+            t0 = time.perf_counter()
+            s = est.step(data)
+            dt = time.perf_counter() - t0
+            rec = out[name]
+            rec["pose"].append(np.asarray(s.pose, dtype=float))
+            rec["cov"].append(np.asarray(s.covariance, dtype=float))
+            rec["t"].append(dt)
+            rec["acc"].append(s.n_accepted)
+            rec["gated"].append(s.n_gated)
+            rec["amb"].append(s.n_ambiguous)
+            nis = np.asarray(s.nis, dtype=float)
+            rec["nis"].append(float(np.mean(nis)) if nis.size else math.nan)
+            log.log_estimate(name, s.pose, s.covariance)
+            if name == primary:
+                prim = s
+            if s.n_gated or s.n_ambiguous:
+                log.log_event(
+                    f"step {data.index}: {name} gated out {s.n_gated} and rejected "
+                    f"{s.n_ambiguous} ambiguous of {len(data.features)} features",
+                    level="WARN",
+                )
+            if getattr(s, "kidnap_detected", False):
+                log.log_event(f"step {data.index}: {name} detected a kidnapping", "ERROR")
+        if prim is not None:
+            log.log_scan(prim.pose, data.scan)
+            log.log_features(prim.pose, data.features, prim.associations, world_map)
+        if data.scan is None and data.index > 0:
+            log.log_event(f"step {data.index}: no sonar sweep (dropout)", level="WARN")
+        if progress is not None:
+            progress.update(1)
+    result: dict[str, EstimatorRun] = {}
+    for name, est in ests.items():
+        t0 = time.perf_counter()
+        traj = est.finish()
+        finish_s = time.perf_counter() - t0
+        rec = out[name]
+        result[name] = EstimatorRun(
+            name=name,
+            online_poses=np.asarray(rec["pose"]).reshape(n, 3),
+            online_covariances=np.asarray(rec["cov"]).reshape(n, 3, 3),
+            poses=np.asarray(traj.poses, dtype=float).reshape(n, 3),
+            covariances=np.asarray(traj.covariances, dtype=float).reshape(n, 3, 3),
+            step_s=np.asarray(rec["t"], dtype=float),
+            finish_s=finish_s,
+            n_accepted=np.asarray(rec["acc"], dtype=int),
+            n_gated=np.asarray(rec["gated"], dtype=int),
+            n_ambiguous=np.asarray(rec["amb"], dtype=int),
+            nis_mean=np.asarray(rec["nis"], dtype=float),
+            kidnap_steps=tuple(getattr(traj, "kidnap_steps", ())),
+        )
+    return result
+
+
+def _round(x: float, digits: int = 10) -> float | None:
+    # Significant digits, not decimals: errors of 1e-4 m keep their precision.
+    if not math.isfinite(x):
+        return None
+    return float(f"{x:.{digits}g}")
+
+
+def estimator_metrics(
+    poses: np.ndarray, covariances: np.ndarray, poses_true: np.ndarray
+) -> dict[str, Any]:
+    """End error, ATE and mean NEES of one trajectory (the ``summary.json`` block)."""
+    end = metrics.end_error(poses, poses_true)
+    nees = metrics.nees(poses, covariances, poses_true)
+    return {
+        "end_error": {
+            "x_m": _round(end.x_m),
+            "y_m": _round(end.y_m),
+            "theta_rad": _round(end.theta_rad),
+        },
+        "ate_rmse_m": _round(metrics.ate_rmse(poses, poses_true)),
+        "nees_mean": _round(float(np.mean(nees))),
+    }
+
+
+def feature_statistics(steps: Iterable[StepData], primary: EstimatorRun | None) -> dict[str, Any]:
+    """Extraction, association and classification counts of one run.
+
+    Classification rates compare each feature's assigned class with the simulator's
+    truth: the fraction of true walls classified as walls, of true corners as corners.
+    """
+    n = n_wall_true = n_wall_ok = n_corner_true = n_corner_ok = n_spurious = 0
+    n_walls = n_corners = 0
+    for data in steps:
+        for f in data.features:
+            n += 1
+            n_walls += f.kind is FeatureKind.WALL
+            n_corners += f.kind is FeatureKind.CORNER
+            if f.true_kind is FeatureKind.WALL:
+                n_wall_true += 1
+                n_wall_ok += f.kind is FeatureKind.WALL
+            elif f.true_kind is FeatureKind.CORNER:
+                n_corner_true += 1
+                n_corner_ok += f.kind is FeatureKind.CORNER
+            else:
+                n_spurious += 1
+    out: dict[str, Any] = {
+        "extracted": n,
+        "walls": n_walls,
+        "corners": n_corners,
+        "associated": int(primary.n_accepted.sum()) if primary is not None else 0,
+        "gated_out": int(primary.n_gated.sum()) if primary is not None else 0,
+        "ambiguous": int(primary.n_ambiguous.sum()) if primary is not None else 0,
+        "spurious": n_spurious,
+        "classification": {
+            "true_walls": n_wall_true,
+            "true_corners": n_corner_true,
+            "wall_rate": _round(n_wall_ok / n_wall_true) if n_wall_true else None,
+            "corner_rate": _round(n_corner_ok / n_corner_true) if n_corner_true else None,
+        },
+    }
+    return out
+
+
+def _distance_m(run: Any) -> float:
+    d = 0.0
+    for s in run.steps:
+        if s.odometry is not None and s.odometry.distance_m:
+            d += float(s.odometry.distance_m)
+    if d == 0.0:
+        p = np.asarray(run.poses_true)[:, :2]
+        d = float(np.sum(np.hypot(*np.diff(p, axis=0).T)))
+    return d
+
+
+def dumps_json(obj: Any) -> str:
+    """Deterministic JSON text: fixed key order as given, two-space indent, no NaN."""
+    return json.dumps(obj, indent=2, allow_nan=False, ensure_ascii=False) + "\n"
+
+
+def _timing_block(r: EstimatorRun) -> dict[str, Any]:
+    s = metrics.timing_stats(r.step_s)
+    return {"median": _round(s.median_ms, 4), "p99": _round(s.p99_ms, 4)}
+
+
+def scenario_config(scenario: Any, **settings: Any) -> dict[str, Any]:
+    """The resolved scenario and run settings as a plain dict (``config.json``)."""
+    cfg: dict[str, Any] = {
+        "name": scenario.name,
+        "scenario_file": str(getattr(scenario, "file", "") or ""),
+        "map": str(getattr(scenario, "map_path", "")),
+        "seed": getattr(scenario, "seed", None),
+    }
+    for section in ("path", "sonar", "odometry", "estimators", "faults"):
+        value = getattr(scenario, section, None)
+        if value is not None:
+            cfg[section] = config_to_dict(value)
+    cfg["run"] = settings
+    return cfg
+
+
+def _progress_bar(total: int, enabled: bool, desc: str) -> Any:
+    from tqdm import tqdm
+
+    return tqdm(
+        total=total,
+        desc=desc,
+        unit="step",
+        file=sys.stderr,
+        disable=not (enabled and sys.stderr.isatty()),
+        leave=False,
+        dynamic_ncols=True,
+    )
+
+
+def run_scenario(
+    scenario: Any = None,
+    estimator: str = "isam2",
+    seed: int | None = None,
+    out_dir: str | Path | None = None,
+    rerun: bool = True,
+    progress: bool = True,
+    timing: bool = True,
+) -> RunResult:
+    """Simulate and localize one run, write its files, return everything.
+
+    Parameters
+    ----------
+    scenario
+        A ``Scenario``, a scenario file, or ``None`` for the bundled corridor.
+    estimator
+        The estimator to run (``isam2`` by default); dead reckoning always runs beside it.
+    seed
+        The run's seed (default: the scenario's).
+    out_dir
+        Output folder (default ``runs/<scenario>-<estimator>-<seed>``); ``None`` with
+        ``rerun=False`` still writes to the default folder.
+    rerun
+        Write the Rerun recording ``run.rrd``.
+    progress
+        Show a progress bar on stderr (only when it is a terminal).
+    timing
+        Put per-step times (``step_ms``) into ``summary.json`` (they always go to
+        ``timing.json``); ``False`` makes ``summary.json`` reproducible byte for byte.
+
+    Raises
+    ------
+    GraphlocError
+        For a missing or bad scenario, an unknown estimator, an unwritable folder.
+    """
+    check_estimator_name(estimator)
+    sc = resolve_scenario(scenario)
+    seed = int(sc.seed if seed is None else seed)
+    out = Path(out_dir) if out_dir is not None else Path("runs") / f"{sc.name}-{estimator}-{seed}"
+    out = ensure_writable_dir(out)
+    names = [estimator] + ([BASELINE] if estimator != BASELINE else [])
+
+    run = simulate(sc, seed)
+    steps = run.steps
+    poses_true = np.asarray(run.poses_true, dtype=float).reshape(-1, 3)
+    files: dict[str, Path] = {}
+    logger: NullLogger = (
+        RerunLogger(out / "run.rrd", names, recording_name=f"{sc.name} {estimator} seed {seed}")
+        if rerun
+        else NullLogger()
+    )
+    bar = _progress_bar(len(steps), progress, f"{sc.name} {estimator}")
+    try:
+        logger.log_map(sc.world_map)
+        logger.set_step(0)
+        logger.log_event(f"{sc.name}: {len(steps)} steps, seed {seed}, estimator {estimator}")
+        for ev in run.faults:
+            logger.set_step(ev.step)
+            logger.log_event(f"fault at step {ev.step}: {ev.kind}: {ev.detail}", level="WARN")
+        runs = localize(sc, run, names, logger=logger, primary=estimator, progress=bar)
+        steps_idx = np.array([s.index for s in steps])
+        logger.log_path("truth", poses_true)
+        for name, r in runs.items():
+            logger.log_path(name, r.poses)
+            logger.log_series(
+                name,
+                steps_idx,
+                position_error_m=metrics.position_errors(r.online_poses, poses_true),
+                heading_error_rad=metrics.heading_errors(r.online_poses, poses_true),
+                nees=metrics.nees(r.online_poses, r.online_covariances, poses_true),
+                nis=r.nis_mean,
+                step_ms=r.step_s * 1e3,
+            )
+        logger.close()
+    except BaseException:
+        if isinstance(logger, RerunLogger):
+            logger.abort()
+        raise
+    finally:
+        bar.close()
+    if rerun:
+        files["run.rrd"] = out / "run.rrd"
+
+    summary: dict[str, Any] = {
+        "scenario": sc.name,
+        "seed": seed,
+        "steps": len(steps),
+        "distance_m": _round(_distance_m(run)),
+        "estimators": {},
+    }
+    ordered = [BASELINE] + [n for n in names if n != BASELINE]
+    for name in ordered:
+        r = runs[name]
+        block = estimator_metrics(r.poses, r.covariances, poses_true)
+        if timing:
+            block["step_ms"] = _timing_block(r)
+        if not np.array_equal(r.poses, r.online_poses):
+            block["online"] = estimator_metrics(r.online_poses, r.online_covariances, poses_true)
+        if r.kidnap_steps:
+            block["kidnap_steps"] = list(r.kidnap_steps)
+        summary["estimators"][name] = block
+    summary["features"] = feature_statistics(steps, runs[estimator])
+    if run.faults:
+        summary["faults"] = [
+            {"step": ev.step, "end_step": ev.end_step, "kind": ev.kind, "detail": ev.detail}
+            for ev in run.faults
+        ]
+
+    timing_doc = {
+        name: {
+            **_timing_block(r),
+            "mean": _round(metrics.timing_stats(r.step_s).mean_ms, 4),
+            "finish_ms": _round(r.finish_s * 1e3, 4),
+            "step_ms": [_round(t * 1e3, 4) for t in r.step_s],
+        }
+        for name, r in runs.items()
+    }
+    table = format_run_table(summary)
+    for name, poses in [("truth", poses_true)] + [(n, runs[n].poses) for n in ordered]:
+        files[f"{name}.tum"] = write_tum(out / f"{name}.tum", poses)
+    files["summary.json"] = write_text(out / "summary.json", dumps_json(summary))
+    files["summary.md"] = write_text(out / "summary.md", "```\n" + table + "\n```\n")
+    files["timing.json"] = write_text(out / "timing.json", dumps_json(timing_doc))
+    cfg = scenario_config(sc, estimator=estimator, seed=seed, rerun=rerun)
+    files["config.json"] = write_text(out / "config.json", dumps_json(cfg))
+    return RunResult(
+        scenario=sc.name,
+        seed=seed,
+        out_dir=out,
+        poses_true=poses_true,
+        estimators=runs,
+        summary=summary,
+        table=table,
+        files=files,
+    )
