@@ -1,0 +1,418 @@
+r"""Data association: which map line (or corner) explains each sonar feature.
+
+For a predicted pose ``x̂`` with covariance ``P`` (GTSAM Pose2 body tangent) and a wall
+feature ``z = [φ, r]`` with covariance ``R``, each candidate map line ``z_W`` gives the
+predicted feature and Jacobians ``h, J_z_pose, J_z_line = predict_line(x̂, z_W)``, the
+innovation ``ν = wrap(z − h)``, its covariance (the source paper's eq. 5 plus the sensor
+noise)
+
+.. math::
+
+    S = J_{z,pose} P J_{z,pose}ᵀ + J_{z,line} C_W J_{z,line}ᵀ + R,
+
+and the squared Mahalanobis distance ``d² = νᵀ S⁻¹ ν``. A candidate is inside the
+validation gate when ``d² < γ``, ``γ`` the χ²₂ quantile of the gate probability
+(``γ = −2 ln(1 − p)``: 9.21 for 0.99). The feature goes to its nearest neighbour (smallest
+``d²``) unless a second, different map line is also inside the gate with a ``d²`` within
+the ambiguity margin of the best: then the two explain it about equally well and the
+feature is rejected rather than guessed. Corner features (robot-frame points) are matched
+the same way against the map's concave corners with ``predict_corner``; walls match lines
+and corners match corners, never across.
+
+Candidates are the walls a sonar can see specularly from the predicted position
+(``LineMap.visible_walls``, within the sonar's range plus a margin) and the near misses
+whose perpendicular foot falls off the segment by less than the margin, so that pose
+uncertainty does not hide the right wall.
+Collinear segments share one infinite line; they are one candidate, not an ambiguity.
+
+Everything here is pure: features, a pose and a map in, a frozen :class:`Association` out.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+
+from factors.corners import predict_corners
+from factors.lines import predict_lines, wrap_angle
+from graphloc.measurements import Feature, FeatureKind
+
+__all__ = [
+    "Association",
+    "Match",
+    "MatchStatus",
+    "associate",
+    "associate_candidates",
+    "candidate_corners",
+    "candidate_walls",
+    "gate_threshold",
+]
+
+
+class MatchStatus:
+    """Per-feature outcome codes in :attr:`Association.status`."""
+
+    ACCEPTED = 0
+    GATED = 1  # no candidate inside the gate (or no candidate at all)
+    AMBIGUOUS = 2  # two different map entries inside the gate, about equally close
+    INVALID = 3  # non-finite measurement or covariance
+
+
+@dataclass(frozen=True)
+class Match:
+    """One accepted pairing of a feature with a map entry.
+
+    Attributes
+    ----------
+    feature_index
+        Index of the feature in the step's feature tuple.
+    map_index
+        Wall index (``kind`` wall) or corner index (``kind`` corner) in the map.
+    kind
+        Wall or corner.
+    d2
+        Squared Mahalanobis distance of the innovation (the match's NIS).
+    """
+
+    feature_index: int
+    map_index: int
+    kind: FeatureKind
+    d2: float
+
+
+@dataclass(frozen=True)
+class Association:
+    """The outcome of associating one step's features.
+
+    Attributes
+    ----------
+    matches
+        Accepted pairings, walls first then corners, each in feature order.
+    status
+        ``(n_features,)`` :class:`MatchStatus` code of each feature.
+    nearest_d2
+        ``(n_features,)`` smallest ``d²`` over the feature's candidates, gate or not
+        (``inf`` without any candidate): the statistic behind kidnap detection.
+    """
+
+    matches: tuple[Match, ...]
+    status: np.ndarray
+    nearest_d2: np.ndarray
+
+    @property
+    def n_features(self) -> int:
+        """Number of features offered."""
+        return int(self.status.shape[0])
+
+    @property
+    def n_accepted(self) -> int:
+        """Features matched."""
+        return len(self.matches)
+
+    @property
+    def n_gated(self) -> int:
+        """Features outside every gate (including those with no candidate or invalid)."""
+        return int(np.count_nonzero(self.status == MatchStatus.GATED)) + int(
+            np.count_nonzero(self.status == MatchStatus.INVALID)
+        )
+
+    @property
+    def n_ambiguous(self) -> int:
+        """Features rejected as ambiguous."""
+        return int(np.count_nonzero(self.status == MatchStatus.AMBIGUOUS))
+
+    @property
+    def nis(self) -> np.ndarray:
+        """``(n_accepted,)`` squared Mahalanobis distances of the matches."""
+        return np.array([m.d2 for m in self.matches], dtype=float)
+
+    def of_kind(self, kind: FeatureKind) -> tuple[Match, ...]:
+        """The matches of one kind."""
+        return tuple(m for m in self.matches if m.kind is kind)
+
+
+def gate_threshold(probability: float) -> float:
+    """χ²₂ quantile: ``−2 ln(1 − p)`` (closed form for two degrees of freedom).
+
+    Parameters
+    ----------
+    probability
+        Gate probability in ``(0, 1)``.
+
+    Returns
+    -------
+    float
+        The squared-Mahalanobis gate (9.21 for 0.99).
+    """
+    return -2.0 * math.log1p(-probability)
+
+
+def candidate_walls(
+    world_map, position_xy: np.ndarray, max_range_m: float, margin_m: float
+) -> np.ndarray:
+    """Walls visible from the position, plus near misses within a margin.
+
+    A near miss is a wall whose perpendicular foot falls off its segment by at most
+    ``margin_m`` (the pose uncertainty could put it on); occlusion is not tested for those,
+    the gate decides.
+
+    Parameters
+    ----------
+    world_map
+        A ``graphloc.linemap.LineMap``.
+    position_xy
+        Predicted robot position, world frame, metres.
+    max_range_m
+        Sonar range; the margin is added to it.
+    margin_m
+        Position uncertainty allowance, metres (0: ``visible_walls`` alone).
+
+    Returns
+    -------
+    numpy.ndarray
+        Sorted unique wall indices.
+    """
+    p = np.asarray(position_xy, dtype=float)
+    reach = max_range_m + margin_m
+    vis = np.asarray(world_map.visible_walls(p, reach), dtype=int)
+    if margin_m <= 0.0 or len(world_map.walls) == 0:
+        return vis
+    e = world_map.ends - world_map.starts
+    length = np.hypot(e[:, 0], e[:, 1])
+    rel = p - world_map.starts
+    along = (rel[:, 0] * e[:, 0] + rel[:, 1] * e[:, 1]) / length
+    dist = np.abs(rel[:, 0] * e[:, 1] - rel[:, 1] * e[:, 0]) / length
+    off = np.maximum(-along, along - length)
+    near = np.nonzero((off > 0.0) & (off <= margin_m) & (dist > 0.0) & (dist <= reach))[0]
+    return np.union1d(vis, near) if near.size else vis
+
+
+def candidate_corners(
+    world_map, position_xy: np.ndarray, max_range_m: float, margin_m: float
+) -> np.ndarray:
+    """Concave corners visible from the position within the range plus the margin.
+
+    Parameters are those of :func:`candidate_walls`.
+    """
+    if len(world_map.corners) == 0:
+        return np.zeros(0, dtype=int)
+    p = np.asarray(position_xy, dtype=float)
+    return np.asarray(world_map.visible_corners(p, max_range_m + margin_m), dtype=int)
+
+
+def _dedupe_lines(lines: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """Keep one wall per infinite line (the lowest index) among the candidates."""
+    if idx.size < 2:
+        return idx
+    keep: list[int] = []
+    for i in idx:
+        li = lines[i]
+        same = False
+        for j in keep:
+            lj = lines[j]
+            if abs(wrap_angle(li[0] - lj[0])) < 1e-9 and abs(li[1] - lj[1]) < 1e-9:
+                same = True
+                break
+        if not same:
+            keep.append(int(i))
+    return np.asarray(keep, dtype=int)
+
+
+def _mahalanobis(
+    z_meas: np.ndarray,
+    R: np.ndarray,
+    z_pred: np.ndarray,
+    C_pred: np.ndarray,
+    angle_row: bool,
+) -> np.ndarray:
+    """``(n_features, n_candidates)`` ``d²`` with ``S = C_pred[c] + R[f]`` (2x2, closed form)."""
+    nu = z_meas[:, None, :] - z_pred[None, :, :]
+    if angle_row:
+        nu[..., 0] = wrap_angle(nu[..., 0])
+    S = R[:, None, :, :] + C_pred[None, :, :, :]
+    a, b, c, d = S[..., 0, 0], S[..., 0, 1], S[..., 1, 0], S[..., 1, 1]
+    det = a * d - b * c
+    n0, n1 = nu[..., 0], nu[..., 1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        d2 = (d * n0 * n0 - (b + c) * n0 * n1 + a * n1 * n1) / det
+    return np.where(np.isfinite(d2) & (det > 0), d2, np.inf)
+
+
+def _assign(
+    d2: np.ndarray,
+    cand: np.ndarray,
+    gate_d2: float,
+    margin: float,
+    status: np.ndarray,
+    nearest: np.ndarray,
+    feat_idx: np.ndarray,
+    kind: FeatureKind,
+) -> list[Match]:
+    matches: list[Match] = []
+    for row, f in enumerate(feat_idx):
+        if status[f] == MatchStatus.INVALID:
+            continue
+        if cand.size == 0:
+            status[f] = MatchStatus.GATED
+            continue
+        drow = d2[row]
+        order = np.argsort(drow, kind="stable")
+        best = float(drow[order[0]])
+        nearest[f] = best
+        if not best < gate_d2:
+            status[f] = MatchStatus.GATED
+            continue
+        if order.size > 1:
+            second = float(drow[order[1]])
+            if second < gate_d2 and second - best < margin:
+                status[f] = MatchStatus.AMBIGUOUS
+                continue
+        status[f] = MatchStatus.ACCEPTED
+        matches.append(Match(int(f), int(cand[order[0]]), kind, best))
+    return matches
+
+
+def associate_candidates(
+    features: Sequence[Feature],
+    pose: gtsam.Pose2,
+    P_pose: np.ndarray,
+    lines_world: np.ndarray,
+    wall_candidates: np.ndarray,
+    corners_world: np.ndarray,
+    corner_candidates: np.ndarray,
+    *,
+    gate_d2: float,
+    ambiguity_margin: float,
+    C_line: np.ndarray | None = None,
+) -> Association:
+    """Associate features with given candidate walls and corners (the pure core).
+
+    Parameters
+    ----------
+    features
+        The step's features (sensor frame).
+    pose
+        Predicted robot pose, world frame.
+    P_pose
+        ``(3, 3)`` its covariance, GTSAM Pose2 body tangent.
+    lines_world
+        ``(n, 2)`` all map lines ``[α_W, ρ_W]``.
+    wall_candidates
+        Indices into ``lines_world`` that may be seen.
+    corners_world
+        ``(m, 2)`` all map corners, world frame.
+    corner_candidates
+        Indices into ``corners_world`` that may be seen.
+    gate_d2
+        Validation gate on ``d²`` (see :func:`gate_threshold`).
+    ambiguity_margin
+        Reject when the second-best candidate is inside the gate and within this of the best.
+    C_line
+        ``(2, 2)`` covariance of every map line, or ``None`` for an exact map.
+
+    Returns
+    -------
+    Association
+    """
+    n = len(features)
+    status = np.full(n, MatchStatus.GATED, dtype=np.int8)
+    nearest = np.full(n, np.inf)
+    x, y, th = pose.x(), pose.y(), pose.theta()
+    P_pose = np.asarray(P_pose, dtype=float)
+    matches: list[Match] = []
+    for kind in (FeatureKind.WALL, FeatureKind.CORNER):
+        f_idx = np.array([i for i, f in enumerate(features) if f.kind is kind], dtype=int)
+        if f_idx.size == 0:
+            continue
+        z = np.array([features[i].z for i in f_idx], dtype=float).reshape(-1, 2)
+        R = np.array([features[i].covariance for i in f_idx], dtype=float).reshape(-1, 2, 2)
+        bad = ~(np.isfinite(z).all(axis=1) & np.isfinite(R).all(axis=(1, 2)))
+        status[f_idx[bad]] = MatchStatus.INVALID
+        if kind is FeatureKind.WALL:
+            cand = _dedupe_lines(np.asarray(lines_world, float), np.asarray(wall_candidates, int))
+            z_pred, J_pose, J_map = predict_lines(x, y, th, np.asarray(lines_world)[cand])
+            C_map = C_line
+        else:
+            cand = np.asarray(corner_candidates, dtype=int)
+            z_pred, J_pose, J_map = predict_corners(x, y, th, np.asarray(corners_world)[cand])
+            C_map = None
+        if cand.size:
+            C_pred = J_pose @ P_pose @ J_pose.transpose(0, 2, 1)
+            if C_map is not None:
+                C_pred = C_pred + J_map @ C_map @ J_map.transpose(0, 2, 1)
+            d2 = _mahalanobis(z, R, z_pred, C_pred, angle_row=kind is FeatureKind.WALL)
+        else:
+            d2 = np.zeros((f_idx.size, 0))
+        matches += _assign(d2, cand, gate_d2, ambiguity_margin, status, nearest, f_idx, kind)
+    return Association(tuple(matches), status, nearest)
+
+
+def associate(
+    features: Sequence[Feature],
+    pose: gtsam.Pose2,
+    P_pose: np.ndarray,
+    world_map,
+    *,
+    gate_d2: float,
+    ambiguity_margin: float,
+    max_range_m: float,
+    visibility_margin_m: float,
+    C_line: np.ndarray | None = None,
+) -> Association:
+    """Associate a step's features with the map seen from a predicted pose.
+
+    Parameters
+    ----------
+    features
+        The step's features (sensor frame).
+    pose
+        Predicted robot pose, world frame.
+    P_pose
+        ``(3, 3)`` its covariance, GTSAM Pose2 body tangent.
+    world_map
+        A ``graphloc.linemap.LineMap``.
+    gate_d2, ambiguity_margin, C_line
+        As in :func:`associate_candidates`.
+    max_range_m
+        Sonar range, metres.
+    visibility_margin_m
+        Position allowance for visibility (see :func:`candidate_walls`).
+
+    Returns
+    -------
+    Association
+    """
+    xy = np.array([pose.x(), pose.y()])
+    has_walls = any(f.kind is FeatureKind.WALL for f in features)
+    has_corners = any(f.kind is FeatureKind.CORNER for f in features)
+    walls = (
+        candidate_walls(world_map, xy, max_range_m, visibility_margin_m)
+        if has_walls
+        else np.zeros(0, dtype=int)
+    )
+    corners = (
+        candidate_corners(world_map, xy, max_range_m, visibility_margin_m)
+        if has_corners
+        else np.zeros(0, dtype=int)
+    )
+    corner_points = (
+        np.asarray(world_map.corner_points, dtype=float).reshape(-1, 2)
+        if has_corners
+        else np.zeros((0, 2))
+    )
+    return associate_candidates(
+        features,
+        pose,
+        P_pose,
+        world_map.lines,
+        walls,
+        corner_points,
+        corners,
+        gate_d2=gate_d2,
+        ambiguity_margin=ambiguity_margin,
+        C_line=C_line,
+    )

@@ -1,0 +1,378 @@
+r"""What every estimator shares: its interface, its per-step output, its final output.
+
+An estimator is stateful: :meth:`Estimator.initialize` with the first pose and its
+covariance, then one :meth:`Estimator.step` per stop (``StepData``: the odometry increment
+from the previous stop and the sweep's features), then :meth:`Estimator.finish` for the
+trajectory. Covariances are always in GTSAM's Pose2 *body* tangent
+(``x ⊕ δ = x · Pose2(δ)``), the frame ``ISAM2.marginalCovariance`` and ``Marginals`` use.
+
+Prediction through an odometry increment ``u`` (a ``Pose2.between``, covariance ``Q`` in
+the tangent at ``u``): ``x' = x · u``; a body perturbation ``δ`` of ``x`` moves ``x'`` by
+``Ad(u⁻¹) δ``, so
+
+.. math::
+
+    P' = F P Fᵀ + Q, \qquad F = \mathrm{Ad}(u^{-1}),
+
+which is exactly the marginal of the new pose in the linearized graph
+``prior(x) + BetweenFactorPose2(x, x', u, Q)``.
+
+Kidnap detection. Each step's innovation statistic is the median over its features of the
+nearest candidate's squared Mahalanobis distance, gate or not (``inf`` without a
+candidate); a median ignores a minority of spurious echoes. A step with at least two
+features and a statistic above ``kidnap_nis_threshold`` is suspicious; ``kidnap_steps``
+consecutive suspicious steps declare a kidnapping at the last of them. Steps with fewer
+features neither extend nor break the run.
+"""
+
+from __future__ import annotations
+
+import abc
+import time
+from dataclasses import dataclass, field
+
+import gtsam
+import numpy as np
+
+from graphloc.association import Association, associate, gate_threshold
+from graphloc.config import EstimatorsConfig, SonarConfig
+from graphloc.errors import GraphlocError
+from graphloc.measurements import FeatureKind, OdometryIncrement, StepData
+
+__all__ = [
+    "Estimator",
+    "KidnapMonitor",
+    "StepEstimate",
+    "Trajectory",
+    "check_state",
+    "measurement_arrays",
+    "odometry_covariance",
+    "pose_to_array",
+    "predict_pose",
+]
+
+
+@dataclass(frozen=True)
+class StepEstimate:
+    """An estimator's online output after one step.
+
+    Attributes
+    ----------
+    index
+        The step's index (``StepData.index``).
+    pose
+        ``(3,)`` ``[x_m, y_m, θ_rad]`` world frame, the estimate of the newest pose.
+    covariance
+        ``(3, 3)`` its covariance in the Pose2 body tangent.
+    n_accepted, n_gated, n_ambiguous
+        Feature counts: matched, outside every gate (or no candidate), rejected as ambiguous.
+    nis
+        ``(n_accepted,)`` squared Mahalanobis distance of each match.
+    associations
+        The full association result (``None`` for dead reckoning).
+    elapsed_s
+        Wall time of the step, seconds (association and update).
+    innovation_stat
+        Median nearest-candidate ``d²`` over the features (``nan`` with fewer than two).
+    kidnap_detected
+        True at the step a kidnapping is declared.
+    """
+
+    index: int
+    pose: np.ndarray
+    covariance: np.ndarray
+    n_accepted: int = 0
+    n_gated: int = 0
+    n_ambiguous: int = 0
+    nis: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    associations: Association | None = field(default=None, repr=False)
+    elapsed_s: float = 0.0
+    innovation_stat: float = float("nan")
+    kidnap_detected: bool = False
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """An estimator's final output.
+
+    Attributes
+    ----------
+    name
+        The estimator's name.
+    indices
+        ``(n,)`` step indices.
+    poses
+        ``(n, 3)`` ``[x_m, y_m, θ_rad]`` world frame (smoothed for the smoothers, the
+        online estimates for the filters).
+    covariances
+        ``(n, 3, 3)`` Pose2 body-tangent covariances.
+    kidnap_steps
+        Step indices at which a kidnapping was declared.
+    """
+
+    name: str
+    indices: np.ndarray
+    poses: np.ndarray
+    covariances: np.ndarray
+    kidnap_steps: tuple[int, ...] = ()
+
+
+def pose_to_array(pose: gtsam.Pose2) -> np.ndarray:
+    """``[x, y, θ]`` of a ``gtsam.Pose2``."""
+    return np.array([pose.x(), pose.y(), pose.theta()])
+
+
+def odometry_covariance(odometry: OdometryIncrement) -> np.ndarray:
+    """The increment's covariance, symmetrized and checked.
+
+    Raises
+    ------
+    GraphlocError
+        If it is not finite or not positive definite.
+    """
+    Q = np.asarray(odometry.covariance, dtype=float).reshape(3, 3)
+    Q = 0.5 * (Q + Q.T)
+    if not np.isfinite(Q).all() or not np.isfinite(np.asarray(odometry.delta, float)).all():
+        raise GraphlocError("odometry increment or its covariance is not finite", field="odometry")
+    try:
+        np.linalg.cholesky(Q)
+    except np.linalg.LinAlgError:
+        raise GraphlocError(
+            "odometry covariance is not positive definite", field="odometry.covariance"
+        ) from None
+    return Q
+
+
+def predict_pose(
+    pose: gtsam.Pose2, P: np.ndarray, odometry: OdometryIncrement
+) -> tuple[gtsam.Pose2, np.ndarray]:
+    """Compose a pose with an odometry increment: ``x' = x · u``, ``P' = F P Fᵀ + Q``.
+
+    Parameters
+    ----------
+    pose
+        Current pose, world frame.
+    P
+        ``(3, 3)`` its covariance, body tangent.
+    odometry
+        The measured increment and its covariance.
+
+    Returns
+    -------
+    pose_pred : gtsam.Pose2
+    P_pred : numpy.ndarray
+        ``(3, 3)`` body tangent at ``pose_pred``.
+    """
+    u = odometry.pose
+    F = u.inverse().AdjointMap()
+    P_pred = F @ P @ F.T + odometry_covariance(odometry)
+    return pose.compose(u), 0.5 * (P_pred + P_pred.T)
+
+
+def check_state(pose: gtsam.Pose2 | np.ndarray, P: np.ndarray, index: int) -> None:
+    """Refuse a state with a non-finite entry or a covariance that is not positive definite.
+
+    Raises
+    ------
+    GraphlocError
+        Naming the step; the run stops rather than continue on a broken state.
+    """
+    xyt = pose_to_array(pose) if isinstance(pose, gtsam.Pose2) else np.asarray(pose)
+    if not (np.isfinite(xyt).all() and np.isfinite(P).all()):
+        raise GraphlocError(f"estimate became non-finite at step {index}")
+    try:
+        np.linalg.cholesky(0.5 * (P + P.T))
+    except np.linalg.LinAlgError:
+        raise GraphlocError(
+            f"pose covariance stopped being positive definite at step {index}"
+        ) from None
+
+
+def measurement_arrays(
+    association: Association,
+    features,
+    world_map,
+    C_line: np.ndarray | None = None,
+    pose: gtsam.Pose2 | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The matched measurements as arrays for the stacked model.
+
+    Parameters
+    ----------
+    association
+        The step's association.
+    features
+        The step's features.
+    world_map
+        The ``LineMap``.
+    C_line, pose
+        With a map-line covariance, each line's covariance gains ``J_z_line C_W J_z_lineᵀ``
+        evaluated at ``pose`` (eq. 5; used by the filter, which keeps the map out of its
+        state).
+
+    Returns
+    -------
+    wall_idx, lines (k, 2), z (k, 2), cov (k, 2, 2), corners (m, 2), z_c (m, 2), cov_c (m, 2, 2)
+    """
+    walls = association.of_kind(FeatureKind.WALL)
+    corners = association.of_kind(FeatureKind.CORNER)
+    wall_idx = np.array([m.map_index for m in walls], dtype=int)
+    lines = np.asarray(world_map.lines, dtype=float)[wall_idx].reshape(-1, 2)
+    z = np.array([features[m.feature_index].z for m in walls], dtype=float).reshape(-1, 2)
+    cov = np.array([features[m.feature_index].covariance for m in walls], dtype=float)
+    cov = cov.reshape(-1, 2, 2)
+    if C_line is not None and len(walls):
+        from factors.lines import predict_lines
+
+        _, _, J_line = predict_lines(pose.x(), pose.y(), pose.theta(), lines)
+        cov = cov + J_line @ C_line @ J_line.transpose(0, 2, 1)
+    c_idx = [m.map_index for m in corners]
+    pts = np.asarray(world_map.corner_points, dtype=float).reshape(-1, 2)[c_idx].reshape(-1, 2)
+    zc = np.array([features[m.feature_index].z for m in corners], dtype=float).reshape(-1, 2)
+    covc = np.array([features[m.feature_index].covariance for m in corners], dtype=float)
+    return wall_idx, lines, z, cov, pts, zc, covc.reshape(-1, 2, 2)
+
+
+class KidnapMonitor:
+    """Consecutive-step innovation test (see the module docstring).
+
+    Parameters
+    ----------
+    threshold
+        Median nearest-candidate ``d²`` above which a step is suspicious.
+    steps
+        Consecutive suspicious steps that declare a kidnapping.
+    """
+
+    def __init__(self, threshold: float, steps: int):
+        self.threshold = float(threshold)
+        self.steps = int(steps)
+        self.run = 0
+        self.detected: list[int] = []
+
+    def observe(self, association: Association | None, index: int) -> tuple[float, bool]:
+        """Feed one step; returns ``(innovation_stat, kidnap_declared_now)``."""
+        if association is None or association.n_features < 2:
+            return float("nan"), False
+        stat = float(np.median(association.nearest_d2))
+        if stat > self.threshold:
+            self.run += 1
+            if self.run == self.steps:
+                self.detected.append(index)
+                return stat, True
+        else:
+            self.run = 0
+        return stat, False
+
+
+class Estimator(abc.ABC):
+    """A localizer over the known map.
+
+    Parameters
+    ----------
+    world_map
+        The ``LineMap``.
+    config
+        Estimator settings.
+    sonar
+        Sonar settings (its range bounds the visible walls).
+    """
+
+    name: str = "estimator"
+
+    def __init__(self, world_map, config: EstimatorsConfig, sonar: SonarConfig | None = None):
+        self.world_map = world_map
+        self.config = config
+        self.sonar = sonar if sonar is not None else SonarConfig()
+        self.gate_d2 = gate_threshold(config.gate_probability)
+        self.C_line = None if config.map_line_known else config.map_line_covariance
+        self.kidnap = KidnapMonitor(config.kidnap_nis_threshold, config.kidnap_steps)
+        self._initialized = False
+        self._n = 0  # steps taken
+        self._indices: list[int] = []
+        self._poses: list[np.ndarray] = []
+        self._covs: list[np.ndarray] = []
+
+    def initialize(self, pose0: gtsam.Pose2, cov0: np.ndarray) -> None:
+        """Set the first pose (world frame) and its covariance (body tangent)."""
+        cov0 = np.asarray(cov0, dtype=float).reshape(3, 3)
+        check_state(pose0, cov0, 0)
+        self.pose0 = gtsam.Pose2(pose0.x(), pose0.y(), pose0.theta())
+        self.cov0 = 0.5 * (cov0 + cov0.T)
+        self._initialized = True
+        self._n = 0
+        self._indices.clear()
+        self._poses.clear()
+        self._covs.clear()
+        self.kidnap = KidnapMonitor(self.config.kidnap_nis_threshold, self.config.kidnap_steps)
+        self._reset()
+
+    def step(self, data: StepData) -> StepEstimate:
+        """Process one stop: predict from its odometry, associate and fuse its features."""
+        if not self._initialized:
+            raise RuntimeError(f"{self.name}: initialize() before step()")
+        if (data.odometry is None) != (self._n == 0):
+            raise ValueError(
+                f"{self.name}: step {data.index} odometry must be None exactly at the first step"
+            )
+        t0 = time.perf_counter()
+        pose, P, assoc = self._step(data)
+        check_state(pose, P, data.index)
+        stat, kidnapped = self.kidnap.observe(assoc, data.index)
+        elapsed = time.perf_counter() - t0
+        xyt = pose_to_array(pose)
+        self._n += 1
+        self._indices.append(data.index)
+        self._poses.append(xyt)
+        self._covs.append(P)
+        if assoc is None:
+            return StepEstimate(data.index, xyt, P, elapsed_s=elapsed)
+        return StepEstimate(
+            data.index,
+            xyt,
+            P,
+            n_accepted=assoc.n_accepted,
+            n_gated=assoc.n_gated,
+            n_ambiguous=assoc.n_ambiguous,
+            nis=assoc.nis,
+            associations=assoc,
+            elapsed_s=elapsed,
+            innovation_stat=stat,
+            kidnap_detected=kidnapped,
+        )
+
+    def finish(self) -> Trajectory:
+        """The trajectory (default: the online estimates)."""
+        return self._online_trajectory()
+
+    def _online_trajectory(self) -> Trajectory:
+        n = len(self._poses)
+        return Trajectory(
+            self.name,
+            np.asarray(self._indices, dtype=int),
+            np.asarray(self._poses, dtype=float).reshape(n, 3),
+            np.asarray(self._covs, dtype=float).reshape(n, 3, 3),
+            tuple(self.kidnap.detected),
+        )
+
+    def associate(self, data: StepData, pose: gtsam.Pose2, P: np.ndarray) -> Association:
+        """Associate the step's features from a predicted pose and covariance."""
+        return associate(
+            data.features,
+            pose,
+            P,
+            self.world_map,
+            gate_d2=self.gate_d2,
+            ambiguity_margin=self.config.ambiguity_margin,
+            max_range_m=self.sonar.max_range_m,
+            visibility_margin_m=self.config.visibility_margin_m,
+            C_line=self.C_line,
+        )
+
+    @abc.abstractmethod
+    def _reset(self) -> None:
+        """Start a new run from ``self.pose0``, ``self.cov0``."""
+
+    @abc.abstractmethod
+    def _step(self, data: StepData) -> tuple[gtsam.Pose2, np.ndarray, Association | None]:
+        """One step: the new pose, its body-tangent covariance, the association used."""

@@ -1,0 +1,140 @@
+r"""Full batch smoothing: the whole pose graph solved at once, then its marginals.
+
+Associations come from a causal pass: the batch estimator runs the EKF
+(:class:`~graphloc.estimators.ekf.EkfEstimator`) step by step, which is its online output,
+and records each step's odometry factor and stacked sonar factor built from the EKF's
+associations (the same builder iSAM2 uses, :mod:`graphloc.estimators.graph`). The EKF's
+estimates are the initial values.
+
+:meth:`BatchEstimator.finish` runs Gauss–Newton on a Python-held ``Values``: linearize
+``A δ = b`` at ``θ``, solve by sparse elimination (one COLAMD ordering computed once), set
+``θ ← θ ⊕ δ``, until ``max |δ| < tolerance`` or the error stops decreasing. If a step
+raises the error, it is halved (backtracking), so the loop never climbs. The error is read
+from each linearization (``½‖b‖²``), so no extra pass over the Python factors is needed.
+Then ``gtsam.Marginals`` at the optimum gives each pose's covariance in the body tangent.
+
+Why not ``LevenbergMarquardtOptimizer``: GTSAM hands a Python factor a fresh copy of the
+whole ``Values`` on every callback unless Python holds it; the optimizer's internal values
+cannot be held, so its cost grows with the graph per callback. ``graph.linearize(values)``
+on values held here avoids that.
+"""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+
+from graphloc.association import Association
+from graphloc.config import EstimatorsConfig, SonarConfig
+from graphloc.errors import GraphlocError
+from graphloc.estimators.base import Estimator, Trajectory, pose_to_array
+from graphloc.estimators.ekf import EkfEstimator
+from graphloc.estimators.graph import StepGraphBuilder, X
+from graphloc.measurements import StepData
+
+__all__ = ["BatchEstimator", "gauss_newton"]
+
+MAX_ITERATIONS = 50
+TOLERANCE = 1e-10
+#: Updates below this are rounding once the error has stopped decreasing.
+FLOOR = 1e-6
+
+
+def gauss_newton(
+    graph: gtsam.NonlinearFactorGraph,
+    values: gtsam.Values,
+    max_iterations: int = MAX_ITERATIONS,
+    tolerance: float = TOLERANCE,
+) -> tuple[gtsam.Values, int]:
+    """Gauss–Newton with backtracking on a Python-held ``Values``.
+
+    Parameters
+    ----------
+    graph
+        The nonlinear factor graph.
+    values
+        Initial values (not modified).
+    max_iterations
+        Iteration cap.
+    tolerance
+        Stop when the largest tangent update component is below this, or when the error
+        stops decreasing (relative ``1e-12``) with updates below ``FLOOR`` (rounding).
+
+    Returns
+    -------
+    values : gtsam.Values
+        The optimum.
+    iterations : int
+        Iterations taken.
+    """
+    ordering = gtsam.Ordering.ColamdNonlinearFactorGraph(graph)
+    lin = graph.linearize(values)
+    delta = lin.optimize(ordering)
+    zero = delta.scale(0.0)
+    err = lin.error(zero)  # ½‖b‖², the nonlinear error at ``values``, without a callback
+    for it in range(1, max_iterations + 1):
+        dv = delta.vector()
+        step = float(np.max(np.abs(dv))) if dv.size else 0.0
+        scale = 1.0
+        while True:
+            trial = values.retract(delta if scale == 1.0 else delta.scale(scale))
+            trial_lin = graph.linearize(trial)
+            trial_err = trial_lin.error(zero)
+            if trial_err <= err * (1.0 + 1e-12) or scale < 1e-3:
+                break
+            scale *= 0.5  # backtrack: a Gauss–Newton step that raises the error is halved
+        decrease = err - trial_err
+        values, lin, err = trial, trial_lin, trial_err
+        moved = step * scale
+        if moved < tolerance or (moved < FLOOR and decrease <= 1e-12 * max(err, 1.0)):
+            return values, it
+        delta = lin.optimize(ordering)
+    return values, max_iterations
+
+
+class BatchEstimator(Estimator):
+    """Offline smoothing of the whole run (online output: the EKF's)."""
+
+    name = "batch"
+
+    def __init__(self, world_map, config: EstimatorsConfig, sonar: SonarConfig | None = None):
+        super().__init__(world_map, config, sonar)
+        self.filter = EkfEstimator(world_map, config, sonar)
+        self.iterations = 0
+
+    def _reset(self) -> None:
+        self.filter.initialize(self.pose0, self.cov0)
+        self.builder = StepGraphBuilder(self.world_map, self.config)
+        self.graph = gtsam.NonlinearFactorGraph()
+        self.values = gtsam.Values()
+
+    def _step(self, data: StepData) -> tuple[gtsam.Pose2, np.ndarray, Association]:
+        est = self.filter.step(data)
+        pose = gtsam.Pose2(*est.pose)
+        sf = self.builder.build(
+            self._n, data, est.associations, pose, prior=(self.pose0, self.cov0)
+        )
+        self.graph.push_back(sf.graph)
+        self.values.insert(sf.values)
+        return pose, est.covariance, est.associations
+
+    def finish(self) -> Trajectory:
+        """Gauss–Newton to convergence over the whole graph, then marginal covariances."""
+        if self._n == 0:
+            return self._online_trajectory()
+        self.values, self.iterations = gauss_newton(self.graph, self.values)
+        try:
+            marginals = gtsam.Marginals(self.graph, self.values)
+            covs = np.array([marginals.marginalCovariance(X(i)) for i in range(self._n)])
+        except RuntimeError as exc:
+            raise GraphlocError(f"batch marginals failed: {exc}") from None
+        poses = np.array([pose_to_array(self.values.atPose2(X(i))) for i in range(self._n)])
+        if not (np.isfinite(poses).all() and np.isfinite(covs).all()):
+            raise GraphlocError("batch solution is not finite")
+        return Trajectory(
+            self.name,
+            np.asarray(self._indices, dtype=int),
+            poses,
+            covs.reshape(-1, 3, 3),
+            tuple(self.kidnap.detected),
+        )

@@ -1,0 +1,163 @@
+r"""The source paper's extended Kalman filter, in numpy, over the factors' own model.
+
+State: a ``gtsam.Pose2`` ``x̂`` and its covariance ``P`` in the body tangent.
+
+Predict (odometry ``u``, covariance ``Q``): ``x̂⁻ = x̂ · u``, ``P⁻ = F P Fᵀ + Q`` with
+``F = Ad(u⁻¹)`` (see :mod:`graphloc.estimators.base`).
+
+Update. The step's matched measurements are stacked and whitened by the same function the
+stacked factor evaluates (``factors.stacked_error_and_jacobian``): error ``e = W (h(x̂⁻) − z)``
+(angle rows wrapped, per-measurement IRLS weights for a robust kernel folded into ``W``),
+Jacobian ``H`` in the body tangent, unit measurement noise. Then
+
+.. math::
+
+    S = H P⁻ Hᵀ + I,\quad K = P⁻ Hᵀ S⁻¹,\quad δ = −K e,\\
+    x̂ = x̂⁻ ⊕ δ = x̂⁻ · \mathrm{Pose2}(δ),\quad
+    P = (I − K H) P⁻ (I − K H)ᵀ + K Kᵀ.
+
+Solving the linearized graph ``prior(x̂, P) + between(u, Q) + stacked factor`` by one
+Gauss–Newton step from ``(x̂, x̂ · u)`` and marginalizing the old pose gives exactly this
+``δ`` and this ``P`` (the covariance of the linearization at ``x̂⁻``); the filter and the
+graph differ only in rounding.
+
+With an uncertain map (``map_sigma_* > 0``) the filter keeps the map out of its state and
+adds ``J_z_line C_W J_z_lineᵀ`` to each measurement covariance (eq. 5), which ignores the
+correlation that re-observing a line creates; the graph estimators model it exactly.
+"""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+
+from factors.line_factors import sqrt_information, stacked_error_and_jacobian
+from graphloc.association import Association
+from graphloc.estimators.base import Estimator, measurement_arrays, predict_pose
+from graphloc.measurements import OdometryIncrement, StepData
+
+__all__ = ["EkfEstimator", "ekf_predict", "ekf_update", "ekf_update_stacked"]
+
+
+def ekf_predict(
+    pose: gtsam.Pose2, P: np.ndarray, odometry: OdometryIncrement
+) -> tuple[gtsam.Pose2, np.ndarray]:
+    """EKF prediction through an odometry increment (``predict_pose``)."""
+    return predict_pose(pose, P, odometry)
+
+
+def ekf_update(
+    pose: gtsam.Pose2, P: np.ndarray, e: np.ndarray, H: np.ndarray
+) -> tuple[gtsam.Pose2, np.ndarray]:
+    """EKF correction with a whitened stacked error and its Jacobian.
+
+    Parameters
+    ----------
+    pose
+        Predicted pose ``x̂⁻``.
+    P
+        ``(3, 3)`` predicted covariance, body tangent.
+    e
+        ``(n,)`` whitened error ``W (h(x̂⁻) − z)``.
+    H
+        ``(n, 3)`` its Jacobian, body tangent.
+
+    Returns
+    -------
+    pose : gtsam.Pose2
+        ``x̂⁻.retract(−K e)``.
+    P : numpy.ndarray
+        ``(3, 3)`` Joseph-form posterior covariance.
+    """
+    if e.size == 0:
+        return pose, P
+    S = H @ P @ H.T + np.eye(e.size)
+    K = np.linalg.solve(S, H @ P).T  # P Hᵀ S⁻¹ (S, P symmetric)
+    delta = -K @ e
+    IKH = np.eye(3) - K @ H
+    # Joseph form: stays symmetric positive definite under rounding, unlike (I − KH)P.
+    P_new = IKH @ P @ IKH.T + K @ K.T
+    return pose.retract(delta), 0.5 * (P_new + P_new.T)
+
+
+def ekf_update_stacked(
+    pose: gtsam.Pose2,
+    P: np.ndarray,
+    lines: np.ndarray,
+    z: np.ndarray,
+    cov: np.ndarray,
+    corners: np.ndarray | None = None,
+    z_corners: np.ndarray | None = None,
+    cov_corners: np.ndarray | None = None,
+    kernel: str = "none",
+    kernel_param: float | None = None,
+) -> tuple[gtsam.Pose2, np.ndarray]:
+    """EKF correction with matched line (and corner) measurements.
+
+    Parameters
+    ----------
+    pose, P
+        Predicted pose and body-tangent covariance.
+    lines, z, cov
+        ``(k, 2)`` world map lines, ``(k, 2)`` measured ``[φ_rad, r_m]``, ``(k, 2, 2)``
+        covariances.
+    corners, z_corners, cov_corners
+        ``(m, 2)`` world corners, measured robot-frame positions, covariances (or ``None``).
+    kernel, kernel_param
+        Robust kernel as in the stacked factor.
+
+    Returns
+    -------
+    pose, P
+        The corrected state.
+    """
+    k = 0 if lines is None else len(lines)
+    m = 0 if corners is None else len(corners)
+    if k + m == 0:
+        return pose, P
+    S_l = sqrt_information(cov) if k else None
+    S_c = sqrt_information(cov_corners) if m else None
+    e, H = stacked_error_and_jacobian(
+        pose,
+        lines if k else None,
+        z if k else None,
+        S_l,
+        corners if m else None,
+        z_corners if m else None,
+        S_c,
+        kernel,
+        kernel_param,
+    )
+    return ekf_update(pose, P, e, H)
+
+
+class EkfEstimator(Estimator):
+    """The paper's EKF (predict, associate, Joseph-form stacked update)."""
+
+    name = "ekf"
+
+    def _reset(self) -> None:
+        self.pose = self.pose0
+        self.P = self.cov0.copy()
+
+    def _step(self, data: StepData) -> tuple[gtsam.Pose2, np.ndarray, Association]:
+        if data.odometry is not None:
+            self.pose, self.P = ekf_predict(self.pose, self.P, data.odometry)
+        assoc = self.associate(data, self.pose, self.P)
+        if assoc.n_accepted:
+            _, lines, z, cov, pts, zc, covc = measurement_arrays(
+                assoc, data.features, self.world_map, self.C_line, self.pose
+            )
+            self.pose, self.P = ekf_update_stacked(
+                self.pose,
+                self.P,
+                lines,
+                z,
+                cov,
+                pts,
+                zc,
+                covc,
+                self.config.robust_kernel,
+                self.config.robust_kernel_param,
+            )
+        return self.pose, self.P, assoc

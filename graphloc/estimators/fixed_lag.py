@@ -1,0 +1,73 @@
+r"""Fixed-lag smoothing: iSAM2 over a sliding window, bounded memory for unbounded runs.
+
+``gtsam.IncrementalFixedLagSmoother`` with a lag of ``fixed_lag_steps``; the timestamp of
+pose ``n`` is ``n``, so the window keeps the poses ``n − lag … n`` and marginalizes the
+older ones into a prior on the window (their information is kept, their variables
+dropped). Each step adds the same new factors as :mod:`graphloc.estimators.isam2` and
+reports the estimate and marginal covariance of the newest pose.
+
+The trajectory from :meth:`FixedLagEstimator.finish` is the online (newest-pose)
+estimates: a pose's smoothed value exists only while it is in the window. With an
+uncertain map each line variable carries the timestamp of its latest sighting; a line
+that leaves the window is marginalized with its information, and a later sighting
+starts a fresh variable from the map's prior (conservative: that sighting ignores the
+refinement the old variable had).
+"""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+
+from graphloc.association import Association
+from graphloc.config import EstimatorsConfig, SonarConfig
+from graphloc.estimators.base import Estimator, predict_pose
+from graphloc.estimators.graph import StepGraphBuilder, X
+from graphloc.estimators.isam2 import isam2_params
+from graphloc.measurements import StepData
+
+__all__ = ["FixedLagEstimator"]
+
+
+class FixedLagEstimator(Estimator):
+    """Incremental fixed-lag smoother over odometry and stacked sonar factors."""
+
+    name = "fixed_lag"
+
+    def __init__(self, world_map, config: EstimatorsConfig, sonar: SonarConfig | None = None):
+        super().__init__(world_map, config, sonar)
+        self.lag = float(config.fixed_lag_steps)
+
+    def _reset(self) -> None:
+        self.smoother = gtsam.IncrementalFixedLagSmoother(self.lag, isam2_params(self.config))
+        self.builder = StepGraphBuilder(self.world_map, self.config)
+        self._line_stamp: dict[int, int] = {}
+        self.pose = self.pose0
+        self.P = self.cov0.copy()
+
+    def _step(self, data: StepData) -> tuple[gtsam.Pose2, np.ndarray, Association]:
+        n = self._n
+        if n == 0:
+            pose_pred, P_pred = self.pose0, self.cov0
+        else:
+            pose_pred, P_pred = predict_pose(self.pose, self.P, data.odometry)
+        if not self.builder.known_map:
+            self._forget_old_lines(n)
+        assoc = self.associate(data, pose_pred, P_pred)
+        sf = self.builder.build(n, data, assoc, pose_pred, prior=(self.pose0, self.cov0))
+        stamps = {X(n): float(n)}
+        for lk in sf.line_keys:
+            stamps[lk] = float(n)
+            self._line_stamp[lk] = n
+        self.smoother.update(sf.graph, sf.values, stamps)
+        self.pose = self.smoother.calculateEstimatePose2(X(n))
+        self.P = np.asarray(self.smoother.marginalCovariance(X(n)), dtype=float)
+        return self.pose, self.P, assoc
+
+    def _forget_old_lines(self, n: int) -> None:
+        # The smoother marginalizes keys stamped before n − lag at the coming update; a line
+        # seen then must not be referenced again, so its next sighting makes a new variable.
+        for lk, t in list(self._line_stamp.items()):
+            if t < n - self.lag:
+                self.builder.forget_line(lk)
+                del self._line_stamp[lk]

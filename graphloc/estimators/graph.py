@@ -1,0 +1,180 @@
+r"""The factors one step adds to a pose graph, shared by the graph estimators.
+
+Variables: pose ``n`` is ``X(n) = symbol('x', n)`` (a ``Pose2``, world frame); with an
+uncertain map, wall ``j`` is ``L(j) = symbol('l', j)`` (a 2-vector ``[α_W, ρ_W]``).
+
+Per step ``n``:
+
+- the first step: ``PriorFactorPose2(X(0), x₀, P₀)``;
+- later steps: ``BetweenFactorPose2(X(n−1), X(n), u, Q)`` from the odometry increment;
+- the matched sonar features. Known map: ONE stacked factor (``factors.stacked_line_factor``)
+  holding all the step's line and corner measurements, whitened inside, the robust kernel
+  per measurement — one Python callback per step instead of one per measurement.
+  Uncertain map: one binary ``pose_line_factor`` per wall measurement (noise
+  ``Gaussian(R)``, wrapped in ``Robust`` for a kernel), a ``PriorFactorPoint2`` on each line
+  the first time it is seen (mean the map's line, covariance ``C_W``), and the corners in a
+  stacked factor.
+
+The builder returns only the new factors and the new values: iSAM2 and the fixed-lag
+smoother must be given each factor exactly once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+
+from factors.line_factors import pose_line_factor, stacked_line_factor
+from graphloc.association import Association
+from graphloc.config import EstimatorsConfig
+from graphloc.estimators.base import measurement_arrays, odometry_covariance
+from graphloc.measurements import StepData
+
+__all__ = ["LINE_KEY_STRIDE", "L", "StepFactors", "StepGraphBuilder", "X"]
+
+#: Line variables re-created after marginalization get index ``j + generation · stride``.
+LINE_KEY_STRIDE = 1_000_000
+
+
+def X(n: int) -> int:
+    """Key of pose ``n``."""
+    return gtsam.symbol("x", n)
+
+
+def L(j: int) -> int:
+    """Key of line variable ``j``."""
+    return gtsam.symbol("l", j)
+
+
+@dataclass(frozen=True)
+class StepFactors:
+    """What one step adds: factors, initial values, and the keys involved.
+
+    Attributes
+    ----------
+    graph
+        The new factors only.
+    values
+        Initial values of the new variables only.
+    new_keys
+        Keys of the new variables.
+    line_keys
+        Keys of the line variables the step's factors touch.
+    """
+
+    graph: gtsam.NonlinearFactorGraph
+    values: gtsam.Values
+    new_keys: tuple[int, ...]
+    line_keys: tuple[int, ...]
+
+
+class StepGraphBuilder:
+    """Turns a step's odometry and associations into new factors and values.
+
+    Parameters
+    ----------
+    world_map
+        The ``LineMap``.
+    config
+        Estimator settings (kernel, map-line prior).
+    """
+
+    def __init__(self, world_map, config: EstimatorsConfig):
+        self.world_map = world_map
+        self.config = config
+        self.known_map = config.map_line_known
+        self.C_line = None if self.known_map else config.map_line_covariance
+        self._line_noise = (
+            None if self.known_map else gtsam.noiseModel.Gaussian.Covariance(self.C_line)
+        )
+        self.line_key_of: dict[int, int] = {}  # wall index → key of its live variable
+        self.generation: dict[int, int] = {}
+
+    def forget_line(self, key: int) -> None:
+        """The line variable ``key`` was marginalized: a later sighting re-creates it."""
+        for j, k in list(self.line_key_of.items()):
+            if k == key:
+                del self.line_key_of[j]
+                self.generation[j] = self.generation.get(j, 0) + 1
+
+    def _sonar_noise(self, cov: np.ndarray) -> gtsam.noiseModel.Base:
+        gauss = gtsam.noiseModel.Gaussian.Covariance(np.asarray(cov, dtype=float))
+        kernel = self.config.robust_kernel
+        if kernel == "none":
+            return gauss
+        k = self.config.robust_kernel_param
+        est = (
+            gtsam.noiseModel.mEstimator.Huber.Create(k)
+            if kernel == "huber"
+            else gtsam.noiseModel.mEstimator.Cauchy.Create(k)
+        )
+        return gtsam.noiseModel.Robust.Create(est, gauss)
+
+    def build(
+        self,
+        n: int,
+        data: StepData,
+        association: Association | None,
+        pose_initial: gtsam.Pose2,
+        prior: tuple[gtsam.Pose2, np.ndarray] | None = None,
+    ) -> StepFactors:
+        """The new factors and values of step ``n``.
+
+        Parameters
+        ----------
+        n
+            Pose number (0 for the first).
+        data
+            The step (its odometry is used from ``n = 1``).
+        association
+            The step's matches (``None`` or empty: odometry only).
+        pose_initial
+            Initial value of ``X(n)`` (the prediction).
+        prior
+            ``(pose, covariance)`` of the prior on ``X(0)``; required for ``n = 0``.
+        """
+        graph = gtsam.NonlinearFactorGraph()
+        values = gtsam.Values()
+        key = X(n)
+        if n == 0:
+            pose0, cov0 = prior
+            graph.add(
+                gtsam.PriorFactorPose2(key, pose0, gtsam.noiseModel.Gaussian.Covariance(cov0))
+            )
+        else:
+            Q = odometry_covariance(data.odometry)
+            graph.add(
+                gtsam.BetweenFactorPose2(
+                    X(n - 1), key, data.odometry.pose, gtsam.noiseModel.Gaussian.Covariance(Q)
+                )
+            )
+        values.insert(key, pose_initial)
+        new_keys = [key]
+        line_keys: list[int] = []
+        if association is not None and association.n_accepted:
+            wall_idx, lines, z, cov, pts, zc, covc = measurement_arrays(
+                association, data.features, self.world_map
+            )
+            kernel = self.config.robust_kernel
+            param = self.config.robust_kernel_param
+            if self.known_map:
+                graph.add(stacked_line_factor(key, lines, z, cov, pts, zc, covc, kernel, param))
+            else:
+                for j, zj, cj in zip(wall_idx, z, cov, strict=True):
+                    lk = self.line_key_of.get(int(j))
+                    if lk is None:
+                        lk = L(int(j) + self.generation.get(int(j), 0) * LINE_KEY_STRIDE)
+                        self.line_key_of[int(j)] = lk
+                        line0 = np.asarray(self.world_map.lines[j], dtype=float)
+                        values.insert(lk, line0)
+                        graph.add(gtsam.PriorFactorPoint2(lk, line0, self._line_noise))
+                        new_keys.append(lk)
+                    line_keys.append(lk)
+                    graph.add(pose_line_factor(key, lk, zj, self._sonar_noise(cj)))
+                if len(pts):
+                    graph.add(
+                        stacked_line_factor(key, None, None, None, pts, zc, covc, kernel, param)
+                    )
+        return StepFactors(graph, values, tuple(new_keys), tuple(dict.fromkeys(line_keys)))

@@ -1,0 +1,117 @@
+r"""Incremental smoothing: one iSAM2 update per step over the pose graph.
+
+Per step ``n``: predict ``x̂⁻ = x̂_{n−1} · u`` with ``P⁻ = F P_{n−1} Fᵀ + Q`` (``P_{n−1}`` the
+marginal of the previous pose), associate the features from ``(x̂⁻, P⁻)``, then hand
+``ISAM2.update`` a fresh graph of only the new factors (the odometry ``BetweenFactorPose2``
+and one stacked sonar factor, see :mod:`graphloc.estimators.graph`) and only the new value
+``X(n) = x̂⁻``. The online output is the estimate of ``X(n)`` and its marginal covariance
+(body tangent); the earlier poses are smoothed as a by-product.
+
+Relinearization: a variable is relinearized when its tangent update exceeds
+``relinearize_threshold``, checked every ``relinearize_skip`` updates. :meth:`finish` sets
+the threshold to zero and adds forced-relinearization updates with no new factors until
+the solution stops moving, so the final trajectory is the converged optimum of the same
+graph a batch solver sees.
+
+``isam.getLinearizationPoint()`` is held for the object's life: GTSAM then hands the
+Python sonar factors a reference to the linearization point instead of a fresh copy of the
+whole ``Values`` on every callback.
+"""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+
+from graphloc.association import Association
+from graphloc.config import EstimatorsConfig, SonarConfig
+from graphloc.estimators.base import Estimator, Trajectory, pose_to_array, predict_pose
+from graphloc.estimators.graph import StepGraphBuilder, X
+from graphloc.measurements import StepData
+
+__all__ = ["Isam2Estimator", "isam2_params"]
+
+#: Forced-relinearization updates at most, at :meth:`Isam2Estimator.finish`.
+FINAL_UPDATES = 10
+#: ... stopping once no pose moves by more than this (tangent norm).
+FINAL_TOLERANCE = 1e-10
+
+
+def isam2_params(config: EstimatorsConfig) -> gtsam.ISAM2Params:
+    """ISAM2 parameters from the estimator settings."""
+    params = gtsam.ISAM2Params()
+    params.setRelinearizeThreshold(config.relinearize_threshold)
+    params.relinearizeSkip = config.relinearize_skip
+    params.setFactorization("CHOLESKY")
+    params.cacheLinearizedFactors = True
+    params.findUnusedFactorSlots = False
+    params.enablePartialRelinearizationCheck = False
+    params.evaluateNonlinearError = False
+    return params
+
+
+class Isam2Estimator(Estimator):
+    """iSAM2 over odometry and stacked sonar factors."""
+
+    name = "isam2"
+
+    def __init__(self, world_map, config: EstimatorsConfig, sonar: SonarConfig | None = None):
+        super().__init__(world_map, config, sonar)
+        self.params = isam2_params(config)
+
+    def _reset(self) -> None:
+        self.isam = gtsam.ISAM2(self.params)
+        # Held on purpose: see the module docstring (no Values copy per callback).
+        self._lp = self.isam.getLinearizationPoint()
+        self.builder = StepGraphBuilder(self.world_map, self.config)
+        self.pose = self.pose0
+        self.P = self.cov0.copy()
+
+    def _step(self, data: StepData) -> tuple[gtsam.Pose2, np.ndarray, Association]:
+        n = self._n
+        if n == 0:
+            pose_pred, P_pred = self.pose0, self.cov0
+        else:
+            pose_pred, P_pred = predict_pose(self.pose, self.P, data.odometry)
+        assoc = self.associate(data, pose_pred, P_pred)
+        sf = self.builder.build(n, data, assoc, pose_pred, prior=(self.pose0, self.cov0))
+        self.isam.update(sf.graph, sf.values)
+        self.pose = self.isam.calculateEstimatePose2(X(n))
+        self.P = np.asarray(self.isam.marginalCovariance(X(n)), dtype=float)
+        return self.pose, self.P, assoc
+
+    def converge(self) -> int:
+        """Forced-relinearization updates until the poses stop moving; returns how many."""
+        # Lower the threshold for good (params() is a live reference): every variable
+        # whose update is not exactly zero is relinearized from here on.
+        self.isam.params().setRelinearizeThreshold(0.0)
+        upd = gtsam.ISAM2UpdateParams()
+        upd.force_relinearize = True
+        empty_graph, empty_values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        before = self._pose_array(self.isam.calculateBestEstimate())
+        for i in range(FINAL_UPDATES):
+            self.isam.update(empty_graph, empty_values, upd)
+            after = self._pose_array(self.isam.calculateBestEstimate())
+            if np.max(np.abs(after - before)) < FINAL_TOLERANCE:
+                return i + 1
+            before = after
+        return FINAL_UPDATES
+
+    def _pose_array(self, values: gtsam.Values) -> np.ndarray:
+        return np.array([pose_to_array(values.atPose2(X(i))) for i in range(self._n)])
+
+    def finish(self) -> Trajectory:
+        """The smoothed trajectory: converged estimate and marginal covariances."""
+        if self._n == 0:
+            return self._online_trajectory()
+        self.converge()
+        est = self.isam.calculateBestEstimate()
+        poses = self._pose_array(est)
+        covs = np.array([self.isam.marginalCovariance(X(i)) for i in range(self._n)])
+        return Trajectory(
+            self.name,
+            np.asarray(self._indices, dtype=int),
+            poses,
+            covs.reshape(-1, 3, 3),
+            tuple(self.kidnap.detected),
+        )

@@ -1,0 +1,108 @@
+"""iSAM2, batch and fixed-lag smoothing over the same factors agree; exact data, exact answer."""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+import pytest
+from synthetic_runs import room_map, synthetic_run
+
+from factors.lines import wrap_angle
+from graphloc import estimators
+from graphloc.config import EstimatorsConfig
+from graphloc.estimators.graph import StepGraphBuilder
+
+
+def run(name, steps, pose0, cov0, cfg, world=None):
+    est = estimators.create(name, world or room_map(), cfg)
+    est.initialize(pose0, cov0)
+    online = [est.step(s) for s in steps]
+    return est, online, est.finish()
+
+
+def pose_diff(a, b):
+    d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
+    d[..., 2] = wrap_angle(d[..., 2])
+    return np.abs(d).max()
+
+
+def same_matches(a, b):
+    return all(
+        [(m.feature_index, m.map_index) for m in x.associations.matches]
+        == [(m.feature_index, m.map_index) for m in y.associations.matches]
+        for x, y in zip(a, b, strict=True)
+    )
+
+
+@pytest.mark.parametrize(
+    "cfg",
+    [
+        EstimatorsConfig(),
+        EstimatorsConfig(robust_kernel="cauchy", relinearize_threshold=0.1, relinearize_skip=10),
+        EstimatorsConfig(map_sigma_alpha_deg=1.0, map_sigma_rho_m=0.05),
+    ],
+    ids=["default", "cauchy-loose-relinearization", "map-lines-as-variables"],
+)
+def test_isam2_final_trajectory_equals_batch(cfg):
+    steps, _, pose0, cov0 = synthetic_run(60, np.random.default_rng(21), corners=True)
+    _, on_i, tr_i = run("isam2", steps, pose0, cov0, cfg)
+    _, on_b, tr_b = run("batch", steps, pose0, cov0, cfg)
+    assert same_matches(on_i, on_b)  # same factors: batch reuses the causal associations
+    assert pose_diff(tr_i.poses, tr_b.poses) < 1e-6
+    # Covariances: both at the optimum; iSAM2's come from its last linearization point
+    # (within 1e-6 of batch's), which moves the robust weights by as much.
+    scale = np.max(np.abs(tr_b.covariances))
+    np.testing.assert_allclose(tr_i.covariances, tr_b.covariances, rtol=0, atol=1e-4 * scale)
+    assert tr_i.poses.shape == (60, 3) and tr_i.indices.tolist() == list(range(60))
+
+
+def test_fixed_lag_with_a_long_lag_is_isam2_and_a_short_lag_stays_close():
+    steps, _, pose0, cov0 = synthetic_run(50, np.random.default_rng(4), corners=True)
+    _, on_i, _ = run("isam2", steps, pose0, cov0, EstimatorsConfig())
+    _, on_f, tr_f = run("fixed_lag", steps, pose0, cov0, EstimatorsConfig(fixed_lag_steps=100))
+    for a, b in zip(on_i, on_f, strict=True):
+        assert pose_diff(a.pose, b.pose) < 1e-9
+        np.testing.assert_allclose(a.covariance, b.covariance, rtol=1e-9, atol=1e-15)
+    _, on_s, _ = run("fixed_lag", steps, pose0, cov0, EstimatorsConfig(fixed_lag_steps=5))
+    for a, b in zip(on_i, on_s, strict=True):
+        # Marginalization freezes old linearization points: small, not zero, differences.
+        sigma = np.sqrt(np.diag(a.covariance))
+        assert np.all(
+            np.abs(np.r_[a.pose[:2] - b.pose[:2], wrap_angle(a.pose[2] - b.pose[2])]) < 0.1 * sigma
+        )
+    assert tr_f.poses.shape == (50, 3)
+
+
+@pytest.mark.parametrize("known_map", [True, False])
+def test_every_factor_is_zero_at_the_true_poses_with_noiseless_data(known_map):
+    world = room_map()
+    cfg = (
+        EstimatorsConfig()
+        if known_map
+        else EstimatorsConfig(map_sigma_alpha_deg=1.0, map_sigma_rho_m=0.05)
+    )
+    steps, truth, pose0, cov0 = synthetic_run(30, None, world, corners=True)
+    ekf = estimators.create("ekf", world, cfg)
+    ekf.initialize(pose0, cov0)
+    builder = StepGraphBuilder(world, cfg)
+    graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    for n, data in enumerate(steps):
+        est = ekf.step(data)
+        sf = builder.build(n, data, est.associations, gtsam.Pose2(*truth[n]), (pose0, cov0))
+        assert est.n_accepted == len(data.features) > 0
+        graph.push_back(sf.graph)
+        values.insert(sf.values)
+    for i in range(graph.size()):
+        assert graph.at(i).error(values) == pytest.approx(0.0, abs=1e-20)
+
+
+@pytest.mark.parametrize("name", estimators.ESTIMATOR_NAMES)
+@pytest.mark.parametrize("map_sigma", [0.0, 0.05])
+def test_noiseless_data_gives_the_true_trajectory(name, map_sigma):
+    cfg = EstimatorsConfig(map_sigma_alpha_deg=20 * map_sigma, map_sigma_rho_m=map_sigma)
+    steps, truth, pose0, cov0 = synthetic_run(30, None, corners=True)
+    _, online, tr = run(name, steps, pose0, cov0, cfg)
+    assert pose_diff(np.array([o.pose for o in online]), truth) < 1e-9
+    assert pose_diff(tr.poses, truth) < 1e-9
+    assert np.isfinite(tr.covariances).all()
+    assert all(np.all(np.linalg.eigvalsh(c) > 0) for c in tr.covariances)
