@@ -258,6 +258,10 @@ def _reason_from_log(log: IO[bytes]) -> str:
     return lines[-1][:300] if lines else "no output"
 
 
+# Windows has no SIGKILL; there _signal_group ends the process with kill() whatever the signal.
+_SIGKILL = getattr(signal, "SIGKILL", signal.SIGTERM)
+
+
 def _signal_group(process: subprocess.Popen[bytes], sig: int) -> None:
     """Send ``sig`` to the viewer's whole process group (the process alone off POSIX)."""
     with contextlib.suppress(ProcessLookupError, PermissionError, OSError):
@@ -380,7 +384,7 @@ class _Viewer:
                     self.client.run_command("ui.quit")
                 with contextlib.suppress(subprocess.TimeoutExpired):
                     process.wait(timeout=3.0)
-            for sig in (signal.SIGTERM, signal.SIGKILL):
+            for sig in (signal.SIGTERM, _SIGKILL):
                 if process.poll() is not None:
                     break
                 _signal_group(process, sig)
@@ -388,7 +392,7 @@ class _Viewer:
                     process.wait(timeout=5.0)
         if process is not None:
             # Anything the viewer left behind in its group goes with it.
-            _signal_group(process, signal.SIGKILL)
+            _signal_group(process, _SIGKILL)
         self.client = None
         if self.log is not None:
             self.log.close()
