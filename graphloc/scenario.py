@@ -156,8 +156,8 @@ def load_scenario(path: str | Path) -> Scenario:
     for key in doc:
         if key not in _TOP_KEYS:
             close = difflib.get_close_matches(key, _TOP_KEYS, n=1, cutoff=0.5)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise GraphlocError(f"unknown key{hint}", path=path, field=key)
+            hint = f"did you mean {close[0]!r}?" if close else "known: " + ", ".join(_TOP_KEYS)
+            raise GraphlocError(f"unknown key ({hint})", path=path, field=key)
 
     name = doc.get("name", path.stem)
     if not isinstance(name, str) or not name.strip():
