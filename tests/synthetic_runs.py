@@ -22,6 +22,7 @@ SIGMA_PHI = math.radians(3.0)
 SIGMA_R = 0.03
 Q_DEFAULT = np.diag([0.02**2, 0.01**2, math.radians(1.0) ** 2])
 MAX_RANGE = 8.0
+R_WALL = np.diag([SIGMA_PHI**2, SIGMA_R**2])
 
 
 def room_map() -> LineMap:

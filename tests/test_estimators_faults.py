@@ -1,0 +1,198 @@
+"""Estimators under bad data: no features, outliers, NaN, broken covariances, kidnapping;
+and their settings' validation."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import gtsam
+import numpy as np
+import pytest
+from synthetic_runs import R_WALL, features_at, room_map, synthetic_run
+
+from graphloc import estimators
+from graphloc.config import EstimatorsConfig, section_from_table
+from graphloc.errors import GraphlocError
+from graphloc.estimators.base import predict_pose
+from graphloc.measurements import Feature, FeatureKind, OdometryIncrement, StepData
+
+NAMES = estimators.ESTIMATOR_NAMES
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_step_without_features_or_with_all_gated_predicts_only(name):
+    steps, _, pose0, cov0 = synthetic_run(12, np.random.default_rng(1))
+    est = estimators.create(name, room_map(), EstimatorsConfig())
+    est.initialize(pose0, cov0)
+    for s in steps[:6]:
+        last = est.step(s)
+    garbage = Feature(FeatureKind.WALL, np.array([0.3, 25.0]), R_WALL.copy())
+    for k, feats in ((6, ()), (7, (garbage,))):
+        s = dataclasses.replace(steps[k], features=feats)
+        pose_pred, P_pred = predict_pose(gtsam.Pose2(*last.pose), last.covariance, s.odometry)
+        last = est.step(s)
+        assert last.n_accepted == 0
+        assert last.n_gated == (0 if name == "odometry" else len(feats))
+        d = np.abs(pose_pred.localCoordinates(gtsam.Pose2(*last.pose)))
+        if name in ("ekf", "odometry"):
+            assert np.max(d) < 1e-12
+            np.testing.assert_allclose(last.covariance, P_pred, rtol=1e-12)
+        else:  # smoothers may also relinearize the earlier poses in this update
+            assert np.max(d) < 1e-3
+    for s in steps[8:]:
+        assert np.isfinite(est.step(s).pose).all()
+    assert np.isfinite(est.finish().poses).all()
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_non_finite_features_never_enter_the_state(name):
+    steps, _, pose0, cov0 = synthetic_run(10, np.random.default_rng(2))
+    bad = (
+        Feature(FeatureKind.WALL, np.array([np.nan, 2.0]), R_WALL.copy()),
+        Feature(FeatureKind.CORNER, np.array([1.0, np.inf]), R_WALL.copy()),
+        Feature(FeatureKind.WALL, np.array([0.1, 2.0]), np.full((2, 2), np.nan)),
+    )
+    est = estimators.create(name, room_map(), EstimatorsConfig())
+    est.initialize(pose0, cov0)
+    for s in steps:
+        out = est.step(dataclasses.replace(s, features=s.features + bad))
+        assert np.isfinite(out.pose).all() and np.isfinite(out.covariance).all()
+        if name != "odometry":
+            assert out.n_gated >= 3
+    assert np.isfinite(est.finish().poses).all()
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_broken_covariances_stop_the_run_with_a_clear_error(name):
+    steps, _, pose0, cov0 = synthetic_run(4, np.random.default_rng(3))
+    est = estimators.create(name, room_map(), EstimatorsConfig())
+    with pytest.raises(GraphlocError, match="positive definite"):
+        est.initialize(pose0, -cov0)
+    est.initialize(pose0, cov0)
+    est.step(steps[0])
+    odo = steps[1].odometry
+    singular = OdometryIncrement(odo.delta, np.diag([1e-4, -1e-4, 1e-4]), odo.distance_m)
+    with pytest.raises(GraphlocError, match=r"odometry\.covariance"):
+        est.step(dataclasses.replace(steps[1], odometry=singular))
+    nan_odo = OdometryIncrement(np.array([np.nan, 0.0, 0.0]), odo.covariance, 0.0)
+    with pytest.raises(GraphlocError, match="not finite"):
+        est.step(dataclasses.replace(steps[1], odometry=nan_odo))
+
+
+def kidnapped_run(k_kidnap, n_steps, rng, spurious=False):
+    steps, truth, pose0, cov0 = synthetic_run(n_steps, rng)
+    world = room_map()
+    jump = gtsam.Pose2(1.5, -0.8, math.radians(25.0))
+    out = []
+    for k, s in enumerate(steps):
+        feats = s.features
+        if k >= k_kidnap:  # the robot was carried away; odometry never knew
+            moved = gtsam.Pose2(*truth[k]).compose(jump)
+            feats = features_at(world, np.array([moved.x(), moved.y(), moved.theta()]), rng)
+        if spurious:
+            ghost = rng.uniform([-math.pi, 0.5], [math.pi, 6.0])
+            feats = (*feats, Feature(FeatureKind.WALL, ghost, R_WALL.copy()))
+        out.append(dataclasses.replace(s, features=feats))
+    return out, pose0, cov0
+
+
+@pytest.mark.parametrize("name", ["ekf", "isam2", "fixed_lag", "batch"])
+def test_kidnapping_is_detected_after_the_configured_run_of_steps(name):
+    cfg = EstimatorsConfig(kidnap_steps=3)
+    steps, pose0, cov0 = kidnapped_run(20, 30, np.random.default_rng(8), spurious=True)
+    est = estimators.create(name, room_map(), cfg)
+    est.initialize(pose0, cov0)
+    flags = [est.step(s).kidnap_detected for s in steps]
+    assert [k for k, f in enumerate(flags) if f] == [22]
+    assert est.finish().kidnap_steps == (22,)
+
+
+@pytest.mark.parametrize("name", ["ekf", "isam2"])
+def test_spurious_echoes_are_gated_and_raise_no_alarm(name):
+    steps, truth, pose0, cov0 = synthetic_run(30, np.random.default_rng(9))
+    rng = np.random.default_rng(10)
+    dirty = [
+        dataclasses.replace(
+            s,
+            features=(
+                *s.features,
+                Feature(FeatureKind.WALL, rng.uniform([-3, 0.5], [3, 6]), R_WALL.copy()),
+            ),
+        )
+        for s in steps
+    ]
+    est = estimators.create(name, room_map(), EstimatorsConfig(robust_kernel="huber"))
+    est.initialize(pose0, cov0)
+    outs = [est.step(s) for s in dirty]
+    assert not any(o.kidnap_detected for o in outs)
+    assert sum(o.n_gated for o in outs) >= 25
+    err = np.hypot(*(np.array([o.pose[:2] for o in outs]) - truth[:, :2]).T)
+    assert err.max() < 0.1
+
+
+def test_unknown_estimator_name_is_a_field_error():
+    with pytest.raises(GraphlocError) as info:
+        estimators.create("kalman", room_map(), EstimatorsConfig())
+    assert info.value.field == "estimators.name"
+    assert "ekf" in str(info.value)
+
+
+def test_create_accepts_either_argument_order_and_defaults():
+    world = room_map()
+    cfg = EstimatorsConfig(fixed_lag_steps=7)
+    a = estimators.create("fixed_lag", world, cfg)
+    b = estimators.create("fixed_lag", cfg, world)
+    assert a.lag == b.lag == 7.0
+    assert estimators.create("ekf", world).config == EstimatorsConfig()
+    assert set(NAMES) == {"odometry", "ekf", "isam2", "batch", "fixed_lag"}
+
+
+@pytest.mark.parametrize(
+    ("table", "field"),
+    [
+        ({"fixed_lag_steps": -1}, "estimators.fixed_lag_steps"),
+        ({"fixed_lag_steps": 0}, "estimators.fixed_lag_steps"),
+        ({"gate_probability": 1.0}, "estimators.gate_probability"),
+        ({"gate_probability": 0.0}, "estimators.gate_probability"),
+        ({"gate_probability": -0.5}, "estimators.gate_probability"),
+        ({"robust_kernel": "tukey"}, "estimators.robust_kernel"),
+        ({"robust_kernel_param": 0.0}, "estimators.robust_kernel_param"),
+        ({"ambiguity_margin": -1.0}, "estimators.ambiguity_margin"),
+        ({"visibility_margin_m": -0.1}, "estimators.visibility_margin_m"),
+        ({"map_sigma_rho_m": 0.05}, "estimators.map_sigma_alpha_deg"),
+        ({"map_sigma_alpha_deg": -1.0}, "estimators.map_sigma_alpha_deg"),
+        ({"initial_sigma_xy_m": 0.0}, "estimators.initial_sigma_xy_m"),
+        ({"relinearize_threshold": 0.0}, "estimators.relinearize_threshold"),
+        ({"relinearize_skip": 0}, "estimators.relinearize_skip"),
+        ({"kidnap_nis_threshold": -2.0}, "estimators.kidnap_nis_threshold"),
+        ({"kidnap_steps": 0}, "estimators.kidnap_steps"),
+        ({"fixed_lag_steps": 2.5}, "estimators.fixed_lag_steps"),
+        ({"gate_probabilty": 0.9}, "estimators.gate_probabilty"),
+    ],
+)
+def test_bad_estimator_settings_name_the_field(table, field):
+    with pytest.raises(GraphlocError) as info:
+        section_from_table(EstimatorsConfig, table, path="s.toml", section="estimators")
+    assert info.value.field == field
+    assert "s.toml" in str(info.value)
+
+
+def test_unknown_key_suggests_the_closest():
+    with pytest.raises(GraphlocError, match="gate_probability"):
+        section_from_table(
+            EstimatorsConfig, {"gate_probabilty": 0.9}, path="s.toml", section="estimators"
+        )
+
+
+def test_step_before_initialize_and_misplaced_first_step_are_refused():
+    steps, _, pose0, cov0 = synthetic_run(3, None)
+    est = estimators.create("ekf", room_map())
+    with pytest.raises(RuntimeError):
+        est.step(steps[0])
+    est.initialize(pose0, cov0)
+    with pytest.raises(ValueError):
+        est.step(steps[1])  # the first step carries no odometry
+    est.step(steps[0])
+    with pytest.raises(ValueError):
+        est.step(StepData(1, None, ()))
