@@ -314,8 +314,8 @@ class EstimatorsConfig:
         A feature whose two best map candidates are both inside the gate with squared
         Mahalanobis distances less than this apart is rejected as ambiguous.
     visibility_margin_m
-        Candidate walls are those visible from the predicted position or from points this
-        far from it along x or y (pose uncertainty), within the sonar range plus the margin.
+        Candidate walls are those visible from the predicted position within the sonar range
+        plus this margin, and walls whose perpendicular foot misses the segment by less.
     robust_kernel
         ``"none"``, ``"huber"`` or ``"cauchy"`` on the sonar factors.
     robust_kernel_param
