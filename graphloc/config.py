@@ -149,6 +149,9 @@ class SonarConfig:
         echo (missed or spurious) inside it, >= 0.
     min_group_bearings
         Extraction: regions with fewer echoes are dropped (isolated spurious echoes), >= 1.
+    valley_ratio
+        Extraction: a region is split where its amplitude dips below both its maxima on
+        either side divided by this (two reflectors at about the same range), > 1.
     peak_fit_half_width
         Extraction: bearings each side of the amplitude peak used to refine it by the
         parabola fit of ln A, >= 1.
@@ -169,7 +172,7 @@ class SonarConfig:
     reflectivity_jitter: float = 0.0
     detection_threshold: float = 1.0
     n_pulses: int = 16
-    amplitude_noise_rel: float = 0.2
+    amplitude_noise_rel: float = 0.25
     amplitude_noise_abs: float = 1.0
     range_noise_m: float = 0.002
     miss_rate: float = 0.01
@@ -177,7 +180,8 @@ class SonarConfig:
     range_tolerance_m: float = 0.06
     max_gap_bearings: int = 1
     min_group_bearings: int = 3
-    peak_fit_half_width: int = 4
+    valley_ratio: float = 3.0
+    peak_fit_half_width: int = 8
     classifier: Literal["eq7", "profile"] = "profile"
 
     def __post_init__(self) -> None:
@@ -212,6 +216,8 @@ class SonarConfig:
             raise FieldError("max_gap_bearings", f"must be >= 0, got {self.max_gap_bearings}")
         if self.min_group_bearings < 1:
             raise FieldError("min_group_bearings", f"must be >= 1, got {self.min_group_bearings}")
+        if not self.valley_ratio > 1.0:
+            raise FieldError("valley_ratio", f"must be > 1, got {self.valley_ratio}")
         if self.peak_fit_half_width < 1:
             raise FieldError("peak_fit_half_width", f"must be >= 1, got {self.peak_fit_half_width}")
         if self.classifier not in ("eq7", "profile"):

@@ -1,0 +1,189 @@
+r"""Wall / corner classification of sonar echoes, and the classifiers' confusion matrices.
+
+Both classifiers read the echo amplitude model of the source paper (eq. 6),
+
+.. math::
+
+    \ln A(θ) = \ln A_0 + N \ln C_r − 2 α_1 r − \ln(2r) − (4θ/θ_0)^2,
+
+``N = 1`` for a wall (one specular bounce), ``N = 2`` for a concave corner (a bounce on
+each wall).
+
+**eq7** (the paper's eq. 7). At the amplitude peak θ ≈ 0, so
+
+.. math::
+
+    N = \frac{\ln(2 A r / A_0) + 2 α_1 r}{\ln C_r},
+
+from the single strongest sample of the echo; ``N ≤ 1.5`` is a wall, above a corner
+(rounding, with 0 counted as a wall and 3 or more as a corner). With ``C_r`` near 1 the
+two classes differ by only ``|ln C_r|`` in log-amplitude (0.105 for ``C_r = 0.9``), so a
+few percent of amplitude noise in that one sample, and the peak sample lying up to half a
+bearing step off the beam axis, decide the class: the paper's 80–90 % rates.
+
+**profile** (the default). For one co-located transducer a wall and a corner give the
+*same* echo shape: the beam pattern around the reflector's direction, at a constant range
+across the bearings (a wall's specular echo always comes from the perpendicular foot; a
+corner's from its apex). So the information that separates them is the log-amplitude
+level, and what a better classifier adds is *all* of the region's bearings instead of one:
+``ln A_k`` is fitted by a parabola of the beam's known curvature ``(4/θ0)²`` (weighted
+least squares, the extractor's fit), giving the peak log-amplitude ``ĉ`` with variance
+``v``, not biased by the step offset and with the noise of 10–20 samples averaged. Under
+hypothesis ``N`` the peak is ``μ_N = ln A_0 + N ln C_r − 2 α_1 r − ln(2r)``, with the
+per-sweep reflectivity spread ``N σ_j²`` added to the variance; the log-likelihood ratio
+
+.. math::
+
+    Λ = \ln \mathcal N(ĉ; μ_2, v + 2σ_j^2) − \ln \mathcal N(ĉ; μ_1, v + σ_j^2)
+
+classifies a corner when ``Λ > 0`` (equal priors).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from typing import Any
+
+import numpy as np
+
+from graphloc.config import SonarConfig
+from graphloc.measurements import FeatureKind
+
+__all__ = [
+    "CLASSIFIERS",
+    "confusion_matrices",
+    "eq7_is_corner",
+    "eq7_reflections",
+    "model_log_peak",
+    "profile_is_corner",
+    "profile_log_likelihood_ratio",
+]
+
+CLASSIFIERS = ("eq7", "profile")
+
+
+def eq7_reflections(amplitude: Any, range_m: Any, config: SonarConfig) -> np.ndarray:
+    """The paper's eq. 7: number of reflections ``N`` from a peak amplitude and range.
+
+    Parameters
+    ----------
+    amplitude
+        Peak echo amplitude(s), receiver units (> 0).
+    range_m
+        Echo range(s), metres (> 0).
+    config
+        Uses ``a0``, ``attenuation_per_m`` and the nominal ``reflectivity``.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``N`` before rounding, the shape of the broadcast inputs.
+    """
+    a = np.asarray(amplitude, dtype=float)
+    r = np.asarray(range_m, dtype=float)
+    return (np.log(2.0 * a * r / config.a0) + 2.0 * config.attenuation_per_m * r) / math.log(
+        config.reflectivity
+    )
+
+
+def eq7_is_corner(n_reflections: Any) -> np.ndarray:
+    """``N`` rounded to 2 or more → corner; rounded to 1 or less → wall."""
+    return np.asarray(n_reflections, dtype=float) > 1.5
+
+
+def model_log_peak(range_m: Any, n_reflections: int, config: SonarConfig) -> np.ndarray:
+    """``ln A`` of eq. 6 at θ = 0 for ``N`` reflections at the nominal ``C_r``."""
+    r = np.asarray(range_m, dtype=float)
+    return (
+        math.log(config.a0)
+        + n_reflections * math.log(config.reflectivity)
+        - 2.0 * config.attenuation_per_m * r
+        - np.log(2.0 * r)
+    )
+
+
+def profile_log_likelihood_ratio(
+    log_peak: Any, log_peak_var: Any, range_m: Any, config: SonarConfig
+) -> np.ndarray:
+    """Log-likelihood ratio of corner (N = 2) against wall (N = 1) for fitted echo peaks.
+
+    Parameters
+    ----------
+    log_peak
+        Fitted peak log-amplitude ``ĉ`` of each echo region (from the whole profile).
+    log_peak_var
+        Its variance ``v``.
+    range_m
+        Range of each region, metres.
+    config
+        Uses ``a0``, ``attenuation_per_m``, ``reflectivity`` and ``reflectivity_jitter``.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``Λ``; > 0 favours a corner.
+    """
+    c = np.asarray(log_peak, dtype=float)
+    v = np.asarray(log_peak_var, dtype=float)
+    sj2 = config.reflectivity_jitter**2
+    out = np.zeros(np.broadcast(c, v, np.asarray(range_m)).shape)
+    for n, sign in ((2, 1.0), (1, -1.0)):
+        var = v + n * sj2
+        mu = model_log_peak(range_m, n, config)
+        out = out + sign * (-0.5 * (c - mu) ** 2 / var - 0.5 * np.log(var))
+    return out
+
+
+def profile_is_corner(llr: Any) -> np.ndarray:
+    """Corner where the log-likelihood ratio favours two reflections."""
+    return np.asarray(llr, dtype=float) > 0.0
+
+
+def confusion_matrices(extractions: Iterable[Any]) -> dict[str, dict[str, Any]]:
+    """Both classifiers' confusion matrices over the same extracted features.
+
+    Parameters
+    ----------
+    extractions
+        ``graphloc.features.Extraction`` objects (each carries, per feature, the eq. 7
+        ``N``, the profile likelihood ratio and the ground-truth class). Features of
+        spurious echoes (no ground truth) are left out.
+
+    Returns
+    -------
+    dict
+        ``{"eq7": m, "profile": m}`` with ``m = {"matrix": [[ww, wc], [cw, cc]],
+        "wall_correct": rate, "corner_correct": rate, "n_walls": int, "n_corners": int}``;
+        rows are the true class (wall, corner), columns the assigned class.
+    """
+    truth: list[np.ndarray] = []
+    eq7: list[np.ndarray] = []
+    prof: list[np.ndarray] = []
+    for ex in extractions:
+        tk = np.array(
+            [
+                -1 if f.true_kind is None else int(f.true_kind == FeatureKind.CORNER)
+                for f in ex.features
+            ],
+            dtype=int,
+        )
+        truth.append(tk)
+        eq7.append(eq7_is_corner(ex.eq7_n))
+        prof.append(profile_is_corner(ex.profile_llr))
+    t = np.concatenate(truth) if truth else np.zeros(0, dtype=int)
+    result: dict[str, dict[str, Any]] = {}
+    for name, pred_list in (("eq7", eq7), ("profile", prof)):
+        p = np.concatenate(pred_list).astype(int) if pred_list else np.zeros(0, dtype=int)
+        known = t >= 0
+        m = np.zeros((2, 2), dtype=int)
+        np.add.at(m, (t[known], p[known]), 1)
+        n_w, n_c = int(m[0].sum()), int(m[1].sum())
+        result[name] = {
+            "matrix": m.tolist(),
+            "wall_correct": m[0, 0] / n_w if n_w else float("nan"),
+            "corner_correct": m[1, 1] / n_c if n_c else float("nan"),
+            "n_walls": n_w,
+            "n_corners": n_c,
+        }
+    return result

@@ -1,0 +1,456 @@
+r"""Rotary ultrasonic sonar: the raw 360° sweep of echoes, simulated against a line map.
+
+The sensor sits at the robot's origin ({S} = {R}) and steps its transducer pair through
+``n_bearings`` bearings ``b_k = 2πk / n`` (200 steps of 1.8°). At each bearing it emits a
+train of pulses and keeps the *nearest* echo whose amplitude passes the receiver's
+detection threshold: range by time of flight, amplitude by the source paper's eq. 6,
+
+.. math::
+
+    A = A_0 \, C_r^N \, \frac{e^{-2 α_1 r}}{2 r} \, e^{-(4θ/θ_0)^2},
+
+θ the angle between the beam axis and the reflector's direction, ``N = 1`` for a wall,
+``N = 2`` for a concave corner.
+
+Reflectors. A wall returns a *specular* echo only from the foot of the perpendicular from
+the sensor, so it is a reflector when that foot lies on the segment; its direction is the
+wall's normal seen from the sensor, its range the perpendicular distance. A concave corner
+(two walls meeting with the sensor inside their interior angle) returns the double
+reflection from its apex, at the corner's distance, with ``C_r^N = C_{r,i} C_{r,j}``, the
+product of its two walls' coefficients (one bounce on each). A reflector whose line of
+sight crosses another wall is occluded and returns nothing.
+
+Errors. Once per sweep and per reflector the apparent direction is rotated by
+``δφ ~ N(0, σφ)`` and the apparent range shifted by ``δr ~ N(0, σr)`` (surface
+irregularity, sound-speed changes, stepper backlash); beam angles, ranges and amplitudes
+are computed from that apparent geometry, so a feature extracted from the sweep carries
+errors with exactly the standard deviations ``σφ, σr`` of the paper's eq. 11. On top:
+per-bearing time-of-flight noise, amplitude noise of a single pulse reduced by
+``√n_pulses`` (the receiver averages the pulse train), a per-sweep jitter of ``ln C_r``,
+lost echoes and spurious echoes at configurable rates.
+
+Everything is vectorised over bearings × reflectors.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import weakref
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from graphloc.config import SonarConfig
+from graphloc.errors import GraphlocError
+
+__all__ = [
+    "SOURCE_CORNER",
+    "SOURCE_NONE",
+    "SOURCE_SPURIOUS",
+    "SOURCE_WALL",
+    "Scan",
+    "simulate_scan",
+]
+
+SOURCE_NONE = 0
+SOURCE_WALL = 1
+SOURCE_CORNER = 2
+SOURCE_SPURIOUS = 3
+
+_TWO_PI = 2.0 * math.pi
+# Largest amplitude of a spurious echo, in multiples of the detection threshold.
+_SPURIOUS_MAX_GAIN = 20.0
+
+
+@dataclass(frozen=True)
+class Scan:
+    """One 360° sweep as the receiver reports it.
+
+    A bearing without an echo has ``range_m = NaN`` and ``amplitude = 0``.
+
+    Attributes
+    ----------
+    bearings_rad
+        ``(n,)`` beam axis of each step in the sensor frame, radians.
+    range_m
+        ``(n,)`` range of the nearest detected echo, metres; NaN when none.
+    amplitude
+        ``(n,)`` its amplitude (receiver units, the scale of ``A0``); 0 when none.
+    source_kind
+        ``(n,)`` int, ground truth of what produced the echo: 0 none, 1 wall, 2 corner,
+        3 spurious (all 0 for real data).
+    source_index
+        ``(n,)`` int, index of the wall (kind 1) or corner (kind 2) in the map, else -1.
+    """
+
+    bearings_rad: np.ndarray
+    range_m: np.ndarray
+    amplitude: np.ndarray
+    source_kind: np.ndarray
+    source_index: np.ndarray
+
+    @property
+    def n_bearings(self) -> int:
+        """Number of bearings in the sweep."""
+        return int(self.bearings_rad.shape[0])
+
+    @classmethod
+    def from_arrays(
+        cls,
+        bearings_rad: Any,
+        range_m: Any,
+        amplitude: Any,
+        source_kind: Any = None,
+        source_index: Any = None,
+    ) -> Scan:
+        """A validated scan from user data (a log of a real sensor, a test).
+
+        Parameters
+        ----------
+        bearings_rad, range_m, amplitude
+            Equal-length 1-D sequences; see the class attributes. ``range_m`` may be NaN
+            only where ``amplitude`` is 0 (no echo).
+        source_kind, source_index
+            Optional ground truth; zeros and -1 when omitted.
+
+        Raises
+        ------
+        GraphlocError
+            Naming the field (``range_m[17]``) on a wrong shape, a non-finite bearing, a
+            negative, zero or infinite range, a NaN range with a positive amplitude, or a
+            negative or non-finite amplitude.
+        """
+        arrays = {}
+        for name, value in (
+            ("bearings_rad", bearings_rad),
+            ("range_m", range_m),
+            ("amplitude", amplitude),
+        ):
+            try:
+                a = np.array(value, dtype=float)
+            except (TypeError, ValueError):
+                raise GraphlocError("must be a sequence of numbers", field=name) from None
+            if a.ndim != 1 or a.shape[0] < 1:
+                raise GraphlocError(
+                    f"must be a non-empty 1-D array, got shape {a.shape}", field=name
+                )
+            arrays[name] = a
+        n = arrays["bearings_rad"].shape[0]
+        for name in ("range_m", "amplitude"):
+            if arrays[name].shape[0] != n:
+                raise GraphlocError(
+                    f"has {arrays[name].shape[0]} values, bearings_rad has {n}", field=name
+                )
+        b, r, a = arrays["bearings_rad"], arrays["range_m"], arrays["amplitude"]
+
+        def fail(name: str, mask: np.ndarray, what: str, values: np.ndarray) -> None:
+            i = int(np.flatnonzero(mask)[0])
+            raise GraphlocError(f"{what}, got {values[i]}", field=f"{name}[{i}]")
+
+        if not np.all(np.isfinite(b)):
+            fail("bearings_rad", ~np.isfinite(b), "must be finite", b)
+        if not np.all(np.isfinite(a) & (a >= 0)):
+            fail("amplitude", ~(np.isfinite(a) & (a >= 0)), "must be finite and >= 0", a)
+        nan_r = np.isnan(r)
+        bad_r = ~nan_r & ~(np.isfinite(r) & (r > 0))
+        if np.any(bad_r):
+            fail("range_m", bad_r, "must be finite and > 0 (NaN for no echo)", r)
+        orphan = nan_r & (a > 0)
+        if np.any(orphan):
+            i = int(np.flatnonzero(orphan)[0])
+            raise GraphlocError(
+                f"is NaN but amplitude[{i}] = {a[i]} reports an echo", field=f"range_m[{i}]"
+            )
+        kind = (
+            np.zeros(n, dtype=np.int8)
+            if source_kind is None
+            else np.asarray(source_kind, dtype=np.int8)
+        )
+        index = (
+            np.full(n, -1, dtype=np.int32)
+            if source_index is None
+            else np.asarray(source_index, dtype=np.int32)
+        )
+        for name, arr in (("source_kind", kind), ("source_index", index)):
+            if arr.shape != (n,):
+                raise GraphlocError(f"must have shape ({n},), got {arr.shape}", field=name)
+        return cls(b, r, a, kind, index)
+
+
+def _reflectivity(world_map: Any, config: SonarConfig) -> np.ndarray:
+    """Per-wall Cr, the configured default where the map gives none (NaN or missing)."""
+    cr = getattr(world_map, "reflectivity", None)
+    n = world_map.starts.shape[0]
+    if cr is None:
+        return np.full(n, config.reflectivity)
+    cr = np.asarray(cr, dtype=float)
+    return np.where(np.isfinite(cr) & (cr > 0), cr, config.reflectivity)
+
+
+def _occluded(
+    origin: np.ndarray,
+    targets: np.ndarray,
+    starts: np.ndarray,
+    ends: np.ndarray,
+    own: np.ndarray,
+) -> np.ndarray:
+    """Whether each sight line origin → target crosses a wall (other than its own).
+
+    Parameters
+    ----------
+    origin
+        ``(2,)`` sensor position, world frame.
+    targets
+        ``(k, 2)`` reflection points.
+    starts, ends
+        ``(n, 2)`` wall segments.
+    own
+        ``(k, n)`` bool, the walls a target belongs to (never occlude it).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(k,)`` bool.
+    """
+    d = targets - origin  # (k, 2) sight lines, t in [0, 1]
+    e = ends - starts  # (n, 2)
+    w = starts - origin  # (n, 2)
+    denom = d[:, None, 0] * e[None, :, 1] - d[:, None, 1] * e[None, :, 0]  # d × e
+    parallel = np.abs(denom) < 1e-12
+    denom = np.where(parallel, 1.0, denom)  # parallel sight lines never cross a wall
+    t = (w[None, :, 0] * e[None, :, 1] - w[None, :, 1] * e[None, :, 0]) / denom
+    u = (w[None, :, 0] * d[:, None, 1] - w[None, :, 1] * d[:, None, 0]) / denom
+    # Strictly before the target (a wall ending at a corner does not hide the corner).
+    hit = (t > 1e-9) & (t < 1.0 - 1e-6) & (u >= -1e-9) & (u <= 1.0 + 1e-9) & ~own & ~parallel
+    return hit.any(axis=1)
+
+
+@dataclass(frozen=True)
+class _Geometry:
+    """Per-map constants of the sweep geometry (computed once per map)."""
+
+    starts: np.ndarray
+    ends: np.ndarray
+    lines: np.ndarray
+    normals: np.ndarray
+    edges: np.ndarray
+    inv_len2: np.ndarray
+    corner_points: np.ndarray
+    corner_walls: np.ndarray
+    corner_concave: np.ndarray
+    corner_dirs: np.ndarray
+    corner_cross: np.ndarray
+
+
+_GEOMETRY: weakref.WeakKeyDictionary[Any, _Geometry] = weakref.WeakKeyDictionary()
+
+
+def _geometry(world_map: Any) -> _Geometry:
+    """The map's sweep constants, cached on the (immutable) map object."""
+    try:
+        return _GEOMETRY[world_map]
+    except (KeyError, TypeError):
+        pass
+    starts = np.asarray(world_map.starts, dtype=float)
+    ends = np.asarray(world_map.ends, dtype=float)
+    lines = np.asarray(world_map.lines, dtype=float)
+    edges = ends - starts
+    points = np.asarray(getattr(world_map, "corner_points", np.zeros((0, 2))), dtype=float)
+    points = points.reshape(-1, 2)
+    cw = np.asarray(getattr(world_map, "corner_walls", np.zeros((0, 2))), dtype=int)
+    cw = cw.reshape(-1, 2)
+    concave = np.asarray(getattr(world_map, "corner_concave", np.zeros(0)), dtype=bool)
+    dirs = np.stack([_far_end_dirs(starts, ends, points, cw[:, j]) for j in (0, 1)], axis=1)
+    geo = _Geometry(
+        starts=starts,
+        ends=ends,
+        lines=lines,
+        normals=np.column_stack((np.cos(lines[:, 0]), np.sin(lines[:, 0]))),
+        edges=edges,
+        inv_len2=1.0 / np.einsum("ij,ij->i", edges, edges),
+        corner_points=points,
+        corner_walls=cw,
+        corner_concave=concave,
+        corner_dirs=dirs,
+        corner_cross=dirs[:, 0, 0] * dirs[:, 1, 1] - dirs[:, 0, 1] * dirs[:, 1, 0],
+    )
+    with contextlib.suppress(TypeError):  # not weak-referenceable: recompute each time
+        _GEOMETRY[world_map] = geo
+    return geo
+
+
+def _far_end_dirs(
+    starts: np.ndarray, ends: np.ndarray, points: np.ndarray, walls: np.ndarray
+) -> np.ndarray:
+    """Unit vectors from each corner point towards the far end of one of its walls."""
+    a, b = starts[walls], ends[walls]
+    closer_a = np.sum((a - points) ** 2, axis=1) < np.sum((b - points) ** 2, axis=1)
+    v = np.where(closer_a[:, None], b, a) - points
+    return v / np.hypot(v[:, 0], v[:, 1])[:, None]
+
+
+def _reflectors(
+    world_map: Any, position: np.ndarray, config: SonarConfig
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Visible specular reflectors from ``position``.
+
+    Returns
+    -------
+    direction_rad, range_m, log_cr_n, kind, index : numpy.ndarray
+        ``(k,)`` each: world direction from the sensor, distance, ``ln C_r^N``, source
+        kind (1 wall, 2 corner) and map index of every unoccluded reflector within range.
+    """
+    geo = _geometry(world_map)
+    starts, ends, lines = geo.starts, geo.ends, geo.lines
+    n_walls = starts.shape[0]
+    log_cr = np.log(_reflectivity(world_map, config))
+    reach = config.max_range_m + 5.0 * config.sigma_range_m
+
+    # Walls: perpendicular foot on the segment.
+    s = lines[:, 1] - (position @ geo.normals.T)  # signed distance to each line
+    foot = position + s[:, None] * geo.normals
+    t = np.einsum("ij,ij->i", foot - starts, geo.edges) * geo.inv_len2
+    dist = np.abs(s)
+    on_segment = (t >= 0.0) & (t <= 1.0)
+    wall_ok = on_segment & (dist > 1e-6) & (dist <= reach)
+    w_idx = np.flatnonzero(wall_ok)
+    w_dir = np.where(s[w_idx] > 0, lines[w_idx, 0], lines[w_idx, 0] + math.pi)
+    # Only walls near the sensor can occlude anything within reach.
+    end_dist = np.sqrt(
+        np.minimum(np.sum((starts - position) ** 2, axis=1), np.sum((ends - position) ** 2, axis=1))
+    )
+    near = np.flatnonzero(np.where(on_segment, dist, end_dist) <= reach)
+
+    # Concave corners with the sensor inside the interior angle.
+    points = geo.corner_points
+    c_idx = np.zeros(0, dtype=int)
+    c_dir = np.zeros(0)
+    c_log = np.zeros(0)
+    if points.shape[0]:
+        cw = geo.corner_walls
+        u, v = geo.corner_dirs[:, 0], geo.corner_dirs[:, 1]
+        wv = position - points
+        cuv = geo.corner_cross
+        cuw = u[:, 0] * wv[:, 1] - u[:, 1] * wv[:, 0]
+        cwv = wv[:, 0] * v[:, 1] - wv[:, 1] * v[:, 0]
+        inside = (cuw * cuv > 0) & (cwv * cuv > 0)
+        cdist = np.hypot(wv[:, 0], wv[:, 1])
+        corner_ok = geo.corner_concave & inside & (cdist <= reach) & (cdist > 1e-6)
+        c_idx = np.flatnonzero(corner_ok)
+        c_dir = np.arctan2(-wv[c_idx, 1], -wv[c_idx, 0])
+        c_log = log_cr[cw[c_idx, 0]] + log_cr[cw[c_idx, 1]]
+    else:
+        cdist = np.zeros(0)
+        cw = np.zeros((0, 2), dtype=int)
+
+    # Occlusion of every candidate's reflection point.
+    targets = np.concatenate((foot[w_idx], points[c_idx])) if points.shape[0] else foot[w_idx]
+    k_w = w_idx.shape[0]
+    own = np.zeros((targets.shape[0], n_walls), dtype=bool)
+    own[np.arange(k_w), w_idx] = True
+    if c_idx.shape[0]:
+        rows = np.arange(k_w, k_w + c_idx.shape[0])
+        own[rows, cw[c_idx, 0]] = True
+        own[rows, cw[c_idx, 1]] = True
+    visible = ~_occluded(position, targets, starts[near], ends[near], own[:, near])
+
+    direction = np.concatenate((w_dir, c_dir))[visible]
+    range_m = np.concatenate((dist[w_idx], cdist[c_idx]))[visible]
+    log_cr_n = np.concatenate((log_cr[w_idx], c_log))[visible]
+    kind = np.concatenate(
+        (
+            np.full(k_w, SOURCE_WALL, dtype=np.int8),
+            np.full(c_idx.shape[0], SOURCE_CORNER, dtype=np.int8),
+        )
+    )[visible]
+    index = np.concatenate((w_idx, c_idx)).astype(np.int32)[visible]
+    return direction, range_m, log_cr_n, kind, index
+
+
+def simulate_scan(
+    world_map: Any, pose_world: np.ndarray, config: SonarConfig, rng: np.random.Generator
+) -> Scan:
+    """Simulate one 360° sweep from a robot pose.
+
+    Parameters
+    ----------
+    world_map
+        A ``graphloc.linemap.LineMap`` (uses ``starts``, ``ends``, ``lines``,
+        ``reflectivity``, ``corner_points``, ``corner_concave``, ``corner_walls``).
+    pose_world
+        ``(3,)`` robot pose ``[x_m, y_m, theta_rad]`` in the world frame.
+    config
+        Sonar settings.
+    rng
+        The run's random generator (advanced by this call).
+
+    Returns
+    -------
+    Scan
+        The sweep, with ground truth of each echo's source.
+    """
+    x, y, heading = (float(v) for v in pose_world)
+    position = np.array([x, y])
+    n = config.n_bearings
+    bearings = np.arange(n) * config.bearing_step_rad
+
+    direction, dist, log_cr_n, kind, index = _reflectors(world_map, position, config)
+    k = dist.shape[0]
+    # Per-sweep apparent geometry of each reflector (the feature error model).
+    direction = direction + config.sigma_bearing_rad * rng.standard_normal(k)
+    dist = dist + config.sigma_range_m * rng.standard_normal(k)
+    if config.reflectivity_jitter > 0.0:
+        log_cr_n = log_cr_n + config.reflectivity_jitter * rng.standard_normal(k)
+    in_range = (dist >= config.min_range_m) & (dist <= config.max_range_m)
+    direction, dist, log_cr_n = direction[in_range], dist[in_range], log_cr_n[in_range]
+    kind, index = kind[in_range], index[in_range]
+    k = dist.shape[0]
+
+    range_out = np.full(n, np.nan)
+    amp_out = np.zeros(n)
+    kind_out = np.zeros(n, dtype=np.int8)
+    index_out = np.full(n, -1, dtype=np.int32)
+    if k:
+        # Beam angle θ (k, n) between each bearing's axis and each reflector.
+        theta = bearings[None, :] + (heading - direction)[:, None]
+        theta = theta - _TWO_PI * np.round(theta / _TWO_PI)
+        peak = config.a0 * np.exp(log_cr_n - 2.0 * config.attenuation_per_m * dist) / (2 * dist)
+        gain = (4.0 / config.beam_width_rad) ** 2
+        amp = peak[:, None] * np.exp(-gain * theta * theta)
+        noise = rng.standard_normal((3, k, n))
+        amp = amp * (1.0 + config.amplitude_noise_rel_mean * noise[0]) + (
+            config.amplitude_noise_abs_mean * noise[1]
+        )
+        ranges = dist[:, None] + config.range_noise_m * noise[2]
+        # The receiver keeps the nearest echo above threshold.
+        candidate = np.where(amp >= config.detection_threshold, ranges, np.inf)
+        best = np.argmin(candidate, axis=0)
+        cols = np.arange(n)
+        best_range = candidate[best, cols]
+        hit = np.isfinite(best_range)
+        range_out[hit] = best_range[hit]
+        amp_out[hit] = amp[best, cols][hit]
+        kind_out[hit] = kind[best[hit]]
+        index_out[hit] = index[best[hit]]
+
+    u = rng.random((3, n))
+    lost = u[0] < config.miss_rate
+    range_out[lost] = np.nan
+    amp_out[lost] = 0.0
+    kind_out[lost] = SOURCE_NONE
+    index_out[lost] = -1
+    spurious = u[1] < config.spurious_rate
+    if np.any(spurious):
+        s_range = config.min_range_m + (config.max_range_m - config.min_range_m) * u[2]
+        # A spurious echo wins where it is nearer than the real one (or there is none).
+        wins = spurious & ~(range_out <= s_range)
+        m = int(np.count_nonzero(wins))
+        range_out[wins] = s_range[wins]
+        amp_out[wins] = config.detection_threshold * np.exp(
+            math.log(_SPURIOUS_MAX_GAIN) * rng.random(m)
+        )
+        kind_out[wins] = SOURCE_SPURIOUS
+        index_out[wins] = -1
+    return Scan(bearings, range_out, amp_out, kind_out, index_out)

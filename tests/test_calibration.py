@@ -1,0 +1,75 @@
+"""ML calibration of σφ, σr from logged features against the true poses."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from graphloc.calibration import fit_wall_noise, wall_residuals
+from graphloc.config import SonarConfig
+from graphloc.errors import GraphlocError
+from graphloc.features import extract_features
+from graphloc.linemap import LineMap
+from graphloc.measurements import StepData
+from graphloc.sonar import simulate_scan
+
+ROOM = LineMap.from_segments(
+    "room",
+    [
+        [[0, 0], [2, 0]],
+        [[2, 0], [2, -0.3]],
+        [[2, -0.3], [3, -0.3]],
+        [[3, -0.3], [3, 0]],
+        [[3, 0], [6, 0]],
+        [[6, 0], [6, 4]],
+        [[6, 4], [0, 4]],
+        [[0, 4], [0, 0]],
+    ],
+)
+
+
+def simulated_log(config: SonarConfig, n_steps: int, seed: int) -> list[StepData]:
+    rng = np.random.default_rng(seed)
+    steps = []
+    for i in range(n_steps):
+        pose = np.array([rng.uniform(0.5, 5.5), rng.uniform(0.5, 3.5), rng.uniform(-3, 3)])
+        ex = extract_features(simulate_scan(ROOM, pose, config, rng), config)
+        steps.append(StepData(i, None, ex.features, pose))
+    return steps
+
+
+@pytest.mark.parametrize(("sigma_deg", "sigma_m"), [(3.0, 0.03), (1.5, 0.06)])
+def test_ml_fit_recovers_the_configured_sigmas(sigma_deg: float, sigma_m: float) -> None:
+    config = SonarConfig(sigma_bearing_deg=sigma_deg, sigma_range_m=sigma_m)
+    steps = simulated_log(config, 400, seed=3)
+    res = wall_residuals(steps, ROOM, config.max_range_m)
+    assert res.shape[0] > 800
+    fit = fit_wall_noise(res)
+    assert fit.sigma_bearing_deg == pytest.approx(sigma_deg, rel=0.10)
+    assert fit.sigma_range_m == pytest.approx(sigma_m, rel=0.10)
+    assert fit.outlier_fraction < 0.05
+
+
+def test_fit_is_plain_ml_without_outliers_and_robust_with_them() -> None:
+    rng = np.random.default_rng(0)
+    s = np.array([math.radians(3.0), 0.03])
+    e = rng.standard_normal((5000, 2)) * s
+    fit = fit_wall_noise(e)
+    # The ML σ² of zero-mean Gaussian data is mean(e²): EM with ε → 0 lands there.
+    assert fit.sigma_bearing_rad == pytest.approx(math.sqrt(np.mean(e[:, 0] ** 2)), rel=0.01)
+    assert fit.sigma_range_m == pytest.approx(math.sqrt(np.mean(e[:, 1] ** 2)), rel=0.01)
+    window = np.array([math.radians(20.0), 0.3])
+    outliers = rng.uniform(-1, 1, (500, 2)) * window
+    fit = fit_wall_noise(np.concatenate((e, outliers)))
+    assert fit.sigma_bearing_rad == pytest.approx(s[0], rel=0.05)
+    assert fit.sigma_range_m == pytest.approx(s[1], rel=0.05)
+    assert fit.outlier_fraction == pytest.approx(500 / 5500, abs=0.02)
+    assert np.std(np.concatenate((e, outliers))[:, 1]) > 1.8 * s[1]  # plain std is ruined
+
+
+def test_too_few_features_is_an_error() -> None:
+    with pytest.raises(GraphlocError) as err:
+        fit_wall_noise(np.zeros((3, 2)))
+    assert err.value.field == "features"
