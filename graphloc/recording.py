@@ -53,6 +53,7 @@ __all__ = [
     "estimator_ellipse",
     "estimator_path",
     "estimator_pose",
+    "map_bounds",
     "series_path",
 ]
 
@@ -206,14 +207,32 @@ def _association_pairs(associations: Any) -> list[tuple[int, str, int]]:
     return out
 
 
-def default_blueprint(estimator_names: Sequence[str] = ()) -> Any:
-    """The default layout: the 2D map, the error / NEES time series, the text log."""
+def map_bounds(world_map: Any, margin_m: float = 1.0) -> tuple[tuple[float, float], ...]:
+    """``((x_min, x_max), (y_min, y_max))`` of a map's walls plus a margin, metres."""
+    pts = np.vstack([np.asarray(world_map.starts, float), np.asarray(world_map.ends, float)])
+    lo, hi = pts.min(axis=0) - margin_m, pts.max(axis=0) + margin_m
+    return (float(lo[0]), float(hi[0])), (float(lo[1]), float(hi[1]))
+
+
+def default_blueprint(bounds: tuple[tuple[float, float], ...] | None = None) -> Any:
+    """The default layout: the 2D map, the error / NEES time series, the text log.
+
+    Parameters
+    ----------
+    bounds
+        ``((x_min, x_max), (y_min, y_max))`` the map view opens on (default: fit
+        everything, which a diverging dead-reckoning path can make huge).
+    """
     import rerun.blueprint as rrb
 
-    del estimator_names  # the series views collect every estimator under their origin
+    visual = (
+        None
+        if bounds is None
+        else rrb.VisualBounds2D(x_range=list(bounds[0]), y_range=list(bounds[1]))
+    )
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial2DView(origin=f"/{WORLD}", name="map"),
+            rrb.Spatial2DView(origin=f"/{WORLD}", name="map", visual_bounds=visual),
             rrb.Vertical(
                 rrb.Tabs(
                     rrb.TimeSeriesView(
@@ -285,15 +304,13 @@ class RerunLogger(NullLogger):
     ----------
     path
         The ``.rrd`` file to write.
-    estimator_names
-        The estimators that will be logged (for the blueprint).
+    world_map
+        The map, if known now: the map view opens on its extent.
     recording_name
         Shown in the viewer.
     """
 
-    def __init__(
-        self, path: str | Path, estimator_names: Sequence[str] = (), recording_name: str = ""
-    ):
+    def __init__(self, path: str | Path, world_map: Any = None, recording_name: str = ""):
         import rerun as rr
 
         self._rr = rr
@@ -301,7 +318,8 @@ class RerunLogger(NullLogger):
         self._tmp = self.path.with_name(f".{self.path.name}.{uuid.uuid4().hex[:8]}.part")
         self._rec = rr.RecordingStream("graphloc", recording_id=uuid.uuid4())
         self._rec.set_log_time_enabled(False)
-        self._rec.save(self._tmp, default_blueprint=default_blueprint(estimator_names))
+        bounds = None if world_map is None else map_bounds(world_map)
+        self._rec.save(self._tmp, default_blueprint=default_blueprint(bounds))
         if recording_name:
             self._rec.send_recording_name(recording_name)
         self._closed = False

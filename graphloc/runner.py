@@ -249,9 +249,11 @@ def localize(
             if name == primary:
                 prim = s
             if s.n_gated or s.n_ambiguous:
+                what = [f"gated out {s.n_gated}"] if s.n_gated else []
+                what += [f"rejected {s.n_ambiguous} as ambiguous"] if s.n_ambiguous else []
                 log.log_event(
-                    f"step {data.index}: {name} gated out {s.n_gated} and rejected "
-                    f"{s.n_ambiguous} ambiguous of {len(data.features)} features",
+                    f"step {data.index}: {name} {' and '.join(what)} "
+                    f"of {len(data.features)} features",
                     level="WARN",
                 )
             if getattr(s, "kidnap_detected", False):
@@ -447,7 +449,9 @@ def run_scenario(
     poses_true = np.asarray(run.poses_true, dtype=float).reshape(-1, 3)
     files: dict[str, Path] = {}
     logger: NullLogger = (
-        RerunLogger(out / "run.rrd", names, recording_name=f"{sc.name} {estimator} seed {seed}")
+        RerunLogger(
+            out / "run.rrd", sc.world_map, recording_name=f"{sc.name} {estimator} seed {seed}"
+        )
         if rerun
         else NullLogger()
     )

@@ -35,7 +35,7 @@ def _fake_run(path, n_steps=12, names=("odometry", "isam2")):
         ends=np.array([[20.0, -1.0], [20.0, 1.0]]),
         corner_points=np.array([[20.0, 1.0]]),
     )
-    logger = rec.RerunLogger(path, names, recording_name="fake")
+    logger = rec.RerunLogger(path, world, recording_name="fake")
     logger.log_map(world)
     b = np.linspace(-math.pi, math.pi, 200, endpoint=False)
     for k in range(n_steps):
