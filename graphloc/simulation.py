@@ -1,14 +1,16 @@
 """A whole simulated run: true stops, odometry, and a sonar sweep with its features per stop.
 
 **Random streams.** One ``numpy.random.Generator`` is made from the seed
-(``default_rng(seed)``) and split with ``Generator.spawn(2)`` into
+(``default_rng(seed)``) and split with ``Generator.spawn(3)`` into
 
 1. the odometry stream: ``simulate_odometry`` draws all steps' wheel and skid errors in
    one call (``(n − 1, 8)`` standard normals, step-major);
-2. the sonar stream: one ``sense`` call per stop, in stop order, from stop 0.
+2. the sonar stream: one ``sense`` call per stop, in stop order, from stop 0;
+3. the fault stream: :func:`graphloc.faults.apply_faults` on the clean run.
 
-The two streams are independent, so changing the sonar's settings leaves the odometry of a
-seed unchanged. Same scenario and seed: bit-identical run.
+The streams are independent, so changing the sonar's settings leaves the odometry of a
+seed unchanged, and switching a fault on leaves the clean run's draws untouched. Same
+scenario and seed: bit-identical run.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from graphloc.config import SonarConfig
+from graphloc.faults import FaultEvent, apply_faults
 from graphloc.linemap import LineMap
 from graphloc.measurements import Feature, StepData
 from graphloc.motion import plan_stops, simulate_odometry
@@ -56,11 +59,14 @@ class SimulatedRun:
         One ``StepData`` per stop; step 0 has no odometry.
     poses_true
         Ground truth ``[x_m, y_m, θ_rad]`` per stop, world frame, shape (n, 3).
+    fault_events
+        The faults injected by the scenario's ``[faults]`` table, in step order.
     """
 
     scenario: Scenario
     steps: tuple[StepData, ...]
     poses_true: np.ndarray
+    fault_events: tuple[FaultEvent, ...] = ()
 
 
 def simulate_run(
@@ -86,7 +92,7 @@ def simulate_run(
     if seed != scenario.seed:
         scenario = scenario.with_overrides(seed=seed)
     sense = sense_with_sonar if sense is None else sense
-    odo_rng, sonar_rng = np.random.default_rng(seed).spawn(2)
+    odo_rng, sonar_rng, fault_rng = np.random.default_rng(seed).spawn(3)
     poses = plan_stops(scenario.path.waypoints, scenario.path.step_m, scenario.path.laps)
     poses.setflags(write=False)
     odometry = simulate_odometry(poses, scenario.odometry, odo_rng)
@@ -102,4 +108,14 @@ def simulate_run(
                 scan=scan,
             )
         )
-    return SimulatedRun(scenario=scenario, steps=tuple(steps), poses_true=poses)
+    faulty, events = apply_faults(
+        tuple(steps),
+        scenario.faults,
+        fault_rng,
+        sigma_bearing_rad=scenario.sonar.sigma_bearing_rad,
+        sigma_range_m=scenario.sonar.sigma_range_m,
+    )
+    if events:
+        poses = np.array([s.pose_true for s in faulty])
+        poses.setflags(write=False)
+    return SimulatedRun(scenario=scenario, steps=faulty, poses_true=poses, fault_events=events)

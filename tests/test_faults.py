@@ -125,3 +125,26 @@ def test_bad_fault_settings_name_the_field(table: dict, field: str) -> None:
     with pytest.raises(GraphlocError, match=field.replace(".", r"\.")) as err:
         section_from_table(FaultsConfig, table, path="s.toml", section="faults")
     assert "s.toml" in str(err.value)
+
+
+def test_simulated_run_applies_faults_without_disturbing_the_clean_draws() -> None:
+    from graphloc.scenario import bundled_datasets_dir, load_scenario
+    from graphloc.simulation import simulate_run
+
+    scenario = load_scenario(bundled_datasets_dir() / "scenarios" / "corridor_short.toml")
+
+    def sense(world_map, pose, config, rng):  # cheap stand-in for the sonar: one draw per stop
+        return None, (Feature(FeatureKind.WALL, np.array([rng.normal(), 1.0]), np.eye(2)),)
+
+    clean = simulate_run(scenario, sense=sense)
+    faulty = simulate_run(
+        scenario.with_overrides(
+            faults={"kidnap_step": 5, "kidnap_skip_steps": 2, "slip_step": 8, "slip_m": 0.1}
+        ),
+        sense=sense,
+    )
+    assert [e.kind for e in faulty.fault_events] == ["kidnap", "slip"]
+    assert len(faulty.steps) == len(clean.steps) - 2
+    np.testing.assert_array_equal(faulty.poses_true, np.delete(clean.poses_true, [5, 6], axis=0))
+    for a, b in zip(clean.steps[:5], faulty.steps[:5], strict=True):
+        np.testing.assert_array_equal(a.features[0].z, b.features[0].z)
