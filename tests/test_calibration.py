@@ -73,3 +73,19 @@ def test_too_few_features_is_an_error() -> None:
     with pytest.raises(GraphlocError) as err:
         fit_wall_noise(np.zeros((3, 2)))
     assert err.value.field == "features"
+
+
+def test_evaluation_counts_and_fits_the_same_sweeps() -> None:
+    from graphloc.sonar_eval import evaluate_sonar
+
+    config = SonarConfig()
+    rng = np.random.default_rng(4)
+    poses = np.column_stack(
+        (rng.uniform(0.5, 5.5, 40), rng.uniform(0.5, 3.5, 40), rng.uniform(-3, 3, 40))
+    )
+    ev = evaluate_sonar(ROOM, poses, config, np.random.default_rng(5), repeats=3)
+    assert ev.n_sweeps == 120
+    cm = ev.confusion["profile"]
+    assert cm["n_walls"] + cm["n_corners"] <= ev.n_features
+    assert ev.fit.sigma_bearing_deg == pytest.approx(3.0, rel=0.2)
+    assert ev.std_range_m == pytest.approx(0.03, rel=0.25)
