@@ -13,10 +13,10 @@ interrupt the results, the report and the figures are written from the trials th
 finished.
 
 Aggregates (``results.json``): median, mean and 95th percentile over trials of the end
-errors and the ATE; the pose NEES averaged over trials at each step (the first step,
-the prior, left out) and then over steps, with the two-sided 95 % χ² band of a mean of
-``N`` trials, ``[χ²_{3N}(0.025), χ²_{3N}(0.975)] / N``, and pass/fail; per-step wall
-time (median, p99) and the final solve's time.
+errors and the ATE; the pose NEES averaged over trials at each step and then over
+steps, with the two-sided 95 % χ² band of a mean of ``N`` trials,
+``[χ²_{3N}(0.025), χ²_{3N}(0.975)] / N``, and pass/fail; per-step wall time (median, p99)
+and the final solve's time.
 """
 
 from __future__ import annotations
@@ -172,7 +172,7 @@ def aggregate(
         )
         nees_steps = _per_step(trials, name, "nees")
         anees = np.nanmean(nees_steps, axis=0)
-        scored = anees[1:] if len(anees) > 1 else anees
+        scored = anees
         nees_mean = float(np.nanmean(scored))
         step_medians = [b["step_ms"]["median"] for b in blocks]
         step_p99 = [b["step_ms"]["p99"] for b in blocks]

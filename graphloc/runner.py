@@ -49,6 +49,7 @@ __all__ = [
     "dumps_json",
     "estimator_metrics",
     "feature_statistics",
+    "initial_estimate",
     "localize",
     "resolve_scenario",
     "run_scenario",
@@ -151,11 +152,27 @@ def _make_estimator(name: str, scenario: Any) -> Any:
 class _Run:
     steps: tuple[StepData, ...]
     poses_true: np.ndarray
+    initial_pose: np.ndarray
     faults: tuple[Any, ...] = ()
 
 
+def initial_estimate(pose_true: np.ndarray, cov0: np.ndarray, seed: int) -> np.ndarray:
+    """The start pose the estimators are given: the truth perturbed by the prior.
+
+    ``x̂₀ = x₀ · Exp(e)⁻¹`` with ``e ~ N(0, P₀)``, so ``x̂₀.localCoordinates(x₀) = e``:
+    the prior ``(x̂₀, P₀)`` is then exactly as uncertain as it claims, which a Monte Carlo
+    consistency test needs. The draw comes from its own stream,
+    ``SeedSequence(seed, spawn_key=(3,))``, beside the simulation's.
+    """
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(3,)))
+    e = rng.multivariate_normal(np.zeros(3), np.asarray(cov0, dtype=float))
+    x0 = gtsam.Pose2(float(pose_true[0]), float(pose_true[1]), float(pose_true[2]))
+    est = x0.compose(gtsam.Pose2.Expmap(e).inverse())
+    return np.array([est.x(), est.y(), est.theta()])
+
+
 def simulate(scenario: Any, seed: int) -> _Run:
-    """Simulate a run and inject the scenario's faults, if any.
+    """Simulate a run, inject the scenario's faults, if any, and draw the start estimate.
 
     The faults draw from their own stream, ``SeedSequence(seed, spawn_key=(2,))``: a
     sibling of the simulation's odometry and sonar streams (spawn keys 0 and 1), so
@@ -165,9 +182,11 @@ def simulate(scenario: Any, seed: int) -> _Run:
     from graphloc.simulation import simulate_run
 
     run = simulate_run(scenario, seed=seed)
+    truth = np.asarray(run.poses_true, dtype=float).reshape(-1, 3)
+    x0 = initial_estimate(truth[0], scenario.estimators.initial_covariance, seed)
     faults_cfg = getattr(scenario, "faults", None)
     if faults_cfg is None or not getattr(faults_cfg, "any_active", False):
-        return _Run(tuple(run.steps), np.asarray(run.poses_true, dtype=float).reshape(-1, 3))
+        return _Run(tuple(run.steps), truth, x0)
     from graphloc.faults import apply_faults
 
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(2,)))
@@ -179,7 +198,7 @@ def simulate(scenario: Any, seed: int) -> _Run:
         sigma_range_m=scenario.sonar.sigma_range_m,
     )
     truth = np.array([s.pose_true for s in steps], dtype=float).reshape(-1, 3)
-    return _Run(tuple(steps), truth, tuple(events))
+    return _Run(tuple(steps), truth, x0, tuple(events))
 
 
 def _initial_pose(run: Any) -> np.ndarray:
