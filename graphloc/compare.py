@@ -110,7 +110,10 @@ def run_trial(
             ests[key] = block
     record["estimators"] = ests
     if run.faults:
-        record["faults"] = [{"step": ev.step, "kind": ev.kind} for ev in run.faults]
+        record["faults"] = [
+            {"step": ev.step, "end_step": ev.end_step, "kind": ev.kind, "detail": ev.detail}
+            for ev in run.faults
+        ]
     record["features"] = feature_statistics(
         run.steps, runs.get(_PRIMARY) or next(iter(runs.values()))
     )
@@ -209,6 +212,9 @@ def aggregate(
         "wall_rate": _r(ok_w / tw) if tw else None,
         "corner_rate": _r(ok_c / tc) if tc else None,
     }
+    faults = [t["faults"] for t in trials if t.get("faults")]
+    if faults:
+        out["faults"] = faults[0]  # the same table for every trial; the first trial's events
     out["paper"] = PAPER_TABLE1
     out["checks"] = _checks(out["estimators"])
     return out

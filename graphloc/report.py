@@ -213,6 +213,9 @@ def markdown_report(results: Mapping[str, Any], figures: Sequence[str] = ()) -> 
             f"Walls classified as walls: {_num(100 * f['wall_rate'], 1)} %; corners as corners: "
             f"{_num(100 * f['corner_rate'], 1)} % (the paper: 80–90 % and about 80 %).",
         ]
+    if results.get("faults"):
+        lines += ["", "## Injected faults", "", "As injected in the first trial:", ""]
+        lines += [f"- step {f['step']}: {f['kind']}: {f['detail']}" for f in results["faults"]]
     checks = results.get("checks", {})
     if checks:
         lines += ["", "## Claims", ""]

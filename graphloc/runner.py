@@ -172,33 +172,13 @@ def initial_estimate(pose_true: np.ndarray, cov0: np.ndarray, seed: int) -> np.n
 
 
 def simulate(scenario: Any, seed: int) -> _Run:
-    """Simulate a run, inject the scenario's faults, if any, and draw the start estimate.
-
-    The faults draw from their own stream, ``SeedSequence(seed, spawn_key=(2,))``: a
-    sibling of the simulation's odometry and sonar streams (spawn keys 0 and 1), so
-    switching a fault on leaves the clean run's random numbers unchanged. A kidnapping
-    drops stops, so the truth is taken from the steps that remain.
-    """
+    """Simulate a run (faults included, see ``simulate_run``) and draw the start estimate."""
     from graphloc.simulation import simulate_run
 
     run = simulate_run(scenario, seed=seed)
     truth = np.asarray(run.poses_true, dtype=float).reshape(-1, 3)
     x0 = initial_estimate(truth[0], scenario.estimators.initial_covariance, seed)
-    faults_cfg = getattr(scenario, "faults", None)
-    if faults_cfg is None or not getattr(faults_cfg, "any_active", False):
-        return _Run(tuple(run.steps), truth, x0)
-    from graphloc.faults import apply_faults
-
-    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(2,)))
-    steps, events = apply_faults(
-        tuple(run.steps),
-        faults_cfg,
-        rng,
-        sigma_bearing_rad=scenario.sonar.sigma_bearing_rad,
-        sigma_range_m=scenario.sonar.sigma_range_m,
-    )
-    truth = np.array([s.pose_true for s in steps], dtype=float).reshape(-1, 3)
-    return _Run(tuple(steps), truth, x0, tuple(events))
+    return _Run(tuple(run.steps), truth, x0, tuple(getattr(run, "fault_events", ())))
 
 
 def _initial_pose(run: Any) -> np.ndarray:
