@@ -1,7 +1,9 @@
 """Custom GTSAM factors and the measurement models behind them (numpy, scipy, gtsam only).
 
 Models (pure functions returning value and Jacobians): :mod:`factors.lines`,
-:mod:`factors.corners`. Factors: :mod:`factors.line_factors`, :mod:`factors.corner_factors`.
+:mod:`factors.corners`. Factors: :mod:`factors.line_factors`, :mod:`factors.corner_factors`;
+the line measurements as GTSAM's built-in pose priors (no Python callback):
+:mod:`factors.line_priors`.
 Pose Jacobians and pose covariances are in GTSAM's Pose2 body tangent throughout.
 """
 
@@ -16,6 +18,9 @@ from factors.line_factors import pose_line_factor as pose_line_factor
 from factors.line_factors import sqrt_information as sqrt_information
 from factors.line_factors import stacked_error_and_jacobian as stacked_error_and_jacobian
 from factors.line_factors import stacked_line_factor as stacked_line_factor
+from factors.line_priors import line_prior_factors as line_prior_factors
+from factors.line_priors import separable_covariances as separable_covariances
+from factors.line_priors import side_normalized_lines as side_normalized_lines
 from factors.lines import line_residual as line_residual
 from factors.lines import normalize_line as normalize_line
 from factors.lines import pose_covariance_to_body as pose_covariance_to_body
@@ -32,6 +37,7 @@ __all__ = [
     "corner_factor",
     "kernel_weights",
     "line_factor",
+    "line_prior_factors",
     "line_residual",
     "normalize_line",
     "pose_covariance_to_body",
@@ -42,6 +48,8 @@ __all__ = [
     "predict_line",
     "predict_lines",
     "predicted_line_covariance",
+    "separable_covariances",
+    "side_normalized_lines",
     "sqrt_information",
     "stacked_error_and_jacobian",
     "stacked_line_factor",

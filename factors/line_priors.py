@@ -1,0 +1,199 @@
+r"""Line measurements of a pose as GTSAM's built-in pose priors: exact, no Python callback.
+
+The wall model is linear in the world coordinates of the pose. Normalize a world line
+``[α_W, ρ_W]`` to the robot's side once, at a reference pose (the association's predicted
+pose): ``s = sign(ρ_W − n_W·t)``, ``[α, ρ] = [α_W + π, −ρ_W]`` if ``s < 0`` else
+``[α_W, ρ_W]``, ``n = [cos α, sin α]``. While the robot stays on that side,
+
+.. math::
+
+    h(z_W, x) = [\,α − θ,\; ρ − n·t\,], \qquad x = (t, θ),
+
+exactly the normalized prediction of :func:`factors.lines.predict_lines`. For a measurement
+``[φ, r]`` with ``R = diag(σ_φ², σ_r²)``:
+
+- the range row ``(ρ − r − n·t)/σ_r`` is the whitened error of a ``PoseTranslationPrior2D``
+  at any point ``p`` with ``n·p = ρ − r``, with the singular square-root information
+  ``[[−n_x/σ_r, −n_y/σ_r], [0, 0]]`` (its error is ``t − p`` in the world frame; GTSAM
+  supplies the body-tangent Jacobian ``[R(θ), 0]``);
+- the angle row is, up to its sign, the error of a ``PoseRotationPrior2D`` at
+  ``θ* = α − φ`` with ``σ_φ``: ``wrap(θ − θ*) = −wrap(α − θ − φ)`` (a sign flip of a whole
+  row changes neither ``AᵀA`` nor ``Aᵀb``).
+
+Collapsed form (:func:`line_prior_factors`, the default). Without a robust kernel the sum
+over a step's ``k`` lines is a quadratic in ``t`` plus one in ``θ``:
+
+.. math::
+
+    \sum_i \frac{(n_i·t − c_i)^2}{σ_{r,i}^2} = (t − p^*)ᵀ M (t − p^*) + \text{const},
+    \quad M = \sum_i \frac{n_i n_iᵀ}{σ_{r,i}^2}, \quad M p^* = \sum_i \frac{c_i n_i}{σ_{r,i}^2},
+
+``c_i = ρ_i − r_i``: ONE translation prior at ``p*`` with square-root information ``U``,
+``UᵀU = M`` (upper Cholesky factor; when every line is parallel ``M`` has rank one, ``U``'s
+second row is zero and ``p*`` is the minimum-norm solution — the right-hand side lies in
+``M``'s range, so the identity still holds). And ONE rotation prior at the
+information-weighted mean ``θ̄ = θ*_0 + Σ w_i wrap(θ*_i − θ*_0) / W``, ``w_i = σ_{φ,i}^{-2}``,
+``W = Σ w_i``, with ``σ = W^{-1/2}``: exact while ``|θ − θ̄|`` plus the spread of the
+``θ*_i`` stays below π (the ``θ*_i`` are all estimates of the heading, degrees apart).
+The linearization (``AᵀA``, ``Aᵀb``) then equals that of the stacked custom factor at
+every pose; ``error()`` differs from it by a constant.
+
+Scope. Only diagonal measurement covariances separate into the two priors (a correlated
+``[φ, r]`` couples ``θ`` and ``t``), and only without a kernel: the stacked factor's robust
+weight is one per measurement from the norm of its whitened 2-vector, and no built-in
+factor on a ``Pose2`` carries both rows with an error linear in ``(t, θ)``. Corners
+(``R(θ)ᵀ(p − t)``, not linear in ``(t, θ)`` jointly) stay on the custom factor.
+"""
+
+from __future__ import annotations
+
+import math
+
+import gtsam
+import numpy as np
+
+from factors.lines import wrap_angle
+
+__all__ = ["line_prior_factors", "separable_covariances", "side_normalized_lines"]
+
+#: Eigenvalue ratio below which the normal matrix counts as rank one (parallel lines).
+_RANK_TOL = 1e-12
+
+
+def separable_covariances(covariances: np.ndarray) -> bool:
+    """Whether every ``[φ, r]`` covariance is diagonal (the case the priors represent).
+
+    Parameters
+    ----------
+    covariances
+        ``(k, 2, 2)`` measurement covariances.
+
+    Returns
+    -------
+    bool
+        True if all off-diagonal entries are exactly zero.
+    """
+    c = np.asarray(covariances, dtype=float).reshape(-1, 2, 2)
+    return bool(np.all(c[:, 0, 1] == 0.0) and np.all(c[:, 1, 0] == 0.0))
+
+
+def side_normalized_lines(
+    lines_world: np.ndarray, pose_side: gtsam.Pose2 | np.ndarray
+) -> np.ndarray:
+    """World lines normalized to the side of the robot at ``pose_side``.
+
+    Parameters
+    ----------
+    lines_world
+        ``(k, 2)`` world lines ``[α_W_rad, ρ_W_m]``.
+    pose_side
+        Reference pose (``gtsam.Pose2`` or ``[x_m, y_m, θ_rad]``, world frame).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(k, 2)`` ``[α, ρ]`` with ``ρ − n·t ≥ 0`` at the reference position (``[α_W + π,
+        −ρ_W]`` where the robot is on the far side; the same sign rule, ``−0`` included, as
+        :func:`factors.lines.predict_lines`).
+    """
+    if isinstance(pose_side, gtsam.Pose2):
+        x, y = pose_side.x(), pose_side.y()
+    else:
+        x, y = float(pose_side[0]), float(pose_side[1])
+    lines = np.asarray(lines_world, dtype=float).reshape(-1, 2)
+    a, rho = lines[:, 0], lines[:, 1]
+    sign = np.copysign(1.0, rho - x * np.cos(a) - y * np.sin(a))
+    return np.column_stack([np.where(sign < 0, a + math.pi, a), sign * rho])
+
+
+def _translation_sqrt_info(M: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Upper-triangular ``U`` with ``UᵀU = M`` and ``p*`` solving ``M p* = rhs``."""
+    lam, V = np.linalg.eigh(M)  # ascending
+    if lam[0] > _RANK_TOL * lam[1]:
+        U = np.linalg.cholesky(M).T
+        return U, np.linalg.solve(M, rhs)
+    # Rank one: M = λ v vᵀ. U = [√λ vᵀ; 0] is upper triangular; p* the minimum-norm point.
+    v = V[:, 1]
+    U = np.zeros((2, 2))
+    U[0] = math.sqrt(lam[1]) * v
+    return U, v * (v @ rhs) / lam[1]
+
+
+def line_prior_factors(
+    pose_key: int,
+    lines_world: np.ndarray,
+    z_meas: np.ndarray,
+    covariances: np.ndarray,
+    pose_side: gtsam.Pose2 | np.ndarray,
+    *,
+    collapse: bool = True,
+) -> list[gtsam.NonlinearFactor]:
+    """Built-in factors equal to a step's line measurements (see the module docstring).
+
+    Parameters
+    ----------
+    pose_key
+        Key of the ``Pose2`` variable.
+    lines_world
+        ``(k, 2)`` associated world map lines ``[α_W_rad, ρ_W_m]``.
+    z_meas
+        ``(k, 2)`` measured robot-frame lines ``[φ_rad, r_m]``.
+    covariances
+        ``(k, 2, 2)`` diagonal measurement covariances.
+    pose_side
+        The pose at which each line's side is chosen (the association's predicted pose).
+    collapse
+        True: one ``PoseTranslationPrior2D`` and one ``PoseRotationPrior2D`` for all ``k``
+        lines (same linearization; error off by a constant). False: one pair per line,
+        whose errors sum to the stacked factor's error exactly.
+
+    Returns
+    -------
+    list of gtsam.NonlinearFactor
+        Empty for ``k = 0``.
+
+    Raises
+    ------
+    ValueError
+        On mismatched shapes or a covariance that is not diagonal with positive variances.
+    """
+    z = np.asarray(z_meas, dtype=float).reshape(-1, 2)
+    cov = np.asarray(covariances, dtype=float).reshape(-1, 2, 2)
+    lines = side_normalized_lines(lines_world, pose_side)
+    k = len(lines)
+    if z.shape != (k, 2) or cov.shape != (k, 2, 2):
+        raise ValueError(f"{k} lines but {len(z)} measurements and {len(cov)} covariances")
+    if k == 0:
+        return []
+    var_phi, var_r = cov[:, 0, 0], cov[:, 1, 1]
+    if not separable_covariances(cov) or not (np.all(var_phi > 0) and np.all(var_r > 0)):
+        raise ValueError("line priors need diagonal covariances with positive variances")
+    key = int(pose_key)
+    n = np.column_stack([np.cos(lines[:, 0]), np.sin(lines[:, 0])])
+    c = lines[:, 1] - z[:, 1]  # n·t* = c for the position the range row wants
+    theta_star = lines[:, 0] - z[:, 0]
+    if not collapse:
+        out: list[gtsam.NonlinearFactor] = []
+        for i in range(k):
+            sr = math.sqrt(var_r[i])
+            U = np.array([[-n[i, 0] / sr, -n[i, 1] / sr], [0.0, 0.0]])
+            noise = gtsam.noiseModel.Gaussian.SqrtInformation(U, False)
+            out.append(gtsam.PoseTranslationPrior2D(key, n[i] * c[i], noise))
+            rot_noise = gtsam.noiseModel.Isotropic.Sigma(1, math.sqrt(var_phi[i]))
+            out.append(gtsam.PoseRotationPrior2D(key, gtsam.Rot2(theta_star[i]), rot_noise))
+        return out
+    w_r = 1.0 / var_r
+    M = np.einsum("i,ij,ik->jk", w_r, n, n)
+    U, p_star = _translation_sqrt_info(M, n.T @ (w_r * c))
+    w_phi = 1.0 / var_phi
+    W = float(w_phi.sum())
+    # Offsets from one anchor, wrapped: a plain mean of angles near ±π would be wrong.
+    theta_bar = theta_star[0] + float(w_phi @ wrap_angle(theta_star - theta_star[0])) / W
+    return [
+        gtsam.PoseTranslationPrior2D(
+            key, p_star, gtsam.noiseModel.Gaussian.SqrtInformation(U, False)
+        ),
+        gtsam.PoseRotationPrior2D(
+            key, gtsam.Rot2(theta_bar), gtsam.noiseModel.Isotropic.Sigma(1, 1.0 / math.sqrt(W))
+        ),
+    ]
