@@ -413,25 +413,45 @@ def simulate_scan(
     kind_out = np.zeros(n, dtype=np.int8)
     index_out = np.full(n, -1, dtype=np.int32)
     if k:
-        # Beam angle θ (k, n) between each bearing's axis and each reflector.
-        theta = bearings[None, :] + (heading - direction)[:, None]
-        theta = theta - _TWO_PI * np.round(theta / _TWO_PI)
-        peak = config.a0 * np.exp(log_cr_n - 2.0 * config.attenuation_per_m * dist) / (2 * dist)
+        step = config.bearing_step_rad
         gain = (4.0 / config.beam_width_rad) ** 2
+        peak = config.a0 * np.exp(log_cr_n - 2.0 * config.attenuation_per_m * dist) / (2 * dist)
+        # Only the bearings where the strongest reflector's clean echo (+5σ) is above a
+        # tenth of the threshold are computed (the pattern falls as exp(−(4θ/θ0)²));
+        # detections of pure receiver noise further out belong to the spurious rate.
+        floor = max(
+            config.detection_threshold - 5.0 * config.amplitude_noise_abs_mean,
+            0.1 * config.detection_threshold,
+        )
+        top = float(np.max(peak)) * (1.0 + 5.0 * config.amplitude_noise_rel_mean)
+        half = 1
+        if top > floor:
+            half = math.ceil(math.sqrt(math.log(top / floor) / gain) / step) + 1
+        half = min(half, (n - 1) // 2)
+        offsets = np.arange(-half, half + 1)
+        rel = direction - heading  # reflector direction in the sensor frame
+        centre = np.round(rel / step).astype(np.int64)
+        cols = (centre[:, None] + offsets[None, :]) % n  # (k, w), distinct within a row
+        theta = (centre[:, None] + offsets[None, :]) * step - rel[:, None]
+        theta = theta - _TWO_PI * np.round(theta / _TWO_PI)
         amp = peak[:, None] * np.exp(-gain * theta * theta)
-        noise = rng.standard_normal((3, k, n))
+        noise = rng.standard_normal((3, *amp.shape))
         amp = amp * (1.0 + config.amplitude_noise_rel_mean * noise[0]) + (
             config.amplitude_noise_abs_mean * noise[1]
         )
         ranges = dist[:, None] + config.range_noise_m * noise[2]
-        # The receiver keeps the nearest echo above threshold.
-        candidate = np.where(amp >= config.detection_threshold, ranges, np.inf)
+        # The receiver keeps the nearest echo above threshold, bearing by bearing.
+        rows = np.broadcast_to(np.arange(k)[:, None], cols.shape)
+        candidate = np.full((k, n), np.inf)
+        candidate[rows, cols] = np.where(amp >= config.detection_threshold, ranges, np.inf)
+        amp_dense = np.zeros((k, n))
+        amp_dense[rows, cols] = amp
         best = np.argmin(candidate, axis=0)
-        cols = np.arange(n)
-        best_range = candidate[best, cols]
+        all_cols = np.arange(n)
+        best_range = candidate[best, all_cols]
         hit = np.isfinite(best_range)
         range_out[hit] = best_range[hit]
-        amp_out[hit] = amp[best, cols][hit]
+        amp_out[hit] = amp_dense[best, all_cols][hit]
         kind_out[hit] = kind[best[hit]]
         index_out[hit] = index[best[hit]]
 
