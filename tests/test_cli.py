@@ -208,6 +208,16 @@ def test_missing_scenario(tmp_path, capsys):
     assert str(missing) in _one_error_line(capsys)
 
 
+def test_malformed_scenario_names_file_and_field(tmp_path, capsys):
+    map_file = (SHORT.parent / "../maps/corridor.toml").resolve()
+    bad = tmp_path / "bad.toml"
+    text = SHORT.read_text().replace('"../maps/corridor.toml"', f'"{map_file}"')
+    bad.write_text(text.replace("[path]", "[path]\nstep_mm = 2.0", 1))
+    assert main(["run", str(bad), "--out", str(tmp_path / "o"), "--no-rerun"]) == 2
+    line = _one_error_line(capsys)
+    assert str(bad) in line and "path.step_mm" in line and "step_m" in line
+
+
 def test_unwritable_out_dir(tmp_path, capsys):
     blocker = tmp_path / "file"
     blocker.write_text("not a folder")
