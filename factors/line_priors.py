@@ -73,8 +73,14 @@ def separable_covariances(covariances: np.ndarray) -> bool:
     bool
         True if all off-diagonal entries are exactly zero.
     """
-    c = np.asarray(covariances, dtype=float).reshape(-1, 2, 2)
-    return bool(np.all(c[:, 0, 1] == 0.0) and np.all(c[:, 1, 0] == 0.0))
+    c = np.asarray(covariances, dtype=float).reshape(-1, 4)
+    return not (c[:, 1].any() or c[:, 2].any())
+
+
+def _xy(pose: gtsam.Pose2 | np.ndarray) -> tuple[float, float]:
+    if isinstance(pose, gtsam.Pose2):
+        return pose.x(), pose.y()
+    return float(pose[0]), float(pose[1])
 
 
 def side_normalized_lines(
@@ -96,27 +102,39 @@ def side_normalized_lines(
         −ρ_W]`` where the robot is on the far side; the same sign rule, ``−0`` included, as
         :func:`factors.lines.predict_lines`).
     """
-    if isinstance(pose_side, gtsam.Pose2):
-        x, y = pose_side.x(), pose_side.y()
-    else:
-        x, y = float(pose_side[0]), float(pose_side[1])
+    x, y = _xy(pose_side)
     lines = np.asarray(lines_world, dtype=float).reshape(-1, 2)
     a, rho = lines[:, 0], lines[:, 1]
     sign = np.copysign(1.0, rho - x * np.cos(a) - y * np.sin(a))
     return np.column_stack([np.where(sign < 0, a + math.pi, a), sign * rho])
 
 
-def _translation_sqrt_info(M: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Upper-triangular ``U`` with ``UᵀU = M`` and ``p*`` solving ``M p* = rhs``."""
-    lam, V = np.linalg.eigh(M)  # ascending
-    if lam[0] > _RANK_TOL * lam[1]:
-        U = np.linalg.cholesky(M).T
-        return U, np.linalg.solve(M, rhs)
+def _translation_sqrt_info(
+    a: float, b: float, d: float, r0: float, r1: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """For ``M = [[a, b], [b, d]]`` (PSD): upper ``U`` with ``UᵀU = M`` and ``p*``, ``M p* = r``.
+
+    Closed-form 2×2 algebra in floats: this runs once per step on the online path, where
+    the call overhead of ``numpy.linalg`` would cost more than the arithmetic.
+    """
+    half_tr = 0.5 * (a + d)
+    disc = math.sqrt(0.25 * (a - d) ** 2 + b * b)
+    lam_max, lam_min = half_tr + disc, half_tr - disc
+    if lam_min > _RANK_TOL * lam_max:
+        u00 = math.sqrt(a)
+        u01 = b / u00
+        u11 = math.sqrt(max(d - u01 * u01, 0.0))
+        det = a * d - b * b
+        U = np.array([[u00, u01], [0.0, u11]])
+        return U, np.array([(d * r0 - b * r1) / det, (a * r1 - b * r0) / det])
     # Rank one: M = λ v vᵀ. U = [√λ vᵀ; 0] is upper triangular; p* the minimum-norm point.
-    v = V[:, 1]
-    U = np.zeros((2, 2))
-    U[0] = math.sqrt(lam[1]) * v
-    return U, v * (v @ rhs) / lam[1]
+    # v from the larger diagonal entry's column of M (well conditioned; M ≠ 0 here).
+    vx, vy = (a, b) if a >= d else (b, d)
+    norm = math.hypot(vx, vy)
+    vx, vy = vx / norm, vy / norm
+    sl = math.sqrt(lam_max)
+    proj = (vx * r0 + vy * r1) / lam_max
+    return np.array([[sl * vx, sl * vy], [0.0, 0.0]]), np.array([vx * proj, vy * proj])
 
 
 def line_prior_factors(
@@ -159,19 +177,26 @@ def line_prior_factors(
     """
     z = np.asarray(z_meas, dtype=float).reshape(-1, 2)
     cov = np.asarray(covariances, dtype=float).reshape(-1, 2, 2)
-    lines = side_normalized_lines(lines_world, pose_side)
-    k = len(lines)
+    lines_w = np.asarray(lines_world, dtype=float).reshape(-1, 2)
+    k = len(lines_w)
     if z.shape != (k, 2) or cov.shape != (k, 2, 2):
         raise ValueError(f"{k} lines but {len(z)} measurements and {len(cov)} covariances")
     if k == 0:
         return []
     var_phi, var_r = cov[:, 0, 0], cov[:, 1, 1]
-    if not separable_covariances(cov) or not (np.all(var_phi > 0) and np.all(var_r > 0)):
+    if not separable_covariances(cov) or min(var_phi.min(), var_r.min()) <= 0.0:
         raise ValueError("line priors need diagonal covariances with positive variances")
     key = int(pose_key)
-    n = np.column_stack([np.cos(lines[:, 0]), np.sin(lines[:, 0])])
-    c = lines[:, 1] - z[:, 1]  # n·t* = c for the position the range row wants
-    theta_star = lines[:, 0] - z[:, 0]
+    # The side rule of side_normalized_lines, inlined: n = sign · n_W, ρ = sign · ρ_W.
+    x, y = _xy(pose_side)
+    a_w = lines_w[:, 0]
+    n = np.empty((k, 2))
+    np.cos(a_w, out=n[:, 0])
+    np.sin(a_w, out=n[:, 1])
+    sign = np.copysign(1.0, lines_w[:, 1] - x * n[:, 0] - y * n[:, 1])
+    n *= sign[:, None]
+    c = sign * lines_w[:, 1] - z[:, 1]  # n·t* = c for the position the range row wants
+    theta_star = a_w + (sign < 0) * math.pi - z[:, 0]
     if not collapse:
         out: list[gtsam.NonlinearFactor] = []
         for i in range(k):
@@ -183,12 +208,14 @@ def line_prior_factors(
             out.append(gtsam.PoseRotationPrior2D(key, gtsam.Rot2(theta_star[i]), rot_noise))
         return out
     w_r = 1.0 / var_r
-    M = np.einsum("i,ij,ik->jk", w_r, n, n)
-    U, p_star = _translation_sqrt_info(M, n.T @ (w_r * c))
+    wx, wy = w_r * n[:, 0], w_r * n[:, 1]
+    U, p_star = _translation_sqrt_info(
+        float(wx @ n[:, 0]), float(wx @ n[:, 1]), float(wy @ n[:, 1]), float(wx @ c), float(wy @ c)
+    )
     w_phi = 1.0 / var_phi
     W = float(w_phi.sum())
     # Offsets from one anchor, wrapped: a plain mean of angles near ±π would be wrong.
-    theta_bar = theta_star[0] + float(w_phi @ wrap_angle(theta_star - theta_star[0])) / W
+    theta_bar = float(theta_star[0] + (w_phi @ wrap_angle(theta_star - theta_star[0])) / W)
     return [
         gtsam.PoseTranslationPrior2D(
             key, p_star, gtsam.noiseModel.Gaussian.SqrtInformation(U, False)
