@@ -127,12 +127,11 @@ def profile_log_likelihood_ratio(
     c = np.asarray(log_peak, dtype=float)
     v = np.asarray(log_peak_var, dtype=float)
     sj2 = config.reflectivity_jitter**2
-    out = np.zeros(np.broadcast(c, v, np.asarray(range_m)).shape)
-    for n, sign in ((2, 1.0), (1, -1.0)):
-        var = v + n * sj2
-        mu = model_log_peak(range_m, n, config)
-        out = out + sign * (-0.5 * (c - mu) ** 2 / var - 0.5 * np.log(var))
-    return out
+    ln_cr = math.log(config.reflectivity)
+    base = model_log_peak(range_m, 0, config)
+    var1, var2 = v + sj2, v + 2.0 * sj2
+    d1, d2 = c - (base + ln_cr), c - (base + 2.0 * ln_cr)
+    return 0.5 * (d1 * d1 / var1 - d2 * d2 / var2) + 0.5 * np.log(var1 / var2)
 
 
 def profile_is_corner(llr: Any) -> np.ndarray:

@@ -29,7 +29,10 @@ per-bearing time-of-flight noise, amplitude noise of a single pulse reduced by
 ``√n_pulses`` (the receiver averages the pulse train), a per-sweep jitter of ``ln C_r``,
 lost echoes and spurious echoes at configurable rates.
 
-Everything is vectorised over bearings × reflectors.
+Everything is vectorised over reflectors × bearings; each reflector's echo is computed
+only over the bearings where the strongest reflector's clean echo reaches a tenth of the
+threshold (the beam pattern makes it vanish beyond), so detections of pure receiver noise
+far outside every beam are left to the spurious-echo rate.
 """
 
 from __future__ import annotations
