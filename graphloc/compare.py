@@ -301,7 +301,7 @@ def _iter_dask(
             "needs dask.distributed: pip install 'graphloc[distributed]'", field="--scheduler"
         ) from None
     try:
-        client = Client(address, timeout=10)
+        client = Client(address, timeout="3s")
     except (OSError, TimeoutError, ValueError) as err:
         raise GraphlocError(
             f"cannot connect to the scheduler at {address!r} ({err})", field="--scheduler"
