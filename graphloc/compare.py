@@ -291,21 +291,27 @@ def _iter_local(
     yield from par(delayed(run_trial)(scenario, t, s, keep_paths=t == 0) for t, s in todo)
 
 
-def _iter_dask(
-    scenario: Any, todo: Sequence[tuple[int, int]], address: str
-) -> Iterator[dict[str, Any]]:
+def _connect(address: str) -> Any:
+    """A ``dask.distributed`` client, or the project's error naming ``--scheduler``."""
     try:
-        from dask.distributed import Client, as_completed
+        from dask.distributed import Client
     except ImportError:
         raise GraphlocError(
             "needs dask.distributed: pip install 'graphloc[distributed]'", field="--scheduler"
         ) from None
     try:
-        client = Client(address, timeout="3s")
+        return Client(address, timeout="3s")
     except (OSError, TimeoutError, ValueError) as err:
         raise GraphlocError(
             f"cannot connect to the scheduler at {address!r} ({err})", field="--scheduler"
         ) from None
+
+
+def _iter_dask(
+    scenario: Any, todo: Sequence[tuple[int, int]], client: Any
+) -> Iterator[dict[str, Any]]:
+    from dask.distributed import as_completed
+
     try:
         futures = [
             client.submit(run_trial, scenario, t, s, keep_paths=t == 0, pure=False) for t, s in todo
@@ -415,6 +421,7 @@ def compare_scenario(
     first = int(sc.seed if seed is None else seed)
     out = Path(out_dir) if out_dir is not None else Path("runs") / f"{sc.name}-compare-{first}"
     out = ensure_writable_dir(out)
+    client = _connect(scheduler) if scheduler else None  # fail before writing a file
     cfg = scenario_config(sc, estimators=list(ESTIMATOR_NAMES), first_seed=first)
     fingerprint = _fingerprint({k: v for k, v in cfg.items() if k != "run"})
     files: dict[str, Path] = {"config.json": write_text(out / "config.json", dumps_json(cfg))}
@@ -438,7 +445,7 @@ def compare_scenario(
         dynamic_ncols=True,
     )
     interrupted = False
-    source = _iter_dask(sc, todo, scheduler) if scheduler else _iter_local(sc, todo, jobs)
+    source = _iter_dask(sc, todo, client) if client is not None else _iter_local(sc, todo, jobs)
     try:
         for record in source:
             record["config"] = fingerprint

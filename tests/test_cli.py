@@ -264,6 +264,7 @@ def test_missing_scheduler_extra_or_bad_address(tmp_path, capsys):
                  "--scheduler", "tcp://127.0.0.1:1"])  # fmt: skip
     assert code == 2
     assert "--scheduler" in _one_error_line(capsys)
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_help_exits_zero(capsys):
