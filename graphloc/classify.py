@@ -139,15 +139,20 @@ def profile_is_corner(llr: Any) -> np.ndarray:
     return np.asarray(llr, dtype=float) > 0.0
 
 
-def confusion_matrices(extractions: Iterable[Any]) -> dict[str, dict[str, Any]]:
+def confusion_matrices(
+    extractions: Iterable[Any], config: SonarConfig | None = None
+) -> dict[str, dict[str, Any]]:
     """Both classifiers' confusion matrices over the same extracted features.
 
     Parameters
     ----------
     extractions
         ``graphloc.features.Extraction`` objects (each carries, per feature, the eq. 7
-        ``N``, the profile likelihood ratio and the ground-truth class). Features of
+        ``N``, the profile likelihood ratio and the ground-truth class), or simulated
+        ``graphloc.sonar.Scan`` objects, extracted here with ``config``. Features of
         spurious echoes (no ground truth) are left out.
+    config
+        Needed only when scans are given.
 
     Returns
     -------
@@ -160,6 +165,12 @@ def confusion_matrices(extractions: Iterable[Any]) -> dict[str, dict[str, Any]]:
     eq7: list[np.ndarray] = []
     prof: list[np.ndarray] = []
     for ex in extractions:
+        if not hasattr(ex, "features"):  # a raw scan
+            if config is None:
+                raise TypeError("confusion_matrices needs the SonarConfig to extract scans")
+            from graphloc.features import extract_features  # features imports this module
+
+            ex = extract_features(ex, config)
         tk = np.array(
             [
                 -1 if f.true_kind is None else int(f.true_kind == FeatureKind.CORNER)
@@ -180,8 +191,8 @@ def confusion_matrices(extractions: Iterable[Any]) -> dict[str, dict[str, Any]]:
         n_w, n_c = int(m[0].sum()), int(m[1].sum())
         result[name] = {
             "matrix": m.tolist(),
-            "wall_correct": m[0, 0] / n_w if n_w else float("nan"),
-            "corner_correct": m[1, 1] / n_c if n_c else float("nan"),
+            "wall_correct": float(m[0, 0] / n_w) if n_w else float("nan"),
+            "corner_correct": float(m[1, 1] / n_c) if n_c else float("nan"),
             "n_walls": n_w,
             "n_corners": n_c,
         }

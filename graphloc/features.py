@@ -237,7 +237,10 @@ def extract_features(scan: Scan, config: SonarConfig) -> Extraction:
     # Covariances: R for walls, G R Gᵀ for corners (polar → Cartesian, first order).
     sb2, sr2 = config.sigma_bearing_rad**2, config.sigma_range_m**2
     cb, sbn = np.cos(bearing), np.sin(bearing)
-    truth_kind = np.asarray(scan.source_kind)[peak_idx]
+    source = getattr(scan, "source_kind", None)  # no ground truth in real data
+    truth_kind = (
+        np.zeros(peak_idx.shape[0], dtype=int) if source is None else np.asarray(source)[peak_idx]
+    )
     features = []
     kept = np.flatnonzero(keep)
     for i in kept:

@@ -117,6 +117,16 @@ def test_confusion_matrices_count_both_classifiers_on_the_same_features() -> Non
     assert cm["eq7"]["corner_correct"] < cm["profile"]["corner_correct"]
 
 
+def test_confusion_matrices_from_scans_equal_those_from_extractions() -> None:
+    config = SonarConfig()
+    rng = np.random.default_rng(8)
+    scans = [simulate_scan(ROOM, np.array([x, 2.0, 0.1 * x]), config, rng) for x in (1.0, 2.5, 4.0)]
+    exs = [extract_features(s, config) for s in scans]
+    assert confusion_matrices(scans, config) == confusion_matrices(exs)
+    with pytest.raises(TypeError):
+        confusion_matrices(scans)
+
+
 def test_confusion_matrices_of_nothing() -> None:
     cm = confusion_matrices([])
     assert cm["eq7"]["matrix"] == [[0, 0], [0, 0]] and math.isnan(cm["eq7"]["wall_correct"])
