@@ -14,8 +14,8 @@ fed the same steps in order; the runner, not the estimators, logs to Rerun and t
 
 Timing and determinism: the same scenario and seed give byte-identical TUM files,
 ``config.json`` and ``summary.md``. ``summary.json`` also carries each estimator's
-``step_ms`` (median and p99 wall time per step), which no two runs share; with
-``timing=False`` (``--no-timing``) it leaves them out and is byte-identical too. The
+``step_ms`` (median and p99 wall time per step) and ``finish_ms``, which no two runs
+share; with ``timing=False`` (``--no-timing``) it leaves them out and is byte-identical too. The
 timings always go to ``timing.json``.
 """
 
@@ -499,6 +499,7 @@ def run_scenario(
         block = estimator_metrics(r.poses, r.covariances, poses_true)
         if timing:
             block["step_ms"] = _timing_block(r)
+            block["finish_ms"] = _round(r.finish_s * 1e3, 4)
         if not np.array_equal(r.poses, r.online_poses):
             block["online"] = estimator_metrics(r.online_poses, r.online_covariances, poses_true)
         if r.kidnap_steps:

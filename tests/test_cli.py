@@ -96,7 +96,7 @@ def test_same_seed_gives_identical_files(cli_run, lib_run, tmp_path):
     # With timings, summary.json differs from the reproducible one only in step_ms.
     timed = json.loads(lib_run.files["summary.json"].read_text())
     for est in timed["estimators"].values():
-        del est["step_ms"]
+        del est["step_ms"], est["finish_ms"]
     assert timed == json.loads((cli_run / "summary.json").read_text())
 
 
