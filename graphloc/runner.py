@@ -15,8 +15,11 @@ fed the same steps in order; the runner, not the estimators, logs to Rerun and t
 Timing and determinism: the same scenario and seed give byte-identical TUM files,
 ``config.json`` and ``summary.md``. ``summary.json`` also carries each estimator's
 ``step_ms`` (median and p99 wall time per step) and ``finish_ms``, which no two runs
-share; with ``timing=False`` (``--no-timing``) it leaves them out and is byte-identical too. The
-timings always go to ``timing.json``.
+share; with ``timing=False`` (``--no-timing``) it leaves them out and is byte-identical
+too. The timings always go to ``timing.json``.
+
+The estimators start from the true start pose perturbed by a draw from their own prior
+(:func:`initial_estimate`), so that their start is as uncertain as they are told.
 """
 
 from __future__ import annotations
@@ -46,6 +49,7 @@ __all__ = [
     "ESTIMATOR_NAMES",
     "EstimatorRun",
     "RunResult",
+    "check_estimator_name",
     "dumps_json",
     "estimator_metrics",
     "feature_statistics",
