@@ -15,22 +15,39 @@ by maximum likelihood over features logged during a run with known poses. Here:
    ``w_i = (1−ε) N_i / ((1−ε) N_i + ε / (4 W_φ W_r))``, then
    ``σφ² = Σ w_i e_φ,i² / Σ w_i``, ``σr² = Σ w_i e_r,i² / Σ w_i``, ``ε = 1 − mean(w)``.
    Without outliers this is the plain ML estimate ``σ² = mean(e²)``.
+
+Logs. :func:`save_feature_log` / :func:`load_feature_log` keep the features of a run with
+the true (hand-measured, in the paper) pose of each stop in one ``.npz`` file: arrays
+``step`` (k,), ``pose`` (k, 3), ``kind`` (k,, 0 wall, 1 corner), ``z`` (k, 2),
+``covariance`` (k, 2, 2), one row per feature, so that real logs can be calibrated too.
 """
 
 from __future__ import annotations
 
+import io
 import math
+import zipfile
 from collections.abc import Iterable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from factors import predict_lines, wrap_angle
+from graphloc.atomic import write_bytes
 from graphloc.errors import GraphlocError
-from graphloc.measurements import FeatureKind
+from graphloc.measurements import Feature, FeatureKind, StepData
 
-__all__ = ["NoiseFit", "fit_wall_noise", "wall_residuals"]
+__all__ = [
+    "NoiseFit",
+    "fit_wall_noise",
+    "load_feature_log",
+    "save_feature_log",
+    "wall_residuals",
+]
+
+_LOG_SHAPES = {"step": (), "pose": (3,), "kind": (), "z": (2,), "covariance": (2, 2)}
 
 
 @dataclass(frozen=True)
@@ -176,3 +193,86 @@ def fit_wall_noise(
         n_residuals=k,
         n_iterations=n_iter,
     )
+
+
+def save_feature_log(path: str | Path, steps: Iterable[Any]) -> Path:
+    """Write the features of logged steps with their true poses to ``path`` (``.npz``).
+
+    Steps without a true pose are skipped; steps are numbered by their position in
+    ``steps``. The file is written atomically.
+    """
+    rows: dict[str, list[Any]] = {name: [] for name in _LOG_SHAPES}
+    # Rows are keyed by the step's position in ``steps`` (several runs may be logged one
+    # after another, their own step indices restarting at 0).
+    for number, step in enumerate(steps):
+        if step.pose_true is None:
+            continue
+        for f in step.features:
+            rows["step"].append(number)
+            rows["pose"].append(np.asarray(step.pose_true, dtype=float))
+            rows["kind"].append(int(f.kind == FeatureKind.CORNER))
+            rows["z"].append(np.asarray(f.z, dtype=float))
+            rows["covariance"].append(np.asarray(f.covariance, dtype=float))
+    arrays = {
+        name: np.array(values, dtype=float if name not in ("step", "kind") else int).reshape(
+            (len(values), *shape)
+        )
+        for (name, values), shape in zip(rows.items(), _LOG_SHAPES.values(), strict=True)
+    }
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    return write_bytes(path, buf.getvalue())
+
+
+def load_feature_log(path: str | Path) -> list[StepData]:
+    """Read a feature log written by :func:`save_feature_log` back into steps.
+
+    Raises
+    ------
+    GraphlocError
+        Naming the file, and the array at fault: unreadable or not an ``.npz``, a missing
+        array, a wrong shape, a non-finite value, a kind other than 0 or 1.
+    """
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {name: data[name] for name in data.files}
+    except FileNotFoundError:
+        raise GraphlocError("no such file", path=path) from None
+    except (OSError, ValueError, zipfile.BadZipFile) as err:
+        raise GraphlocError(f"not a feature log (.npz): {err}", path=path) from None
+    k = None
+    for name, shape in _LOG_SHAPES.items():
+        if name not in arrays:
+            raise GraphlocError("missing array", path=path, field=name)
+        a = arrays[name]
+        if k is None:
+            k = a.shape[0] if a.ndim else -1
+        if a.shape != (k, *shape):
+            raise GraphlocError(
+                f"must have shape {(k, *shape)}, got {a.shape}", path=path, field=name
+            )
+        if not np.all(np.isfinite(a)):
+            i = int(np.flatnonzero(~np.isfinite(a.reshape(k, -1)).all(axis=1))[0])
+            raise GraphlocError("must be finite", path=path, field=f"{name}[{i}]")
+    bad = ~np.isin(arrays["kind"], (0, 1))
+    if np.any(bad):
+        raise GraphlocError(
+            "must be 0 (wall) or 1 (corner)",
+            path=path,
+            field=f"kind[{int(np.flatnonzero(bad)[0])}]",
+        )
+    steps: list[StepData] = []
+    order = np.argsort(arrays["step"], kind="stable")
+    for idx in np.split(order, np.flatnonzero(np.diff(arrays["step"][order])) + 1):
+        if idx.shape[0] == 0:
+            continue
+        feats = tuple(
+            Feature(
+                kind=FeatureKind.CORNER if arrays["kind"][i] else FeatureKind.WALL,
+                z=arrays["z"][i].copy(),
+                covariance=arrays["covariance"][i].copy(),
+            )
+            for i in idx
+        )
+        steps.append(StepData(int(arrays["step"][idx[0]]), None, feats, arrays["pose"][idx[0]]))
+    return steps

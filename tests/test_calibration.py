@@ -89,3 +89,57 @@ def test_evaluation_counts_and_fits_the_same_sweeps() -> None:
     assert cm["n_walls"] + cm["n_corners"] <= ev.n_features
     assert ev.fit.sigma_bearing_deg == pytest.approx(3.0, rel=0.2)
     assert ev.std_range_m == pytest.approx(0.03, rel=0.25)
+
+
+def test_feature_log_round_trip_gives_the_same_fit(tmp_path) -> None:
+    from graphloc.calibration import load_feature_log, save_feature_log
+
+    config = SonarConfig()
+    steps = simulated_log(config, 60, seed=9) + simulated_log(config, 60, seed=10)
+    path = save_feature_log(tmp_path / "log.npz", steps)
+    back = load_feature_log(path)
+    assert sum(len(s.features) for s in back) == sum(len(s.features) for s in steps)
+    assert len(back) == sum(1 for s in steps if s.features)
+    a = wall_residuals(steps, ROOM, config.max_range_m)
+    b = wall_residuals(back, ROOM, config.max_range_m)
+    np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize(
+    ("arrays", "field"),
+    [
+        ({"pose": np.zeros((2, 3))}, "step"),
+        ({"step": [0, 1], "pose": np.zeros((2, 2))}, "pose"),
+        ({"step": [0, 1], "pose": [[0, 0, 0], [0, np.nan, 0]]}, "pose[1]"),
+        ({"step": [0, 1], "pose": np.zeros((2, 3)), "kind": [0, 2]}, "kind[1]"),
+    ],
+)
+def test_bad_feature_logs_name_the_field(tmp_path, arrays: dict, field: str) -> None:
+    from graphloc.calibration import load_feature_log
+
+    full = {
+        "step": [0, 1],
+        "pose": np.zeros((2, 3)),
+        "kind": [0, 0],
+        "z": np.ones((2, 2)),
+        "covariance": np.tile(np.eye(2), (2, 1, 1)),
+    }
+    full.update(arrays)
+    if "step" not in arrays and field == "step":
+        del full["step"]
+    np.savez(tmp_path / "bad.npz", **full)
+    with pytest.raises(GraphlocError) as err:
+        load_feature_log(tmp_path / "bad.npz")
+    assert err.value.field == field
+    assert "bad.npz" in str(err.value)
+
+
+def test_unreadable_feature_logs(tmp_path) -> None:
+    from graphloc.calibration import load_feature_log
+
+    with pytest.raises(GraphlocError, match="no such file"):
+        load_feature_log(tmp_path / "missing.npz")
+    (tmp_path / "junk.npz").write_text("not a zip")
+    with pytest.raises(GraphlocError) as err:
+        load_feature_log(tmp_path / "junk.npz")
+    assert "junk.npz" in str(err.value)
