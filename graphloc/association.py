@@ -151,6 +151,32 @@ def gate_threshold(probability: float) -> float:
     return -2.0 * math.log1p(-probability)
 
 
+_GEOMETRY: dict[int, tuple[object, np.ndarray, np.ndarray, np.ndarray]] = {}
+
+
+def _wall_geometry(world_map) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-map constants, computed once: wall vectors, lengths, and line representatives.
+
+    ``rep[i]`` is the lowest wall index on the same infinite line as wall ``i``.
+    """
+    hit = _GEOMETRY.get(id(world_map))
+    if hit is not None and hit[0] is world_map:
+        return hit[1], hit[2], hit[3]
+    e = np.asarray(world_map.ends, dtype=float) - np.asarray(world_map.starts, dtype=float)
+    length = np.hypot(e[:, 0], e[:, 1])
+    lines = np.asarray(world_map.lines, dtype=float).reshape(-1, 2)
+    rep = np.arange(len(lines))
+    for i in range(len(lines)):
+        d_alpha = np.abs(wrap_angle(lines[:i, 0] - lines[i, 0]))
+        same = np.nonzero((d_alpha < 1e-9) & (np.abs(lines[:i, 1] - lines[i, 1]) < 1e-9))[0]
+        if same.size:
+            rep[i] = rep[same[0]]
+    if len(_GEOMETRY) > 16:  # a few maps per process; keep the cache small
+        _GEOMETRY.clear()
+    _GEOMETRY[id(world_map)] = (world_map, e, length, rep)
+    return e, length, rep
+
+
 def candidate_walls(
     world_map, position_xy: np.ndarray, max_range_m: float, margin_m: float
 ) -> np.ndarray:
@@ -158,7 +184,8 @@ def candidate_walls(
 
     A near miss is a wall whose perpendicular foot falls off its segment by at most
     ``margin_m`` (the pose uncertainty could put it on); occlusion is not tested for those,
-    the gate decides.
+    the gate decides. Of collinear walls (one infinite line) only the lowest-index
+    candidate is kept.
 
     Parameters
     ----------
@@ -174,21 +201,27 @@ def candidate_walls(
     Returns
     -------
     numpy.ndarray
-        Sorted unique wall indices.
+        Sorted unique wall indices, one per infinite line.
     """
     p = np.asarray(position_xy, dtype=float)
     reach = max_range_m + margin_m
-    vis = np.asarray(world_map.visible_walls(p, reach), dtype=int)
-    if margin_m <= 0.0 or len(world_map.walls) == 0:
-        return vis
-    e = world_map.ends - world_map.starts
-    length = np.hypot(e[:, 0], e[:, 1])
-    rel = p - world_map.starts
-    along = (rel[:, 0] * e[:, 0] + rel[:, 1] * e[:, 1]) / length
-    dist = np.abs(rel[:, 0] * e[:, 1] - rel[:, 1] * e[:, 0]) / length
-    off = np.maximum(-along, along - length)
-    near = np.nonzero((off > 0.0) & (off <= margin_m) & (dist > 0.0) & (dist <= reach))[0]
-    return np.union1d(vis, near) if near.size else vis
+    cand = np.asarray(world_map.visible_walls(p, reach), dtype=int)
+    if len(world_map.walls) == 0:
+        return cand
+    e, length, rep = _wall_geometry(world_map)
+    if margin_m > 0.0:
+        rel = p - world_map.starts
+        along = (rel[:, 0] * e[:, 0] + rel[:, 1] * e[:, 1]) / length
+        dist = np.abs(rel[:, 0] * e[:, 1] - rel[:, 1] * e[:, 0]) / length
+        off = np.maximum(-along, along - length)
+        near = np.nonzero((off > 0.0) & (off <= margin_m) & (dist > 0.0) & (dist <= reach))[0]
+        if near.size:
+            cand = np.union1d(cand, near)
+    if cand.size > 1:
+        _, first = np.unique(rep[cand], return_index=True)
+        if first.size < cand.size:
+            cand = np.sort(cand[first])
+    return cand
 
 
 def candidate_corners(
@@ -204,76 +237,72 @@ def candidate_corners(
     return np.asarray(world_map.visible_corners(p, max_range_m + margin_m), dtype=int)
 
 
-def _dedupe_lines(lines: np.ndarray, idx: np.ndarray) -> np.ndarray:
-    """Keep one wall per infinite line (the lowest index) among the candidates."""
-    if idx.size < 2:
-        return idx
-    keep: list[int] = []
-    for i in idx:
-        li = lines[i]
-        same = False
-        for j in keep:
-            lj = lines[j]
-            if abs(wrap_angle(li[0] - lj[0])) < 1e-9 and abs(li[1] - lj[1]) < 1e-9:
-                same = True
-                break
-        if not same:
-            keep.append(int(i))
-    return np.asarray(keep, dtype=int)
-
-
 def _mahalanobis(
     z_meas: np.ndarray,
     R: np.ndarray,
     z_pred: np.ndarray,
     C_pred: np.ndarray,
-    angle_row: bool,
+    n_wall_rows: int,
+    n_wall_cols: int,
 ) -> np.ndarray:
-    """``(n_features, n_candidates)`` ``d²`` with ``S = C_pred[c] + R[f]`` (2x2, closed form)."""
+    """``(n_features, n_candidates)`` ``d²`` with ``S = C_pred[c] + R[f]`` (2x2, closed form).
+
+    The first ``n_wall_rows`` features and ``n_wall_cols`` candidates are walls (angle row
+    wrapped); wall-corner pairs get ``+inf``.
+    """
     nu = z_meas[:, None, :] - z_pred[None, :, :]
-    if angle_row:
-        nu[..., 0] = wrap_angle(nu[..., 0])
+    if n_wall_rows and n_wall_cols:
+        block = nu[:n_wall_rows, :n_wall_cols, 0]
+        nu[:n_wall_rows, :n_wall_cols, 0] = wrap_angle(block)
     S = R[:, None, :, :] + C_pred[None, :, :, :]
     a, b, c, d = S[..., 0, 0], S[..., 0, 1], S[..., 1, 0], S[..., 1, 1]
     det = a * d - b * c
     n0, n1 = nu[..., 0], nu[..., 1]
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         d2 = (d * n0 * n0 - (b + c) * n0 * n1 + a * n1 * n1) / det
-    return np.where(np.isfinite(d2) & (det > 0), d2, np.inf)
+    d2 = np.where(np.isfinite(d2) & (det > 0), d2, np.inf)
+    d2[:n_wall_rows, n_wall_cols:] = np.inf
+    d2[n_wall_rows:, :n_wall_cols] = np.inf
+    return d2
 
 
 def _assign(
     d2: np.ndarray,
     cand: np.ndarray,
+    cand_is_wall: np.ndarray,
     gate_d2: float,
     margin: float,
     status: np.ndarray,
     nearest: np.ndarray,
     feat_idx: np.ndarray,
-    kind: FeatureKind,
 ) -> list[Match]:
-    matches: list[Match] = []
-    for row, f in enumerate(feat_idx):
-        if status[f] == MatchStatus.INVALID:
-            continue
-        if cand.size == 0:
-            status[f] = MatchStatus.GATED
-            continue
-        drow = d2[row]
-        order = np.argsort(drow, kind="stable")
-        best = float(drow[order[0]])
-        nearest[f] = best
-        if not best < gate_d2:
-            status[f] = MatchStatus.GATED
-            continue
-        if order.size > 1:
-            second = float(drow[order[1]])
-            if second < gate_d2 and second - best < margin:
-                status[f] = MatchStatus.AMBIGUOUS
-                continue
-        status[f] = MatchStatus.ACCEPTED
-        matches.append(Match(int(f), int(cand[order[0]]), kind, best))
-    return matches
+    valid = status[feat_idx] != MatchStatus.INVALID
+    if cand.size == 0:
+        status[feat_idx[valid]] = MatchStatus.GATED
+        return []
+    best_col = np.argmin(d2, axis=1)
+    best = d2[np.arange(d2.shape[0]), best_col]
+    nearest[feat_idx[valid]] = best[valid]
+    inside = valid & (best < gate_d2)
+    if cand.size > 1:
+        second = np.partition(d2, 1, axis=1)[:, 1]
+        ambiguous = inside & (second < gate_d2) & (second - best < margin)
+    else:
+        ambiguous = np.zeros_like(inside)
+    status[feat_idx[valid & ~inside]] = MatchStatus.GATED
+    status[feat_idx[ambiguous]] = MatchStatus.AMBIGUOUS
+    accepted = inside & ~ambiguous
+    status[feat_idx[accepted]] = MatchStatus.ACCEPTED
+    wall, corner = FeatureKind.WALL, FeatureKind.CORNER
+    return [
+        Match(
+            int(feat_idx[r]),
+            int(cand[best_col[r]]),
+            wall if cand_is_wall[best_col[r]] else corner,
+            float(best[r]),
+        )
+        for r in np.nonzero(accepted)[0]
+    ]
 
 
 def associate_candidates(
@@ -302,7 +331,8 @@ def associate_candidates(
     lines_world
         ``(n, 2)`` all map lines ``[α_W, ρ_W]``.
     wall_candidates
-        Indices into ``lines_world`` that may be seen.
+        Indices into ``lines_world`` that may be seen, one per infinite line
+        (:func:`candidate_walls`); two entries for one line would make it ambiguous.
     corners_world
         ``(m, 2)`` all map corners, world frame.
     corner_candidates
@@ -321,33 +351,46 @@ def associate_candidates(
     n = len(features)
     status = np.full(n, MatchStatus.GATED, dtype=np.int8)
     nearest = np.full(n, np.inf)
-    x, y, th = pose.x(), pose.y(), pose.theta()
-    P_pose = np.asarray(P_pose, dtype=float)
-    matches: list[Match] = []
-    for kind in (FeatureKind.WALL, FeatureKind.CORNER):
-        f_idx = np.array([i for i, f in enumerate(features) if f.kind is kind], dtype=int)
-        if f_idx.size == 0:
-            continue
-        z = np.array([features[i].z for i in f_idx], dtype=float).reshape(-1, 2)
-        R = np.array([features[i].covariance for i in f_idx], dtype=float).reshape(-1, 2, 2)
-        bad = ~(np.isfinite(z).all(axis=1) & np.isfinite(R).all(axis=(1, 2)))
+    if n == 0:
+        return Association((), status, nearest)
+    # One pass over both kinds: rows are features (walls first), columns candidates (walls
+    # first); a wall never matches a corner, so the cross blocks are +inf.
+    is_wall = [f.kind is FeatureKind.WALL for f in features]
+    f_idx = np.array(
+        [i for i in range(n) if is_wall[i]] + [i for i in range(n) if not is_wall[i]], dtype=int
+    )
+    n_fw = sum(is_wall)
+    z = np.array([features[i].z for i in f_idx], dtype=float).reshape(-1, 2)
+    R = np.array([features[i].covariance for i in f_idx], dtype=float).reshape(-1, 2, 2)
+    bad = ~(np.isfinite(z).all(axis=1) & np.isfinite(R).all(axis=(1, 2)))
+    if bad.any():
         status[f_idx[bad]] = MatchStatus.INVALID
-        if kind is FeatureKind.WALL:
-            cand = _dedupe_lines(np.asarray(lines_world, float), np.asarray(wall_candidates, int))
-            z_pred, J_pose, J_map = predict_lines(x, y, th, np.asarray(lines_world)[cand])
-            C_map = C_line
-        else:
-            cand = np.asarray(corner_candidates, dtype=int)
-            z_pred, J_pose, J_map = predict_corners(x, y, th, np.asarray(corners_world)[cand])
-            C_map = None
-        if cand.size:
-            C_pred = J_pose @ P_pose @ J_pose.transpose(0, 2, 1)
-            if C_map is not None:
-                C_pred = C_pred + J_map @ C_map @ J_map.transpose(0, 2, 1)
-            d2 = _mahalanobis(z, R, z_pred, C_pred, angle_row=kind is FeatureKind.WALL)
-        else:
-            d2 = np.zeros((f_idx.size, 0))
-        matches += _assign(d2, cand, gate_d2, ambiguity_margin, status, nearest, f_idx, kind)
+        z[bad], R[bad] = 0.0, np.eye(2)  # placeholders; these rows are never assigned
+    wall_cand = np.asarray(wall_candidates, dtype=int) if n_fw else np.zeros(0, dtype=int)
+    corner_cand = np.asarray(corner_candidates, dtype=int) if n_fw < n else np.zeros(0, dtype=int)
+    x, y, th = pose.x(), pose.y(), pose.theta()
+    z_parts, J_parts = [], []
+    if wall_cand.size:
+        zl, Jl, Jm = predict_lines(x, y, th, np.asarray(lines_world, dtype=float)[wall_cand])
+        z_parts.append(zl)
+        J_parts.append(Jl)
+    if corner_cand.size:
+        pts = np.asarray(corners_world, dtype=float)[corner_cand]
+        zc, Jc, _ = predict_corners(x, y, th, pts)
+        z_parts.append(zc)
+        J_parts.append(Jc)
+    cand = np.concatenate([wall_cand, corner_cand])
+    cand_is_wall = np.arange(cand.size) < wall_cand.size
+    if cand.size:
+        z_pred = z_parts[0] if len(z_parts) == 1 else np.concatenate(z_parts)
+        J = J_parts[0] if len(J_parts) == 1 else np.concatenate(J_parts)
+        C_pred = J @ np.asarray(P_pose, dtype=float) @ J.transpose(0, 2, 1)
+        if C_line is not None and wall_cand.size:
+            C_pred[: wall_cand.size] += Jm @ C_line @ Jm.transpose(0, 2, 1)
+        d2 = _mahalanobis(z, R, z_pred, C_pred, n_fw, wall_cand.size)
+    else:
+        d2 = np.zeros((n, 0))
+    matches = _assign(d2, cand, cand_is_wall, gate_d2, ambiguity_margin, status, nearest, f_idx)
     return Association(tuple(matches), status, nearest)
 
 

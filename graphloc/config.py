@@ -326,6 +326,10 @@ class EstimatorsConfig:
         ``"none"``, ``"huber"`` or ``"cauchy"`` on the sonar factors.
     robust_kernel_param
         The kernel's threshold in whitened units (standard deviations).
+    line_factor_form
+        ``"auto"``: a step's wall measurements become built-in pose priors with the same
+        linearization where that is exact (no kernel, diagonal covariances, known map),
+        the stacked custom factor otherwise. ``"stacked"``: always the stacked factor.
     map_sigma_alpha_deg, map_sigma_rho_m
         Standard deviations of every map line's ``[α, ρ]``. Both 0: the map is known
         exactly. Both > 0: the graph estimators make the lines variables with this prior
@@ -350,6 +354,7 @@ class EstimatorsConfig:
     visibility_margin_m: float = 0.3
     robust_kernel: Literal["none", "huber", "cauchy"] = "none"
     robust_kernel_param: float = 1.345
+    line_factor_form: Literal["auto", "stacked"] = "auto"
     map_sigma_alpha_deg: float = 0.0
     map_sigma_rho_m: float = 0.0
     initial_sigma_xy_m: float = 0.02
@@ -370,6 +375,11 @@ class EstimatorsConfig:
                 f"must be one of 'none', 'huber', 'cauchy', got {self.robust_kernel!r}",
             )
         _positive("robust_kernel_param", self.robust_kernel_param)
+        if self.line_factor_form not in ("auto", "stacked"):
+            raise FieldError(
+                "line_factor_form",
+                f"must be one of 'auto', 'stacked', got {self.line_factor_form!r}",
+            )
         _non_negative("map_sigma_alpha_deg", self.map_sigma_alpha_deg)
         _non_negative("map_sigma_rho_m", self.map_sigma_rho_m)
         if (self.map_sigma_alpha_deg > 0) != (self.map_sigma_rho_m > 0):

@@ -142,9 +142,23 @@ def test_collinear_segments_are_one_candidate_not_an_ambiguity():
     pose = gtsam.Pose2(5.5, 3.0, 0.2)  # both bottom segments within the margin
     h, _, _ = predict_line(pose, world.lines[0])
     cand = candidate_walls(world, np.array([5.5, 3.0]), MAX_RANGE, 0.6)
-    assert {0, 1} <= set(cand.tolist())
+    assert 0 in cand.tolist() and 1 not in cand.tolist()  # one candidate per infinite line
     assoc = run([wall(h)], pose, world, vis_margin=0.6)
     assert [m.map_index for m in assoc.matches] == [0]
+    assert 1 in candidate_walls(world, np.array([8.0, 3.0]), MAX_RANGE, 0.6).tolist()
+    # Offered both segments, the core would rightly call the feature ambiguous
+    both = associate_candidates(
+        [wall(h)],
+        pose,
+        P,
+        world.lines,
+        np.array([0, 1]),
+        np.zeros((0, 2)),
+        np.zeros(0, int),
+        gate_d2=gate_threshold(0.99),
+        ambiguity_margin=1.0,
+    )
+    assert both.status.tolist() == [MatchStatus.AMBIGUOUS]
 
 
 def test_occluded_wall_is_not_a_candidate():

@@ -106,3 +106,15 @@ def test_noiseless_data_gives_the_true_trajectory(name, map_sigma):
     assert pose_diff(tr.poses, truth) < 1e-9
     assert np.isfinite(tr.covariances).all()
     assert all(np.all(np.linalg.eigvalsh(c) > 0) for c in tr.covariances)
+
+
+@pytest.mark.parametrize("name", ["isam2", "batch", "fixed_lag"])
+def test_built_in_line_priors_give_the_stacked_factor_solution(name):
+    steps, _, pose0, cov0 = synthetic_run(40, np.random.default_rng(31), corners=True)
+    _, on_a, tr_a = run(name, steps, pose0, cov0, EstimatorsConfig(line_factor_form="auto"))
+    _, on_s, tr_s = run(name, steps, pose0, cov0, EstimatorsConfig(line_factor_form="stacked"))
+    assert same_matches(on_a, on_s)
+    assert pose_diff(np.array([o.pose for o in on_a]), np.array([o.pose for o in on_s])) < 1e-9
+    assert pose_diff(tr_a.poses, tr_s.poses) < 1e-9
+    scale = np.max(np.abs(tr_s.covariances))
+    np.testing.assert_allclose(tr_a.covariances, tr_s.covariances, rtol=0, atol=1e-8 * scale)

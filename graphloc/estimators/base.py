@@ -28,6 +28,7 @@ features neither extend nor break the run.
 from __future__ import annotations
 
 import abc
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -122,6 +123,9 @@ def pose_to_array(pose: gtsam.Pose2) -> np.ndarray:
     return np.array([pose.x(), pose.y(), pose.theta()])
 
 
+_LAST_ODOMETRY: list = [None, None]  # (increment, its checked covariance): predict + build
+
+
 def odometry_covariance(odometry: OdometryIncrement) -> np.ndarray:
     """The increment's covariance, symmetrized and checked.
 
@@ -130,17 +134,26 @@ def odometry_covariance(odometry: OdometryIncrement) -> np.ndarray:
     GraphlocError
         If it is not finite or not positive definite.
     """
+    if _LAST_ODOMETRY[0] is odometry:
+        return _LAST_ODOMETRY[1]
     Q = np.asarray(odometry.covariance, dtype=float).reshape(3, 3)
     Q = 0.5 * (Q + Q.T)
     if not np.isfinite(Q).all() or not np.isfinite(np.asarray(odometry.delta, float)).all():
         raise GraphlocError("odometry increment or its covariance is not finite", field="odometry")
-    try:
-        np.linalg.cholesky(Q)
-    except np.linalg.LinAlgError:
+    if not _positive_definite_3x3(Q):
         raise GraphlocError(
             "odometry covariance is not positive definite", field="odometry.covariance"
-        ) from None
+        )
+    _LAST_ODOMETRY[0], _LAST_ODOMETRY[1] = odometry, Q
     return Q
+
+
+def _positive_definite_3x3(P: np.ndarray) -> bool:
+    """Sylvester's criterion on a symmetric 3x3 (leading principal minors > 0)."""
+    (a, b, c), (_, d, e), (_, _, f) = P.tolist()
+    m2 = a * d - b * b
+    det = a * (d * f - e * e) - b * (b * f - e * c) + c * (b * e - d * c)
+    return a > 0.0 and m2 > 0.0 and det > 0.0
 
 
 def predict_pose(
@@ -178,14 +191,11 @@ def check_state(pose: gtsam.Pose2 | np.ndarray, P: np.ndarray, index: int) -> No
         Naming the step; the run stops rather than continue on a broken state.
     """
     xyt = pose_to_array(pose) if isinstance(pose, gtsam.Pose2) else np.asarray(pose)
-    if not (np.isfinite(xyt).all() and np.isfinite(P).all()):
+    P = np.asarray(P, dtype=float)
+    if not (math.isfinite(float(xyt.sum())) and math.isfinite(float(P.sum()))):
         raise GraphlocError(f"estimate became non-finite at step {index}")
-    try:
-        np.linalg.cholesky(0.5 * (P + P.T))
-    except np.linalg.LinAlgError:
-        raise GraphlocError(
-            f"pose covariance stopped being positive definite at step {index}"
-        ) from None
+    if P.shape != (3, 3) or not _positive_definite_3x3(0.5 * (P + P.T)):
+        raise GraphlocError(f"pose covariance stopped being positive definite at step {index}")
 
 
 def measurement_arrays(
@@ -254,7 +264,9 @@ class KidnapMonitor:
         """Feed one step; returns ``(innovation_stat, kidnap_declared_now)``."""
         if association is None or association.n_features < 2:
             return float("nan"), False
-        stat = float(np.median(association.nearest_d2))
+        d2 = sorted(association.nearest_d2.tolist())
+        mid = len(d2) // 2
+        stat = d2[mid] if len(d2) % 2 else 0.5 * (d2[mid - 1] + d2[mid])
         if stat > self.threshold:
             self.run += 1
             if self.run == self.steps:

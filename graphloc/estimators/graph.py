@@ -9,7 +9,12 @@ Per step ``n``:
 - later steps: ``BetweenFactorPose2(X(n−1), X(n), u, Q)`` from the odometry increment;
 - the matched sonar features. Known map: ONE stacked factor (``factors.stacked_line_factor``)
   holding all the step's line and corner measurements, whitened inside, the robust kernel
-  per measurement — one Python callback per step instead of one per measurement.
+  per measurement — one Python callback per step instead of one per measurement. Where
+  it is exact (``line_factor_form = "auto"``, no robust kernel, diagonal ``[φ, r]``
+  covariances) the step's lines become instead one built-in ``PoseTranslationPrior2D`` and
+  one ``PoseRotationPrior2D`` (``factors.line_prior_factors``, sides chosen at the
+  predicted pose): the same linearization at every pose, evaluated in C++; the corners
+  stay on a stacked factor.
   Uncertain map: one binary ``pose_line_factor`` per wall measurement (noise
   ``Gaussian(R)``, wrapped in ``Robust`` for a kernel), a ``PriorFactorPoint2`` on each line
   the first time it is seen (mean the map's line, covariance ``C_W``), and the corners in a
@@ -27,6 +32,7 @@ import gtsam
 import numpy as np
 
 from factors.line_factors import pose_line_factor, stacked_line_factor
+from factors.line_priors import line_prior_factors, separable_covariances
 from graphloc.association import Association
 from graphloc.config import EstimatorsConfig
 from graphloc.estimators.base import measurement_arrays, odometry_covariance
@@ -99,6 +105,14 @@ class StepGraphBuilder:
                 del self.line_key_of[j]
                 self.generation[j] = self.generation.get(j, 0) + 1
 
+    def _priors_apply(self, lines: np.ndarray, cov: np.ndarray) -> bool:
+        return (
+            self.config.line_factor_form == "auto"
+            and self.config.robust_kernel == "none"
+            and len(lines) > 0
+            and separable_covariances(cov)
+        )
+
     def _sonar_noise(self, cov: np.ndarray) -> gtsam.noiseModel.Base:
         gauss = gtsam.noiseModel.Gaussian.Covariance(np.asarray(cov, dtype=float))
         kernel = self.config.robust_kernel
@@ -159,7 +173,15 @@ class StepGraphBuilder:
             )
             kernel = self.config.robust_kernel
             param = self.config.robust_kernel_param
-            if self.known_map:
+            if self.known_map and self._priors_apply(lines, cov):
+                # Same linearization as the stacked factor, in C++: no Python callback.
+                for f in line_prior_factors(key, lines, z, cov, pose_initial):
+                    graph.add(f)
+                if len(pts):
+                    graph.add(
+                        stacked_line_factor(key, None, None, None, pts, zc, covc, kernel, param)
+                    )
+            elif self.known_map:
                 graph.add(stacked_line_factor(key, lines, z, cov, pts, zc, covc, kernel, param))
             else:
                 for j, zj, cj in zip(wall_idx, z, cov, strict=True):
