@@ -8,15 +8,15 @@ odometry increments are in the frame of the previous pose (a ``Pose2.between``).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from enum import Enum
+from enum import StrEnum
 
 import gtsam
 import numpy as np
 
-__all__ = ["FeatureKind", "Feature", "OdometryIncrement", "StepData"]
+__all__ = ["Feature", "FeatureKind", "OdometryIncrement", "StepData"]
 
 
-class FeatureKind(str, Enum):
+class FeatureKind(StrEnum):
     """Reflector class: a wall echoes once (N = 1), a concave corner twice (N = 2)."""
 
     WALL = "wall"
