@@ -31,7 +31,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from factors import wrap_angle
 from graphloc.classify import (
     eq7_is_corner,
     eq7_reflections,
@@ -123,9 +122,8 @@ def extract_features(scan: Scan, config: SonarConfig) -> Extraction:
     n_bad = int(n - np.count_nonzero(valid) - np.count_nonzero(no_echo))
     idx = np.flatnonzero(valid)
     m = idx.shape[0]
-    empty = Extraction((), n_bad, m)
     if m == 0:
-        return empty
+        return Extraction((), n_bad, m)
     rr = r_all[idx]
     tol = config.range_tolerance_m
     gap_limit = config.max_gap_bearings
@@ -140,7 +138,7 @@ def extract_features(scan: Scan, config: SonarConfig) -> Extraction:
             & (np.abs(prev_r - next_r) <= tol)
             & (between - 1 <= gap_limit)
         )
-        if np.any(lone):
+        if lone.any():
             idx, rr = idx[~lone], rr[~lone]
             m = idx.shape[0]
 
@@ -162,14 +160,14 @@ def extract_features(scan: Scan, config: SonarConfig) -> Extraction:
     # Split regions at deep amplitude valleys: two reflectors at about the same range
     # (a wall and a nearby corner) side by side. A sample is a valley when both the
     # region's strongest sample before it and after it exceed it by valley_ratio.
-    label = np.repeat(np.arange(starts.shape[0]), np.diff(np.append(starts, m)))
+    label = np.repeat(np.arange(starts.shape[0]), np.diff(np.concatenate((starts, [m]))))
     la = np.log(aa)
     off = 1e3 * label  # |ln A| << 1e3: per-region running maxima with one accumulate
     left = np.maximum.accumulate(la + off) - off
     off_r = 1e3 * (label[-1] - label)
     right = np.maximum.accumulate((la + off_r)[::-1])[::-1] - off_r
     dip = la < np.minimum(left, right) - math.log(config.valley_ratio)
-    if np.any(dip):
+    if dip.any():
         is_start = np.zeros(m, dtype=bool)
         is_start[starts] = True
         is_start |= _prev(dip) & ~dip
@@ -177,7 +175,7 @@ def extract_features(scan: Scan, config: SonarConfig) -> Extraction:
         idx, rr, aa, la = idx[keep_s], rr[keep_s], aa[keep_s], la[keep_s]
         starts = np.flatnonzero(is_start[keep_s])
         m = idx.shape[0]
-    sizes = np.diff(np.append(starts, m))
+    sizes = np.diff(np.concatenate((starts, [m])))
     label = np.repeat(np.arange(starts.shape[0]), sizes)
 
     # Peak of each region: the first of each label after sorting by (label, −amplitude).
@@ -190,7 +188,7 @@ def extract_features(scan: Scan, config: SonarConfig) -> Extraction:
     edge = ((peak_pos == starts) | (peak_pos == starts + sizes - 1)) & (sizes > 1) & (not ring)
     keep = (sizes >= config.min_group_bearings) & ~edge
     n_dropped = int(np.count_nonzero(~keep))
-    if not np.any(keep):
+    if not keep.any():
         return Extraction((), n_bad, m, n_dropped)
 
     # Window around each peak, in bearing steps (circular).
@@ -220,7 +218,7 @@ def extract_features(scan: Scan, config: SonarConfig) -> Extraction:
     # The peak sample is within a step or two of the true peak (noise on a flat top);
     # a vertex further out is a poor fit, not information.
     max_shift = 3.0 * _TWO_PI / n
-    shift_rad = np.clip(vertex, -max_shift, max_shift)
+    shift_rad = np.minimum(np.maximum(vertex, -max_shift), max_shift)
     # Variance of c = a + s²/(4k) by first-order propagation of the fit's covariance.
     gs = np.where(ok, slope / (2.0 * k2), 0.0)
     var_a = np.where(ok, s2 / safe, 1.0 / s0)
@@ -257,7 +255,8 @@ def extract_features(scan: Scan, config: SonarConfig) -> Extraction:
             )
             kind = FeatureKind.CORNER
         else:
-            z = np.array([wrap_angle(b_i), rng_i])
+            # _wrap gives [−π, π); the line convention is (−π, π].
+            z = np.array([b_i if b_i > -math.pi else math.pi, rng_i])
             cov = np.array([[sb2, 0.0], [0.0, sr2]])
             kind = FeatureKind.WALL
         tk = truth_kind[i]

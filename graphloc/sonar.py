@@ -217,16 +217,17 @@ def _occluded(
     numpy.ndarray
         ``(k,)`` bool.
     """
-    d = targets - origin  # (k, 2) sight lines, t in [0, 1]
-    e = ends - starts  # (n, 2)
-    w = starts - origin  # (n, 2)
-    denom = d[:, None, 0] * e[None, :, 1] - d[:, None, 1] * e[None, :, 0]  # d × e
+    dx = (targets[:, 0] - origin[0])[:, None]  # (k, 1) sight lines, t in [0, 1]
+    dy = (targets[:, 1] - origin[1])[:, None]
+    ex, ey = ends[:, 0] - starts[:, 0], ends[:, 1] - starts[:, 1]  # (n,) walls, u in [0, 1]
+    wx, wy = starts[:, 0] - origin[0], starts[:, 1] - origin[1]
+    denom = dx * ey - dy * ex  # d × e, (k, n)
     parallel = np.abs(denom) < 1e-12
     denom = np.where(parallel, 1.0, denom)  # parallel sight lines never cross a wall
-    t = (w[None, :, 0] * e[None, :, 1] - w[None, :, 1] * e[None, :, 0]) / denom
-    u = (w[None, :, 0] * d[:, None, 1] - w[None, :, 1] * d[:, None, 0]) / denom
+    t = (wx * ey - wy * ex) / denom  # (w × e) / (d × e)
+    u = (wx * dy - wy * dx) / denom  # (w × d) / (d × e)
     # Strictly before the target (a wall ending at a corner does not hide the corner).
-    hit = (t > 1e-9) & (t < 1.0 - 1e-6) & (u >= -1e-9) & (u <= 1.0 + 1e-9) & ~own & ~parallel
+    hit = (t > 1e-9) & (t < 1.0 - 1e-6) & (u >= -1e-9) & (u <= 1.0 + 1e-9) & ~(own | parallel)
     return hit.any(axis=1)
 
 
@@ -245,6 +246,9 @@ class _Geometry:
     corner_concave: np.ndarray
     corner_dirs: np.ndarray
     corner_cross: np.ndarray
+    midpoints: np.ndarray
+    half_length: np.ndarray
+    log_cr: dict[float, np.ndarray]  # ln Cr per wall, by the configured default Cr
 
 
 _GEOMETRY: weakref.WeakKeyDictionary[Any, _Geometry] = weakref.WeakKeyDictionary()
@@ -278,6 +282,9 @@ def _geometry(world_map: Any) -> _Geometry:
         corner_concave=concave,
         corner_dirs=dirs,
         corner_cross=dirs[:, 0, 0] * dirs[:, 1, 1] - dirs[:, 0, 1] * dirs[:, 1, 0],
+        midpoints=0.5 * (starts + ends),
+        half_length=0.5 * np.hypot(edges[:, 0], edges[:, 1]),
+        log_cr={},
     )
     with contextlib.suppress(TypeError):  # not weak-referenceable: recompute each time
         _GEOMETRY[world_map] = geo
@@ -308,23 +315,26 @@ def _reflectors(
     geo = _geometry(world_map)
     starts, ends, lines = geo.starts, geo.ends, geo.lines
     n_walls = starts.shape[0]
-    log_cr = np.log(_reflectivity(world_map, config))
+    log_cr = geo.log_cr.get(config.reflectivity)
+    if log_cr is None:
+        log_cr = geo.log_cr.setdefault(
+            config.reflectivity, np.log(_reflectivity(world_map, config))
+        )
     reach = config.max_range_m + 5.0 * config.sigma_range_m
 
     # Walls: perpendicular foot on the segment.
     s = lines[:, 1] - (position @ geo.normals.T)  # signed distance to each line
     foot = position + s[:, None] * geo.normals
-    t = np.einsum("ij,ij->i", foot - starts, geo.edges) * geo.inv_len2
+    rel_foot = foot - starts
+    t = (rel_foot[:, 0] * geo.edges[:, 0] + rel_foot[:, 1] * geo.edges[:, 1]) * geo.inv_len2
     dist = np.abs(s)
     on_segment = (t >= 0.0) & (t <= 1.0)
     wall_ok = on_segment & (dist > 1e-6) & (dist <= reach)
     w_idx = np.flatnonzero(wall_ok)
     w_dir = np.where(s[w_idx] > 0, lines[w_idx, 0], lines[w_idx, 0] + math.pi)
     # Only walls near the sensor can occlude anything within reach.
-    end_dist = np.sqrt(
-        np.minimum(np.sum((starts - position) ** 2, axis=1), np.sum((ends - position) ** 2, axis=1))
-    )
-    near = np.flatnonzero(np.where(on_segment, dist, end_dist) <= reach)
+    mid = geo.midpoints - position
+    near = np.flatnonzero(np.hypot(mid[:, 0], mid[:, 1]) <= reach + geo.half_length)
 
     # Concave corners with the sensor inside the interior angle.
     points = geo.corner_points
@@ -426,7 +436,7 @@ def simulate_scan(
             config.detection_threshold - 5.0 * config.amplitude_noise_abs_mean,
             0.1 * config.detection_threshold,
         )
-        top = float(np.max(peak)) * (1.0 + 5.0 * config.amplitude_noise_rel_mean)
+        top = float(peak.max()) * (1.0 + 5.0 * config.amplitude_noise_rel_mean)
         half = 1
         if top > floor:
             half = math.ceil(math.sqrt(math.log(top / floor) / gain) / step) + 1
@@ -444,7 +454,7 @@ def simulate_scan(
         )
         ranges = dist[:, None] + config.range_noise_m * noise[2]
         # The receiver keeps the nearest echo above threshold, bearing by bearing.
-        rows = np.broadcast_to(np.arange(k)[:, None], cols.shape)
+        rows = np.arange(k)[:, None]  # broadcasts against cols in the indexing
         candidate = np.full((k, n), np.inf)
         candidate[rows, cols] = np.where(amp >= config.detection_threshold, ranges, np.inf)
         amp_dense = np.zeros((k, n))
