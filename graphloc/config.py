@@ -122,8 +122,9 @@ class SonarConfig:
         Reflection coefficient Cr in (0, 1] of walls whose map gives none, and the Cr that
         eq. 7 assumes when classifying.
     reflectivity_jitter
-        Standard deviation of ln Cr drawn per reflector per sweep (the spot a beam hits
-        differs from stop to stop), dimensionless, >= 0.
+        Standard deviation of ln Cr drawn per bounce per sweep (the spot a beam hits
+        differs from stop to stop; a corner's two bounces draw independently),
+        dimensionless, >= 0.
     detection_threshold
         Receiver threshold: weaker echoes are not detected, receiver units, > 0.
     n_pulses
@@ -169,7 +170,7 @@ class SonarConfig:
     a0: float = 2000.0
     attenuation_per_m: float = 0.15
     reflectivity: float = 0.9
-    reflectivity_jitter: float = 0.0
+    reflectivity_jitter: float = 0.01
     detection_threshold: float = 1.0
     n_pulses: int = 16
     amplitude_noise_rel: float = 0.25
@@ -359,8 +360,8 @@ class EstimatorsConfig:
     map_sigma_rho_m: float = 0.0
     initial_sigma_xy_m: float = 0.02
     initial_sigma_theta_deg: float = 1.0
-    relinearize_threshold: float = 1e-3
-    relinearize_skip: int = 1
+    relinearize_threshold: float = 0.1
+    relinearize_skip: int = 10
     fixed_lag_steps: int = 20
     kidnap_nis_threshold: float = 13.8
     kidnap_steps: int = 3

@@ -6,8 +6,9 @@ older ones into a prior on the window (their information is kept, their variable
 dropped). Each step adds the same new factors as :mod:`graphloc.estimators.isam2` and
 reports the estimate and marginal covariance of the newest pose.
 
-The trajectory from :meth:`FixedLagEstimator.finish` is the online (newest-pose)
-estimates: a pose's smoothed value exists only while it is in the window. With an
+The trajectory from :meth:`FixedLagEstimator.finish` is the fixed-lag smoothed one: each
+pose's estimate and marginal covariance at the last update before it leaves the window
+(``lag`` steps after it was added), and the window's estimates at the end. With an
 uncertain map each line variable carries the timestamp of its latest sighting; a line
 that leaves the window is marginalized with its information, and a later sighting
 starts a fresh variable from the map's prior (conservative: that sighting ignores the
@@ -21,7 +22,7 @@ import numpy as np
 
 from graphloc.association import Association
 from graphloc.config import EstimatorsConfig, SonarConfig
-from graphloc.estimators.base import Estimator, predict_pose
+from graphloc.estimators.base import Estimator, Trajectory, pose_to_array, predict_pose
 from graphloc.estimators.graph import StepGraphBuilder, X
 from graphloc.estimators.isam2 import isam2_params
 from graphloc.measurements import StepData
@@ -42,6 +43,7 @@ class FixedLagEstimator(Estimator):
         self.smoother = gtsam.IncrementalFixedLagSmoother(self.lag, isam2_params(self.config))
         self.builder = StepGraphBuilder(self.world_map, self.config)
         self._line_stamp: dict[int, int] = {}
+        self._smoothed: list[tuple[np.ndarray, np.ndarray]] = []
         self.pose = self.pose0
         self.P = self.cov0.copy()
 
@@ -62,7 +64,26 @@ class FixedLagEstimator(Estimator):
         self.smoother.update(sf.graph, sf.values, stamps)
         self.pose = self.smoother.calculateEstimatePose2(X(n))
         self.P = np.asarray(self.smoother.marginalCovariance(X(n)), dtype=float)
+        leaving = n - int(self.lag)  # marginalized at the next update: its final estimate
+        if leaving >= 0:
+            self._smoothed.append(self._estimate(leaving))
         return self.pose, self.P, assoc
+
+    def _estimate(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        pose = pose_to_array(self.smoother.calculateEstimatePose2(X(k)))
+        return pose, np.asarray(self.smoother.marginalCovariance(X(k)), dtype=float)
+
+    def finish(self) -> Trajectory:
+        """The fixed-lag smoothed trajectory (see the module docstring)."""
+        rows = self._smoothed + [self._estimate(k) for k in range(len(self._smoothed), self._n)]
+        n = len(rows)
+        return Trajectory(
+            self.name,
+            np.asarray(self._indices, dtype=int),
+            np.array([r[0] for r in rows]).reshape(n, 3),
+            np.array([r[1] for r in rows]).reshape(n, 3, 3),
+            tuple(self.kidnap.detected),
+        )
 
     def _forget_old_lines(self, n: int) -> None:
         # The smoother marginalizes keys stamped before n − lag at the coming update; a line
