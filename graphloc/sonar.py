@@ -27,7 +27,8 @@ are computed from that apparent geometry, so a feature extracted from the sweep 
 errors with exactly the standard deviations ``σφ, σr`` of the paper's eq. 11. On top:
 per-bearing time-of-flight noise, amplitude noise of a single pulse reduced by
 ``√n_pulses`` (the receiver averages the pulse train), a per-sweep jitter of ``ln C_r``,
-lost echoes and spurious echoes at configurable rates.
+lost echoes and spurious echoes at configurable rates. The jitter of ``ln C_r`` is drawn
+per bounce (a corner's ``ln C_r^2`` varies by ``√2`` times a wall's).
 
 Everything is vectorised over reflectors × bearings; each reflector's echo is computed
 only over the bearings where the strongest reflector's clean echo reaches a tenth of the
@@ -415,7 +416,11 @@ def simulate_scan(
     direction = direction + config.sigma_bearing_rad * rng.standard_normal(k)
     dist = dist + config.sigma_range_m * rng.standard_normal(k)
     if config.reflectivity_jitter > 0.0:
-        log_cr_n = log_cr_n + config.reflectivity_jitter * rng.standard_normal(k)
+        # One independent spot per bounce: a corner's ln Cr² varies with √2 σ.
+        n_bounces = kind.astype(float)  # 1 wall, 2 corner
+        log_cr_n = log_cr_n + config.reflectivity_jitter * np.sqrt(n_bounces) * (
+            rng.standard_normal(k)
+        )
     in_range = (dist >= config.min_range_m) & (dist <= config.max_range_m)
     direction, dist, log_cr_n = direction[in_range], dist[in_range], log_cr_n[in_range]
     kind, index = kind[in_range], index[in_range]

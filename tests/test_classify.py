@@ -22,6 +22,7 @@ from graphloc.measurements import FeatureKind
 from graphloc.sonar import simulate_scan
 
 EXACT = SonarConfig(
+    reflectivity_jitter=0.0,
     sigma_bearing_deg=1e-6,
     sigma_range_m=1e-6,
     amplitude_noise_rel=0.0,

@@ -17,6 +17,7 @@ from graphloc.sonar import SOURCE_CORNER, SOURCE_WALL, Scan, simulate_scan
 
 # Nearly noise-free sensor: the geometry alone.
 EXACT = SonarConfig(
+    reflectivity_jitter=0.0,
     sigma_bearing_deg=1e-6,
     sigma_range_m=1e-6,
     amplitude_noise_rel=0.0,
