@@ -8,15 +8,22 @@ r"""Feature extraction from a sonar sweep: regions of constant depth → walls a
    differ by less than ``range_tolerance_m`` form a region of constant depth; up to
    ``max_gap_bearings`` bearings without an echo may lie between two of them. A single
    echo inconsistent with both neighbours while they agree with each other (a spurious
-   echo inside a region) is dropped first. Regions with fewer than ``min_group_bearings``
-   echoes are dropped.
+   echo inside a region) is dropped first. A region is split where its amplitude dips
+   below both its maxima on either side by ``valley_ratio`` (two reflectors at about the
+   same range side by side, a wall and a door recess's corner). Regions with fewer than
+   ``min_group_bearings`` echoes are dropped, and so are regions whose strongest echo is
+   their first or last (the rest of the echo hidden behind a nearer one: the true peak,
+   hence the bearing, is unknown).
 3. **Peak.** The region's strongest echo; its bearing is refined below the step by fitting
    ``ln A`` over the ``peak_fit_half_width`` bearings each side with a parabola of the
    beam's curvature ``k = (4/θ0)²`` (eq. 6 makes ``ln A`` exactly quadratic in θ). With
    ``Δ`` the bearing offset from the peak sample and ``δ`` that of the true peak,
    ``ln A + kΔ² = (c − kδ²) + 2kδ Δ`` is linear in ``Δ``: a weighted least-squares line
    (weights ``1/var(ln A)`` from the amplitude noise model) gives ``δ`` and the peak
-   log-amplitude ``c`` with its variance, which the profile classifier uses.
+   log-amplitude ``c = a + s²/(4k)`` with its first-order variance, which the profile
+   classifier uses. The bearing shift is clipped to three steps (a poor fit, not
+   information); the extraction's own bearing error is ~0.04° (noise-free geometry,
+   default amplitude noise), far below σφ.
 4. **Features.** Bearing ``φ = b_peak + δ``, range the mean over the fit window. A wall
    gives ``z = [φ, r]`` with ``R = diag(σφ², σr²)`` (paper eq. 11); a corner gives
    ``z = r [cos φ, sin φ]`` with ``G R Gᵀ``, ``G = ∂z/∂[φ, r]``. The class comes from the
