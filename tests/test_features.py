@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import operator
 
 import numpy as np
 import pytest
@@ -152,3 +153,36 @@ def test_empty_and_all_bad_scans() -> None:
     raw = Scan(BEARINGS, np.full(N, -1.0), np.ones(N), np.zeros(N, np.int8), np.full(N, -1))
     ex = extract_features(raw, EXACT)
     assert ex.features == () and ex.n_bad_echoes == N
+
+
+@pytest.mark.parametrize("steps", [1, 37, 100, 199])
+def test_turning_by_whole_steps_rotates_every_feature(steps: int) -> None:
+    # Same seed, heading turned by whole bearing steps: the same echoes land on other
+    # bearings (the regions wrap through 0° differently), so every feature turns by the
+    # opposite angle with the same range and class.
+    world = LineMap.from_segments(
+        "room",
+        [
+            [[0, 0], [2, 0]],
+            [[2, 0], [2, -0.3]],
+            [[2, -0.3], [3, -0.3]],
+            [[3, -0.3], [3, 0]],
+            [[3, 0], [6, 0]],
+            [[6, 0], [6, 4]],
+            [[6, 4], [0, 4]],
+            [[0, 4], [0, 0]],
+        ],
+    )
+    config = SonarConfig(miss_rate=0.0, spurious_rate=0.0)
+    pose = np.array([2.2, 1.3, 0.4])
+    turned = pose + np.array([0.0, 0.0, steps * config.bearing_step_rad])
+    a = extract_features(simulate_scan(world, pose, config, np.random.default_rng(3)), config)
+    b = extract_features(simulate_scan(world, turned, config, np.random.default_rng(3)), config)
+    by_range = operator.attrgetter("range_m")  # the bearings differ, the ranges do not
+    fa, fb = sorted(a.features, key=by_range), sorted(b.features, key=by_range)
+    assert len(fa) == len(fb) > 3
+    for f, g in zip(fa, fb, strict=True):
+        assert g.range_m == pytest.approx(f.range_m, abs=1e-9)
+        assert g.kind == f.kind
+        turn = wrap_angle(f.bearing_rad - g.bearing_rad - steps * config.bearing_step_rad)
+        assert abs(turn) < 1e-9
