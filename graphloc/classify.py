@@ -37,6 +37,10 @@ per-sweep reflectivity spread ``N σ_j²`` added to the variance; the log-likeli
     Λ = \ln \mathcal N(ĉ; μ_2, v + 2σ_j^2) − \ln \mathcal N(ĉ; μ_1, v + σ_j^2)
 
 classifies a corner when ``Λ > 0`` (equal priors).
+
+Both classifiers assume the configured nominal ``C_r`` (``SonarConfig.reflectivity``): the
+class is decided before the feature is associated with a map wall, so a wall's own
+coefficient is unknown. Walls much more or less reflective than the nominal bias both.
 """
 
 from __future__ import annotations
