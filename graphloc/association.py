@@ -258,9 +258,9 @@ def _mahalanobis(
     a, b, c, d = S[..., 0, 0], S[..., 0, 1], S[..., 1, 0], S[..., 1, 1]
     det = a * d - b * c
     n0, n1 = nu[..., 0], nu[..., 1]
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        d2 = (d * n0 * n0 - (b + c) * n0 * n1 + a * n1 * n1) / det
-    d2 = np.where(np.isfinite(d2) & (det > 0), d2, np.inf)
+    q = d * n0 * n0 - (b + c) * n0 * n1 + a * n1 * n1
+    d2 = np.full(q.shape, np.inf)
+    np.divide(q, det, out=d2, where=det > 0)  # a singular S explains nothing
     d2[:n_wall_rows, n_wall_cols:] = np.inf
     d2[n_wall_rows:, :n_wall_cols] = np.inf
     return d2
