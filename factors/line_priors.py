@@ -183,44 +183,56 @@ def line_prior_factors(
         raise ValueError(f"{k} lines but {len(z)} measurements and {len(cov)} covariances")
     if k == 0:
         return []
-    var_phi, var_r = cov[:, 0, 0], cov[:, 1, 1]
-    if not separable_covariances(cov) or min(var_phi.min(), var_r.min()) <= 0.0:
+    if cov[:, 0, 1].any() or cov[:, 1, 0].any():
         raise ValueError("line priors need diagonal covariances with positive variances")
     key = int(pose_key)
-    # The side rule of side_normalized_lines, inlined: n = sign · n_W, ρ = sign · ρ_W.
     x, y = _xy(pose_side)
-    a_w = lines_w[:, 0]
-    n = np.empty((k, 2))
-    np.cos(a_w, out=n[:, 0])
-    np.sin(a_w, out=n[:, 1])
-    sign = np.copysign(1.0, lines_w[:, 1] - x * n[:, 0] - y * n[:, 1])
-    n *= sign[:, None]
-    c = sign * lines_w[:, 1] - z[:, 1]  # n·t* = c for the position the range row wants
-    theta_star = a_w + (sign < 0) * math.pi - z[:, 0]
-    if not collapse:
-        out: list[gtsam.NonlinearFactor] = []
-        for i in range(k):
-            sr = math.sqrt(var_r[i])
-            U = np.array([[-n[i, 0] / sr, -n[i, 1] / sr], [0.0, 0.0]])
+    # One scalar pass over the (few) lines: cheaper than a dozen small numpy calls, and
+    # this runs once per step on the online path.
+    a00 = a01 = a11 = r0 = r1 = 0.0  # M and its right-hand side
+    w_sum = off_sum = 0.0
+    anchor = 0.0
+    out: list[gtsam.NonlinearFactor] = []
+    rows = zip(lines_w.tolist(), z.tolist(), cov.tolist(), strict=True)
+    for i, ((a_w, rho_w), (phi, r), ((var_phi, _), (_, var_r))) in enumerate(rows):
+        if not (var_phi > 0.0 and var_r > 0.0):
+            raise ValueError("line priors need diagonal covariances with positive variances")
+        nx, ny = math.cos(a_w), math.sin(a_w)
+        # The side rule of side_normalized_lines (−0 flips too): n = ±n_W, ρ = ±ρ_W.
+        if math.copysign(1.0, rho_w - x * nx - y * ny) < 0.0:
+            nx, ny, rho_w, a_w = -nx, -ny, -rho_w, a_w + math.pi
+        c = rho_w - r  # n·t* = c for the position the range row wants
+        theta_star = a_w - phi
+        if not collapse:
+            sr = math.sqrt(var_r)
+            U = np.array([[-nx / sr, -ny / sr], [0.0, 0.0]])
             noise = gtsam.noiseModel.Gaussian.SqrtInformation(U, False)
-            out.append(gtsam.PoseTranslationPrior2D(key, n[i] * c[i], noise))
-            rot_noise = gtsam.noiseModel.Isotropic.Sigma(1, math.sqrt(var_phi[i]))
-            out.append(gtsam.PoseRotationPrior2D(key, gtsam.Rot2(theta_star[i]), rot_noise))
+            out.append(gtsam.PoseTranslationPrior2D(key, np.array([nx * c, ny * c]), noise))
+            rot_noise = gtsam.noiseModel.Isotropic.Sigma(1, math.sqrt(var_phi))
+            out.append(gtsam.PoseRotationPrior2D(key, gtsam.Rot2(theta_star), rot_noise))
+            continue
+        w = 1.0 / var_r
+        a00 += w * nx * nx
+        a01 += w * nx * ny
+        a11 += w * ny * ny
+        r0 += w * c * nx
+        r1 += w * c * ny
+        w_phi = 1.0 / var_phi
+        if i == 0:
+            anchor = theta_star
+        else:  # offsets from one anchor, wrapped: a plain mean near ±π would be wrong
+            off_sum += w_phi * wrap_angle(theta_star - anchor)
+        w_sum += w_phi
+    if not collapse:
         return out
-    w_r = 1.0 / var_r
-    wx, wy = w_r * n[:, 0], w_r * n[:, 1]
-    U, p_star = _translation_sqrt_info(
-        float(wx @ n[:, 0]), float(wx @ n[:, 1]), float(wy @ n[:, 1]), float(wx @ c), float(wy @ c)
-    )
-    w_phi = 1.0 / var_phi
-    W = float(w_phi.sum())
-    # Offsets from one anchor, wrapped: a plain mean of angles near ±π would be wrong.
-    theta_bar = float(theta_star[0] + (w_phi @ wrap_angle(theta_star - theta_star[0])) / W)
+    U, p_star = _translation_sqrt_info(a00, a01, a11, r0, r1)
     return [
         gtsam.PoseTranslationPrior2D(
             key, p_star, gtsam.noiseModel.Gaussian.SqrtInformation(U, False)
         ),
         gtsam.PoseRotationPrior2D(
-            key, gtsam.Rot2(theta_bar), gtsam.noiseModel.Isotropic.Sigma(1, 1.0 / math.sqrt(W))
+            key,
+            gtsam.Rot2(anchor + off_sum / w_sum),
+            gtsam.noiseModel.Isotropic.Sigma(1, 1.0 / math.sqrt(w_sum)),
         ),
     ]
