@@ -387,7 +387,9 @@ def row_corridor(estimator: str, repeats: int) -> dict[str, Any]:
             estimator, sc.world_map, run.steps, sc.estimators, sc.sonar, run.poses_true[0]
         )
         stats.append(_step_stats(t))
-    return {k: statistics.median(s[k] for s in stats) for k in stats[0]}
+    out = {k: statistics.median(s[k] for s in stats) for k in stats[0]}
+    out["steps"] = len(run.steps)
+    return out
 
 
 def row_run(repeats: int) -> dict[str, Any]:
@@ -602,6 +604,7 @@ def _table(raw: list[dict[str, Any]]) -> list[dict[str, Any]]:
             if "error" in r:
                 lines.append({"what": row, "size": size, "error": r["error"]})
             continue
+        size = int(r.get("steps", size))
         line: dict[str, Any] = {"what": row, "size": size, "rss_mb": r["rss_mb"]}
         if row == "sonar":
             line |= {"unit": "ms/scan", "median": r["median_ms"], "p99": r["p99_ms"]}
@@ -747,8 +750,9 @@ def format_table(result: dict[str, Any]) -> str:
         last = t.get("last10")
         if t["what"] == "linearize":
             first, last = None, None
+        size = f"{t['size']:,}" if t["size"] else "-"
         out.append(
-            f"{t['what']:20s} {t['size']:>7,} {t['unit']:>14s} {_fmt(t.get('median')):>8s} "
+            f"{t['what']:20s} {size:>7s} {t['unit']:>14s} {_fmt(t.get('median')):>8s} "
             f"{_fmt(t.get('p99')):>8s} {_fmt(first):>9s} {_fmt(last):>8s} "
             f"{_fmt(t.get('floor')):>8s} {_fmt(t.get('ratio'), 2):>6s} {t['rss_mb']:>7.0f}"
         )
