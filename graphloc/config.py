@@ -348,6 +348,9 @@ class EstimatorsConfig:
         squared Mahalanobis distance exceeds this (χ²₂ at 0.999 → 13.8).
     kidnap_steps
         A kidnapping is declared after this many consecutive suspicious steps.
+    recovery_sigma_xy_m, recovery_sigma_theta_deg
+        A suspicious step is re-associated with the odometry noise inflated by these
+        standard deviations (a wheel slip the odometry did not see); both 0: off.
     """
 
     gate_probability: float = 0.99
@@ -365,6 +368,8 @@ class EstimatorsConfig:
     fixed_lag_steps: int = 20
     kidnap_nis_threshold: float = 13.8
     kidnap_steps: int = 3
+    recovery_sigma_xy_m: float = 0.2
+    recovery_sigma_theta_deg: float = 10.0
 
     def __post_init__(self) -> None:
         _probability("gate_probability", self.gate_probability, open_interval=True)
@@ -398,6 +403,15 @@ class EstimatorsConfig:
         _positive("kidnap_nis_threshold", self.kidnap_nis_threshold)
         if self.kidnap_steps < 1:
             raise FieldError("kidnap_steps", f"must be >= 1, got {self.kidnap_steps}")
+        _non_negative("recovery_sigma_xy_m", self.recovery_sigma_xy_m)
+        _non_negative("recovery_sigma_theta_deg", self.recovery_sigma_theta_deg)
+        if (self.recovery_sigma_xy_m > 0) != (self.recovery_sigma_theta_deg > 0):
+            raise FieldError(
+                "recovery_sigma_theta_deg"
+                if self.recovery_sigma_xy_m > 0
+                else "recovery_sigma_xy_m",
+                "recovery_sigma_xy_m and recovery_sigma_theta_deg must both be 0 (off) or both > 0",
+            )
 
     @property
     def map_line_known(self) -> bool:

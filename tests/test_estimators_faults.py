@@ -169,6 +169,9 @@ def test_create_accepts_either_argument_order_and_defaults():
         ({"kidnap_steps": 0}, "estimators.kidnap_steps"),
         ({"fixed_lag_steps": 2.5}, "estimators.fixed_lag_steps"),
         ({"gate_probabilty": 0.9}, "estimators.gate_probabilty"),
+        ({"recovery_sigma_xy_m": -0.1}, "estimators.recovery_sigma_xy_m"),
+        ({"recovery_sigma_xy_m": 0.0}, "estimators.recovery_sigma_xy_m"),
+        ({"line_factor_form": "unary"}, "estimators.line_factor_form"),
     ],
 )
 def test_bad_estimator_settings_name_the_field(table, field):
@@ -196,3 +199,52 @@ def test_step_before_initialize_and_misplaced_first_step_are_refused():
     est.step(steps[0])
     with pytest.raises(ValueError):
         est.step(StepData(1, None, ()))
+
+
+SLIP = (0.25, 0.0, math.radians(8.0))
+
+
+def slipped_run(k_slip, n_steps, rng, slip=SLIP):
+    """The odometry of step ``k_slip`` misses a forward and heading slip of the wheels."""
+    steps, truth, pose0, cov0 = synthetic_run(n_steps, rng)
+    out = []
+    for k, s in enumerate(steps):
+        if k == k_slip:
+            u = s.odometry.pose.compose(gtsam.Pose2(*slip).inverse())
+            odo = OdometryIncrement(np.array([u.x(), u.y(), u.theta()]), s.odometry.covariance)
+            s = dataclasses.replace(s, odometry=odo)
+        out.append(s)
+    return out, truth, pose0, cov0
+
+
+@pytest.mark.parametrize("name", ["ekf", "isam2", "fixed_lag", "batch"])
+def test_wheel_slip_is_recovered_without_a_kidnap_alarm(name):
+    steps, truth, pose0, cov0 = slipped_run(15, 30, np.random.default_rng(12))
+    est = estimators.create(name, room_map(), EstimatorsConfig())
+    est.initialize(pose0, cov0)
+    outs = [est.step(s) for s in steps]
+    assert outs[15].recovered and not any(o.recovered for o in outs[:15])
+    assert not any(o.kidnap_detected for o in outs)
+    err = np.hypot(*(np.array([o.pose[:2] for o in outs]) - truth[:, :2]).T)
+    assert err[16:].max() < 0.1
+    # Off, the same slip gates the step's features out and leaves the error in place
+    off = estimators.create(
+        name, room_map(), EstimatorsConfig(recovery_sigma_xy_m=0.0, recovery_sigma_theta_deg=0.0)
+    )
+    off.initialize(pose0, cov0)
+    lost = [off.step(s) for s in steps]
+    assert lost[15].n_accepted < outs[15].n_accepted
+    err_off = np.hypot(*(np.array([o.pose[:2] for o in lost]) - truth[:, :2]).T)
+    assert err_off[16:].max() > 2 * err[16:].max()
+
+
+def test_isam2_and_batch_take_the_same_recovery_and_agree():
+    steps, _, pose0, cov0 = slipped_run(10, 25, np.random.default_rng(13))
+    res = {}
+    for name in ("isam2", "batch"):
+        est = estimators.create(name, room_map(), EstimatorsConfig())
+        est.initialize(pose0, cov0)
+        res[name] = ([est.step(s).recovered for s in steps], est.finish())
+    assert res["isam2"][0] == res["batch"][0] and res["isam2"][0][10]
+    d = res["isam2"][1].poses - res["batch"][1].poses
+    assert np.abs(d).max() < 1e-6

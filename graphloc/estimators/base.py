@@ -23,6 +23,14 @@ candidate); a median ignores a minority of spurious echoes. A step with at least
 features and a statistic above ``kidnap_nis_threshold`` is suspicious; ``kidnap_steps``
 consecutive suspicious steps declare a kidnapping at the last of them. Steps with fewer
 features neither extend nor break the run.
+
+Recovery. A suspicious step is re-associated once from the same predicted mean with the
+odometry covariance inflated, ``Q' = Q + diag(σ_xy², σ_xy², σ_θ²)`` (``recovery_sigma_*``):
+the prediction is not trusted after a wheel slip, so the gate widens to where the robot
+may be. If that association matches features and is itself unsuspicious, the step uses it
+and ``Q'`` — the EKF in its
+prediction, the graphs in the step's ``BetweenFactorPose2`` — so all estimators make the same
+step. The kidnap test always sees the un-inflated statistic.
 """
 
 from __future__ import annotations
@@ -77,6 +85,10 @@ class StepEstimate:
         Median nearest-candidate ``d²`` over the features (``nan`` with fewer than two).
     kidnap_detected
         True at the step a kidnapping is declared.
+    recovered
+        True when the step was re-associated with inflated odometry noise (see Recovery).
+    odometry_covariance
+        ``(3, 3)`` the odometry covariance the step used (``None`` at the first step).
     """
 
     index: int
@@ -90,6 +102,8 @@ class StepEstimate:
     elapsed_s: float = 0.0
     innovation_stat: float = float("nan")
     kidnap_detected: bool = False
+    recovered: bool = False
+    odometry_covariance: np.ndarray | None = field(default=None, repr=False)
 
 
 @dataclass(frozen=True)
@@ -157,7 +171,7 @@ def _positive_definite_3x3(P: np.ndarray) -> bool:
 
 
 def predict_pose(
-    pose: gtsam.Pose2, P: np.ndarray, odometry: OdometryIncrement
+    pose: gtsam.Pose2, P: np.ndarray, odometry: OdometryIncrement, Q: np.ndarray | None = None
 ) -> tuple[gtsam.Pose2, np.ndarray]:
     """Compose a pose with an odometry increment: ``x' = x · u``, ``P' = F P Fᵀ + Q``.
 
@@ -169,6 +183,8 @@ def predict_pose(
         ``(3, 3)`` its covariance, body tangent.
     odometry
         The measured increment and its covariance.
+    Q
+        Covariance to use instead of the increment's own (already checked).
 
     Returns
     -------
@@ -178,7 +194,7 @@ def predict_pose(
     """
     u = odometry.pose
     F = u.inverse().AdjointMap()
-    P_pred = F @ P @ F.T + odometry_covariance(odometry)
+    P_pred = F @ P @ F.T + (odometry_covariance(odometry) if Q is None else Q)
     return pose.compose(u), 0.5 * (P_pred + P_pred.T)
 
 
@@ -260,13 +276,23 @@ class KidnapMonitor:
         self.run = 0
         self.detected: list[int] = []
 
-    def observe(self, association: Association | None, index: int) -> tuple[float, bool]:
-        """Feed one step; returns ``(innovation_stat, kidnap_declared_now)``."""
+    def statistic(self, association: Association | None) -> float:
+        """Median nearest-candidate ``d²`` (``nan`` with fewer than two features)."""
         if association is None or association.n_features < 2:
-            return float("nan"), False
+            return float("nan")
         d2 = sorted(association.nearest_d2.tolist())
         mid = len(d2) // 2
-        stat = d2[mid] if len(d2) % 2 else 0.5 * (d2[mid - 1] + d2[mid])
+        return d2[mid] if len(d2) % 2 else 0.5 * (d2[mid - 1] + d2[mid])
+
+    def suspicious(self, association: Association | None) -> bool:
+        """Whether the step's statistic is over the threshold."""
+        return self.statistic(association) > self.threshold
+
+    def observe(self, association: Association | None, index: int) -> tuple[float, bool]:
+        """Feed one step; returns ``(innovation_stat, kidnap_declared_now)``."""
+        stat = self.statistic(association)
+        if math.isnan(stat):
+            return stat, False
         if stat > self.threshold:
             self.run += 1
             if self.run == self.steps:
@@ -299,6 +325,11 @@ class Estimator(abc.ABC):
         self.gate_d2 = gate_threshold(config.gate_probability)
         self.C_line = None if config.map_line_known else config.map_line_covariance
         self.kidnap = KidnapMonitor(config.kidnap_nis_threshold, config.kidnap_steps)
+        s_xy, s_th = config.recovery_sigma_xy_m, math.radians(config.recovery_sigma_theta_deg)
+        self.recovery_boost = np.diag([s_xy**2, s_xy**2, s_th**2]) if s_xy > 0 else None
+        self._raw_association: Association | None = None
+        self._recovered = False
+        self._Q: np.ndarray | None = None
         self._initialized = False
         self._n = 0  # steps taken
         self._indices: list[int] = []
@@ -328,9 +359,11 @@ class Estimator(abc.ABC):
                 f"{self.name}: step {data.index} odometry must be None exactly at the first step"
             )
         t0 = time.perf_counter()
+        self._raw_association, self._recovered, self._Q = None, False, None
         pose, P, assoc = self._step(data)
         check_state(pose, P, data.index)
-        stat, kidnapped = self.kidnap.observe(assoc, data.index)
+        raw = self._raw_association if self._raw_association is not None else assoc
+        stat, kidnapped = self.kidnap.observe(raw, data.index)
         elapsed = time.perf_counter() - t0
         xyt = pose_to_array(pose)
         self._n += 1
@@ -338,7 +371,7 @@ class Estimator(abc.ABC):
         self._poses.append(xyt)
         self._covs.append(P)
         if assoc is None:
-            return StepEstimate(data.index, xyt, P, elapsed_s=elapsed)
+            return StepEstimate(data.index, xyt, P, elapsed_s=elapsed, odometry_covariance=self._Q)
         return StepEstimate(
             data.index,
             xyt,
@@ -351,6 +384,8 @@ class Estimator(abc.ABC):
             elapsed_s=elapsed,
             innovation_stat=stat,
             kidnap_detected=kidnapped,
+            recovered=self._recovered,
+            odometry_covariance=self._Q,
         )
 
     def finish(self) -> Trajectory:
@@ -380,6 +415,38 @@ class Estimator(abc.ABC):
             visibility_margin_m=self.config.visibility_margin_m,
             C_line=self.C_line,
         )
+
+    def predict_and_associate(
+        self, data: StepData, pose: gtsam.Pose2, P: np.ndarray
+    ) -> tuple[gtsam.Pose2, np.ndarray, Association]:
+        """Predict through the step's odometry and associate, with recovery (see above).
+
+        Parameters
+        ----------
+        data
+            The step (its odometry ``None`` at the first step: no prediction).
+        pose, P
+            The previous estimate and its body-tangent covariance.
+
+        Returns
+        -------
+        pose_pred, P_pred, association
+            The odometry covariance used is left in ``self._Q`` for the graph's factor.
+        """
+        if data.odometry is None:
+            return pose, P, self.associate(data, pose, P)
+        Q = odometry_covariance(data.odometry)
+        pose_pred, P_pred = predict_pose(pose, P, data.odometry, Q)
+        assoc = self.associate(data, pose_pred, P_pred)
+        self._Q = Q
+        if self.recovery_boost is not None and self.kidnap.suspicious(assoc):
+            P_wide = P_pred + self.recovery_boost
+            wide = self.associate(data, pose_pred, P_wide)
+            if wide.n_accepted and not self.kidnap.suspicious(wide):
+                self._raw_association, self._recovered = assoc, True
+                self._Q = Q + self.recovery_boost
+                return pose_pred, P_wide, wide
+        return pose_pred, P_pred, assoc
 
     @abc.abstractmethod
     def _reset(self) -> None:

@@ -112,8 +112,15 @@ class BatchEstimator(Estimator):
         est = self.filter.step(data)
         pose = gtsam.Pose2(*est.pose)
         sf = self.builder.build(
-            self._n, data, est.associations, pose, prior=(self.pose0, self.cov0)
+            self._n,
+            data,
+            est.associations,
+            pose,
+            prior=(self.pose0, self.cov0),
+            Q=est.odometry_covariance,
         )
+        self._raw_association = self.filter._raw_association
+        self._recovered, self._Q = est.recovered, est.odometry_covariance
         self.graph.push_back(sf.graph)
         self.values.insert(sf.values)
         return pose, est.covariance, est.associations

@@ -141,9 +141,7 @@ class EkfEstimator(Estimator):
         self.P = self.cov0.copy()
 
     def _step(self, data: StepData) -> tuple[gtsam.Pose2, np.ndarray, Association]:
-        if data.odometry is not None:
-            self.pose, self.P = ekf_predict(self.pose, self.P, data.odometry)
-        assoc = self.associate(data, self.pose, self.P)
+        self.pose, self.P, assoc = self.predict_and_associate(data, self.pose, self.P)
         if assoc.n_accepted:
             _, lines, z, cov, pts, zc, covc = measurement_arrays(
                 assoc, data.features, self.world_map, self.C_line, self.pose

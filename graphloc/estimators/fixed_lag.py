@@ -22,7 +22,7 @@ import numpy as np
 
 from graphloc.association import Association
 from graphloc.config import EstimatorsConfig, SonarConfig
-from graphloc.estimators.base import Estimator, Trajectory, pose_to_array, predict_pose
+from graphloc.estimators.base import Estimator, Trajectory, pose_to_array
 from graphloc.estimators.graph import StepGraphBuilder, X
 from graphloc.estimators.isam2 import isam2_params
 from graphloc.measurements import StepData
@@ -49,14 +49,11 @@ class FixedLagEstimator(Estimator):
 
     def _step(self, data: StepData) -> tuple[gtsam.Pose2, np.ndarray, Association]:
         n = self._n
-        if n == 0:
-            pose_pred, P_pred = self.pose0, self.cov0
-        else:
-            pose_pred, P_pred = predict_pose(self.pose, self.P, data.odometry)
         if not self.builder.known_map:
             self._forget_old_lines(n)
-        assoc = self.associate(data, pose_pred, P_pred)
-        sf = self.builder.build(n, data, assoc, pose_pred, prior=(self.pose0, self.cov0))
+        prev = (self.pose0, self.cov0) if n == 0 else (self.pose, self.P)
+        pose_pred, _, assoc = self.predict_and_associate(data, *prev)
+        sf = self.builder.build(n, data, assoc, pose_pred, prior=(self.pose0, self.cov0), Q=self._Q)
         stamps = {X(n): float(n)}
         for lk in sf.line_keys:
             stamps[lk] = float(n)

@@ -133,6 +133,7 @@ class StepGraphBuilder:
         association: Association | None,
         pose_initial: gtsam.Pose2,
         prior: tuple[gtsam.Pose2, np.ndarray] | None = None,
+        Q: np.ndarray | None = None,
     ) -> StepFactors:
         """The new factors and values of step ``n``.
 
@@ -148,6 +149,8 @@ class StepGraphBuilder:
             Initial value of ``X(n)`` (the prediction).
         prior
             ``(pose, covariance)`` of the prior on ``X(0)``; required for ``n = 0``.
+        Q
+            Odometry covariance to use (default: the increment's own).
         """
         graph = gtsam.NonlinearFactorGraph()
         values = gtsam.Values()
@@ -158,7 +161,7 @@ class StepGraphBuilder:
                 gtsam.PriorFactorPose2(key, pose0, gtsam.noiseModel.Gaussian.Covariance(cov0))
             )
         else:
-            Q = odometry_covariance(data.odometry)
+            Q = odometry_covariance(data.odometry) if Q is None else Q
             graph.add(
                 gtsam.BetweenFactorPose2(
                     X(n - 1), key, data.odometry.pose, gtsam.noiseModel.Gaussian.Covariance(Q)

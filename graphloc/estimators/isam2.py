@@ -25,7 +25,7 @@ import numpy as np
 
 from graphloc.association import Association
 from graphloc.config import EstimatorsConfig, SonarConfig
-from graphloc.estimators.base import Estimator, Trajectory, pose_to_array, predict_pose
+from graphloc.estimators.base import Estimator, Trajectory, pose_to_array
 from graphloc.estimators.graph import StepGraphBuilder, X
 from graphloc.measurements import StepData
 
@@ -69,12 +69,9 @@ class Isam2Estimator(Estimator):
 
     def _step(self, data: StepData) -> tuple[gtsam.Pose2, np.ndarray, Association]:
         n = self._n
-        if n == 0:
-            pose_pred, P_pred = self.pose0, self.cov0
-        else:
-            pose_pred, P_pred = predict_pose(self.pose, self.P, data.odometry)
-        assoc = self.associate(data, pose_pred, P_pred)
-        sf = self.builder.build(n, data, assoc, pose_pred, prior=(self.pose0, self.cov0))
+        prev = (self.pose0, self.cov0) if n == 0 else (self.pose, self.P)
+        pose_pred, _, assoc = self.predict_and_associate(data, *prev)
+        sf = self.builder.build(n, data, assoc, pose_pred, prior=(self.pose0, self.cov0), Q=self._Q)
         self.isam.update(sf.graph, sf.values)
         self.pose = self.isam.calculateEstimatePose2(X(n))
         self.P = np.asarray(self.isam.marginalCovariance(X(n)), dtype=float)
