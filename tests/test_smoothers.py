@@ -120,3 +120,36 @@ def test_built_in_line_priors_give_the_stacked_factor_solution(name):
     assert pose_diff(tr_a.poses, tr_s.poses) < (1e-7 if name == "fixed_lag" else 1e-9)
     scale = np.max(np.abs(tr_s.covariances))
     np.testing.assert_allclose(tr_a.covariances, tr_s.covariances, rtol=0, atol=1e-6 * scale)
+
+
+@pytest.mark.parametrize("name", ["isam2", "batch"])
+def test_an_imprecise_map_is_refined_when_its_lines_are_variables(name):
+    """Data from the true room, estimation on a map whose walls are shifted by a few cm."""
+    rng = np.random.default_rng(41)
+    true_map = room_map()
+    shift = rng.normal(0.0, 0.05, size=len(true_map.walls))
+    segs = []
+    for w, d in zip(true_map.walls, shift, strict=True):
+        e = (w.end - w.start) / np.hypot(*(w.end - w.start))
+        normal = np.array([-e[1], e[0]])  # into the room (walls counter-clockwise)
+        segs.append([w.start + d * normal, w.end + d * normal])
+    from graphloc.linemap import LineMap
+
+    bad_map = LineMap.from_segments("shifted", segs)
+    steps, _, pose0, cov0 = synthetic_run(40, rng, true_map, corners=False)
+    cfg = EstimatorsConfig(map_sigma_alpha_deg=1.0, map_sigma_rho_m=0.05)
+    _, _, tr = run(name, steps, pose0, cov0, cfg, world=bad_map)
+
+    # The room's size is what the data fixes (its placement is tied to the first pose's
+    # prior): the distances between opposite walls y = 1, 9 and x = 13, 1.
+    def size(lines):
+        return np.array([lines[2, 1] - lines[0, 1], lines[1, 1] - lines[3, 1]])
+
+    err_before = np.abs(size(bad_map.lines) - size(true_map.lines))
+    err_after = np.abs(size(tr.map_lines) - size(true_map.lines))
+    # y = 1 and y = 9 are seen together at every stop, x = 1 and x = 13 never together (the
+    # far one is out of range): the first is fixed by the sonar, the second only via odometry.
+    assert err_after[0] < 0.5 * err_before[0]
+    assert err_after.sum() < err_before.sum()
+    known = run(name, steps, pose0, cov0, EstimatorsConfig(), world=bad_map)[2]
+    assert known.map_lines is None

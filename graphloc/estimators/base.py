@@ -123,6 +123,9 @@ class Trajectory:
         ``(n, 3, 3)`` Pose2 body-tangent covariances.
     kidnap_steps
         Step indices at which a kidnapping was declared.
+    map_lines
+        ``(n_walls, 2)`` ``[α_W, ρ_W]`` of every wall after refinement when the map lines
+        were variables (the map's own lines for walls never seen); ``None`` otherwise.
     """
 
     name: str
@@ -130,6 +133,7 @@ class Trajectory:
     poses: np.ndarray
     covariances: np.ndarray
     kidnap_steps: tuple[int, ...] = ()
+    map_lines: np.ndarray | None = None
 
 
 def pose_to_array(pose: gtsam.Pose2) -> np.ndarray:

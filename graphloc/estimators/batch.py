@@ -144,4 +144,5 @@ class BatchEstimator(Estimator):
             poses,
             covs.reshape(-1, 3, 3),
             tuple(self.kidnap.detected),
+            self.builder.refined_lines(self.values),
         )

@@ -98,6 +98,16 @@ class StepGraphBuilder:
         self.line_key_of: dict[int, int] = {}  # wall index → key of its live variable
         self.generation: dict[int, int] = {}
 
+    def refined_lines(self, values: gtsam.Values) -> np.ndarray | None:
+        """Every wall's line, from ``values`` where it is a live variable (``None``: known map)."""
+        if self.known_map:
+            return None
+        lines = np.array(self.world_map.lines, dtype=float).reshape(-1, 2)
+        for j, key in self.line_key_of.items():
+            if values.exists(key):
+                lines[j] = values.atPoint2(key)
+        return lines
+
     def forget_line(self, key: int) -> None:
         """The line variable ``key`` was marginalized: a later sighting re-creates it."""
         for j, k in list(self.line_key_of.items()):

@@ -111,4 +111,5 @@ class Isam2Estimator(Estimator):
             poses,
             covs.reshape(-1, 3, 3),
             tuple(self.kidnap.detected),
+            self.builder.refined_lines(est),
         )
