@@ -151,13 +151,14 @@ def gate_threshold(probability: float) -> float:
     return -2.0 * math.log1p(-probability)
 
 
-_GEOMETRY: dict[int, tuple[object, np.ndarray, np.ndarray, np.ndarray]] = {}
+_GEOMETRY: dict[int, tuple[object, np.ndarray, np.ndarray, np.ndarray | None]] = {}
 
 
-def _wall_geometry(world_map) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _wall_geometry(world_map) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """Per-map constants, computed once: wall vectors, lengths, and line representatives.
 
-    ``rep[i]`` is the lowest wall index on the same infinite line as wall ``i``.
+    ``rep[i]`` is the lowest wall index on the same infinite line as wall ``i`` (``None``
+    when no two walls share a line).
     """
     hit = _GEOMETRY.get(id(world_map))
     if hit is not None and hit[0] is world_map:
@@ -173,6 +174,7 @@ def _wall_geometry(world_map) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             rep[i] = rep[same[0]]
     if len(_GEOMETRY) > 16:  # a few maps per process; keep the cache small
         _GEOMETRY.clear()
+    rep = None if np.array_equal(rep, np.arange(len(rep))) else rep  # no collinear walls
     _GEOMETRY[id(world_map)] = (world_map, e, length, rep)
     return e, length, rep
 
@@ -217,7 +219,7 @@ def candidate_walls(
         near = np.nonzero((off > 0.0) & (off <= margin_m) & (dist > 0.0) & (dist <= reach))[0]
         if near.size:
             cand = np.union1d(cand, near)
-    if cand.size > 1:
+    if cand.size > 1 and rep is not None:
         _, first = np.unique(rep[cand], return_index=True)
         if first.size < cand.size:
             cand = np.sort(cand[first])
