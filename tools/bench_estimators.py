@@ -11,7 +11,9 @@ Two workloads:
 For each online estimator the median and 99th percentile of ``StepEstimate.elapsed_s``
 (association plus update), the medians of the first and last 10 % of steps (growth), and
 the median time of the association alone; for batch the total ``finish()`` time. Peak RSS
-is the process's, after each row. Prints a table; ``--json PATH`` also writes it.
+is the process's, after each row (the octagon steps are generated as they are consumed,
+so a long run's RSS is the estimator's own, plus the interpreter's). Prints a table;
+``--json PATH`` also writes it.
 
     python tools/bench_estimators.py                 # corridor + octagon 1,000 steps
     python tools/bench_estimators.py --steps 1000 10000 --long 100000
@@ -24,6 +26,7 @@ import json
 import math
 import resource
 import time
+from collections.abc import Iterator
 
 import gtsam
 import numpy as np
@@ -52,27 +55,33 @@ def octagon_map(apothem_m: float = 4.0) -> LineMap:
     return LineMap.from_segments("octagon", [[pts[k], pts[(k + 1) % 8]] for k in range(8)])
 
 
-def octagon_run(n_steps: int, seed: int = 0) -> tuple[LineMap, list[StepData], gtsam.Pose2]:
-    """Stops on a 1 m circle at the room's centre, 8 wall features each, model-exact noise."""
-    world = octagon_map()
+def octagon_steps(n_steps: int, world: LineMap, seed: int = 0) -> Iterator[StepData]:
+    """Stops on a 1 m circle at the room's centre, 8 wall features each, model-exact noise.
+
+    A generator: a long run is never held in memory, so peak RSS is the estimator's.
+    """
     rng = np.random.default_rng(seed)
     R = np.diag([SIGMA_PHI**2, SIGMA_R**2])
-    t = np.arange(n_steps) * (2 * math.pi / 12)
-    truth = np.stack([10 + np.cos(t), 10 + np.sin(t), t + math.pi / 2], axis=1)
-    steps = []
     prev = None
     for k in range(n_steps):
-        pose = gtsam.Pose2(*truth[k])
+        t = k * (2 * math.pi / 12)
+        truth = np.array([10 + math.cos(t), 10 + math.sin(t), t + math.pi / 2])
+        pose = gtsam.Pose2(*truth)
         odo = None
         if prev is not None:
             u = prev.between(pose).compose(gtsam.Pose2(*rng.multivariate_normal(np.zeros(3), Q)))
             odo = OdometryIncrement(np.array([u.x(), u.y(), u.theta()]), Q.copy(), 0.52)
-        z, _, _ = predict_lines(truth[k, 0], truth[k, 1], truth[k, 2], world.lines)
+        z, _, _ = predict_lines(truth[0], truth[1], truth[2], world.lines)
         z = normalize_line(z + rng.multivariate_normal(np.zeros(2), R, size=len(z)))
         feats = tuple(Feature(FeatureKind.WALL, zi, R) for zi in z)
-        steps.append(StepData(k, odo, feats, truth[k]))
+        yield StepData(k, odo, feats, truth)
         prev = pose
-    return world, steps, gtsam.Pose2(*truth[0])
+
+
+def octagon_run(n_steps: int, seed: int = 0) -> tuple[LineMap, Iterator[StepData], gtsam.Pose2]:
+    """The octagon map, its steps (a generator) and the start pose."""
+    world = octagon_map()
+    return world, octagon_steps(n_steps, world, seed), gtsam.Pose2(10.0 + 1.0, 10.0, math.pi / 2)
 
 
 def corridor_run(seed: int = 0):
@@ -101,7 +110,7 @@ def time_online(name, world, steps, pose0, cfg, sonar):
 
     est.associate = timed_associate
     est.initialize(pose0, cfg.initial_covariance)
-    el = np.array([est.step(s).elapsed_s for s in steps]) * 1e3
+    el = np.fromiter((est.step(s).elapsed_s for s in steps), dtype=float) * 1e3
     t0 = time.perf_counter()
     est.finish()
     finish_s = time.perf_counter() - t0
@@ -148,10 +157,12 @@ def main() -> None:
         out["corridor"] = rows
         print_rows(f"corridor ({len(steps)} steps; ms per step, batch: its finish)", rows)
     for n_steps in args.steps:
-        world, steps, pose0 = octagon_run(n_steps)
         cfg, sonar = EstimatorsConfig(), SonarConfig()
         names = online if n_steps <= 10_000 else ["ekf", "fixed_lag"]
-        rows = [time_online(n, world, steps, pose0, cfg, sonar) for n in names]
+        rows = []
+        for n in names:
+            world, steps, pose0 = octagon_run(n_steps)
+            rows.append(time_online(n, world, steps, pose0, cfg, sonar))
         out[f"octagon_{n_steps}"] = rows
         print_rows(f"octagon, 8 lines per step, {n_steps} steps", rows)
     if args.long:

@@ -51,6 +51,7 @@ from graphloc.measurements import FeatureKind, OdometryIncrement, StepData
 __all__ = [
     "Estimator",
     "KidnapMonitor",
+    "RowBuffer",
     "StepEstimate",
     "Trajectory",
     "check_state",
@@ -263,6 +264,32 @@ def measurement_arrays(
     return wall_idx, lines, z, cov, pts, zc, covc.reshape(-1, 2, 2)
 
 
+class RowBuffer:
+    """A growable ``(n, width)`` float array: compact per-step records for long runs."""
+
+    def __init__(self, width: int):
+        self._a = np.empty((256, width))
+        self._n = 0
+
+    def __len__(self) -> int:
+        return self._n
+
+    def append(self, row: np.ndarray) -> None:
+        """Append one row (any shape with ``width`` elements)."""
+        if self._n == len(self._a):
+            self._a = np.concatenate([self._a, np.empty_like(self._a)])
+        self._a[self._n] = np.ravel(row)
+        self._n += 1
+
+    def array(self) -> np.ndarray:
+        """A copy of the rows so far, ``(n, width)``."""
+        return self._a[: self._n].copy()
+
+    def clear(self) -> None:
+        """Forget every row."""
+        self._n = 0
+
+
 class KidnapMonitor:
     """Consecutive-step innovation test (see the module docstring).
 
@@ -336,9 +363,9 @@ class Estimator(abc.ABC):
         self._Q: np.ndarray | None = None
         self._initialized = False
         self._n = 0  # steps taken
-        self._indices: list[int] = []
-        self._poses: list[np.ndarray] = []
-        self._covs: list[np.ndarray] = []
+        self._indices = RowBuffer(1)
+        self._poses = RowBuffer(3)
+        self._covs = RowBuffer(9)
 
     def initialize(self, pose0: gtsam.Pose2, cov0: np.ndarray) -> None:
         """Set the first pose (world frame) and its covariance (body tangent)."""
@@ -397,14 +424,17 @@ class Estimator(abc.ABC):
         return self._online_trajectory()
 
     def _online_trajectory(self) -> Trajectory:
-        n = len(self._poses)
         return Trajectory(
             self.name,
-            np.asarray(self._indices, dtype=int),
-            np.asarray(self._poses, dtype=float).reshape(n, 3),
-            np.asarray(self._covs, dtype=float).reshape(n, 3, 3),
+            self.step_indices(),
+            self._poses.array(),
+            self._covs.array().reshape(-1, 3, 3),
             tuple(self.kidnap.detected),
         )
+
+    def step_indices(self) -> np.ndarray:
+        """``(n,)`` the indices of the steps taken."""
+        return self._indices.array().reshape(-1).astype(int)
 
     def associate(self, data: StepData, pose: gtsam.Pose2, P: np.ndarray) -> Association:
         """Associate the step's features from a predicted pose and covariance."""

@@ -140,7 +140,7 @@ class BatchEstimator(Estimator):
             raise GraphlocError("batch solution is not finite")
         return Trajectory(
             self.name,
-            np.asarray(self._indices, dtype=int),
+            self.step_indices(),
             poses,
             covs.reshape(-1, 3, 3),
             tuple(self.kidnap.detected),

@@ -22,7 +22,7 @@ import numpy as np
 
 from graphloc.association import Association
 from graphloc.config import EstimatorsConfig, SonarConfig
-from graphloc.estimators.base import Estimator, Trajectory, pose_to_array
+from graphloc.estimators.base import Estimator, RowBuffer, Trajectory, pose_to_array
 from graphloc.estimators.graph import StepGraphBuilder, X
 from graphloc.estimators.isam2 import isam2_params
 from graphloc.measurements import StepData
@@ -43,7 +43,7 @@ class FixedLagEstimator(Estimator):
         self.smoother = gtsam.IncrementalFixedLagSmoother(self.lag, isam2_params(self.config))
         self.builder = StepGraphBuilder(self.world_map, self.config)
         self._line_stamp: dict[int, int] = {}
-        self._smoothed: list[tuple[np.ndarray, np.ndarray]] = []
+        self._smoothed = RowBuffer(12)  # pose (3) and covariance (9) of each departed pose
         self.pose = self.pose0
         self.P = self.cov0.copy()
 
@@ -63,7 +63,7 @@ class FixedLagEstimator(Estimator):
         self.P = np.asarray(self.smoother.marginalCovariance(X(n)), dtype=float)
         leaving = n - int(self.lag)  # marginalized at the next update: its final estimate
         if leaving >= 0:
-            self._smoothed.append(self._estimate(leaving))
+            self._smoothed.append(np.concatenate(self._estimate(leaving), axis=None))
         return self.pose, self.P, assoc
 
     def _estimate(self, k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -72,13 +72,16 @@ class FixedLagEstimator(Estimator):
 
     def finish(self) -> Trajectory:
         """The fixed-lag smoothed trajectory (see the module docstring)."""
-        rows = self._smoothed + [self._estimate(k) for k in range(len(self._smoothed), self._n)]
-        n = len(rows)
+        window = [
+            np.concatenate(self._estimate(k), axis=None)
+            for k in range(len(self._smoothed), self._n)
+        ]
+        rows = np.concatenate([self._smoothed.array(), np.array(window).reshape(-1, 12)])
         return Trajectory(
             self.name,
-            np.asarray(self._indices, dtype=int),
-            np.array([r[0] for r in rows]).reshape(n, 3),
-            np.array([r[1] for r in rows]).reshape(n, 3, 3),
+            self.step_indices(),
+            rows[:, :3].copy(),
+            rows[:, 3:].reshape(-1, 3, 3),
             tuple(self.kidnap.detected),
         )
 

@@ -107,7 +107,7 @@ class Isam2Estimator(Estimator):
         covs = np.array([self.isam.marginalCovariance(X(i)) for i in range(self._n)])
         return Trajectory(
             self.name,
-            np.asarray(self._indices, dtype=int),
+            self.step_indices(),
             poses,
             covs.reshape(-1, 3, 3),
             tuple(self.kidnap.detected),
