@@ -60,6 +60,7 @@ __all__ = [
     "BenchPlan",
     "benchmark_plan",
     "check_targets",
+    "format_markdown",
     "format_table",
     "loop_map",
     "loop_steps",
@@ -154,6 +155,8 @@ def _step_stats(t_s: np.ndarray) -> dict[str, float]:
         "last10_ms": last,
         "growth": last / first if first > 0 else float("nan"),
         "total_s": float(t.sum() / 1e3),
+        # Growth per pose already in the graph: the first and last 10 % are 0.9 n apart.
+        "slope_ns_per_pose": (last - first) * 1e6 / (0.9 * len(t)) if len(t) >= 10 else 0.0,
     }
 
 
@@ -578,7 +581,23 @@ def run_benchmark(
         raw.append({"row": row, "size": size, "repeats": repeats, **figures})
         if progress is not None:
             progress(row, size, figures)
-    result = {"machine": _machine(), "quick": quick, "notes": list(plan.notes), "raw": raw}
+    notes = list(plan.notes)
+    longest = max(
+        (r for r in raw if r["row"] == "isam2" and "error" not in r),
+        key=lambda r: r["size"],
+        default=None,
+    )
+    if longest is not None and not quick:
+        n, first = 100_000, longest["first10_ms"]
+        slope = max(longest["slope_ns_per_pose"], 0.0) * 1e-6  # ms per pose
+        projected_s = (n * first + slope * n * n / 2.0) / 1e3
+        notes.append(
+            f"iSAM2 at {n:,} steps, projected from the {longest['size']:,}-step row "
+            f"({longest['slope_ns_per_pose']:.0f} ns more per step for every pose in the "
+            f"graph): about {projected_s / 60:.0f} min, "
+            f"{first + slope * n:.1f} ms per step at the end"
+        )
+    result = {"machine": _machine(), "quick": quick, "notes": notes, "raw": raw}
     result["table"] = _table(raw)
     result["targets"] = check_targets(raw)
     return result
@@ -687,12 +706,16 @@ def check_targets(raw: list[dict[str, Any]]) -> list[dict[str, Any]]:
     ]
     oks, vals, ekf_oks, ekf_vals = [], [], [], []
     for x in online:
-        vals.append(f"{x['row']} {x['size']}: {x['median_ms']:.3f}/{x['p99_ms']:.3f}")
+        vals.append(f"{x['row']} {x['size']:,}: {x['median_ms']:.3f}/{x['p99_ms']:.3f}")
         oks.append(x["median_ms"] < 0.25 and x["p99_ms"] < 1.0)
-        ekf = _find(raw, "ekf", x["size"])
+        # The EKF step is flat in the run length: without a row of the same length, the
+        # closest one stands in (and the value says which).
+        ekfs = [e for e in raw if e["row"] == "ekf" and "error" not in e]
+        ekf = min(ekfs, key=lambda e: abs(math.log(e["size"] / x["size"])), default=None)
         if ekf:
             ratio = x["median_ms"] / ekf["median_ms"]
-            ekf_vals.append(f"{x['row']} {x['size']}: {ratio:.2f}x")
+            vs = "" if ekf["size"] == x["size"] else f" (EKF at {ekf['size']:,})"
+            ekf_vals.append(f"{x['row']} {x['size']:,}: {ratio:.2f}x{vs}")
             ekf_oks.append(ratio < 3.0)
     add(TARGETS[3][0], "; ".join(vals) or "-", all(oks) if oks else None)
     add(TARGETS[4][0], "; ".join(ekf_vals) or "-", all(ekf_oks) if ekf_oks else None)
@@ -768,6 +791,44 @@ def format_table(result: dict[str, Any]) -> str:
         out.append(f"  [{mark:6s}] {t['target']} ({t['limit']}): {t['value']}")
     for note in result["notes"]:
         out.append(f"note: {note}")
+    return "\n".join(out)
+
+
+def format_markdown(result: dict[str, Any]) -> str:
+    """The table as Markdown (the README's Performance section is pasted from this)."""
+    m = result["machine"]
+    out = [
+        f"Machine: {m['cpu']}, {m['cores']} cores; Python {m['python']}, gtsam {m['gtsam']}, "
+        f"numpy {m['numpy']}.",
+        "",
+        "| row | size | unit | median | p99 | first 10 % | last 10 % | floor | ours/floor "
+        "| peak RSS MB |",
+        "| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for t in result["table"]:
+        if "error" in t:
+            out.append(f"| {t['what']} | {t['size']:,} | failed: {t['error']} ||||||||")
+            continue
+        lin = t["what"] == "linearize"
+        cells = [
+            t["what"] + (f" (stacked custom factor: {t['stacked']:.2f})" if lin else ""),
+            f"{t['size']:,}" if t["size"] else "-",
+            t["unit"],
+            _fmt(t.get("median")),
+            _fmt(t.get("p99")),
+            _fmt(None if lin else t.get("first10")),
+            _fmt(None if lin else t.get("last10")),
+            _fmt(t.get("floor")),
+            _fmt(t.get("ratio"), 2),
+            f"{t['rss_mb']:.0f}",
+        ]
+        if t["what"] == "batch":
+            cells[0] = f"batch solve (after a {t['pass_s']:.2f} s causal pass)"
+        out.append("| " + " | ".join(cells) + " |")
+    out += ["", "| target | limit | measured | |", "| --- | --- | --- | --- |"]
+    for t in result["targets"]:
+        mark = {True: "met", False: "missed", None: "n/a"}[t["ok"]]
+        out.append(f"| {t['target']} | {t['limit']} | {t['value']} | {mark} |")
     return "\n".join(out)
 
 

@@ -91,7 +91,7 @@ def test_targets_are_judged_from_the_rows():
     assert list(got) == names
     assert got[names[0]] and got[names[1]] and got[names[2]]
     assert got[names[3]] is True  # the fixed_lag step is under 0.25 ms / 1 ms
-    assert got[names[4]] is None  # no EKF row of the same length to compare with
+    assert got[names[4]] is True  # 0.2 ms vs the EKF's 0.1 ms (the closest EKF row stands in)
     assert got[names[5]] is False and got[names[7]] is False and got[names[6]] is False
     table = bench.format_table(
         {
