@@ -158,3 +158,36 @@ def test_a_single_line_and_bad_inputs():
         line_prior_factors(X, lines, z, correlated, true)
     with pytest.raises(ValueError, match="measurements"):
         line_prior_factors(X, lines, z[:0], covs, true)
+
+
+def test_a_graph_filter_step_with_the_priors_is_the_ekf_update():
+    """Prior from the marginal + odometry + the step's line priors, one Gauss–Newton step,
+    marginalized: the EKF's correction to rounding, as with the stacked factor."""
+    from graphloc.estimators.base import odometry_covariance
+    from graphloc.estimators.ekf import ekf_predict, ekf_update_stacked
+    from graphloc.measurements import OdometryIncrement
+
+    rng = np.random.default_rng(12)
+    X0 = gtsam.symbol("x", 100)
+    odo_cov = np.diag([0.02**2, 0.01**2, math.radians(1.0) ** 2])
+    for theta in THETAS:
+        true, lines, z, covs = scene(rng, 6, theta)
+        pose_prev = near(true, rng).compose(gtsam.Pose2(-0.4, 0.1, -0.05))
+        P_prev = np.diag([0.05**2, 0.04**2, math.radians(2.0) ** 2])
+        u = pose_prev.between(true).compose(gtsam.Pose2(*rng.normal(0.0, [0.01, 0.01, 0.01])))
+        odo = OdometryIncrement(np.array([u.x(), u.y(), u.theta()]), odo_cov)
+        pose_pred, P_pred = ekf_predict(pose_prev, P_prev, odo)
+        pose_e, P_e = ekf_update_stacked(pose_pred, P_pred, lines, z, covs)
+        g = gtsam.NonlinearFactorGraph()
+        g.add(gtsam.PriorFactorPose2(X0, pose_prev, gtsam.noiseModel.Gaussian.Covariance(P_prev)))
+        Q = gtsam.noiseModel.Gaussian.Covariance(odometry_covariance(odo))
+        g.add(gtsam.BetweenFactorPose2(X0, X, u, Q))
+        for f in line_prior_factors(X, lines, z, covs, pose_pred):
+            g.add(f)
+        v = gtsam.Values()
+        v.insert(X0, pose_prev)
+        v.insert(X, pose_prev.compose(u))
+        pose_g = v.retract(g.linearize(v).optimize()).atPose2(X)
+        P_g = gtsam.Marginals(g, v).marginalCovariance(X)
+        assert np.max(np.abs(pose_e.localCoordinates(pose_g))) < 1e-9
+        np.testing.assert_allclose(P_g, P_e, rtol=1e-9, atol=1e-15)
