@@ -443,9 +443,14 @@ class FaultsConfig:
     ghost_rate
         Mean number of ghost walls (multipath: a real wall seen mirrored about another,
         at a longer range) added to each sweep's features, >= 0.
+    ghost_start_step, ghost_end_step
+        The stops whose sweeps receive ghosts, inclusive (``ghost_end_step = -1``: to the
+        last stop).
     misclassification_rate
         Probability that a feature's class is flipped (wall reported as corner and back),
         in [0, 1].
+    misclassification_start_step, misclassification_end_step
+        The stops whose features may be flipped, inclusive (``-1``: to the last stop).
     slip_step, slip_m, slip_rad
         Wheel slip: at ``slip_step`` the odometry increment gains a forward error of
         ``slip_m`` metres and a heading error of ``slip_rad`` radians that the robot did
@@ -458,7 +463,11 @@ class FaultsConfig:
     dropout_start_step: int = -1
     dropout_steps: int = 0
     ghost_rate: float = 0.0
+    ghost_start_step: int = 1
+    ghost_end_step: int = -1
     misclassification_rate: float = 0.0
+    misclassification_start_step: int = 1
+    misclassification_end_step: int = -1
     slip_step: int = -1
     slip_m: float = 0.0
     slip_rad: float = 0.0
@@ -476,6 +485,17 @@ class FaultsConfig:
             raise FieldError("kidnap_step", "must be >= 1 (step 0 is the start pose)")
         if self.kidnap_step > 0 and self.kidnap_skip_steps < 1:
             raise FieldError("kidnap_skip_steps", "must be >= 1 when kidnap_step is set")
+        for name in ("ghost", "misclassification"):
+            first, last = getattr(self, f"{name}_start_step"), getattr(self, f"{name}_end_step")
+            if first < 1:
+                raise FieldError(
+                    f"{name}_start_step", f"must be >= 1 (step 0 is the start pose), got {first}"
+                )
+            if last != -1 and last < first:
+                raise FieldError(
+                    f"{name}_end_step",
+                    f"must be -1 (to the last stop) or >= {name}_start_step ({first}), got {last}",
+                )
 
     @property
     def any_active(self) -> bool:

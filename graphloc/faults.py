@@ -7,9 +7,11 @@ Each fault is a pure transformation of a run's steps, driven by the scenario's
 - **Dropout**: the sonar returns nothing for a span of stops (features emptied).
 - **Ghost walls**: multipath. An echo that bounced off a second surface comes back at
   the bearing of a real wall but later, so a wall feature ``[φ, r]`` gains a twin
-  ``[φ + ε, r + d]`` with ``d`` the extra path (0.3–3 m), ``ε ~ N(0, σφ)``. Ghosts carry
+  ``[φ + ε, r + d]`` with ``d`` the extra path (0.3–3 m), ``ε ~ N(0, σφ)``; a Poisson
+  number of ghosts per sweep (mean ``ghost_rate``) over a span of stops. Ghosts carry
   ``true_kind = None``.
-- **Misclassification**: a feature's class is flipped. A wall ``[φ, r]`` reported as a
+- **Misclassification**: each feature of a span of stops has its class flipped with
+  probability ``misclassification_rate``. A wall ``[φ, r]`` reported as a
   corner becomes the point of the wall's perpendicular foot ``[r cos φ, r sin φ]`` with
   the polar→Cartesian covariance; a corner ``[x, y]`` reported as a wall becomes
   ``[atan2(y, x), hypot(x, y)]`` with the wall covariance.
@@ -92,6 +94,11 @@ def _slipped(odometry: OdometryIncrement, slip_m: float, slip_rad: float) -> Odo
     return dataclasses.replace(odometry, delta=np.array([delta.x(), delta.y(), delta.theta()]))
 
 
+def _span(first: int, last: int, n: int) -> tuple[int, int]:
+    """The inclusive stop span ``[first, last]`` clipped to a run of ``n`` stops (-1: last)."""
+    return first, n - 1 if last < 0 else min(last, n - 1)
+
+
 def apply_faults(
     steps: tuple[StepData, ...],
     faults: FaultsConfig,
@@ -159,29 +166,44 @@ def apply_faults(
             )
 
     if faults.misclassification_rate > 0 or faults.ghost_rate > 0:
+        n = len(out)
+        flip_span = _span(faults.misclassification_start_step, faults.misclassification_end_step, n)
+        ghost_span = _span(faults.ghost_start_step, faults.ghost_end_step, n)
         n_flipped = n_ghosts = 0
-        for i, s in enumerate(out):
+        for i in range(min(flip_span[0], ghost_span[0]), n):
+            s = out[i]
             features = list(s.features)
-            if faults.misclassification_rate > 0 and features:
+            flip = faults.misclassification_rate > 0 and flip_span[0] <= i <= flip_span[1]
+            if flip and features:
                 flips = rng.random(len(features)) < faults.misclassification_rate
                 for j in np.flatnonzero(flips):
                     features[j] = _flip_kind(features[j], sigma_bearing_rad, sigma_range_m)
                 n_flipped += int(flips.sum())
             walls = [f for f in features if f.kind is FeatureKind.WALL]
-            if faults.ghost_rate > 0 and walls:
-                n = int(rng.poisson(faults.ghost_rate))
-                for j in rng.integers(0, len(walls), size=n):
+            ghost = faults.ghost_rate > 0 and ghost_span[0] <= i <= ghost_span[1]
+            if ghost and walls:
+                k = int(rng.poisson(faults.ghost_rate))
+                for j in rng.integers(0, len(walls), size=k):
                     features.append(_ghost(walls[j], rng, sigma_bearing_rad))
-                n_ghosts += n
+                n_ghosts += k
             out[i] = dataclasses.replace(s, features=tuple(features))
         if n_flipped:
+            first, last = flip_span
             events.append(
                 FaultEvent(
-                    1, "misclassification", f"{n_flipped} features' class flipped", len(out) - 1
+                    first,
+                    "misclassification",
+                    f"{n_flipped} features' class flipped, stops {first}–{last}",
+                    last,
                 )
             )
         if n_ghosts:
-            events.append(FaultEvent(1, "ghost", f"{n_ghosts} ghost walls added", len(out) - 1))
+            first, last = ghost_span
+            events.append(
+                FaultEvent(
+                    first, "ghost", f"{n_ghosts} ghost walls added, stops {first}–{last}", last
+                )
+            )
 
     events.sort(key=lambda e: e.step)
     return tuple(out), tuple(events)
