@@ -194,6 +194,70 @@ def row_online(estimator: str, n_steps: int, line_factor_form: str = "auto") -> 
     return _step_stats(t)
 
 
+class _TimedProxy:
+    """Forwards to a GTSAM solver object, adding the wall time of every call to a clock."""
+
+    def __init__(self, target: Any, acc: list[float]):
+        self._target, self._acc = target, acc
+
+    def __getattr__(self, name: str) -> Any:
+        attr = getattr(self._target, name)
+        if not callable(attr):
+            return attr
+        acc = self._acc
+
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            t0 = time.perf_counter()
+            try:
+                return attr(*args, **kwargs)
+            finally:
+                acc[0] += time.perf_counter() - t0
+
+        return timed
+
+
+def row_breakdown(estimator: str, n_steps: int) -> dict[str, Any]:
+    """Where an online step's time goes: association, factor building, GTSAM calls, rest.
+
+    The estimator's ``associate`` and its graph builder's ``build`` are wrapped, and its
+    GTSAM solver (``isam`` / ``smoother``) is replaced by a forwarding proxy that times every
+    call; "rest" is the step's total minus those (prediction, checks, bookkeeping).
+    """
+    from graphloc import estimators
+
+    config, sonar = _loop_config()
+    est = estimators.create(estimator, loop_map(), config, sonar=sonar)
+    est.initialize(gtsam.Pose2(*loop_truth(0)), _initial_covariance(config))
+    acc = {"associate": [0.0], "build": [0.0], "gtsam": [0.0]}
+
+    def wrap(fn: Callable[..., Any], clock: list[float]) -> Callable[..., Any]:
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            t0 = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                clock[0] += time.perf_counter() - t0
+
+        return timed
+
+    est.associate = wrap(est.associate, acc["associate"])
+    est.builder.build = wrap(est.builder.build, acc["build"])
+    attr = "isam" if hasattr(est, "isam") else "smoother"
+    setattr(est, attr, _TimedProxy(getattr(est, attr), acc["gtsam"]))
+    parts: dict[str, list[float]] = {k: [] for k in (*acc, "rest", "total")}
+    for data in loop_steps(n_steps):
+        for clock in acc.values():
+            clock[0] = 0.0
+        t0 = time.perf_counter()
+        est.step(data)
+        total = time.perf_counter() - t0
+        for k, clock in acc.items():
+            parts[k].append(clock[0])
+        parts["rest"].append(total - sum(c[0] for c in acc.values()))
+        parts["total"].append(total)
+    return {f"{k}_ms": float(np.median(v)) * 1e3 for k, v in parts.items()}
+
+
 def row_batch(n_steps: int, line_factor_form: str = "auto") -> dict[str, Any]:
     """Batch smoothing of ``n_steps`` loop poses: the causal pass, then the final solve."""
     config, sonar = _loop_config(line_factor_form)
@@ -429,6 +493,8 @@ ROWS: dict[str, Callable[[int, int], dict[str, Any]]] = {
     "fixed_lag": lambda n, r: _median_of(lambda: row_online("fixed_lag", n), r),
     "isam2_stacked": lambda n, r: _median_of(lambda: row_online("isam2", n, "stacked"), r),
     "batch": lambda n, r: _median_of(lambda: row_batch(n), r),
+    "breakdown_isam2": lambda n, r: _median_of(lambda: row_breakdown("isam2", n), r),
+    "breakdown_fixed_lag": lambda n, r: _median_of(lambda: row_breakdown("fixed_lag", n), r),
     "floor_ekf": lambda n, r: _median_of(lambda: row_floor_ekf(n), r),
     "floor_isam2": lambda n, r: _median_of(lambda: row_floor_online("isam2", n), r),
     "floor_fixed_lag": lambda n, r: _median_of(lambda: row_floor_online("fixed_lag", n), r),
@@ -501,6 +567,8 @@ def benchmark_plan(quick: bool = False) -> BenchPlan:
             ("floor_fixed_lag", 1000, 1),
             ("batch", 1000, 1),
             ("floor_batch", 1000, 1),
+            ("breakdown_isam2", 1000, 1),
+            ("breakdown_fixed_lag", 1000, 1),
             ("run", 0, 1),
         ]
         return BenchPlan(tuple(entries), ("quick: 1,000-step loop rows only",))
@@ -521,6 +589,7 @@ def benchmark_plan(quick: bool = False) -> BenchPlan:
         entries += [("fixed_lag", n, 3 if n == 1000 else 1), ("floor_fixed_lag", n, 1)]
     for n in (1000, 10_000):
         entries += [("batch", n, 3 if n == 1000 else 1), ("floor_batch", n, 1)]
+    entries += [("breakdown_isam2", 1000, 3), ("breakdown_fixed_lag", 1000, 3)]
     notes = (
         f"iSAM2 capped at {ISAM2_MAX_STEPS:,} steps: each gtsam 4.3 update walks the whole "
         "Bayes tree, so 100,000 steps would take the better part of an hour; fixed_lag is the "
@@ -636,6 +705,13 @@ def _table(raw: list[dict[str, Any]]) -> list[dict[str, Any]]:
             }
         elif row == "run":
             line |= {"unit": "s wall", "median": r["wall_s"]}
+        elif row.startswith("breakdown_"):
+            parts = ("associate", "build", "gtsam", "rest")
+            line |= {
+                "unit": "ms/step",
+                "median": r["total_ms"],
+                "parts": {k: r[f"{k}_ms"] for k in parts},
+            }
         elif row == "batch":
             fl = _find(raw, "floor_batch", size)
             line |= {
@@ -781,6 +857,9 @@ def format_table(result: dict[str, Any]) -> str:
         )
         if t["what"] == "linearize":
             out.append(f"{'':20s} {'':>7s} {'':>14s} stacked custom factor: {t['stacked']:.3f}")
+        if "parts" in t:
+            parts = ", ".join(f"{k} {v:.3f}" for k, v in t["parts"].items())
+            out.append(f"{'':20s} {'':>7s} {'':>14s} medians: {parts}")
         if t["what"] == "batch":
             out.append(
                 f"{'':20s} {'':>7s} {'':>14s} causal (EKF) pass before it: {t['pass_s']:.2f} s"
@@ -824,6 +903,8 @@ def format_markdown(result: dict[str, Any]) -> str:
         ]
         if t["what"] == "batch":
             cells[0] = f"batch solve (after a {t['pass_s']:.2f} s causal pass)"
+        if "parts" in t:
+            cells[0] += " (" + ", ".join(f"{k} {v:.3f}" for k, v in t["parts"].items()) + ")"
         out.append("| " + " | ".join(cells) + " |")
     out += ["", "| target | limit | measured | |", "| --- | --- | --- | --- |"]
     for t in result["targets"]:
