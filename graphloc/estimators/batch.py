@@ -1,10 +1,13 @@
 r"""Full batch smoothing: the whole pose graph solved at once, then its marginals.
 
-Associations come from a causal pass: the batch estimator runs the EKF
-(:class:`~graphloc.estimators.ekf.EkfEstimator`) step by step, which is its online output,
-and records each step's odometry factor and stacked sonar factor built from the EKF's
-associations (the same builder iSAM2 uses, :mod:`graphloc.estimators.graph`). The EKF's
-estimates are the initial values.
+Associations come from a causal pass: the batch estimator runs iSAM2
+(:class:`~graphloc.estimators.isam2.Isam2Estimator`) step by step, which is its online
+output, and records each step's factors built from iSAM2's associations and odometry
+covariance (the same builder, :mod:`graphloc.estimators.graph`). So the batch graph is, factor
+for factor, the graph iSAM2 holds, and the two final trajectories agree to convergence on
+any run; an EKF pass would flip the odd gate decision near the threshold (its predictions
+differ from iSAM2's by the relinearization of earlier poses) and change the graph. iSAM2's
+online estimates are the initial values; its smoothed solution is not used.
 
 :meth:`BatchEstimator.finish` runs Gauss–Newton on a Python-held ``Values``: linearize
 ``A δ = b`` at ``θ``, solve by sparse elimination (one COLAMD ordering computed once), set
@@ -28,8 +31,8 @@ from graphloc.association import Association
 from graphloc.config import EstimatorsConfig, SonarConfig
 from graphloc.errors import GraphlocError
 from graphloc.estimators.base import Estimator, Trajectory, pose_to_array
-from graphloc.estimators.ekf import EkfEstimator
 from graphloc.estimators.graph import StepGraphBuilder, X
+from graphloc.estimators.isam2 import Isam2Estimator
 from graphloc.measurements import StepData
 
 __all__ = ["BatchEstimator", "gauss_newton"]
@@ -93,13 +96,13 @@ def gauss_newton(
 
 
 class BatchEstimator(Estimator):
-    """Offline smoothing of the whole run (online output: the EKF's)."""
+    """Offline smoothing of the whole run (online output: iSAM2's)."""
 
     name = "batch"
 
     def __init__(self, world_map, config: EstimatorsConfig, sonar: SonarConfig | None = None):
         super().__init__(world_map, config, sonar)
-        self.filter = EkfEstimator(world_map, config, sonar)
+        self.filter = Isam2Estimator(world_map, config, sonar)
         self.iterations = 0
 
     def _reset(self) -> None:

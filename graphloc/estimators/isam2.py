@@ -23,6 +23,7 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
+from factors.lines import wrap_angle
 from graphloc.association import Association
 from graphloc.config import EstimatorsConfig, SonarConfig
 from graphloc.estimators.base import Estimator, Trajectory, pose_to_array
@@ -33,8 +34,10 @@ __all__ = ["Isam2Estimator", "isam2_params"]
 
 #: Forced-relinearization updates at most, at :meth:`Isam2Estimator.finish`.
 FINAL_UPDATES = 10
-#: ... stopping once no pose moves by more than this (tangent norm).
+#: ... stopping once no pose coordinate moves by more than this,
 FINAL_TOLERANCE = 1e-10
+#: ... or once the moves, below this, stop shrinking (rounding).
+FINAL_FLOOR = 1e-5
 
 
 def isam2_params(config: EstimatorsConfig) -> gtsam.ISAM2Params:
@@ -86,12 +89,17 @@ class Isam2Estimator(Estimator):
         upd.force_relinearize = True
         empty_graph, empty_values = gtsam.NonlinearFactorGraph(), gtsam.Values()
         before = self._pose_array(self.isam.calculateBestEstimate())
+        moved_before = np.inf
         for i in range(FINAL_UPDATES):
             self.isam.update(empty_graph, empty_values, upd)
             after = self._pose_array(self.isam.calculateBestEstimate())
-            if np.max(np.abs(after - before)) < FINAL_TOLERANCE:
+            d = after - before
+            d[:, 2] = wrap_angle(d[:, 2])
+            moved = float(np.max(np.abs(d)))
+            # Converged, or down to rounding: a step that no longer halves the last one.
+            if moved < FINAL_TOLERANCE or (moved < FINAL_FLOOR and moved > 0.5 * moved_before):
                 return i + 1
-            before = after
+            before, moved_before = after, moved
         return FINAL_UPDATES
 
     def _pose_array(self, values: gtsam.Values) -> np.ndarray:
