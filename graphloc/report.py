@@ -90,6 +90,14 @@ def format_run_table(summary: Mapping[str, Any]) -> str:
 
     out = [head, line(cols), "  ".join("-" * w for w in widths)]
     out += [line(r) for r in rows]
+    # What went wrong during the run, so that the table is never read without it.
+    for f in summary.get("faults", ()):
+        span = f"{f['step']}" if f["end_step"] == f["step"] else f"{f['step']}–{f['end_step']}"
+        out.append(f"fault at step {span}: {f['kind']}: {f['detail']}")
+    for name, est in summary["estimators"].items():
+        if est.get("kidnap_steps"):
+            steps = ", ".join(str(k) for k in est["kidnap_steps"])
+            out.append(f"{_label(name)} declared a kidnapping at step {steps}")
     return "\n".join(out)
 
 
