@@ -21,30 +21,37 @@ from graphloc.errors import GraphlocError
 __all__ = ["atomic_path", "ensure_writable_dir", "write_bytes", "write_text"]
 
 
-def ensure_writable_dir(path: str | Path) -> Path:
+def ensure_writable_dir(path: str | Path, field: str | None = None) -> Path:
     """Create ``path`` (and parents) if needed and check that files can be written in it.
+
+    Parameters
+    ----------
+    path
+        The output folder.
+    field
+        The setting that named the folder (``--out``), for the error message.
 
     Raises
     ------
     GraphlocError
-        Naming the folder when it cannot be created or written.
+        Naming the folder (and ``field``) when it cannot be created or written.
     """
     folder = Path(path)
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise GraphlocError(
-            f"cannot create the output folder ({err.strerror or err})", path=folder
+            f"cannot create the output folder ({err.strerror or err})", path=folder, field=field
         ) from None
     if not folder.is_dir():
-        raise GraphlocError("the output path is not a folder", path=folder)
+        raise GraphlocError("the output path is not a folder", path=folder, field=field)
     try:
         # A real probe: os.access ignores read-only mounts and some ACLs.
         with tempfile.TemporaryFile(dir=folder):
             pass
     except OSError as err:
         raise GraphlocError(
-            f"cannot write in the output folder ({err.strerror or err})", path=folder
+            f"cannot write in the output folder ({err.strerror or err})", path=folder, field=field
         ) from None
     return folder
 

@@ -420,7 +420,7 @@ def compare_scenario(
     sc = resolve_scenario(scenario)
     first = int(sc.seed if seed is None else seed)
     out = Path(out_dir) if out_dir is not None else Path("runs") / f"{sc.name}-compare-{first}"
-    out = ensure_writable_dir(out)
+    out = ensure_writable_dir(out, field="--out")
     client = _connect(scheduler) if scheduler else None  # fail before writing a file
     cfg = scenario_config(sc, estimators=list(ESTIMATOR_NAMES), first_seed=first)
     fingerprint = _fingerprint({k: v for k, v in cfg.items() if k != "run"})

@@ -444,7 +444,7 @@ def run_scenario(
     sc = resolve_scenario(scenario)
     seed = int(sc.seed if seed is None else seed)
     out = Path(out_dir) if out_dir is not None else Path("runs") / f"{sc.name}-{estimator}-{seed}"
-    out = ensure_writable_dir(out)
+    out = ensure_writable_dir(out, field="--out")
     names = [estimator] + ([BASELINE] if estimator != BASELINE else [])
 
     run = simulate(sc, seed)
