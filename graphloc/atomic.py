@@ -37,6 +37,8 @@ def ensure_writable_dir(path: str | Path, field: str | None = None) -> Path:
         Naming the folder (and ``field``) when it cannot be created or written.
     """
     folder = Path(path)
+    if folder.exists() and not folder.is_dir():
+        raise GraphlocError("the output path is a file, not a folder", path=folder, field=field)
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as err:
