@@ -33,6 +33,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import gtsam
 import numpy as np
@@ -62,9 +63,8 @@ class MatchStatus:
     INVALID = 3  # non-finite measurement or covariance
 
 
-@dataclass(frozen=True)
-class Match:
-    """One accepted pairing of a feature with a map entry.
+class Match(NamedTuple):
+    """One accepted pairing of a feature with a map entry (immutable; a tuple for speed).
 
     Attributes
     ----------
@@ -256,11 +256,14 @@ def _mahalanobis(
     if n_wall_rows and n_wall_cols:
         block = nu[:n_wall_rows, :n_wall_cols, 0]
         nu[:n_wall_rows, :n_wall_cols, 0] = wrap_angle(block)
-    S = R[:, None, :, :] + C_pred[None, :, :, :]
-    a, b, c, d = S[..., 0, 0], S[..., 0, 1], S[..., 1, 0], S[..., 1, 1]
-    det = a * d - b * c
+    # S = R[f] + C_pred[c], entry by entry; a covariance is symmetric, so one off-diagonal
+    # term (the mean of the two, should rounding have split them).
+    a = R[:, 0, 0][:, None] + C_pred[:, 0, 0][None, :]
+    b = 0.5 * ((R[:, 0, 1] + R[:, 1, 0])[:, None] + (C_pred[:, 0, 1] + C_pred[:, 1, 0])[None, :])
+    d = R[:, 1, 1][:, None] + C_pred[:, 1, 1][None, :]
+    det = a * d - b * b
     n0, n1 = nu[..., 0], nu[..., 1]
-    q = d * n0 * n0 - (b + c) * n0 * n1 + a * n1 * n1
+    q = d * n0 * n0 - 2.0 * b * n0 * n1 + a * n1 * n1
     d2 = np.full(q.shape, np.inf)
     np.divide(q, det, out=d2, where=det > 0)  # a singular S explains nothing
     d2[:n_wall_rows, n_wall_cols:] = np.inf
