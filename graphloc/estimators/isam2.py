@@ -1,11 +1,19 @@
 r"""Incremental smoothing: one iSAM2 update per step over the pose graph.
 
 Per step ``n``: predict ``x̂⁻ = x̂_{n−1} · u`` with ``P⁻ = F P_{n−1} Fᵀ + Q`` (``P_{n−1}`` the
-marginal of the previous pose), associate the features from ``(x̂⁻, P⁻)``, then hand
-``ISAM2.update`` a fresh graph of only the new factors (the odometry ``BetweenFactorPose2``
-and one stacked sonar factor, see :mod:`graphloc.estimators.graph`) and only the new value
+marginal of the previous pose), associate the features from ``(x̂⁻, P⁻)`` (re-associating
+a suspicious step with inflated odometry noise, see :mod:`graphloc.estimators.base`), then
+hand ``ISAM2.update`` a fresh graph of only the new factors (the odometry
+``BetweenFactorPose2`` and the step's sonar factors — built-in line priors and/or one
+stacked custom factor, see :mod:`graphloc.estimators.graph`) and only the new value
 ``X(n) = x̂⁻``. The online output is the estimate of ``X(n)`` and its marginal covariance
 (body tangent); the earlier poses are smoothed as a by-product.
+
+Cost. GTSAM 4.3's ``ISAM2.update`` does work that grows with the number of poses even on
+a chain with no loop closures (measured here: about 0.02 ms per update at 100 poses,
+0.3 ms at 10,000 with warm caches, two to three times that when the step's Python work
+runs between updates). For unbounded runs use :mod:`graphloc.estimators.fixed_lag`, whose
+update stays flat.
 
 Relinearization: a variable is relinearized when its tangent update exceeds
 ``relinearize_threshold``, checked every ``relinearize_skip`` updates. :meth:`finish` sets
