@@ -9,23 +9,24 @@ Workloads.
 - ``corridor``: the bundled paper corridor through the full pipeline (sonar simulation,
   feature extraction, association, estimator).
 - ``loop``: long synthetic runs for scale. A regular octagonal room (apothem 7.4 m); the
-  robot drives a circle of radius 2.5 m around the centre in 0.5 m steps, lap after lap.
-  All 8 walls are visible from every stop (their perpendicular feet lie on the segments):
-  8 wall measurements per step drawn from the model itself (``factors.predict_lines`` plus
-  ``N(0, R)``), odometry increments perturbed by ``N(0, Q)`` in the ``BetweenFactorPose2``
-  tangent. Steps are generated lazily, one at a time, outside the timed region, so 100,000
-  steps cost neither minutes of simulation nor their memory.
+  robot drives a circle of radius 2.5 m around the centre in 0.5 m steps, lap after lap,
+  with a 12 m sonar range. All 8 walls are visible from every stop (their perpendicular
+  feet lie on the segments): 8 wall measurements per step drawn from the model itself
+  (``factors.predict_lines`` plus ``N(0, R)``), odometry increments perturbed by
+  ``N(0, Q)`` in the ``BetweenFactorPose2`` tangent. Steps are generated lazily, one at a
+  time, outside the timed region, so 100,000 steps cost neither minutes of simulation nor
+  their memory.
 
 Rows (``ROWS``): the sonar sweep and extraction; the linearization of one step's line
 measurements (stacked custom factor, built-in priors, and built-in ``PriorFactorPose2``
 per measurement as the floor); the EKF, iSAM2 and fixed-lag step (median, 99th percentile,
 medians of the first and last 10 % of steps); batch smoothing (the causal pass plus the
-final solve); ``graphloc run`` end to end. The floor rows feed GTSAM the same graphs
-(same poses, same measurements, the true associations) built from built-in factors only,
-in a tight Python loop that does nothing else: one ``BetweenFactorPose2`` per step and,
-per wall measurement, its two rows as a ``PoseTranslationPrior2D`` (rank one) and a
-``PoseRotationPrior2D`` (see :mod:`factors.line_priors`), then the same ``update``,
-estimate and marginal covariance calls. The ratio ours/floor is what the Python layer
+final solve); ``graphloc run`` end to end; and where an online step's time goes. The floor
+rows feed GTSAM the graphs ours builds (same poses, same measurements, the true
+associations): one ``BetweenFactorPose2`` per step and the step's lines as one
+``PoseTranslationPrior2D`` and one ``PoseRotationPrior2D`` (:mod:`factors.line_priors`),
+built outside the timed region, then the same ``update``, estimate and marginal covariance
+calls in a loop that does nothing else. The ratio ours/floor is what the Python layer
 (association, factor construction, bookkeeping) costs on top of GTSAM.
 """
 
