@@ -38,6 +38,11 @@ __all__ = [
 
 T = TypeVar("T")
 
+#: Largest magnitude a number in a configuration file may have.
+MAX_MAGNITUDE = 1e12
+#: Most bearings a sweep may have (0.01° steps).
+MAX_BEARINGS = 36_000
+
 
 def _positive(name: str, value: float) -> None:
     if not value > 0:
@@ -186,8 +191,10 @@ class SonarConfig:
     classifier: Literal["eq7", "profile"] = "profile"
 
     def __post_init__(self) -> None:
-        if self.n_bearings < 3:
-            raise FieldError("n_bearings", f"must be >= 3, got {self.n_bearings}")
+        if not 3 <= self.n_bearings <= MAX_BEARINGS:
+            raise FieldError(
+                "n_bearings", f"must be >= 3 and <= {MAX_BEARINGS}, got {self.n_bearings}"
+            )
         _positive("max_range_m", self.max_range_m)
         _non_negative("min_range_m", self.min_range_m)
         if not self.min_range_m < self.max_range_m:
@@ -548,6 +555,9 @@ def _convert(value: Any, tp: Any, field: str) -> Any:
             raise FieldError(field, f"must be a number, got {type(value).__name__} {value!r}")
         if not math.isfinite(value):
             raise FieldError(field, f"must be finite, got {value}")
+        if abs(value) > MAX_MAGNITUDE:
+            # Squared into covariances, larger numbers overflow: no setting needs them.
+            raise FieldError(field, f"must be at most {MAX_MAGNITUDE:g} in magnitude, got {value}")
         return float(value)
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
