@@ -8,17 +8,20 @@ override the defaults of :mod:`graphloc.config`.
 
 Besides each section's own checks, the loader checks the path against the map: every
 waypoint inside the map's bounding box and no leg (the leg closing a lap included)
-touching or crossing a wall. Every failure is a :class:`~graphloc.errors.GraphlocError`
-naming the file and the field.
+touching or crossing a wall; and the run's length: at most ``MAX_STOPS`` stops. Every
+failure is a :class:`~graphloc.errors.GraphlocError` naming the file and the field.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import difflib
+import math
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from graphloc.config import (
     EstimatorsConfig,
@@ -48,6 +51,8 @@ _SECTIONS: dict[str, type] = {
 }
 _TOP_KEYS = ("name", "description", "map", "seed", *_SECTIONS)
 _BBOX_TOL_M = 1e-9
+#: Most stops a scenario's path may make (each is a sonar sweep and an estimator step).
+MAX_STOPS = 1_000_000
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -190,6 +195,7 @@ def load_scenario(path: str | Path) -> Scenario:
         key: section_from_table(cls, doc.get(key), path=path, section=key)
         for key, cls in _SECTIONS.items()
     }
+    _check_run_length(sections["path"], path)
     world_map = load_map(map_path)
     _check_path_in_map(sections["path"], world_map, path)
     return Scenario(
@@ -201,6 +207,26 @@ def load_scenario(path: str | Path) -> Scenario:
         description=description,
         **sections,
     )
+
+
+def _n_stops(path_cfg: PathConfig, laps: int) -> int:
+    legs = path_legs(path_cfg.waypoints, laps)
+    step = path_cfg.step_m
+    return 1 + sum(max(1, math.ceil(float(np.hypot(*(b - a))) / step - 1e-6)) for a, b in legs)
+
+
+def _check_run_length(path_cfg: PathConfig, file: Path) -> None:
+    """Refuse a path of more than ``MAX_STOPS`` stops (counted without planning them)."""
+    one = _n_stops(path_cfg, 1)
+    per_lap = _n_stops(path_cfg, 2) - one if path_cfg.laps > 1 else 0
+    n = one + (path_cfg.laps - 1) * per_lap
+    if n > MAX_STOPS:
+        raise GraphlocError(
+            f"the path makes {n:,} stops, more than {MAX_STOPS:,}: lengthen step_m or drive "
+            "fewer laps",
+            path=file,
+            field="path.laps" if path_cfg.laps > 1 and one <= MAX_STOPS else "path.step_m",
+        )
 
 
 def _check_path_in_map(path_cfg: PathConfig, world_map: LineMap, file: Path) -> None:
