@@ -156,7 +156,16 @@ CASES = [
         "outside the map"),
     scn("path-through-wall", "[[1.0, 2.2], [11.0, 2.2]]", "[[1.0, 1.0], [11.0, 1.0]]",
         "path.waypoints[1]", "crosses walls[4]"),
-    # ---- noise: negative or zero
+    scn("billions-of-laps", "step_m = 1.5", "step_m = 1.5\nlaps = 1000000000", "path.laps",
+        "stops, more than 1,000,000"),
+    scn("step-too-short", "step_m = 1.5", "step_m = 1e-9", "path.step_m",
+        "stops, more than 1,000,000"),
+    # ---- noise: negative, zero or absurd
+    scn("noise-overflows", "wheelbase_m = 0.40", "wheelbase_m = 0.40\nk_left_m2_per_m = 1e300",
+        "odometry.k_left_m2_per_m", "at most 1e+12"),
+    scn("prior-overflows", "fixed_lag_steps = 20",
+        "fixed_lag_steps = 20\ninitial_sigma_xy_m = 1e200",
+        "estimators.initial_sigma_xy_m", "at most 1e+12"),
     scn("range-noise-zero", "sigma_range_m = 0.03", "sigma_range_m = 0.0",
         "sonar.sigma_range_m", "> 0"),
     scn("bearing-noise-negative", "beam_width_deg = 25.0",
@@ -178,6 +187,9 @@ CASES = [
        "walls[4].reflectivity", "(0, 1]"),
     scn("zero-bearings", "beam_width_deg = 25.0", "beam_width_deg = 25.0\nn_bearings = 0",
         "sonar.n_bearings", ">= 3"),
+    scn("billion-bearings", "beam_width_deg = 25.0",
+        "beam_width_deg = 25.0\nn_bearings = 1000000000",
+        "sonar.n_bearings", "<= 36000"),
     scn("blind-zone-beyond-range", "beam_width_deg = 25.0",
         "beam_width_deg = 25.0\nmin_range_m = 9.0", "sonar.min_range_m", "max_range_m"),
     # ---- estimator settings
