@@ -531,7 +531,9 @@ def run_scenario(
     files["summary.json"] = write_text(out / "summary.json", dumps_json(summary))
     files["summary.md"] = write_text(out / "summary.md", "```\n" + table + "\n```\n")
     files["timing.json"] = write_text(out / "timing.json", dumps_json(timing_doc))
-    cfg = scenario_config(sc, estimator=estimator, seed=seed, rerun=rerun)
+    # The seed the run used, not the file's, at the top as in the run settings.
+    used = sc if seed == sc.seed else sc.with_overrides(seed=seed)
+    cfg = scenario_config(used, estimator=estimator, seed=seed, rerun=rerun)
     files["config.json"] = write_text(out / "config.json", dumps_json(cfg))
     return RunResult(
         scenario=sc.name,
