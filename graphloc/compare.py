@@ -13,8 +13,11 @@ interrupt the results, the report and the figures are written from the trials th
 finished.
 
 Aggregates (``results.json``): median, mean and 95th percentile over trials of the end
-errors and the ATE; the pose NEES averaged over trials at each step and then over
-steps, with the two-sided 95 % χ² band of a mean of ``N`` trials,
+errors and the ATE; the Cramér–Rao bound of batch smoothing on each run
+(``cramer_rao_batch``: the predicted position RMSE over all poses, ``sqrt(mean_k tr P_k)``,
+and at the end, from the information matrix at the true poses, see
+:func:`graphloc.estimators.batch.cramer_rao_bound`); the pose NEES averaged over trials at
+each step and then over steps, with the two-sided 95 % χ² band of a mean of ``N`` trials,
 ``[χ²_{3N}(0.025), χ²_{3N}(0.975)] / N``, and pass/fail; per-step wall time (median, p99)
 and the final solve's time.
 """
@@ -107,8 +110,12 @@ def run_trial(
             t = metrics.timing_stats(r.step_s)
             block["step_ms"] = {"median": _r(t.median_ms, 4), "p99": _r(t.p99_ms, 4)}
             block["finish_ms"] = _r(r.finish_s * 1e3, 4)
+            if r.kidnap_steps:
+                block["kidnap_steps"] = list(r.kidnap_steps)
             ests[key] = block
     record["estimators"] = ests
+    if "batch" in names:
+        record["cramer_rao_batch"] = _cramer_rao_record(scenario, run, truth)
     if run.faults:
         record["faults"] = [
             {"step": ev.step, "end_step": ev.end_step, "kind": ev.kind, "detail": ev.detail}
@@ -129,6 +136,22 @@ def run_trial(
             },
         }
     return record
+
+
+def _cramer_rao_record(scenario: Any, run: Any, truth: np.ndarray) -> dict[str, float | None]:
+    """The batch CRB of one run: predicted position RMSE over all poses and at the end, m."""
+    from graphloc.estimators.batch import cramer_rao_bound
+
+    P = cramer_rao_bound(
+        scenario.world_map,
+        scenario.estimators,
+        run.steps,
+        truth,
+        scenario.estimators.initial_covariance,
+        scenario.sonar,
+    )
+    tr = np.trace(P[:, :2, :2], axis1=1, axis2=2)  # rotation-invariant: body = world
+    return {"ate_rmse_m": _r(math.sqrt(float(np.mean(tr)))), "end_m": _r(math.sqrt(tr[-1]))}
 
 
 def _stats(values: Sequence[float | None]) -> dict[str, float | None]:
@@ -194,6 +217,14 @@ def aggregate(
                 "p99": _r(float(np.max(step_p99))),
             },
             "finish_ms": {"median": _r(float(np.median([b["finish_ms"] for b in blocks])))},
+            # Trials in which the estimator declared a kidnapping (a false alarm without one).
+            "kidnap_trials": sum(1 for b in blocks if b.get("kidnap_steps")),
+        }
+    bounds = [t["cramer_rao_batch"] for t in trials if "cramer_rao_batch" in t]
+    if bounds:
+        out["cramer_rao_batch"] = {
+            "ate_rmse_m": _stats([b["ate_rmse_m"] for b in bounds]),
+            "end_m": _stats([b["end_m"] for b in bounds]),
         }
     feats = [t["features"] for t in trials]
     tw = sum(f["classification"]["true_walls"] for f in feats)

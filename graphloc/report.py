@@ -170,10 +170,25 @@ def markdown_report(results: Mapping[str, Any], figures: Sequence[str] = ()) -> 
             + [_num(p[k]) for k in ("median", "mean", "p95")]
             + [_num(a[k], 4) for k in ("median", "mean", "p95")]
         )
+    crb = results.get("cramer_rao_batch")
+    if crb:
+        e, a = crb["end_m"], crb["ate_rmse_m"]
+        rows.append(
+            ["Cramér–Rao bound (batch)"]
+            + [_num(e[k]) for k in ("median", "mean", "p95")]
+            + [_num(a[k], 4) for k in ("median", "mean", "p95")]
+        )
     lines += _md_table(
         ["estimator", "end median", "end mean", "end p95", "ATE median", "ATE mean", "ATE p95"],
         rows,
     )
+    if crb:
+        lines += [
+            "",
+            "The Cramér–Rao bound row is the RMS position error no estimator beats on average, "
+            "from batch smoothing's information matrix at the true poses (per run, then over "
+            "runs).",
+        ]
     lines += [
         "",
         "## Consistency",
@@ -224,6 +239,13 @@ def markdown_report(results: Mapping[str, Any], figures: Sequence[str] = ()) -> 
     if results.get("faults"):
         lines += ["", "## Injected faults", "", "As injected in the first trial:", ""]
         lines += [f"- step {f['step']}: {f['kind']}: {f['detail']}" for f in results["faults"]]
+    alarms = {name: r["kidnap_trials"] for name, r in est.items() if r.get("kidnap_trials")}
+    if alarms:
+        lines += ["", "## Kidnapping alarms", ""]
+        lines += [
+            f"- {_label(name)}: declared a kidnapping in {k} of {n} trial(s)"
+            for name, k in alarms.items()
+        ]
     checks = results.get("checks", {})
     if checks:
         lines += ["", "## Claims", ""]
