@@ -18,11 +18,12 @@ import numpy as np
 import pytest
 
 from graphloc import estimators
+from graphloc.compare import aggregate, run_trial
 from graphloc.config import FaultsConfig, section_from_table
 from graphloc.errors import GraphlocError
 from graphloc.faults import apply_faults
 from graphloc.measurements import Feature, FeatureKind, StepData
-from graphloc.report import format_run_table
+from graphloc.report import format_run_table, markdown_report
 from graphloc.runner import run_scenario, simulate
 from graphloc.scenario import bundled_datasets_dir, load_scenario
 
@@ -106,8 +107,8 @@ def test_dropout_blinds_the_sonar_and_the_covariance_grows_then_shrinks():
         trace = np.array([np.trace(x.covariance) for x in s])
         assert np.all(np.diff(trace[ev.step - 1 : ev.end_step + 1]) > 0), name
         assert trace[ev.end_step + 1] < 0.5 * trace[ev.end_step], name
-        # The fault did matter: driving blind the error grew well past the target.
-        assert o.errors(name)[ev.end_step] > 0.1
+        # The fault did matter: driving blind the error grew past the target.
+        assert o.errors(name)[span].max() > 2 * TARGET_M
 
 
 @pytest.mark.parametrize("fault", ["ghost", "misclassification"])
@@ -232,3 +233,19 @@ def test_bad_fault_spans_name_the_field(table, field):
     with pytest.raises(GraphlocError) as info:
         section_from_table(FaultsConfig, table, path="s.toml", section="faults")
     assert info.value.field == field and "s.toml" in str(info.value)
+
+
+def test_comparison_results_and_report_count_the_kidnapping_alarms():
+    sc = load_scenario(SCENARIOS / "faults_kidnap.toml")
+    record = run_trial(sc, 0, sc.seed, names=("odometry", "ekf"))
+    assert record["estimators"]["ekf"]["kidnap_steps"] == [
+        s.index for s in outcome("kidnap").steps["ekf"] if s.kidnap_detected
+    ]
+    assert "kidnap_steps" not in record["estimators"]["odometry"]
+    results = aggregate([record], sc.name, 1)
+    assert results["estimators"]["ekf"]["kidnap_trials"] == 1
+    assert results["estimators"]["odometry"]["kidnap_trials"] == 0
+    report = markdown_report(results)
+    assert "## Injected faults" in report and "kidnap: robot carried 5 stops" in report
+    assert "EKF (lines): declared a kidnapping in 1 of 1 trial(s)" in report
+    assert "odometry only: declared" not in report
