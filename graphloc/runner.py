@@ -126,6 +126,8 @@ def resolve_scenario(scenario: Any) -> Any:
         return load_scenario(default_scenario_path())
     if isinstance(scenario, str | Path):
         path = Path(scenario)
+        if path.is_dir():
+            raise GraphlocError("is a folder, not a scenario file", path=path)
         if not path.is_file():
             raise GraphlocError("scenario file not found", path=path)
         return load_scenario(path)
