@@ -5,7 +5,7 @@ TUM files, ``config.json`` and ``summary.md``, in one process and across two pro
 (another interpreter, another hash seed); the Rerun recording differs only in its start
 time and the measured step times. Different seeds: different runs. An interrupted
 ``graphloc compare`` keeps every finished trial, writes a valid report of them, and a
-resumed comparison ends exactly where an uninterrupted one does.
+resumed comparison ends exactly where an uninterrupted one on parallel workers does.
 """
 
 from __future__ import annotations
@@ -195,7 +195,9 @@ def test_interrupted_compare_keeps_its_trials_and_resumes_to_the_same_results(
     resumed = _strict_json(out / "results.json")
     assert not resumed["interrupted"] and resumed["trials_completed"] == trials
 
+    # Uninterrupted, and on two worker processes: the same results but for the wall times.
     whole = tmp_path / "whole"
-    assert main(["compare", str(SHORT), "--trials", str(trials), "--out", str(whole), "-q"]) == 0
+    argv = ["compare", str(SHORT), "--trials", str(trials), "--out", str(whole), "-q"]
+    assert main([*argv, "--jobs", "2"]) == 0
     assert _without_times(resumed) == _without_times(_strict_json(whole / "results.json"))
     assert math.isfinite(resumed["estimators"]["isam2"]["ate_rmse_m"]["median"])
