@@ -268,8 +268,12 @@ class SonarConfig:
 class OdometryConfig:
     """Differential-drive odometry (see ``graphloc.motion`` for the model).
 
-    The defaults reproduce the drift of the paper's corridor run (odometry-only end error
-    of about 0.6 m along the corridor after 150 m out and back).
+    The defaults are a well-calibrated robot with sharp-edged encoder wheels, like the
+    paper's: a small left/right radius asymmetry (curvature 1e-4 rad/m), a wheelbase
+    0.3 per mille off, and little random error (each wheel about 0.2 mm per metre
+    rolled). On the paper's out-and-back corridor run (150 m) they give a median
+    transverse end error of about 0.63 m (the paper's εx = 0.631 m): along-track scale
+    errors cancel on the way back, heading errors do not.
 
     Attributes
     ----------
@@ -293,11 +297,11 @@ class OdometryConfig:
 
     wheel_radius_m: float = 0.08
     wheelbase_m: float = 0.40
-    radius_error_right: float = -2.25e-4
-    radius_error_left: float = 2.25e-4
-    wheelbase_error: float = 2e-3
-    k_right_m2_per_m: float = 1e-5
-    k_left_m2_per_m: float = 1e-5
+    radius_error_right: float = 2e-5
+    radius_error_left: float = -2e-5
+    wheelbase_error: float = 3e-4
+    k_right_m2_per_m: float = 5e-8
+    k_left_m2_per_m: float = 5e-8
     k_slip_m2_per_m: float = 1e-6
 
     def __post_init__(self) -> None:

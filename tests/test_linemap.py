@@ -179,7 +179,7 @@ def test_first_hit_max_range_filter_agrees_within_range():
     m = load_map(bundled_datasets_dir() / "maps" / "corridor.toml")
     a = np.random.default_rng(3).uniform(-math.pi, math.pi, 500)
     d = np.stack([np.cos(a), np.sin(a)], axis=1)
-    for p in ([10.0, 1.0], [40.3, 0.2], [74.0, 1.7]):
+    for p in ([-1.0, 10.0], [-0.2, 40.3], [-1.7, 74.0]):
         full, i_full = m.first_hit(p, d)
         cut, i_cut = m.first_hit(p, d, max_range_m=8.0)
         near = full <= 8.0

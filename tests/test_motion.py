@@ -156,15 +156,21 @@ def test_simulate_odometry_is_deterministic_and_draws_once():
 
 
 def test_corridor_drift_matches_paper():
-    """Default odometry on the corridor: median end error |εx| within 2x of the paper's 0.631 m."""
+    """Default odometry on the corridor: median |εx| within 2x of the paper's 0.631 m.
+
+    The corridor runs along world y, so εx is the transverse end error (heading drift);
+    the along-track scale errors cancel out and back, leaving |εy| far smaller.
+    """
     sc = load_scenario(bundled_datasets_dir() / "scenarios" / "corridor.toml")
     poses = plan_stops(sc.path.waypoints, sc.path.step_m, sc.path.laps)
-    ex = []
+    np.testing.assert_allclose(poses[:, 0], poses[0, 0], atol=1e-9)  # along y
+    err = []
     for seed in range(100):
         inc = simulate_odometry(poses, sc.odometry, np.random.default_rng(seed))
-        ex.append(compose_increments(poses[0], inc)[-1, 0] - poses[-1, 0])
-    median = float(np.median(np.abs(ex)))
-    assert 0.631 / 2 <= median <= 0.631 * 2
+        err.append(compose_increments(poses[0], inc)[-1, :2] - poses[-1, :2])
+    median_x, median_y = np.median(np.abs(err), axis=0)
+    assert 0.631 / 2 <= median_x <= 0.631 * 2
+    assert median_y < median_x / 10
 
 
 @pytest.mark.parametrize(

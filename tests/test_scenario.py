@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from pathlib import Path
 
 import numpy as np
@@ -201,8 +202,11 @@ def test_corridor_is_the_papers_experiment():
     assert len(poses) == 103  # 51 steps out, 51 back
     length = np.hypot(*np.diff(poses[:, :2], axis=0).T).sum()
     assert 140.0 <= length <= 160.0
-    x0, _, x1, _ = sc.world_map.bounds
-    assert 70.0 <= x1 - x0 <= 80.0
+    _, y0, _, y1 = sc.world_map.bounds
+    assert 70.0 <= y1 - y0 <= 80.0
+    # Along world +y and back: εx, the paper's end error, is the transverse one.
+    np.testing.assert_allclose(poses[:, 0], poses[0, 0], atol=1e-9)
+    assert poses[0, 2] == pytest.approx(math.pi / 2) and poses[-1, 2] == pytest.approx(-math.pi / 2)
     assert sc.odometry.systematic
 
 
