@@ -24,6 +24,9 @@ on values held here avoids that.
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Sequence
+
 import gtsam
 import numpy as np
 
@@ -35,12 +38,14 @@ from graphloc.estimators.graph import StepGraphBuilder, X
 from graphloc.estimators.isam2 import Isam2Estimator
 from graphloc.measurements import StepData
 
-__all__ = ["BatchEstimator", "gauss_newton"]
+__all__ = ["BatchEstimator", "cramer_rao_bound", "gauss_newton"]
 
 MAX_ITERATIONS = 50
 TOLERANCE = 1e-10
 #: Updates below this are rounding once the error has stopped decreasing.
 FLOOR = 1e-6
+#: Validation gate of the associations at the true poses in :func:`cramer_rao_bound`.
+BOUND_GATE_PROBABILITY = 1.0 - 1e-6
 
 
 def gauss_newton(
@@ -149,3 +154,66 @@ class BatchEstimator(Estimator):
             tuple(self.kidnap.detected),
             self.builder.refined_lines(self.values),
         )
+
+
+def cramer_rao_bound(
+    world_map,
+    config: EstimatorsConfig,
+    steps: Sequence[StepData],
+    poses_true: np.ndarray,
+    cov0: np.ndarray,
+    sonar: SonarConfig | None = None,
+) -> np.ndarray:
+    r"""Cramér–Rao bound of batch smoothing on one run: each pose's covariance at the truth.
+
+    The graph batch smoothing solves, linearized at the *true* poses (so the data's noise
+    does not enter the Jacobians; with noiseless data they are exactly the CRB's), and
+    its marginal covariances ``P_k = [(JᵀΣ⁻¹J)⁻¹]_{kk}`` (body tangent). Each step's
+    features are associated at its true pose, with no pose uncertainty and a gate of
+    ``BOUND_GATE_PROBABILITY`` on the sensor noise alone (so that no true feature is
+    lost; the estimators' 0.99 gate would drop one in a hundred at the truth), the
+    odometry factors carry the increments' own covariances, and robust kernels are left
+    out: the bound is that of the Gaussian model (a kernel only lowers the information).
+    No unbiased estimator beats it: ``E‖p̂_k − p_k‖² ≥ tr P_k^{xy}``.
+
+    Parameters
+    ----------
+    world_map
+        The ``LineMap``.
+    config
+        Estimator settings (gate, map-line prior, visibility).
+    steps
+        The run's steps (features and odometry).
+    poses_true
+        ``(n, 3)`` true world poses ``[x_m, y_m, θ_rad]``, one per step.
+    cov0
+        Covariance of the prior on the first pose (body tangent).
+    sonar
+        Sonar settings (range of the candidate walls).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(n, 3, 3)`` body-tangent covariances; the predicted position RMSE over the run
+        is ``sqrt(mean_k tr P_k[:2, :2])``.
+    """
+    gaussian = dataclasses.replace(config, robust_kernel="none")
+    probe = BatchEstimator(
+        world_map, dataclasses.replace(gaussian, gate_probability=BOUND_GATE_PROBABILITY), sonar
+    )
+    builder = StepGraphBuilder(world_map, gaussian)
+    truth = np.asarray(poses_true, dtype=float).reshape(-1, 3)
+    cov0 = np.asarray(cov0, dtype=float).reshape(3, 3)
+    exact = np.eye(3) * 1e-12  # the pose is known: the gate sees the sensor noise alone
+    graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    for n, (data, xyt) in enumerate(zip(steps, truth, strict=True)):
+        pose = gtsam.Pose2(*xyt)
+        assoc = probe.associate(data, pose, exact)
+        sf = builder.build(n, data, assoc, pose, prior=(pose, cov0))
+        graph.push_back(sf.graph)
+        values.insert(sf.values)
+    try:
+        marginals = gtsam.Marginals(graph, values)
+        return np.array([marginals.marginalCovariance(X(i)) for i in range(len(truth))])
+    except RuntimeError as exc:
+        raise GraphlocError(f"Cramér–Rao bound: information matrix singular ({exc})") from None
