@@ -191,6 +191,28 @@ def _initial_pose(run: Any) -> np.ndarray:
     return np.asarray(getattr(run, "initial_pose", run.poses_true[0]), dtype=float)
 
 
+def _solver_guard(call: Any, *args: Any, name: str, scenario: Any, step: int | None) -> Any:
+    """Call an estimator; a graph GTSAM cannot solve becomes the project's error.
+
+    GTSAM raises ``RuntimeError`` ("Indeterminate linear system") when the graph is too
+    poorly conditioned to solve, e.g. with a start prior of metres against odometry of
+    millimetres: a consequence of the settings, so the user is told which, not shown a
+    solver failure.
+    """
+    try:
+        return call(*args)
+    except RuntimeError as err:
+        if "ndeterminate" not in str(err):
+            raise
+        where = "in its final solve" if step is None else f"at step {step}"
+        raise GraphlocError(
+            f"{name} could not solve the graph {where}: it is indeterminate (too poorly "
+            "conditioned); check initial_sigma_*, the odometry noise and the map prior",
+            path=getattr(scenario, "file", None),
+            field="estimators",
+        ) from None
+
+
 def localize(
     scenario: Any,
     run: Any,
@@ -239,7 +261,7 @@ def localize(
         prim = None
         for name, est in ests.items():
             t0 = time.perf_counter()
-            s = est.step(data)
+            s = _solver_guard(est.step, data, name=name, scenario=scenario, step=data.index)
             dt = time.perf_counter() - t0
             rec = out[name]
             rec["pose"].append(np.asarray(s.pose, dtype=float))
@@ -273,7 +295,7 @@ def localize(
     result: dict[str, EstimatorRun] = {}
     for name, est in ests.items():
         t0 = time.perf_counter()
-        traj = est.finish()
+        traj = _solver_guard(est.finish, name=name, scenario=scenario, step=None)
         finish_s = time.perf_counter() - t0
         rec = out[name]
         result[name] = EstimatorRun(
