@@ -205,6 +205,10 @@ CASES = [
         "estimators.robust_kernel", "did you mean 'huber'"),
     Case("unknown-estimator", ("--estimator", "did you mean 'isam2'"),
          argv=("run", "{dir}/scenario.toml", "--estimator", "isam", "--out", "{out}")),
+    # A start prior of metres against odometry of millimetres: GTSAM cannot solve the graph.
+    scn("prior-of-metres", "fixed_lag_steps = 20",
+        "fixed_lag_steps = 20\ninitial_sigma_xy_m = 10.0\ninitial_sigma_theta_deg = 90.0",
+        "estimators", "isam2 could not solve the graph at step 1", "indeterminate"),
     # ---- faults
     scn("misclassification-above-one", "dropout_steps = 0", "misclassification_rate = 1.5",
         "faults.misclassification_rate", "[0, 1]"),
