@@ -42,6 +42,8 @@ T = TypeVar("T")
 MAX_MAGNITUDE = 1e12
 #: Most bearings a sweep may have (0.01° steps).
 MAX_BEARINGS = 36_000
+#: Most multipath ghosts a sweep may receive on average.
+MAX_GHOST_RATE = 100.0
 
 
 def _positive(name: str, value: float) -> None:
@@ -129,7 +131,7 @@ class SonarConfig:
     reflectivity_jitter
         Standard deviation of ln Cr drawn per bounce per sweep (the spot a beam hits
         differs from stop to stop; a corner's two bounces draw independently),
-        dimensionless, >= 0.
+        dimensionless, in [0, 1].
     detection_threshold
         Receiver threshold: weaker echoes are not detected, receiver units, > 0.
     n_pulses
@@ -211,6 +213,11 @@ class SonarConfig:
         if not 0.0 < self.reflectivity <= 1.0:
             raise FieldError("reflectivity", f"must lie in (0, 1], got {self.reflectivity}")
         _non_negative("reflectivity_jitter", self.reflectivity_jitter)
+        if not self.reflectivity_jitter <= 1.0:  # e^±3 already spans Cr over a factor 400
+            raise FieldError(
+                "reflectivity_jitter",
+                f"must be <= 1 (a std of ln Cr), got {self.reflectivity_jitter}",
+            )
         _positive("detection_threshold", self.detection_threshold)
         if self.n_pulses < 1:
             raise FieldError("n_pulses", f"must be >= 1, got {self.n_pulses}")
@@ -453,7 +460,7 @@ class FaultsConfig:
         The sonar returns nothing for ``dropout_steps`` stops from ``dropout_start_step``.
     ghost_rate
         Mean number of ghost walls (multipath: a real wall seen mirrored about another,
-        at a longer range) added to each sweep's features, >= 0.
+        at a longer range) added to each sweep's features, in [0, 100].
     ghost_start_step, ghost_end_step
         The stops whose sweeps receive ghosts, inclusive (``ghost_end_step = -1``: to the
         last stop).
@@ -488,6 +495,11 @@ class FaultsConfig:
     def __post_init__(self) -> None:
         _non_negative("dropout_steps", self.dropout_steps)
         _non_negative("ghost_rate", self.ghost_rate)
+        if not self.ghost_rate <= MAX_GHOST_RATE:
+            raise FieldError(
+                "ghost_rate",
+                f"must be <= {MAX_GHOST_RATE:g} ghosts per sweep, got {self.ghost_rate}",
+            )
         _probability("misclassification_rate", self.misclassification_rate)
         _non_negative("kidnap_skip_steps", self.kidnap_skip_steps)
         if self.dropout_steps > 0 and self.dropout_start_step < 1:
