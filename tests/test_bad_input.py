@@ -190,6 +190,8 @@ CASES = [
     scn("billion-bearings", "beam_width_deg = 25.0",
         "beam_width_deg = 25.0\nn_bearings = 1000000000",
         "sonar.n_bearings", "<= 36000"),
+    scn("reflectivity-jitter-overflows", "reflectivity = 0.9",
+        "reflectivity = 0.9\nreflectivity_jitter = 1e12", "sonar.reflectivity_jitter", "<= 1"),
     scn("blind-zone-beyond-range", "beam_width_deg = 25.0",
         "beam_width_deg = 25.0\nmin_range_m = 9.0", "sonar.min_range_m", "max_range_m"),
     # ---- estimator settings
@@ -212,6 +214,8 @@ CASES = [
     # ---- faults
     scn("misclassification-above-one", "dropout_steps = 0", "misclassification_rate = 1.5",
         "faults.misclassification_rate", "[0, 1]"),
+    scn("ghosts-beyond-reason", "dropout_steps = 0", "ghost_rate = 1e6",
+        "faults.ghost_rate", "<= 100"),
     scn("dropout-without-start", "dropout_steps = 0", "dropout_steps = 3",
         "faults.dropout_start_step", ">= 1"),
     # ---- files
