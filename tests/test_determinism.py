@@ -195,9 +195,12 @@ def test_interrupted_compare_keeps_its_trials_and_resumes_to_the_same_results(
     resumed = _strict_json(out / "results.json")
     assert not resumed["interrupted"] and resumed["trials_completed"] == trials
 
-    # Uninterrupted, and on two worker processes: the same results but for the wall times.
+    # Uninterrupted, on two worker processes: the same results but for the wall times. In a
+    # process of its own, so that its workers (and joblib's resource trackers) end with it.
     whole = tmp_path / "whole"
     argv = ["compare", str(SHORT), "--trials", str(trials), "--out", str(whole), "-q"]
-    assert main([*argv, "--jobs", "2"]) == 0
+    proc = subprocess.run([sys.executable, "-m", "graphloc.cli", *argv, "--jobs", "2"],
+                          capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
     assert _without_times(resumed) == _without_times(_strict_json(whole / "results.json"))
     assert math.isfinite(resumed["estimators"]["isam2"]["ate_rmse_m"]["median"])
