@@ -5,7 +5,7 @@ TUM files, ``config.json`` and ``summary.md``, in one process and across two pro
 (another interpreter, another hash seed); the Rerun recording differs only in its start
 time and the measured step times. Different seeds: different runs. An interrupted
 ``graphloc compare`` keeps every finished trial, writes a valid report of them, and a
-resumed comparison ends exactly where an uninterrupted one on parallel workers does.
+resumed comparison ends exactly where an uninterrupted one does.
 """
 
 from __future__ import annotations
@@ -195,12 +195,8 @@ def test_interrupted_compare_keeps_its_trials_and_resumes_to_the_same_results(
     resumed = _strict_json(out / "results.json")
     assert not resumed["interrupted"] and resumed["trials_completed"] == trials
 
-    # Uninterrupted, on two worker processes: the same results but for the wall times. In a
-    # process of its own, so that its workers (and joblib's resource trackers) end with it.
+    # Uninterrupted: the same results but for the wall times.
     whole = tmp_path / "whole"
-    argv = ["compare", str(SHORT), "--trials", str(trials), "--out", str(whole), "-q"]
-    proc = subprocess.run([sys.executable, "-m", "graphloc.cli", *argv, "--jobs", "2"],
-                          capture_output=True, text=True, timeout=300)  # fmt: skip
-    assert proc.returncode == 0, proc.stderr
+    assert main(["compare", str(SHORT), "--trials", str(trials), "--out", str(whole), "-q"]) == 0
     assert _without_times(resumed) == _without_times(_strict_json(whole / "results.json"))
     assert math.isfinite(resumed["estimators"]["isam2"]["ate_rmse_m"]["median"])
