@@ -15,8 +15,11 @@ on):
 
 Usage::
 
-    python tools/fault_report.py [SCENARIO.toml ...] [--seed N] [--kernel huber]
-        [--set faults.dropout_steps=15 ...]
+    python tools/fault_report.py [SCENARIO.toml ...] [--seed N] [--seeds K]
+        [--kernel huber] [--set faults.dropout_steps=15 ...]
+
+With ``--seeds K`` each scenario is run for K seeds and summarized: in how many the target
+was met, the worst error during the fault, the worst recovery, the kidnapping alarms.
 """
 
 from __future__ import annotations
@@ -59,13 +62,65 @@ def _overrides(items: list[str]) -> dict[str, dict]:
     return out
 
 
-def _report(path: Path, seed: int | None, kernel: str | None, sets: dict[str, dict]) -> None:
+def _scenario(path: Path, kernel: str | None, sets: dict[str, dict]):
     sc = load_scenario(path)
     changes = {k: dict(v) for k, v in sets.items()}
     if kernel is not None:
         changes.setdefault("estimators", {})["robust_kernel"] = kernel
-    if changes:
-        sc = sc.with_overrides(**changes)
+    return sc.with_overrides(**changes) if changes else sc
+
+
+def _summary(path: Path, first: int | None, n: int, kernel: str | None, sets) -> None:
+    """Targets over ``n`` seeds: how many met, the worst figures."""
+    sc = _scenario(path, kernel, sets)
+    first = sc.seed if first is None else first
+    rows: dict[str, list[tuple]] = {name: [] for name in NAMES}
+    for seed in range(first, first + n):
+        run = simulate(sc, seed)
+        runs = localize(sc, run, list(NAMES))
+        kidnap = next((e for e in run.faults if e.kind == "kidnap"), None)
+        ev = kidnap or (run.faults[0] if run.faults else None)
+        for name in NAMES:
+            r = runs[name]
+            err = np.hypot(*(r.online_poses[:, :2] - run.poses_true[:, :2]).T)
+            finite = bool(np.isfinite(r.online_poses).all())
+            if kidnap is not None:
+                det = [k for k in r.kidnap_steps if k >= kidnap.step]
+                false = len([k for k in r.kidnap_steps if k < kidnap.step])
+                rows[name].append((det[0] - kidnap.step if det else None, false, finite))
+            else:
+                hi = ev.end_step if ev else len(err) - 1
+                k = recovery_steps(err, hi) if hi < len(err) - 1 else 0
+                rows[name].append(
+                    (float(err[ev.step : hi + 1].max()), k, len(r.kidnap_steps), finite)
+                )
+    print(f"{sc.name}, seeds {first}..{first + n - 1}, kernel {sc.estimators.robust_kernel}")
+    for name, rs in rows.items():
+        finite = all(r[-1] for r in rs)
+        if kidnap is not None:
+            delays = [r[0] for r in rs if r[0] is not None]
+            print(
+                f"  {name:<9} declared in {len(delays)}/{n} seeds, "
+                f"{min(delays, default='-')}–{max(delays, default='-')} steps after the kidnap; "
+                f"earlier false alarms in {sum(1 for r in rs if r[1])}/{n}"
+                + ("" if finite else "  NON-FINITE STATE")
+            )
+            continue
+        ok = [r for r in rs if r[1] is not None and r[1] <= TARGET_STEPS]
+        worst_k = max((r[1] for r in rs if r[1] is not None), default=None)
+        never = sum(1 for r in rs if r[1] is None)
+        print(
+            f"  {name:<9} target met in {len(ok)}/{n} seeds; max during ≤ "
+            f"{max(r[0] for r in rs):.3f} m (median {np.median([r[0] for r in rs]):.3f}); "
+            f"back <5cm within {worst_k} steps at worst"
+            + (f", never in {never}" if never else "")
+            + f"; kidnap alarms in {sum(1 for r in rs if r[2])}/{n}"
+            + ("" if finite else "  NON-FINITE STATE")
+        )
+
+
+def _report(path: Path, seed: int | None, kernel: str | None, sets: dict[str, dict]) -> None:
+    sc = _scenario(path, kernel, sets)
     seed = sc.seed if seed is None else seed
     run = simulate(sc, seed)
     truth = run.poses_true
@@ -122,12 +177,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, help="seed (default: each scenario's)")
     parser.add_argument("--kernel", choices=("none", "huber", "cauchy"), help="robust kernel")
     parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    parser.add_argument(
+        "--seeds", type=int, default=1, metavar="N", help="summarize over N seeds from --seed"
+    )
     args = parser.parse_args(argv)
     paths = args.scenarios or sorted((bundled_datasets_dir() / "scenarios").glob("faults_*.toml"))
     print(f"position error targets: back under {TARGET_M * 100:.0f} cm within {TARGET_STEPS} steps")
     try:
         for path in paths:
-            _report(path, args.seed, args.kernel, _overrides(args.set))
+            if args.seeds > 1:
+                _summary(path, args.seed, args.seeds, args.kernel, _overrides(args.set))
+            else:
+                _report(path, args.seed, args.kernel, _overrides(args.set))
     except GraphlocError as err:
         print(f"fault_report: error: {err}", file=sys.stderr)
         return 2
