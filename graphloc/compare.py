@@ -54,6 +54,8 @@ from graphloc.runner import (
 __all__ = ["CompareResult", "aggregate", "compare_scenario", "run_trial"]
 
 _ONLINE = ("isam2", "fixed_lag")
+#: Two median end errors closer than this (0.1 mm) count as equal in the claims.
+EQUAL_WITHIN_M = 1e-4
 _PRIMARY = "isam2"
 
 
@@ -274,9 +276,11 @@ def _checks(est: dict[str, Any]) -> dict[str, bool | None]:
         if odo is None
         else bool(0.631 / 2 <= odo <= 0.631 * 2),
         "ekf_end_x_at_or_below_paper": None if ekf is None else bool(ekf <= 0.035),
+        # iSAM2 online is the EKF up to relinearization: their per-run end errors differ
+        # by tens of micrometres either way, so "no worse" allows that much.
         "isam2_online_no_worse_than_ekf": None
         if isam is None or ekf_pos is None
-        else bool(isam <= ekf_pos * 1.0001),
+        else bool(isam <= ekf_pos + EQUAL_WITHIN_M),
         "batch_ate_below_1cm": None if batch_ate is None else bool(batch_ate < 0.01),
     }
 
