@@ -249,3 +249,23 @@ def test_comparison_results_and_report_count_the_kidnapping_alarms():
     assert "## Injected faults" in report and "kidnap: robot carried 5 stops" in report
     assert "EKF (lines): declared a kidnapping in 1 of 1 trial(s)" in report
     assert "odometry only: declared" not in report
+
+
+def test_the_recording_logs_the_fault_and_the_detection_at_their_steps(tmp_path):
+    from rerun.chunk import RrdReader
+
+    from graphloc import recording
+
+    sc = load_scenario(SCENARIOS / "faults_kidnap.toml")
+    run_scenario(sc, "ekf", out_dir=tmp_path, progress=False, timing=False)
+    events = []
+    for chunk in RrdReader(tmp_path / "run.rrd").stream().to_chunks():
+        if chunk.entity_path == "/" + recording.EVENTS:
+            batch = chunk.to_record_batch()
+            col = {n: batch.column(i).to_pylist() for i, n in enumerate(batch.schema.names)}
+            events += [(s, t[0]) for s, t in zip(col["step"], col["TextLog:text"], strict=True)]
+    ev = _event(outcome("kidnap"), "kidnap")
+    declared = [s.index for s in outcome("kidnap").steps["ekf"] if s.kidnap_detected]
+    assert (ev.step, f"fault at step {ev.step}: kidnap: {ev.detail}") in events
+    for k in declared:
+        assert (k, f"step {k}: ekf detected a kidnapping") in events
