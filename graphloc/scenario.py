@@ -8,8 +8,9 @@ override the defaults of :mod:`graphloc.config`.
 
 Besides each section's own checks, the loader checks the path against the map: every
 waypoint inside the map's bounding box and no leg (the leg closing a lap included)
-touching or crossing a wall; and the run's length: at most ``MAX_STOPS`` stops. Every
-failure is a :class:`~graphloc.errors.GraphlocError` naming the file and the field.
+touching or crossing a wall; the run's length: at most ``MAX_STOPS`` stops; and that
+every fault switched on falls inside the run. Every failure is a
+:class:`~graphloc.errors.GraphlocError` naming the file and the field.
 """
 
 from __future__ import annotations
@@ -195,7 +196,8 @@ def load_scenario(path: str | Path) -> Scenario:
         key: section_from_table(cls, doc.get(key), path=path, section=key)
         for key, cls in _SECTIONS.items()
     }
-    _check_run_length(sections["path"], path)
+    n_stops = _check_run_length(sections["path"], path)
+    _check_faults_in_run(sections["faults"], n_stops, path)
     world_map = load_map(map_path)
     _check_path_in_map(sections["path"], world_map, path)
     return Scenario(
@@ -215,8 +217,11 @@ def _n_stops(path_cfg: PathConfig, laps: int) -> int:
     return 1 + sum(max(1, math.ceil(float(np.hypot(*(b - a))) / step - 1e-6)) for a, b in legs)
 
 
-def _check_run_length(path_cfg: PathConfig, file: Path) -> None:
-    """Refuse a path of more than ``MAX_STOPS`` stops (counted without planning them)."""
+def _check_run_length(path_cfg: PathConfig, file: Path) -> int:
+    """Refuse a path of more than ``MAX_STOPS`` stops (counted without planning them).
+
+    Returns the number of stops.
+    """
     one = _n_stops(path_cfg, 1)
     per_lap = _n_stops(path_cfg, 2) - one if path_cfg.laps > 1 else 0
     n = one + (path_cfg.laps - 1) * per_lap
@@ -227,6 +232,47 @@ def _check_run_length(path_cfg: PathConfig, file: Path) -> None:
             path=file,
             field="path.laps" if path_cfg.laps > 1 and one <= MAX_STOPS else "path.step_m",
         )
+    return n
+
+
+def _check_faults_in_run(faults: FaultsConfig, n_stops: int, file: Path) -> None:
+    """Every fault switched on must fall inside the run, or it would silently never happen.
+
+    Steps after a kidnapping count in the shortened run (the skipped stops are gone).
+    """
+
+    def beyond(field: str, step: int, last: int) -> GraphlocError:
+        return GraphlocError(
+            f"stop {step} is beyond the run (its stops are 0..{last})",
+            path=file,
+            field=f"faults.{field}",
+        )
+
+    last = n_stops - 1
+    if faults.kidnap_step > 0:
+        if faults.kidnap_step >= last:
+            raise GraphlocError(
+                f"stop {faults.kidnap_step} leaves no stop to carry the robot to (the run's "
+                f"stops are 0..{last}: at most {last - 1})",
+                path=file,
+                field="faults.kidnap_step",
+            )
+        if faults.kidnap_step + faults.kidnap_skip_steps > last:
+            raise GraphlocError(
+                f"carries the robot past the run's last stop ({last}) from stop "
+                f"{faults.kidnap_step}",
+                path=file,
+                field="faults.kidnap_skip_steps",
+            )
+        last -= faults.kidnap_skip_steps
+    if faults.dropout_steps > 0 and faults.dropout_start_step > last:
+        raise beyond("dropout_start_step", faults.dropout_start_step, last)
+    if (faults.slip_m != 0 or faults.slip_rad != 0) and faults.slip_step > last:
+        raise beyond("slip_step", faults.slip_step, last)
+    if faults.ghost_rate > 0 and faults.ghost_start_step > last:
+        raise beyond("ghost_start_step", faults.ghost_start_step, last)
+    if faults.misclassification_rate > 0 and faults.misclassification_start_step > last:
+        raise beyond("misclassification_start_step", faults.misclassification_start_step, last)
 
 
 def _check_path_in_map(path_cfg: PathConfig, world_map: LineMap, file: Path) -> None:
