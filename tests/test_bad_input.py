@@ -218,6 +218,16 @@ CASES = [
         "faults.ghost_rate", "<= 100"),
     scn("dropout-without-start", "dropout_steps = 0", "dropout_steps = 3",
         "faults.dropout_start_step", ">= 1"),
+    # A fault outside the run would silently never happen (the room run has stops 0..7).
+    scn("slip-after-the-run", "dropout_steps = 0", "slip_step = 50\nslip_m = 0.3",
+        "faults.slip_step", "stop 50 is beyond the run (its stops are 0..7)"),
+    scn("kidnap-at-the-last-stop", "dropout_steps = 0", "kidnap_step = 7\nkidnap_skip_steps = 1",
+        "faults.kidnap_step", "at most 6"),
+    scn("kidnap-past-the-end", "dropout_steps = 0", "kidnap_step = 3\nkidnap_skip_steps = 9",
+        "faults.kidnap_skip_steps", "past the run's last stop (7)"),
+    scn("dropout-after-a-kidnap", "dropout_steps = 0",
+        "kidnap_step = 2\nkidnap_skip_steps = 3\ndropout_start_step = 6\ndropout_steps = 2",
+        "faults.dropout_start_step", "its stops are 0..4"),
     # ---- files
     scn("map-file-missing", 'map = "map.toml"', 'map = "nowhere.toml"', "map", "nowhere.toml",
         "not found"),
