@@ -190,11 +190,11 @@ def line_prior_factors(
     # One scalar pass over the (few) lines: cheaper than a dozen small numpy calls, and
     # this runs once per step on the online path.
     a00 = a01 = a11 = r0 = r1 = 0.0  # M and its right-hand side
-    w_sum = off_sum = 0.0
-    anchor = 0.0
+    thetas: list[float] = []
+    w_phis: list[float] = []
     out: list[gtsam.NonlinearFactor] = []
     rows = zip(lines_w.tolist(), z.tolist(), cov.tolist(), strict=True)
-    for i, ((a_w, rho_w), (phi, r), ((var_phi, _), (_, var_r))) in enumerate(rows):
+    for (a_w, rho_w), (phi, r), ((var_phi, _), (_, var_r)) in rows:
         if not (var_phi > 0.0 and var_r > 0.0):
             raise ValueError("line priors need diagonal covariances with positive variances")
         nx, ny = math.cos(a_w), math.sin(a_w)
@@ -217,15 +217,16 @@ def line_prior_factors(
         a11 += w * ny * ny
         r0 += w * c * nx
         r1 += w * c * ny
-        w_phi = 1.0 / var_phi
-        if i == 0:
-            anchor = theta_star
-        else:  # offsets from one anchor, wrapped: a plain mean near ±π would be wrong
-            off_sum += w_phi * wrap_angle(theta_star - anchor)
-        w_sum += w_phi
+        thetas.append(theta_star)
+        w_phis.append(1.0 / var_phi)
     if not collapse:
         return out
     U, p_star = _translation_sqrt_info(a00, a01, a11, r0, r1)
+    # Offsets from one anchor, wrapped: a plain mean of angles near ±π would be wrong.
+    anchor = thetas[0]
+    w_phi = np.array(w_phis)
+    w_sum = float(w_phi.sum())
+    off_sum = float(w_phi @ wrap_angle(np.array(thetas) - anchor))
     return [
         gtsam.PoseTranslationPrior2D(
             key, p_star, gtsam.noiseModel.Gaussian.SqrtInformation(U, False)
