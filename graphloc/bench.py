@@ -593,8 +593,8 @@ def benchmark_plan(quick: bool = False) -> BenchPlan:
     entries += [("breakdown_isam2", 1000, 3), ("breakdown_fixed_lag", 1000, 3)]
     notes = (
         f"iSAM2 capped at {ISAM2_MAX_STEPS:,} steps: each gtsam 4.3 update walks the whole "
-        "Bayes tree, so 100,000 steps would take the better part of an hour; fixed_lag is the "
-        "estimator for runs of that length",
+        "Bayes tree, so its step grows with the poses and a run's total with their square; "
+        "fixed_lag is the estimator for runs of that length",
     )
     return BenchPlan(tuple(entries), notes)
 
