@@ -60,7 +60,7 @@ class MatchStatus:
     ACCEPTED = 0
     GATED = 1  # no candidate inside the gate (or no candidate at all)
     AMBIGUOUS = 2  # two different map entries inside the gate, about equally close
-    INVALID = 3  # non-finite measurement or covariance
+    INVALID = 3  # non-finite measurement; covariance not finite symmetric positive definite
 
 
 class Match(NamedTuple):
@@ -310,6 +310,39 @@ def _assign(
     ]
 
 
+def _stack_measurements(
+    features: Sequence[Feature], f_idx: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(n, 2)`` measurements, ``(n, 2, 2)`` covariances and the ``(n,)`` invalid mask.
+
+    Invalid: a measurement that is not a finite 2-vector, or a covariance that is not a
+    finite, symmetric, positive-definite 2x2 matrix (a zero or negative variance would
+    give the feature infinite weight in the estimators' updates).
+    """
+    try:
+        z = np.array([features[i].z for i in f_idx], dtype=float).reshape(-1, 2)
+        R = np.array([features[i].covariance for i in f_idx], dtype=float).reshape(-1, 2, 2)
+        shape_ok = np.ones(len(f_idx), dtype=bool)
+        if z.shape[0] != len(f_idx) or R.shape[0] != len(f_idx):
+            raise ValueError("a measurement or covariance of the wrong size")
+    except ValueError:  # rare: some feature has the wrong shape; sort them one by one
+        zs = [np.asarray(features[i].z, dtype=float) for i in f_idx]
+        Rs = [np.asarray(features[i].covariance, dtype=float) for i in f_idx]
+        shape_ok = np.array(
+            [a.shape == (2,) and c.shape == (2, 2) for a, c in zip(zs, Rs, strict=True)], bool
+        )
+        z = np.array([a if ok else np.zeros(2) for a, ok in zip(zs, shape_ok, strict=True)])
+        R = np.array([c if ok else np.eye(2) for c, ok in zip(Rs, shape_ok, strict=True)])
+        z, R = z.reshape(-1, 2), R.reshape(-1, 2, 2)
+    finite = np.isfinite(z).all(axis=1) & np.isfinite(R).all(axis=(1, 2))
+    a, b, c, d = R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1]
+    with np.errstate(invalid="ignore"):  # NaN rows are already caught by ``finite``
+        # Symmetric up to rounding, and positive definite: a 2x2 is so iff a > 0, det > 0.
+        symmetric = np.abs(b - c) <= 1e-9 * np.sqrt(np.abs(a * d))
+        pd = (a > 0.0) & (a * d - b * c > 0.0)
+    return z, R, ~(shape_ok & finite & symmetric & pd)
+
+
 def associate_candidates(
     features: Sequence[Feature],
     pose: gtsam.Pose2,
@@ -365,9 +398,7 @@ def associate_candidates(
         [i for i in range(n) if is_wall[i]] + [i for i in range(n) if not is_wall[i]], dtype=int
     )
     n_fw = sum(is_wall)
-    z = np.array([features[i].z for i in f_idx], dtype=float).reshape(-1, 2)
-    R = np.array([features[i].covariance for i in f_idx], dtype=float).reshape(-1, 2, 2)
-    bad = ~(np.isfinite(z).all(axis=1) & np.isfinite(R).all(axis=(1, 2)))
+    z, R, bad = _stack_measurements(features, f_idx)
     if bad.any():
         status[f_idx[bad]] = MatchStatus.INVALID
         z[bad], R[bad] = 0.0, np.eye(2)  # placeholders; these rows are never assigned

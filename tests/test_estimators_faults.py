@@ -64,6 +64,34 @@ def test_non_finite_features_never_enter_the_state(name):
 
 
 @pytest.mark.parametrize("name", NAMES)
+def test_features_with_invalid_covariances_are_skipped_and_counted(name):
+    # Finite but not a covariance: zero, negative, indefinite, asymmetric, wrong shape.
+    broken = (
+        np.zeros((2, 2)),
+        -R_WALL,
+        np.array([[1e-4, 1e-3], [1e-3, 1e-4]]),
+        np.array([[1e-4, 5e-5], [-5e-5, 1e-4]]),
+        np.eye(3),
+    )
+    steps, _, pose0, cov0 = synthetic_run(8, np.random.default_rng(4))
+    clean = estimators.create(name, room_map(), EstimatorsConfig())
+    dirty = estimators.create(name, room_map(), EstimatorsConfig())
+    clean.initialize(pose0, cov0)
+    dirty.initialize(pose0, cov0)
+    for s in steps:
+        # Copies of the step's own features (they would be matched) with broken covariances.
+        extra = tuple(dataclasses.replace(s.features[0], covariance=c) for c in broken)
+        ref = clean.step(s)
+        out = dirty.step(dataclasses.replace(s, features=s.features + extra))
+        assert np.isfinite(out.pose).all() and np.isfinite(out.covariance).all()
+        assert out.n_accepted == ref.n_accepted
+        if name != "odometry":
+            assert out.n_gated == ref.n_gated + len(broken)
+        np.testing.assert_array_equal(out.pose, ref.pose)
+    np.testing.assert_array_equal(dirty.finish().poses, clean.finish().poses)
+
+
+@pytest.mark.parametrize("name", NAMES)
 def test_broken_covariances_stop_the_run_with_a_clear_error(name):
     steps, _, pose0, cov0 = synthetic_run(4, np.random.default_rng(3))
     est = estimators.create(name, room_map(), EstimatorsConfig())
