@@ -142,9 +142,6 @@ def pose_to_array(pose: gtsam.Pose2) -> np.ndarray:
     return np.array([pose.x(), pose.y(), pose.theta()])
 
 
-_LAST_ODOMETRY: list = [None, None]  # (increment, its checked covariance): predict + build
-
-
 def odometry_covariance(odometry: OdometryIncrement) -> np.ndarray:
     """The increment's covariance, symmetrized and checked.
 
@@ -153,8 +150,6 @@ def odometry_covariance(odometry: OdometryIncrement) -> np.ndarray:
     GraphlocError
         If it is not finite or not positive definite.
     """
-    if _LAST_ODOMETRY[0] is odometry:
-        return _LAST_ODOMETRY[1]
     Q = np.asarray(odometry.covariance, dtype=float).reshape(3, 3)
     Q = 0.5 * (Q + Q.T)
     if not np.isfinite(Q).all() or not np.isfinite(np.asarray(odometry.delta, float)).all():
@@ -163,7 +158,6 @@ def odometry_covariance(odometry: OdometryIncrement) -> np.ndarray:
         raise GraphlocError(
             "odometry covariance is not positive definite", field="odometry.covariance"
         )
-    _LAST_ODOMETRY[0], _LAST_ODOMETRY[1] = odometry, Q
     return Q
 
 
