@@ -194,24 +194,45 @@ def markdown_report(results: Mapping[str, Any], figures: Sequence[str] = ()) -> 
         "",
         "## Consistency",
         "",
-        "Pose NEES (3 dof) averaged over trials at each step, then over steps; the band is "
-        f"the two-sided 95 % χ² band of a mean over {n} trial(s).",
+        "Pose NEES (3 dof). The trials are independent, the steps of one trial are not, so "
+        "the test is made across trials. At each step the NEES averaged over the "
+        f"{n} trial(s) should lie in the two-sided 95 % χ² band of a mean of {n} values "
+        "(per-step band); a consistent estimator has at least the listed fraction of its "
+        "steps in that band with probability 99 %, counting its correlated steps as "
+        "K_eff independent ones (K_eff from the correlation of steps across trials). "
+        "The NEES averaged over trials and steps should lie in the 99 % band of a mean of "
+        "trials × K_eff values. The result is a pass iff both hold.",
         "",
     ]
     rows = []
     for name, r in est.items():
         nees = r["nees"]
-        band = nees["band_95"]
+        band, mband = nees["band_95"], nees["mean_band"]
         rows.append(
             [
                 _label(name),
                 _num(nees["mean"], 2),
+                f"[{_num(mband[0], 2)}, {_num(mband[1], 2)}]",
                 f"[{_num(band[0], 2)}, {_num(band[1], 2)}]",
-                "pass" if nees["pass"] else "fail",
                 _num(100.0 * nees["steps_in_band"], 0) + " %",
+                _num(100.0 * nees["steps_in_band_min"], 0) + " %",
+                _num(nees["effective_steps"], 1),
+                "pass" if nees["pass"] else "fail",
             ]
         )
-    lines += _md_table(["estimator", "mean NEES", "95 % band", "result", "steps in band"], rows)
+    lines += _md_table(
+        [
+            "estimator",
+            "mean NEES",
+            "99 % band of the mean",
+            "per-step band",
+            "steps in band",
+            "needed",
+            "K_eff",
+            "result",
+        ],
+        rows,
+    )
     lines += ["", "## Time", "", "Wall time per online step and for the final solve, ms.", ""]
     rows = []
     for name, r in est.items():

@@ -151,7 +151,11 @@ def test_compare_end_to_end(compared):
         assert lo == pytest.approx(2.700 / 3, abs=1e-3) and hi == pytest.approx(
             19.023 / 3, abs=1e-3
         )
-        assert r["nees"]["pass"] == (lo <= r["nees"]["mean"] <= hi)
+        nees = r["nees"]
+        mlo, mhi = nees["mean_band"]
+        assert nees["pass"] == (
+            nees["steps_in_band"] >= nees["steps_in_band_min"] and mlo <= nees["mean"] <= mhi
+        )
         assert r["step_ms"]["median"] > 0
     lines = (compared / "trials.jsonl").read_text().splitlines()
     assert len(lines) == 3
