@@ -126,8 +126,9 @@ class SonarConfig:
     attenuation_per_m
         Air attenuation α1 of eq. 6 (amplitude, one way), nepers per metre.
     reflectivity
-        Reflection coefficient Cr in (0, 1] of walls whose map gives none, and the Cr that
-        eq. 7 assumes when classifying.
+        Reflection coefficient Cr in (0, 1) of walls whose map gives none, and the nominal
+        Cr the classifiers assume (eq. 7 divides by ln Cr, so Cr = 1 is refused here; a
+        wall's own reflectivity in the map may be 1).
     reflectivity_jitter
         Standard deviation of ln Cr drawn per bounce per sweep (the spot a beam hits
         differs from stop to stop; a corner's two bounces draw independently),
@@ -212,6 +213,13 @@ class SonarConfig:
         _non_negative("attenuation_per_m", self.attenuation_per_m)
         if not 0.0 < self.reflectivity <= 1.0:
             raise FieldError("reflectivity", f"must lie in (0, 1], got {self.reflectivity}")
+        if self.reflectivity == 1.0:  # a map's wall may have Cr = 1; the nominal may not
+            raise FieldError(
+                "reflectivity",
+                "must be < 1: the classifiers tell a corner (N = 2) from a wall (N = 1) by "
+                "N ln Cr (eq. 7 divides by ln Cr), which is 0 at Cr = 1; give a perfect "
+                "reflector its own reflectivity in the map instead",
+            )
         _non_negative("reflectivity_jitter", self.reflectivity_jitter)
         if not self.reflectivity_jitter <= 1.0:  # e^±3 already spans Cr over a factor 400
             raise FieldError(

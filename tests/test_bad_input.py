@@ -183,6 +183,8 @@ CASES = [
         "(0, 1]"),
     scn("reflectivity-above-one", "reflectivity = 0.9", "reflectivity = 1.2",
         "sonar.reflectivity", "(0, 1]"),
+    scn("reflectivity-one", "reflectivity = 0.9", "reflectivity = 1.0", "sonar.reflectivity",
+        "< 1", "ln Cr"),
     mp("wall-reflectivity-above-one", "end = [6.0, 1.5]", "end = [6.0, 1.5]\nreflectivity = 1.5",
        "walls[4].reflectivity", "(0, 1]"),
     scn("zero-bearings", "beam_width_deg = 25.0", "beam_width_deg = 25.0\nn_bearings = 0",

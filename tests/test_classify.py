@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -55,6 +56,19 @@ def test_eq7_inverts_eq6_at_the_peak(range_m: float, n: int) -> None:
     amp = c.a0 * c.reflectivity**n * math.exp(-2 * c.attenuation_per_m * range_m) / (2 * range_m)
     assert float(eq7_reflections(amp, range_m, c)) == pytest.approx(n, abs=1e-12)
     assert math.log(amp) == pytest.approx(float(model_log_peak(range_m, n, c)))
+
+
+@pytest.mark.parametrize("classifier", ["eq7", "profile"])
+def test_a_map_wall_of_reflectivity_one_is_classified_a_wall(classifier: str) -> None:
+    # Cr = 1 is a valid wall (a perfect reflector); only the nominal Cr must be below 1.
+    world = LineMap.from_segments("wall", [[[-20.0, 0.0], [20.0, 0.0]]], reflectivity=[1.0])
+    config = dataclasses.replace(EXACT, classifier=classifier)
+    scan = simulate_scan(world, np.array([0.0, 3.0, 0.0]), config, np.random.default_rng(0))
+    feats = extract_features(scan, config).features
+    assert len(feats) == 1
+    assert feats[0].kind is FeatureKind.WALL
+    assert math.isfinite(feats[0].n_reflections)
+    assert np.isfinite(feats[0].z).all()
 
 
 def test_likelihood_ratio_sign_and_symmetry() -> None:

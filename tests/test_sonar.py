@@ -191,6 +191,7 @@ def test_from_arrays_rejects_bad_bearings() -> None:
         ("beam_width_deg", -5.0),
         ("reflectivity", 0.0),
         ("reflectivity", 1.2),
+        ("reflectivity", 1.0),
         ("n_bearings", 0),
         ("amplitude_noise_rel", -0.1),
         ("amplitude_noise_abs", -1.0),
