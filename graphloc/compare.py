@@ -391,17 +391,51 @@ def _fingerprint(config: dict[str, Any]) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
+def _mend_tail(path: Path) -> bool:
+    """End ``path`` with a newline so that the next record starts a line of its own.
+
+    A crash while appending leaves the last line without its newline: a complete record
+    gets the newline, a cut one is truncated away. True if a cut record was dropped.
+    """
+    data = path.read_bytes()
+    if not data or data.endswith(b"\n"):
+        return False
+    start = data.rfind(b"\n") + 1
+    try:
+        json.loads(data[start:])
+        cut = False
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        cut = True
+    with open(path, "r+b") as f:
+        if cut:
+            f.truncate(start)
+        else:
+            f.seek(0, os.SEEK_END)
+            f.write(b"\n")
+        f.flush()
+        os.fsync(f.fileno())
+    return cut
+
+
 def _load_finished(path: Path, fingerprint: str, seeds: set[int]) -> dict[int, dict]:
     done: dict[int, dict] = {}
     if not path.is_file():
         return done
+    dropped = int(_mend_tail(path))
     for line in path.read_text(encoding="utf-8").splitlines():
         try:
             rec = json.loads(line)
         except json.JSONDecodeError:
-            continue  # a line cut by a crash: that trial simply runs again
+            dropped += 1  # a line cut by a crash: that trial simply runs again
+            continue
         if rec.get("config") == fingerprint and rec.get("seed") in seeds:
             done[rec["trial"]] = rec
+    if dropped:
+        print(
+            f"graphloc: {path}: skipped {dropped} unreadable line(s) (a trial cut by a crash "
+            "runs again)",
+            file=sys.stderr,
+        )
     return done
 
 
