@@ -15,6 +15,7 @@ import pytest
 
 from graphloc import metrics
 from graphloc.estimators.batch import cramer_rao_bound
+from graphloc.report import PAPER_TABLE1
 from graphloc.runner import localize, simulate
 from graphloc.scenario import default_scenario_path, load_scenario
 
@@ -55,9 +56,11 @@ def test_paper_accuracy_and_the_bound(runs):
     ekf_x = [metrics.end_error(res["ekf"].poses, truth).x_m for truth, res, _ in runs]
     batch = np.array([metrics.ate_rmse(res["batch"].poses, truth) for truth, res, _ in runs])
     crb = np.array([c for _, _, c in runs])
-    # Dead reckoning drifts across the corridor by decimetres; the lines hold it to mm.
-    assert np.median(odo_x) > 0.1
-    assert np.median(ekf_x) <= 0.035
+    # Dead reckoning drifts across the corridor as in the paper (within a factor of two of
+    # its εx; 0.756 m on these eight seeds); the lines hold it to millimetres.
+    paper_odo, paper_ekf = PAPER_TABLE1["odometry"]["x_m"], PAPER_TABLE1["ekf"]["x_m"]
+    assert paper_odo / 2 <= np.median(odo_x) <= 2 * paper_odo
+    assert np.median(ekf_x) <= paper_ekf
     assert np.median(batch) < 0.01
     # Batch smoothing is efficient: its RMS error over the runs is near its bound.
     rms = math.sqrt(float(np.mean(batch**2)))
