@@ -35,24 +35,30 @@ def same_matches(a, b):
 
 
 @pytest.mark.parametrize(
-    "cfg",
+    ("cfg", "cov_atol"),
     [
-        EstimatorsConfig(),
-        EstimatorsConfig(robust_kernel="cauchy", relinearize_threshold=0.1, relinearize_skip=10),
-        EstimatorsConfig(map_sigma_alpha_deg=1.0, map_sigma_rho_m=0.05),
+        (EstimatorsConfig(), 1e-7),
+        (
+            EstimatorsConfig(
+                robust_kernel="cauchy", relinearize_threshold=0.1, relinearize_skip=10
+            ),
+            1e-4,
+        ),
+        (EstimatorsConfig(map_sigma_alpha_deg=1.0, map_sigma_rho_m=0.05), 1e-7),
     ],
     ids=["default", "cauchy-loose-relinearization", "map-lines-as-variables"],
 )
-def test_isam2_final_trajectory_equals_batch(cfg):
+def test_isam2_final_trajectory_equals_batch(cfg, cov_atol):
     steps, _, pose0, cov0 = synthetic_run(60, np.random.default_rng(21), corners=True)
     _, on_i, tr_i = run("isam2", steps, pose0, cov0, cfg)
     _, on_b, tr_b = run("batch", steps, pose0, cov0, cfg)
     assert same_matches(on_i, on_b)  # same factors: batch reuses the causal associations
     assert pose_diff(tr_i.poses, tr_b.poses) < 1e-6
     # Covariances: both at the optimum; iSAM2's come from its last linearization point
-    # (within 1e-6 of batch's), which moves the robust weights by as much.
+    # (within 1e-6 of batch's): a few 1e-8 of the largest entry apart without a robust
+    # kernel (2e-8 measured), 1e-5 with Cauchy, whose weights move with that point.
     scale = np.max(np.abs(tr_b.covariances))
-    np.testing.assert_allclose(tr_i.covariances, tr_b.covariances, rtol=0, atol=1e-4 * scale)
+    np.testing.assert_allclose(tr_i.covariances, tr_b.covariances, rtol=0, atol=cov_atol * scale)
     assert tr_i.poses.shape == (60, 3) and tr_i.indices.tolist() == list(range(60))
 
 
