@@ -12,9 +12,10 @@ import pytest
 from synthetic_runs import R_WALL, features_at, room_map, synthetic_run
 
 from graphloc import estimators
+from graphloc.association import Association, MatchStatus
 from graphloc.config import EstimatorsConfig, section_from_table
 from graphloc.errors import GraphlocError
-from graphloc.estimators.base import predict_pose
+from graphloc.estimators.base import KidnapMonitor, predict_pose
 from graphloc.measurements import Feature, FeatureKind, OdometryIncrement, StepData
 
 NAMES = estimators.ESTIMATOR_NAMES
@@ -276,3 +277,29 @@ def test_isam2_and_batch_take_the_same_recovery_and_agree():
     assert res["isam2"][0] == res["batch"][0] and res["isam2"][0][10]
     d = res["isam2"][1].poses - res["batch"][1].poses
     assert np.abs(d).max() < 1e-6
+
+
+def test_kidnap_statistic_leaves_out_features_without_a_candidate():
+    monitor = KidnapMonitor(threshold=20.0, steps=1)
+    codes = [MatchStatus.ACCEPTED, MatchStatus.ACCEPTED, MatchStatus.INVALID, MatchStatus.GATED]
+    status = np.array(codes, dtype=np.int8)
+    assoc = Association((), status, np.array([1.0, 3.0, np.inf, np.inf]))
+    assert monitor.statistic(assoc) == 2.0
+    assert not monitor.suspicious(assoc)
+    one_left = Association((), status, np.array([1.0, np.inf, np.inf, np.inf]))
+    assert math.isnan(monitor.statistic(one_left))
+
+
+@pytest.mark.parametrize("name", ["ekf", "isam2"])
+def test_bad_echoes_in_half_the_features_raise_no_kidnap_alarm(name):
+    steps, _, pose0, cov0 = synthetic_run(12, np.random.default_rng(11))
+    nan_echo = Feature(FeatureKind.WALL, np.array([np.nan, 2.0]), R_WALL.copy())
+    est = estimators.create(name, room_map(), EstimatorsConfig(kidnap_steps=2))
+    est.initialize(pose0, cov0)
+    for s in steps:
+        good = s.features[:2]
+        out = est.step(dataclasses.replace(s, features=(*good, nan_echo, nan_echo)))
+        assert not out.kidnap_detected
+        if len(good) == 2:
+            assert out.innovation_stat < est.config.kidnap_nis_threshold
+    assert est.finish().kidnap_steps == ()

@@ -18,11 +18,12 @@ which is exactly the marginal of the new pose in the linearized graph
 ``prior(x) + BetweenFactorPose2(x, x', u, Q)``.
 
 Kidnap detection. Each step's innovation statistic is the median over its features of the
-nearest candidate's squared Mahalanobis distance, gate or not (``inf`` without a
-candidate); a median ignores a minority of spurious echoes. A step with at least two
-features and a statistic above ``kidnap_nis_threshold`` is suspicious; ``kidnap_steps``
-consecutive suspicious steps declare a kidnapping at the last of them. Steps with fewer
-features neither extend nor break the run.
+nearest candidate's squared Mahalanobis distance, gate or not (features without any
+candidate, and invalid ones, are left out); a median ignores a minority of spurious
+echoes. A step with at least two such features and a statistic above
+``kidnap_nis_threshold`` is suspicious; ``kidnap_steps`` consecutive suspicious steps
+declare a kidnapping at the last of them. Steps with fewer features neither extend nor
+break the run.
 
 Recovery. A suspicious step is re-associated once from the same predicted mean with the
 odometry covariance inflated, ``Q' = Q + diag(σ_xy², σ_xy², σ_θ²)`` (``recovery_sigma_*``):
@@ -37,6 +38,7 @@ from __future__ import annotations
 
 import abc
 import math
+import statistics
 import time
 from dataclasses import dataclass, field
 
@@ -83,7 +85,8 @@ class StepEstimate:
     elapsed_s
         Wall time of the step, seconds (association and update).
     innovation_stat
-        Median nearest-candidate ``d²`` over the features (``nan`` with fewer than two).
+        Median nearest-candidate ``d²`` over the features with a candidate (``nan`` with
+        fewer than two).
     kidnap_detected
         True at the step a kidnapping is declared.
     recovered
@@ -302,12 +305,17 @@ class KidnapMonitor:
         self.detected: list[int] = []
 
     def statistic(self, association: Association | None) -> float:
-        """Median nearest-candidate ``d²`` (``nan`` with fewer than two features)."""
-        if association is None or association.n_features < 2:
+        """Median nearest-candidate ``d²`` over the features that have a candidate.
+
+        Invalid features and features without any candidate (``nearest_d2 = inf``) say
+        nothing about how far the prediction is off, and would drag an even-sized median
+        to ``inf``: they are left out. ``nan`` with fewer than two features left.
+        """
+        if association is None:
             return float("nan")
-        d2 = sorted(association.nearest_d2.tolist())
-        mid = len(d2) // 2
-        return d2[mid] if len(d2) % 2 else 0.5 * (d2[mid - 1] + d2[mid])
+        # statistics.median on a short list: a tenth of np.median's cost on 8 values.
+        d2 = [v for v in association.nearest_d2.tolist() if math.isfinite(v)]
+        return statistics.median(d2) if len(d2) >= 2 else float("nan")
 
     def suspicious(self, association: Association | None) -> bool:
         """Whether the step's statistic is over the threshold."""
