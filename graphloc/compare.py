@@ -365,16 +365,18 @@ def _checks(est: dict[str, Any]) -> dict[str, bool | None]:
 
     odo = med("odometry", "end_error", "x_m", "median")
     ekf = med("ekf", "end_error", "x_m", "median")
-    isam = med("isam2_online", "end_error", "position_m", "median") or med(
-        "isam2", "end_error", "position_m", "median"
-    )
+    isam = med("isam2_online", "end_error", "position_m", "median")
+    if isam is None:  # no separate online variant (it equalled the final trajectory)
+        isam = med("isam2", "end_error", "position_m", "median")
     ekf_pos = med("ekf", "end_error", "position_m", "median")
     batch_ate = med("batch", "ate_rmse_m", "median")
+    paper_odo, paper_ekf = PAPER_TABLE1["odometry"]["x_m"], PAPER_TABLE1["ekf"]["x_m"]
+    assert paper_odo is not None and paper_ekf is not None  # printed in the paper
     return {
         "odometry_end_x_within_2x_of_paper": None
         if odo is None
-        else bool(0.631 / 2 <= odo <= 0.631 * 2),
-        "ekf_end_x_at_or_below_paper": None if ekf is None else bool(ekf <= 0.035),
+        else bool(paper_odo / 2 <= odo <= paper_odo * 2),
+        "ekf_end_x_at_or_below_paper": None if ekf is None else bool(ekf <= paper_ekf),
         # iSAM2 online is the EKF up to relinearization: their per-run end errors differ
         # by tens of micrometres either way, so "no worse" allows that much.
         "isam2_online_no_worse_than_ekf": None

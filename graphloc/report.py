@@ -32,8 +32,9 @@ _LABELS = {
 
 _CHECKS = {
     "odometry_end_x_within_2x_of_paper": "odometry-only εx (median) within a factor of two of "
-    "the paper's 0.631 m",
-    "ekf_end_x_at_or_below_paper": "EKF εx (median) at or below the paper's 0.035 m",
+    f"the paper's {PAPER_TABLE1['odometry']['x_m']} m",
+    "ekf_end_x_at_or_below_paper": "EKF εx (median) at or below the paper's "
+    f"{PAPER_TABLE1['ekf']['x_m']} m",
     "isam2_online_no_worse_than_ekf": "iSAM2 online end position error (median) no worse "
     "than the EKF's (to 0.1 mm)",
     "batch_ate_below_1cm": "batch smoothing ATE (median) below 1 cm",

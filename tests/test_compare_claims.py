@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 from graphloc.compare import EQUAL_WITHIN_M, _checks
+from graphloc.report import PAPER_TABLE1
 
 
 def _est(odo_x: float, ekf_x: float, ekf_pos: float, isam_pos: float, batch_ate: float):
@@ -26,6 +27,25 @@ def test_claims_hold_on_the_measured_corridor_figures():
     # The 100-run medians on the corridor: iSAM2 online 2 µm behind the EKF (relinearization).
     c = _checks(_est(0.6456, 0.0067, 0.0084407, 0.0084425, 0.0067))
     assert all(c.values())
+
+
+def test_a_zero_median_is_a_figure_not_a_missing_one():
+    # iSAM2 online ends exactly on the truth while the final iSAM2 block is worse than the
+    # EKF: the online figure is the one judged.
+    est = _est(0.63, 0.0067, 0.0084, 0.0, 0.0067)
+    est["isam2"] = {"end_error": {"position_m": {"median": 1.0}}}
+    assert _checks(est)["isam2_online_no_worse_than_ekf"] is True
+    del est["isam2_online"]
+    assert _checks(est)["isam2_online_no_worse_than_ekf"] is False
+
+
+def test_the_paper_figures_come_from_table_1(monkeypatch):
+    est = _est(0.63, 0.0067, 0.0084, 0.0084, 0.0067)
+    monkeypatch.setitem(PAPER_TABLE1, "odometry", {**PAPER_TABLE1["odometry"], "x_m": 0.2})
+    monkeypatch.setitem(PAPER_TABLE1, "ekf", {**PAPER_TABLE1["ekf"], "x_m": 0.005})
+    c = _checks(est)
+    assert c["odometry_end_x_within_2x_of_paper"] is False  # 0.63 > 2 × 0.2
+    assert c["ekf_end_x_at_or_below_paper"] is False  # 0.0067 > 0.005
 
 
 @pytest.mark.parametrize(
