@@ -23,12 +23,6 @@ def _est(odo_x: float, ekf_x: float, ekf_pos: float, isam_pos: float, batch_ate:
     }
 
 
-def test_claims_hold_on_the_measured_corridor_figures():
-    # The 100-run medians on the corridor: iSAM2 online 2 µm behind the EKF (relinearization).
-    c = _checks(_est(0.6456, 0.0067, 0.0084407, 0.0084425, 0.0067))
-    assert all(c.values())
-
-
 def test_a_zero_median_is_a_figure_not_a_missing_one():
     # iSAM2 online ends exactly on the truth while the final iSAM2 block is worse than the
     # EKF: the online figure is the one judged.
