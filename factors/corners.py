@@ -7,8 +7,8 @@ A corner feature is the corner's position ``z = [x, y]`` in the robot frame {R}.
 
     z = R(θ)ᵀ (p − t).
 
-Jacobians, the pose in GTSAM's Pose2 body tangent (``retract(δ) = x ⊕ Pose2(δ)``, the
-position moving by ``R(θ) δ_xy``), and the point additive:
+Jacobians, the pose in GTSAM's Pose2 body tangent (``retract(δ) = x · Expmap(δ)``, the
+position moving by ``R(θ) δ_xy`` to first order), and the point additive:
 
 .. math::
 

@@ -22,8 +22,8 @@ Jacobians. With respect to the line (an ordinary 2-vector, additive perturbation
     J_{z,line} = \begin{bmatrix} 1 & 0 \\ x \sin α_W − y \cos α_W & 1 \end{bmatrix}.
 
 With respect to the pose in GTSAM's Pose2 tangent, the body-frame perturbation
-``retract(δ) = x ⊕ Pose2(δ)``, ``δ = [dx_body, dy_body, dθ]``, under which the position
-moves by ``R(θ) [dx_body, dy_body]``:
+``retract(δ) = x · Expmap(δ)``, ``δ = [dx_body, dy_body, dθ]``, under which the position
+moves by ``R(θ) [dx_body, dy_body]`` to first order:
 
 .. math::
 

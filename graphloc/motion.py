@@ -27,7 +27,7 @@ and composes the three arcs: ``Δ = A ⊕ B ⊕ C``. Finally a skid term ``Pose2
 is composed on the right (it keeps the increment's covariance full rank: one arc alone has
 Δy tied to Δθ).
 
-**Covariance** in GTSAM's Pose2 tangent at the increment (``retract(δ) = Δ ⊕ Pose2(δ)``):
+**Covariance** in GTSAM's Pose2 tangent at the increment (``retract(δ) = Δ · Expmap(δ)``):
 with ``J_P`` the body-tangent Jacobian of arc ``P`` w.r.t. its two wheel readings,
 
     J_A' = Ad((B ⊕ C)⁻¹) J_A,   J_B' = Ad(C⁻¹) J_B,   J_C' = J_C,
@@ -86,7 +86,7 @@ def _inverse(a: np.ndarray) -> np.ndarray:
 
 
 def _adjoint(a: np.ndarray) -> np.ndarray:
-    """Pose2 adjoint: ``a ⊕ Pose2(δ) = Pose2(Ad(a) δ) ⊕ a`` to first order."""
+    """Pose2 adjoint: ``a · Expmap(δ) = Expmap(Ad(a) δ) · a`` (exactly)."""
     c, s = math.cos(a[2]), math.sin(a[2])
     return np.array([[c, -s, a[1]], [s, c, -a[0]], [0.0, 0.0, 1.0]])
 

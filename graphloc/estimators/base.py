@@ -4,7 +4,8 @@ An estimator is stateful: :meth:`Estimator.initialize` with the first pose and i
 covariance, then one :meth:`Estimator.step` per stop (``StepData``: the odometry increment
 from the previous stop and the sweep's features), then :meth:`Estimator.finish` for the
 trajectory. Covariances are always in GTSAM's Pose2 *body* tangent
-(``x ⊕ δ = x · Pose2(δ)``), the frame ``ISAM2.marginalCovariance`` and ``Marginals`` use.
+(``x ⊕ δ = x · Expmap(δ)``), the frame ``ISAM2.marginalCovariance`` and ``Marginals``
+use.
 
 Prediction through an odometry increment ``u`` (a ``Pose2.between``, covariance ``Q`` in
 the tangent at ``u``): ``x' = x · u``; a body perturbation ``δ`` of ``x`` moves ``x'`` by

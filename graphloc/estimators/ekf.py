@@ -13,7 +13,7 @@ Jacobian ``H`` in the body tangent, unit measurement noise. Then
 .. math::
 
     S = H P⁻ Hᵀ + I,\quad K = P⁻ Hᵀ S⁻¹,\quad δ = −K e,\\
-    x̂ = x̂⁻ ⊕ δ = x̂⁻ · \mathrm{Pose2}(δ),\quad
+    x̂ = x̂⁻ ⊕ δ = x̂⁻ · \mathrm{Exp}(δ),\quad
     P = (I − K H) P⁻ (I − K H)ᵀ + K Kᵀ.
 
 Solving the linearized graph ``prior(x̂, P) + between(u, Q) + stacked factor`` by one
