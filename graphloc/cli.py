@@ -71,9 +71,10 @@ def _jobs(text: str) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from graphloc.runner import check_estimator_name, run_scenario
+    from graphloc.estimators import check_name
+    from graphloc.runner import run_scenario
 
-    check_estimator_name(args.estimator, field="--estimator")
+    check_name(args.estimator, field="--estimator")
     result = run_scenario(
         args.scenario,
         estimator=args.estimator,

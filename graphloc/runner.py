@@ -40,6 +40,7 @@ from graphloc import metrics
 from graphloc.atomic import ensure_writable_dir, write_text
 from graphloc.config import config_to_dict
 from graphloc.errors import GraphlocError
+from graphloc.estimators import ESTIMATOR_NAMES, check_name
 from graphloc.measurements import FeatureKind, StepData
 from graphloc.recording import NullLogger, RerunLogger
 from graphloc.report import format_run_table
@@ -49,7 +50,6 @@ __all__ = [
     "ESTIMATOR_NAMES",
     "EstimatorRun",
     "RunResult",
-    "check_estimator_name",
     "dumps_json",
     "estimator_metrics",
     "feature_statistics",
@@ -60,8 +60,6 @@ __all__ = [
     "simulate",
 ]
 
-#: Every estimator graphloc ships, in the order tables list them.
-ESTIMATOR_NAMES = ("odometry", "ekf", "isam2", "batch", "fixed_lag")
 BASELINE = "odometry"
 
 
@@ -132,20 +130,6 @@ def resolve_scenario(scenario: Any) -> Any:
             raise GraphlocError("scenario file not found", path=path)
         return load_scenario(path)
     return scenario
-
-
-def check_estimator_name(name: str, field: str = "estimator") -> str:
-    """Refuse an unknown estimator name, naming the field and the known names."""
-    if name not in ESTIMATOR_NAMES:
-        import difflib
-
-        close = difflib.get_close_matches(name, ESTIMATOR_NAMES, n=1)
-        hint = f" (did you mean {close[0]!r}?)" if close else ""
-        raise GraphlocError(
-            f"unknown estimator {name!r}{hint}; choose from {', '.join(ESTIMATOR_NAMES)}",
-            field=field,
-        )
-    return name
 
 
 def _make_estimator(name: str, scenario: Any) -> Any:
@@ -464,7 +448,7 @@ def run_scenario(
     GraphlocError
         For a missing or bad scenario, an unknown estimator, an unwritable folder.
     """
-    check_estimator_name(estimator)
+    check_name(estimator, field="estimator")
     sc = resolve_scenario(scenario)
     seed = int(sc.seed if seed is None else seed)
     out = Path(out_dir) if out_dir is not None else Path("runs") / f"{sc.name}-{estimator}-{seed}"

@@ -8,6 +8,7 @@ import gtsam
 import numpy as np
 import pytest
 
+from graphloc import metrics
 from graphloc.runner import estimator_metrics, initial_estimate
 
 
@@ -42,11 +43,7 @@ def test_metric_block():
     block = estimator_metrics(est, cov, truth)
     assert block["end_error"] == {"x_m": 0.3, "y_m": 0.4, "theta_rad": pytest.approx(0.1)}
     assert block["ate_rmse_m"] == pytest.approx(math.sqrt(0.25 / 2))
-    # NEES: step 0 is 0; step 1 is the tangent error over 0.01 (error near [.3,-.4,.1] rotated)
-    assert block["nees_mean"] > 0
-
-
-def test_runner_knows_every_registered_estimator():
-    from graphloc import estimators, runner
-
-    assert tuple(runner.ESTIMATOR_NAMES) == tuple(estimators.ESTIMATOR_NAMES)
+    # NEES: step 0 is 0; step 1 is the body-tangent error e = x̂.localCoordinates(x) over 0.01.
+    e = gtsam.Pose2(*est[1]).localCoordinates(gtsam.Pose2(*truth[1]))
+    assert block["nees_mean"] == pytest.approx((e @ e / 0.01) / 2, rel=1e-9)
+    assert block["nees_mean"] == pytest.approx(np.mean(metrics.nees(est, cov, truth)), rel=1e-9)

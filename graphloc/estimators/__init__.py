@@ -29,6 +29,7 @@ __all__ = [
     "OdometryEstimator",
     "StepEstimate",
     "Trajectory",
+    "check_name",
     "create",
 ]
 
@@ -45,6 +46,26 @@ _REGISTRY: dict[str, type[Estimator]] = {
 
 #: Estimator names in the order reports list them.
 ESTIMATOR_NAMES: tuple[str, ...] = tuple(_REGISTRY)
+
+
+def check_name(name: str, field: str = "estimators.name") -> str:
+    """Refuse an unknown estimator name, naming the field, the closest and the known names.
+
+    Raises
+    ------
+    GraphlocError
+        On a name not in :data:`ESTIMATOR_NAMES`, with ``field``.
+    """
+    if name not in _REGISTRY:
+        import difflib
+
+        close = difflib.get_close_matches(name, ESTIMATOR_NAMES, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise GraphlocError(
+            f"unknown estimator {name!r}{hint}; choose from {', '.join(ESTIMATOR_NAMES)}",
+            field=field,
+        )
+    return name
 
 
 def create(
@@ -71,11 +92,7 @@ def create(
     GraphlocError
         On an unknown name (field ``estimators.name``) or no map.
     """
-    if name not in _REGISTRY:
-        raise GraphlocError(
-            f"unknown estimator {name!r}; expected one of {', '.join(ESTIMATOR_NAMES)}",
-            field="estimators.name",
-        )
+    check_name(name)
     args = [a for a in (world_map, scenario_or_config) if a is not None]
     config: EstimatorsConfig | None = None
     the_map = None
