@@ -8,26 +8,16 @@ covariances), its NEES ``eᵀ P⁻¹ e``; averaged over ``N`` trials, ``N · NEE
 
 from __future__ import annotations
 
-import gtsam
 import numpy as np
 import pytest
-from scipy.stats import chi2
 from synthetic_runs import room_map, synthetic_run
 
-from graphloc import estimators
+from graphloc import estimators, metrics
 from graphloc.config import EstimatorsConfig
 
 N_TRIALS = 60
 N_STEPS = 15
 CHECKED = (0, N_STEPS // 2, N_STEPS - 1)  # first, middle and last pose
-
-
-def nees(poses, covs, truth):
-    out = np.empty(len(poses))
-    for i, (p, c, t) in enumerate(zip(poses, covs, truth, strict=True)):
-        e = gtsam.Pose2(*p).localCoordinates(gtsam.Pose2(*t))
-        out[i] = e @ np.linalg.solve(c, e)
-    return out
 
 
 @pytest.fixture(scope="module")
@@ -48,18 +38,13 @@ def trials():
             else:
                 tr = est.finish()
                 poses, covs = tr.poses, tr.covariances
-            out[name].append(nees(poses, covs, truth))
+            out[name].append(metrics.nees(poses, covs, truth))
     return {k: np.array(v) for k, v in out.items()}
-
-
-def band():
-    dof = 3 * N_TRIALS
-    return chi2.ppf(0.025, dof) / N_TRIALS, chi2.ppf(0.975, dof) / N_TRIALS
 
 
 @pytest.mark.parametrize("name", ["isam2", "batch"])
 def test_smoothed_pose_nees_inside_the_95_percent_band(trials, name):
-    lo, hi = band()
+    lo, hi = metrics.chi2_band(3, N_TRIALS)
     mean = trials[name].mean(axis=0)
     for i in CHECKED:
         assert lo <= mean[i] <= hi, (
@@ -69,7 +54,7 @@ def test_smoothed_pose_nees_inside_the_95_percent_band(trials, name):
 
 def test_ekf_nees_is_reported(trials, record_property):
     """The EKF may be inconsistent (its linearization is not iterated); report its NEES."""
-    lo, hi = band()
+    lo, hi = metrics.chi2_band(3, N_TRIALS)
     mean = trials["ekf"].mean(axis=0)
     inside = [bool(lo <= mean[i] <= hi) for i in CHECKED]
     record_property("ekf_nees", [round(float(mean[i]), 3) for i in CHECKED])
