@@ -2,10 +2,7 @@
 
 from __future__ import annotations
 
-import importlib.util
-
 import numpy as np
-import pytest
 
 from graphloc.measurements import Feature, FeatureKind
 from graphloc.motion import plan_stops, simulate_odometry
@@ -56,11 +53,6 @@ def test_seed_argument_overrides_scenario_seed():
     assert not np.array_equal(d_a, d_b)
 
 
-@pytest.mark.skipif(
-    importlib.util.find_spec("graphloc.sonar") is None
-    or importlib.util.find_spec("graphloc.features") is None,
-    reason="the sonar simulator is not installed",
-)
 def test_real_sonar_run_is_bit_identical_per_seed():
     sc = load_scenario(SHORT)
     a, b = simulate_run(sc), simulate_run(sc)
