@@ -200,7 +200,14 @@ def rendering_available() -> tuple[bool, str]:
     Returns
     -------
     tuple[bool, str]
-        ``(True, "")`` or ``(False, reason)``, the reason naming what is missing.
+        ``(True, "")`` or ``(False, reason)``, the reason naming what is missing (the
+        viewer binary or Vulkan).
+
+    Raises
+    ------
+    GraphlocError
+        When everything is installed but the headless viewer fails (it does not start in
+        time, or returns no image): a broken renderer, not a missing one.
     """
     exe = viewer_executable()
     if exe is None:
@@ -209,13 +216,10 @@ def rendering_available() -> tuple[bool, str]:
         problem = _vulkan_problem()
         if problem is not None:
             return False, problem
-    try:
-        with _Viewer(exe, headless=True, timeout_s=30.0, size=(320, 200)) as viewer:
-            png = viewer.client.take_screenshot(max_size=64)
-    except GraphlocError as err:
-        return False, err.message
+    with _Viewer(exe, headless=True, timeout_s=30.0, size=(320, 200)) as viewer:
+        png = viewer.client.take_screenshot(max_size=64)
     if not png.startswith(PNG_MAGIC):
-        return False, "the headless viewer returned no PNG image"
+        raise GraphlocError("the headless viewer returned no PNG image", path=exe)
     return True, ""
 
 

@@ -10,6 +10,7 @@ import pytest
 import rerun as rr
 from PIL import Image
 
+from graphloc import replay as replay_module
 from graphloc.errors import GraphlocError
 from graphloc.replay import RRD_MAGIC, check_recording, rendering_available, replay
 
@@ -53,9 +54,30 @@ def recording(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def can_render():
+    # Skips only when the viewer binary or Vulkan is missing; a viewer that is installed
+    # but fails (say, does not start within 30 s) raises, and the tests using it fail.
     ok, why = rendering_available()
     if not ok:
         pytest.skip(f"headless rendering unavailable: {why}")
+
+
+def test_a_broken_viewer_is_an_error_not_a_missing_renderer(monkeypatch, tmp_path):
+    class ViewerThatNeverStarts:
+        def __init__(self, *args, **kwargs):
+            raise GraphlocError("the viewer did not start within 30 s", path=tmp_path / "rerun")
+
+    monkeypatch.setattr(replay_module, "viewer_executable", lambda: tmp_path / "rerun")
+    monkeypatch.setattr(replay_module, "_vulkan_problem", lambda: None)
+    monkeypatch.setattr(replay_module, "_Viewer", ViewerThatNeverStarts)
+    with pytest.raises(GraphlocError, match="did not start"):
+        rendering_available.__wrapped__()
+
+
+def test_a_missing_vulkan_driver_is_a_reason(monkeypatch, tmp_path):
+    monkeypatch.setattr(replay_module, "viewer_executable", lambda: tmp_path / "rerun")
+    monkeypatch.setattr(replay_module, "_vulkan_problem", lambda: "no Vulkan driver installed")
+    monkeypatch.setattr(replay_module.sys, "platform", "linux")
+    assert rendering_available.__wrapped__() == (False, "no Vulkan driver installed")
 
 
 def test_recording_is_accepted(recording):
