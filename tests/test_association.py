@@ -42,6 +42,21 @@ def run(features, pose, world, P_pose=P, gate=0.99, margin=1.0, vis_margin=0.3):
     )
 
 
+def walls_only(features, pose, P_pose, lines, candidates, margin):
+    """``associate_candidates`` against the given candidate lines, no corners, 99 % gate."""
+    return associate_candidates(
+        features,
+        pose,
+        P_pose,
+        lines,
+        np.asarray(candidates),
+        np.zeros((0, 2)),
+        np.zeros(0, int),
+        gate_d2=gate_threshold(0.99),
+        ambiguity_margin=margin,
+    )
+
+
 @pytest.mark.parametrize("p", [0.5, 0.9, 0.99, 0.999])
 def test_gate_threshold_is_the_chi2_2_quantile(p):
     assert gate_threshold(p) == pytest.approx(chi2.ppf(p, 2), rel=1e-12)
@@ -79,36 +94,14 @@ def test_gate_accepts_inside_and_rejects_outside():
 def test_nearest_neighbour_picks_the_closer_of_two_parallel_lines():
     lines = np.array([[math.pi / 2, 1.0], [math.pi / 2, 1.25]])  # y = 1 and y = 1.25
     pose = gtsam.Pose2(3.0, 3.0, 0.0)
-    h0, _, _ = predict_line(pose, lines[0])
     h1, _, _ = predict_line(pose, lines[1])
     f = wall(h1 + np.array([0.0, 0.01]))
     P_wide = np.diag([0.1**2, 0.1**2, 0.01])
-    assoc = associate_candidates(
-        [f],
-        pose,
-        P_wide,
-        lines,
-        np.array([0, 1]),
-        np.zeros((0, 2)),
-        np.zeros(0, int),
-        gate_d2=gate_threshold(0.99),
-        ambiguity_margin=0.0,
-    )
+    assoc = walls_only([f], pose, P_wide, lines, [0, 1], margin=0.0)
     assert [m.map_index for m in assoc.matches] == [1]
     # Both in the gate but clearly different: still a confident match with a margin of 1
-    assoc = associate_candidates(
-        [f],
-        pose,
-        P_wide,
-        lines,
-        np.array([0, 1]),
-        np.zeros((0, 2)),
-        np.zeros(0, int),
-        gate_d2=gate_threshold(0.99),
-        ambiguity_margin=1.0,
-    )
+    assoc = walls_only([f], pose, P_wide, lines, [0, 1], margin=1.0)
     assert assoc.status.tolist() == [MatchStatus.ACCEPTED]
-    del h0
 
 
 def test_feature_explained_equally_by_two_lines_is_rejected():
@@ -117,16 +110,11 @@ def test_feature_explained_equally_by_two_lines_is_rejected():
     h0, _, _ = predict_line(pose, lines[0])
     h1, _, _ = predict_line(pose, lines[1])
     f = wall(0.5 * (h0 + h1))  # halfway: both d² equal
-    args = (np.array([0, 1]), np.zeros((0, 2)), np.zeros(0, int))
-    assoc = associate_candidates(
-        [f], pose, P, lines, *args, gate_d2=gate_threshold(0.99), ambiguity_margin=1.0
-    )
+    assoc = walls_only([f], pose, P, lines, [0, 1], margin=1.0)
     assert assoc.status.tolist() == [MatchStatus.AMBIGUOUS]
     assert (assoc.n_accepted, assoc.n_ambiguous, assoc.n_gated) == (0, 1, 0)
     # With no margin the nearest neighbour is taken
-    assoc = associate_candidates(
-        [f], pose, P, lines, *args, gate_d2=gate_threshold(0.99), ambiguity_margin=0.0
-    )
+    assoc = walls_only([f], pose, P, lines, [0, 1], margin=0.0)
     assert assoc.n_accepted == 1
 
 
@@ -147,17 +135,7 @@ def test_collinear_segments_are_one_candidate_not_an_ambiguity():
     assert [m.map_index for m in assoc.matches] == [0]
     assert 1 in candidate_walls(world, np.array([8.0, 3.0]), MAX_RANGE, 0.6).tolist()
     # Offered both segments, the core would rightly call the feature ambiguous
-    both = associate_candidates(
-        [wall(h)],
-        pose,
-        P,
-        world.lines,
-        np.array([0, 1]),
-        np.zeros((0, 2)),
-        np.zeros(0, int),
-        gate_d2=gate_threshold(0.99),
-        ambiguity_margin=1.0,
-    )
+    both = walls_only([wall(h)], pose, P, world.lines, [0, 1], margin=1.0)
     assert both.status.tolist() == [MatchStatus.AMBIGUOUS]
 
 

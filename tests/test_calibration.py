@@ -6,28 +6,16 @@ import math
 
 import numpy as np
 import pytest
+from conftest import recess_room_map
 
 from graphloc.calibration import fit_wall_noise, wall_residuals
 from graphloc.config import SonarConfig
 from graphloc.errors import GraphlocError
 from graphloc.features import extract_features
-from graphloc.linemap import LineMap
 from graphloc.measurements import StepData
 from graphloc.sonar import simulate_scan
 
-ROOM = LineMap.from_segments(
-    "room",
-    [
-        [[0, 0], [2, 0]],
-        [[2, 0], [2, -0.3]],
-        [[2, -0.3], [3, -0.3]],
-        [[3, -0.3], [3, 0]],
-        [[3, 0], [6, 0]],
-        [[6, 0], [6, 4]],
-        [[6, 4], [0, 4]],
-        [[0, 4], [0, 0]],
-    ],
-)
+ROOM = recess_room_map()
 
 
 def simulated_log(config: SonarConfig, n_steps: int, seed: int) -> list[StepData]:

@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+from conftest import exact_sonar_config, recess_room_map
 
 from graphloc.classify import (
     confusion_matrices,
@@ -22,31 +23,10 @@ from graphloc.linemap import LineMap
 from graphloc.measurements import FeatureKind
 from graphloc.sonar import simulate_scan
 
-EXACT = SonarConfig(
-    reflectivity_jitter=0.0,
-    sigma_bearing_deg=1e-6,
-    sigma_range_m=1e-6,
-    amplitude_noise_rel=0.0,
-    amplitude_noise_abs=0.0,
-    range_noise_m=0.0,
-    miss_rate=0.0,
-    spurious_rate=0.0,
-)
+EXACT = exact_sonar_config()
 
 # A room with a door recess: two walls, two concave corners at the recess bottom.
-ROOM = LineMap.from_segments(
-    "room",
-    [
-        [[0, 0], [2, 0]],
-        [[2, 0], [2, -0.3]],
-        [[2, -0.3], [3, -0.3]],
-        [[3, -0.3], [3, 0]],
-        [[3, 0], [6, 0]],
-        [[6, 0], [6, 4]],
-        [[6, 4], [0, 4]],
-        [[0, 4], [0, 0]],
-    ],
-)
+ROOM = recess_room_map()
 
 
 @pytest.mark.parametrize("range_m", [0.3, 1.0, 4.0, 7.5])

@@ -7,6 +7,7 @@ import operator
 
 import numpy as np
 import pytest
+from conftest import exact_sonar_config, recess_room_map
 
 from factors import corner_covariance_from_polar, predict_corners, predict_lines, wrap_angle
 from graphloc.config import SonarConfig
@@ -15,16 +16,7 @@ from graphloc.linemap import LineMap
 from graphloc.measurements import FeatureKind
 from graphloc.sonar import Scan, simulate_scan
 
-EXACT = SonarConfig(
-    reflectivity_jitter=0.0,
-    sigma_bearing_deg=1e-6,
-    sigma_range_m=1e-6,
-    amplitude_noise_rel=0.0,
-    amplitude_noise_abs=0.0,
-    range_noise_m=0.0,
-    miss_rate=0.0,
-    spurious_rate=0.0,
-)
+EXACT = exact_sonar_config()
 N = EXACT.n_bearings
 BEARINGS = np.arange(N) * EXACT.bearing_step_rad
 
@@ -160,19 +152,7 @@ def test_turning_by_whole_steps_rotates_every_feature(steps: int) -> None:
     # Same seed, heading turned by whole bearing steps: the same echoes land on other
     # bearings (the regions wrap through 0° differently), so every feature turns by the
     # opposite angle with the same range and class.
-    world = LineMap.from_segments(
-        "room",
-        [
-            [[0, 0], [2, 0]],
-            [[2, 0], [2, -0.3]],
-            [[2, -0.3], [3, -0.3]],
-            [[3, -0.3], [3, 0]],
-            [[3, 0], [6, 0]],
-            [[6, 0], [6, 4]],
-            [[6, 4], [0, 4]],
-            [[0, 4], [0, 0]],
-        ],
-    )
+    world = recess_room_map()
     config = SonarConfig(miss_rate=0.0, spurious_rate=0.0)
     pose = np.array([2.2, 1.3, 0.4])
     turned = pose + np.array([0.0, 0.0, steps * config.bearing_step_rad])

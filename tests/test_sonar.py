@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from conftest import exact_sonar_config
 
 from factors import predict_lines, wrap_angle
 from graphloc.config import SonarConfig, section_from_table
@@ -16,16 +17,7 @@ from graphloc.measurements import FeatureKind
 from graphloc.sonar import SOURCE_CORNER, SOURCE_WALL, Scan, simulate_scan
 
 # Nearly noise-free sensor: the geometry alone.
-EXACT = SonarConfig(
-    reflectivity_jitter=0.0,
-    sigma_bearing_deg=1e-6,
-    sigma_range_m=1e-6,
-    amplitude_noise_rel=0.0,
-    amplitude_noise_abs=0.0,
-    range_noise_m=0.0,
-    miss_rate=0.0,
-    spurious_rate=0.0,
-)
+EXACT = exact_sonar_config()
 
 
 def long_wall(y: float = 0.0) -> LineMap:
