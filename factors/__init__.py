@@ -9,6 +9,7 @@ Pose Jacobians and pose covariances are in GTSAM's Pose2 body tangent throughout
 
 from factors.corner_factors import corner_factor as corner_factor
 from factors.corners import corner_covariance_from_polar as corner_covariance_from_polar
+from factors.corners import corner_covariances_from_polar as corner_covariances_from_polar
 from factors.corners import predict_corner as predict_corner
 from factors.corners import predict_corners as predict_corners
 from factors.line_factors import KERNELS as KERNELS
@@ -34,6 +35,7 @@ from factors.lines import wrap_angle as wrap_angle
 __all__ = [
     "KERNELS",
     "corner_covariance_from_polar",
+    "corner_covariances_from_polar",
     "corner_factor",
     "kernel_weights",
     "line_factor",

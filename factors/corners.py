@@ -31,7 +31,12 @@ import math
 import gtsam
 import numpy as np
 
-__all__ = ["corner_covariance_from_polar", "predict_corner", "predict_corners"]
+__all__ = [
+    "corner_covariance_from_polar",
+    "corner_covariances_from_polar",
+    "predict_corner",
+    "predict_corners",
+]
 
 
 def predict_corners(
@@ -99,10 +104,43 @@ def predict_corner(
     return z[0], J_pose[0], J_point[0]
 
 
+def corner_covariances_from_polar(
+    bearing_rad: np.ndarray, range_m: np.ndarray, sigma_bearing_rad: float, sigma_range_m: float
+) -> np.ndarray:
+    """Covariances of robot-frame corner positions measured as bearing and range.
+
+    ``G diag(σ_b², σ_r²) Gᵀ`` written out: with ``c, s = cos b, sin b``,
+    ``[[r²σ_b² s² + σ_r² c², (σ_r² − r²σ_b²) c s], [·, r²σ_b² c² + σ_r² s²]]``, exactly
+    symmetric.
+
+    Parameters
+    ----------
+    bearing_rad, range_m
+        ``(m,)`` measured bearings (sensor frame) and ranges of the corners.
+    sigma_bearing_rad, sigma_range_m
+        Standard deviations of the bearing and range noise (independent).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(m, 2, 2)`` first-order covariances of ``[x_m, y_m] = r [cos b, sin b]``.
+    """
+    b = np.asarray(bearing_rad, dtype=float)
+    r = np.asarray(range_m, dtype=float)
+    c, s = np.cos(b), np.sin(b)
+    rs2 = r * r * sigma_bearing_rad**2
+    sr2 = sigma_range_m**2
+    out = np.empty((*np.broadcast_shapes(b.shape, r.shape), 2, 2))
+    out[..., 0, 0] = rs2 * s * s + sr2 * c * c
+    out[..., 0, 1] = out[..., 1, 0] = (sr2 - rs2) * c * s
+    out[..., 1, 1] = rs2 * c * c + sr2 * s * s
+    return out
+
+
 def corner_covariance_from_polar(
     bearing_rad: float, range_m: float, sigma_bearing_rad: float, sigma_range_m: float
 ) -> np.ndarray:
-    """Covariance of a robot-frame corner position measured as bearing and range.
+    """Covariance of one robot-frame corner position measured as bearing and range.
 
     Parameters
     ----------
@@ -114,8 +152,7 @@ def corner_covariance_from_polar(
     Returns
     -------
     numpy.ndarray
-        ``(2, 2)`` first-order covariance of ``[x_m, y_m] = r [cos b, sin b]``.
+        ``(2, 2)`` first-order covariance of ``[x_m, y_m] = r [cos b, sin b]``
+        (:func:`corner_covariances_from_polar` for one corner).
     """
-    cb, sb = math.cos(bearing_rad), math.sin(bearing_rad)
-    G = np.array([[-range_m * sb, cb], [range_m * cb, sb]])
-    return G @ np.diag([sigma_bearing_rad**2, sigma_range_m**2]) @ G.T
+    return corner_covariances_from_polar(bearing_rad, range_m, sigma_bearing_rad, sigma_range_m)

@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from factors import corner_covariances_from_polar, wrap_angle
 from graphloc.classify import (
     eq7_is_corner,
     eq7_reflections,
@@ -97,11 +98,6 @@ def _prev(a: np.ndarray) -> np.ndarray:
 def _rotate(a: np.ndarray, shift: int) -> np.ndarray:
     """``np.roll(a, -shift)``: element ``shift`` first."""
     return np.concatenate((a[shift:], a[:shift]))
-
-
-def _wrap(a: np.ndarray) -> np.ndarray:
-    """Angles to [−π, π) (bearing offsets; exact edge convention irrelevant here)."""
-    return a - _TWO_PI * np.floor((a + math.pi) / _TWO_PI)
 
 
 def extract_features(scan: Scan, config: SonarConfig) -> Extraction:
@@ -203,7 +199,7 @@ def extract_features(scan: Scan, config: SonarConfig) -> Extraction:
     win = np.abs(off_steps) <= config.peak_fit_half_width
     lw = label[win]
     b_all = np.asarray(scan.bearings_rad, dtype=float)
-    delta = _wrap(b_all[idx[win]] - b_all[peak_idx[lw]])
+    delta = wrap_angle(b_all[idx[win]] - b_all[peak_idx[lw]])
     a_w = aa[win]
     k2 = (4.0 / config.beam_width_rad) ** 2
     y = la[win] + k2 * delta * delta
@@ -233,14 +229,17 @@ def extract_features(scan: Scan, config: SonarConfig) -> Extraction:
     cov_as = np.where(ok, -s1 / safe, 0.0)
     log_peak_var = var_a + gs * gs * var_s + 2.0 * gs * cov_as
     range_m = np.bincount(lw, weights=rr[win], minlength=g) / np.bincount(lw, minlength=g)
-    bearing = _wrap(b_all[peak_idx] + shift_rad)
+    bearing = wrap_angle(b_all[peak_idx] + shift_rad)
 
     eq7_n = eq7_reflections(a_all[peak_idx], range_m, config)
     llr = profile_log_likelihood_ratio(log_peak, log_peak_var, range_m, config)
     corner = eq7_is_corner(eq7_n) if config.classifier == "eq7" else profile_is_corner(llr)
 
     # Covariances: R for walls, G R Gᵀ for corners (polar → Cartesian, first order).
-    sb2, sr2 = config.sigma_bearing_rad**2, config.sigma_range_m**2
+    R_wall = config.noise_covariance
+    C_corner = corner_covariances_from_polar(
+        bearing, range_m, config.sigma_bearing_rad, config.sigma_range_m
+    )
     cb, sbn = np.cos(bearing), np.sin(bearing)
     source = getattr(scan, "source_kind", None)  # no ground truth in real data
     truth_kind = (
@@ -251,20 +250,12 @@ def extract_features(scan: Scan, config: SonarConfig) -> Extraction:
     for i in kept:
         rng_i, b_i = float(range_m[i]), float(bearing[i])
         if corner[i]:
-            c, s = float(cb[i]), float(sbn[i])
-            z = np.array([rng_i * c, rng_i * s])
-            rs2 = rng_i * rng_i * sb2
-            cov = np.array(
-                [
-                    [rs2 * s * s + sr2 * c * c, (sr2 - rs2) * c * s],
-                    [(sr2 - rs2) * c * s, rs2 * c * c + sr2 * s * s],
-                ]
-            )
+            z = np.array([rng_i * float(cb[i]), rng_i * float(sbn[i])])
+            cov = C_corner[i].copy()
             kind = FeatureKind.CORNER
         else:
-            # _wrap gives [−π, π); the line convention is (−π, π].
-            z = np.array([b_i if b_i > -math.pi else math.pi, rng_i])
-            cov = np.array([[sb2, 0.0], [0.0, sr2]])
+            z = np.array([b_i, rng_i])  # wrap_angle: already the line convention (−π, π]
+            cov = R_wall.copy()
             kind = FeatureKind.WALL
         tk = truth_kind[i]
         true_kind = (

@@ -15,6 +15,7 @@ from gtsam.utils.numerical_derivative import (
 
 from factors import (
     corner_covariance_from_polar,
+    corner_covariances_from_polar,
     kernel_weights,
     line_residual,
     pose_covariance_to_body,
@@ -178,6 +179,26 @@ def test_corner_covariance_from_polar_is_first_order_propagation() -> None:
         np.testing.assert_allclose(
             corner_covariance_from_polar(b, r, 0.05, 0.03), expected, atol=1e-10
         )
+
+
+def test_corner_covariances_from_polar_stack_the_single_ones_exactly_symmetric() -> None:
+    rng = np.random.default_rng(5)
+    b = np.concatenate([rng.uniform(-math.pi, math.pi, 20), [math.pi, -math.pi + 1e-12]])
+    r = np.concatenate([rng.uniform(0.05, 8.0, 20), [2.0, 1e-6]])
+    stack = corner_covariances_from_polar(b, r, 0.05, 0.03)
+    assert stack.shape == (22, 2, 2)
+    np.testing.assert_array_equal(stack[:, 0, 1], stack[:, 1, 0])
+    for k in range(22):
+        np.testing.assert_array_equal(
+            stack[k], corner_covariance_from_polar(b[k], r[k], 0.05, 0.03)
+        )
+        G = np.array(
+            [[-r[k] * math.sin(b[k]), math.cos(b[k])], [r[k] * math.cos(b[k]), math.sin(b[k])]]
+        )
+        np.testing.assert_allclose(
+            stack[k], G @ np.diag([0.05**2, 0.03**2]) @ G.T, rtol=1e-12, atol=1e-18
+        )
+        assert np.linalg.eigvalsh(stack[k]).min() > 0.0
 
 
 def _stacked_case(seed: int, pose: gtsam.Pose2, noisy: bool):
