@@ -43,8 +43,10 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import gtsam
 import numpy as np
 
+from factors import wrap_angle
 from graphloc.config import OdometryConfig
 from graphloc.measurements import OdometryIncrement
 
@@ -64,31 +66,17 @@ N_NORMALS_PER_STEP = 8
 """Standard normals drawn per step: 3 portions × (right, left) wheel, then skid x, y."""
 
 
-def _wrap(a: float) -> float:
-    return math.atan2(math.sin(a), math.cos(a))
+def _pose(xyt: np.ndarray) -> gtsam.Pose2:
+    return gtsam.Pose2(float(xyt[0]), float(xyt[1]), float(xyt[2]))
+
+
+def _xyt(pose: gtsam.Pose2) -> np.ndarray:
+    return np.array([pose.x(), pose.y(), pose.theta()])
 
 
 def compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``a ⊕ b`` for poses ``[x, y, θ]`` (``b`` expressed in the frame of ``a``)."""
-    c, s = math.cos(a[2]), math.sin(a[2])
-    return np.array([a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], _wrap(a[2] + b[2])])
-
-
-def _between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    c, s = math.cos(a[2]), math.sin(a[2])
-    dx, dy = b[0] - a[0], b[1] - a[1]
-    return np.array([c * dx + s * dy, -s * dx + c * dy, _wrap(b[2] - a[2])])
-
-
-def _inverse(a: np.ndarray) -> np.ndarray:
-    c, s = math.cos(a[2]), math.sin(a[2])
-    return np.array([-c * a[0] - s * a[1], s * a[0] - c * a[1], -a[2]])
-
-
-def _adjoint(a: np.ndarray) -> np.ndarray:
-    """Pose2 adjoint: ``a · Expmap(δ) = Expmap(Ad(a) δ) · a`` (exactly)."""
-    c, s = math.cos(a[2]), math.sin(a[2])
-    return np.array([[c, -s, a[1]], [s, c, -a[0]], [0.0, 0.0, 1.0]])
+    return _xyt(_pose(a).compose(_pose(b)))
 
 
 def compose_increments(pose0: np.ndarray, increments: Sequence[OdometryIncrement]) -> np.ndarray:
@@ -167,9 +155,9 @@ class DiffDriveOdometry:
         s = math.hypot(dx, dy)
         if s > 1e-12:
             phi1 = math.atan2(dy, dx)
-            phi2 = _wrap(dth - phi1)
+            phi2 = wrap_angle(dth - phi1)
         else:
-            s, phi1, phi2 = 0.0, _wrap(dth), 0.0
+            s, phi1, phi2 = 0.0, wrap_angle(dth), 0.0
         half_b = 0.5 * self.config.wheelbase_m * (1.0 + self.config.wheelbase_error)
         return np.array([[half_b * phi1, -half_b * phi1], [s, s], [half_b * phi2, -half_b * phi2]])
 
@@ -206,9 +194,11 @@ class DiffDriveOdometry:
             rolls = rolls + np.sqrt(k * np.abs(rolls_true)) * normals[:6].reshape(3, 2)
         arcs = [wheel_arc(right, left, cfg.wheelbase_m) for right, left in rolls]
         (a, J_a), (b, J_b), (c, J_c) = arcs
-        bc = compose(b, c)
-        delta = compose(a, bc)
-        jacobians = (_adjoint(_inverse(bc)) @ J_a, _adjoint(_inverse(c)) @ J_b, J_c)
+        pc = _pose(c)
+        bc = _pose(b).compose(pc)
+        delta_pose = _pose(a).compose(bc)
+        # Each arc's tangent moved to the end of the increment: Ad(rest⁻¹).
+        jacobians = (bc.inverse().AdjointMap() @ J_a, pc.inverse().AdjointMap() @ J_b, J_c)
         cov = np.zeros((3, 3))
         for J, roll in zip(jacobians, rolls, strict=True):
             cov += J @ np.diag(k * np.abs(roll)) @ J.T
@@ -217,10 +207,10 @@ class DiffDriveOdometry:
         cov[1, 1] += cfg.k_slip_m2_per_m * travel_meas
         if normals is not None:
             skid = math.sqrt(cfg.k_slip_m2_per_m * travel_m) * normals[6:8]
-            delta = compose(delta, np.array([skid[0], skid[1], 0.0]))
+            delta_pose = delta_pose.compose(gtsam.Pose2(float(skid[0]), float(skid[1]), 0.0))
         cov = 0.5 * (cov + cov.T) + _COV_FLOOR * np.eye(3)
         return OdometryIncrement(
-            delta=delta, covariance=cov, distance_m=abs(float(rolls[1].mean()))
+            delta=_xyt(delta_pose), covariance=cov, distance_m=abs(float(rolls[1].mean()))
         )
 
 
@@ -251,7 +241,10 @@ def simulate_odometry(
     normals = None if rng is None else rng.standard_normal((n_steps, N_NORMALS_PER_STEP))
     robot = DiffDriveOdometry(config)
     return [
-        robot.measure(_between(poses[i], poses[i + 1]), None if normals is None else normals[i])
+        robot.measure(
+            _xyt(_pose(poses[i]).between(_pose(poses[i + 1]))),
+            None if normals is None else normals[i],
+        )
         for i in range(n_steps)
     ]
 
