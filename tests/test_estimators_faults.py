@@ -303,3 +303,19 @@ def test_bad_echoes_in_half_the_features_raise_no_kidnap_alarm(name):
         if len(good) == 2:
             assert out.innovation_stat < est.config.kidnap_nis_threshold
     assert est.finish().kidnap_steps == ()
+
+
+@pytest.mark.parametrize("name", ["ekf", "batch"])
+def test_a_recovered_step_reports_the_association_its_kidnap_test_saw(name):
+    steps, _, pose0, cov0 = slipped_run(15, 20, np.random.default_rng(12))
+    est = estimators.create(name, room_map(), EstimatorsConfig())
+    est.initialize(pose0, cov0)
+    outs = [est.step(s) for s in steps]
+    for o in outs[1:]:
+        if o.recovered:  # the kidnap test saw the un-inflated prediction's association
+            assert o.raw_association is not o.associations
+            assert o.raw_association.n_accepted < o.associations.n_accepted
+        else:
+            assert o.raw_association is o.associations
+        np.testing.assert_equal(o.innovation_stat, est.kidnap.statistic(o.raw_association))
+    assert outs[15].recovered

@@ -94,6 +94,9 @@ class StepEstimate:
         True when the step was re-associated with inflated odometry noise (see Recovery).
     odometry_covariance
         ``(3, 3)`` the odometry covariance the step used (``None`` at the first step).
+    raw_association
+        The association the kidnap test saw, from the un-inflated prediction: the same
+        object as ``associations`` unless ``recovered`` (``None`` for dead reckoning).
     """
 
     index: int
@@ -109,6 +112,7 @@ class StepEstimate:
     kidnap_detected: bool = False
     recovered: bool = False
     odometry_covariance: np.ndarray | None = field(default=None, repr=False)
+    raw_association: Association | None = field(default=None, repr=False)
 
 
 @dataclass(frozen=True)
@@ -420,6 +424,7 @@ class Estimator(abc.ABC):
             kidnap_detected=kidnapped,
             recovered=self._recovered,
             odometry_covariance=self._Q,
+            raw_association=raw,
         )
 
     def finish(self) -> Trajectory:

@@ -127,7 +127,7 @@ class BatchEstimator(Estimator):
             prior=(self.pose0, self.cov0),
             Q=est.odometry_covariance,
         )
-        self._raw_association = self.filter._raw_association
+        self._raw_association = est.raw_association  # what iSAM2's kidnap test saw
         self._recovered, self._Q = est.recovered, est.odometry_covariance
         self.graph.push_back(sf.graph)
         self.values.insert(sf.values)
