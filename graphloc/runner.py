@@ -181,10 +181,18 @@ def _solver_guard(call: Any, *args: Any, name: str, scenario: Any, step: int | N
     GTSAM raises ``RuntimeError`` ("Indeterminate linear system") when the graph is too
     poorly conditioned to solve, e.g. with a start prior of metres against odometry of
     millimetres: a consequence of the settings, so the user is told which, not shown a
-    solver failure.
+    solver failure. The estimators' own refusals (a state gone non-finite, a covariance
+    no longer positive definite) name their field; here they gain the scenario's file.
+    Both come out as ``file: estimators.<name>: ...``.
     """
+    path = getattr(scenario, "file", None)
     try:
         return call(*args)
+    except GraphlocError as err:
+        # Only the settings' errors gain the file (bad step data is not the file's fault).
+        if err.path is not None or path is None or not str(err.field).startswith("estimators"):
+            raise
+        raise GraphlocError(err.message, path=path, field=err.field) from None
     except RuntimeError as err:
         if "ndeterminate" not in str(err):
             raise
@@ -192,8 +200,8 @@ def _solver_guard(call: Any, *args: Any, name: str, scenario: Any, step: int | N
         raise GraphlocError(
             f"{name} could not solve the graph {where}: it is indeterminate (too poorly "
             "conditioned); check initial_sigma_*, the odometry noise and the map prior",
-            path=getattr(scenario, "file", None),
-            field="estimators",
+            path=path,
+            field=f"estimators.{name}",
         ) from None
 
 
@@ -230,8 +238,8 @@ def localize(
     x0 = _initial_pose(run)
     pose0 = gtsam.Pose2(float(x0[0]), float(x0[1]), float(x0[2]))
     ests = {n: _make_estimator(n, scenario) for n in names}
-    for e in ests.values():
-        e.initialize(pose0, cov0)
+    for name, e in ests.items():
+        _solver_guard(e.initialize, pose0, cov0, name=name, scenario=scenario, step=0)
     steps: Sequence[StepData] = run.steps
     n = len(steps)
     out: dict[str, dict[str, list]] = {

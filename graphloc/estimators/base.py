@@ -205,20 +205,36 @@ def predict_pose(
     return pose.compose(u), 0.5 * (P_pred + P_pred.T)
 
 
-def check_state(pose: gtsam.Pose2 | np.ndarray, P: np.ndarray, index: int) -> None:
+def check_state(
+    pose: gtsam.Pose2 | np.ndarray, P: np.ndarray, index: int, estimator: str | None = None
+) -> None:
     """Refuse a state with a non-finite entry or a covariance that is not positive definite.
+
+    Parameters
+    ----------
+    pose, P
+        The state: pose (world frame) and its body-tangent covariance.
+    index
+        The step, for the message.
+    estimator
+        The estimator's name: the error's field is ``estimators.<name>``
+        (``estimators`` without it).
 
     Raises
     ------
     GraphlocError
-        Naming the step; the run stops rather than continue on a broken state.
+        Naming the estimator and the step; the run stops rather than continue on a
+        broken state.
     """
     xyt = pose_to_array(pose) if isinstance(pose, gtsam.Pose2) else np.asarray(pose)
     P = np.asarray(P, dtype=float)
+    field = "estimators" if estimator is None else f"estimators.{estimator}"
     if not (math.isfinite(float(xyt.sum())) and math.isfinite(float(P.sum()))):
-        raise GraphlocError(f"estimate became non-finite at step {index}")
+        raise GraphlocError(f"estimate became non-finite at step {index}", field=field)
     if P.shape != (3, 3) or not _positive_definite_3x3(0.5 * (P + P.T)):
-        raise GraphlocError(f"pose covariance stopped being positive definite at step {index}")
+        raise GraphlocError(
+            f"pose covariance stopped being positive definite at step {index}", field=field
+        )
 
 
 def measurement_arrays(
@@ -377,7 +393,7 @@ class Estimator(abc.ABC):
     def initialize(self, pose0: gtsam.Pose2, cov0: np.ndarray) -> None:
         """Set the first pose (world frame) and its covariance (body tangent)."""
         cov0 = np.asarray(cov0, dtype=float).reshape(3, 3)
-        check_state(pose0, cov0, 0)
+        check_state(pose0, cov0, 0, self.name)
         self.pose0 = gtsam.Pose2(pose0.x(), pose0.y(), pose0.theta())
         self.cov0 = 0.5 * (cov0 + cov0.T)
         self._initialized = True
@@ -399,7 +415,7 @@ class Estimator(abc.ABC):
         t0 = time.perf_counter()
         self._raw_association, self._recovered, self._Q = None, False, None
         pose, P, assoc = self._step(data)
-        check_state(pose, P, data.index)
+        check_state(pose, P, data.index, self.name)
         raw = self._raw_association if self._raw_association is not None else assoc
         stat, kidnapped = self.kidnap.observe(raw, data.index)
         elapsed = time.perf_counter() - t0

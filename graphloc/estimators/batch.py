@@ -142,10 +142,14 @@ class BatchEstimator(Estimator):
             marginals = gtsam.Marginals(self.graph, self.values)
             covs = np.array([marginals.marginalCovariance(X(i)) for i in range(self._n)])
         except RuntimeError as exc:
-            raise GraphlocError(f"batch marginals failed: {exc}") from None
+            raise GraphlocError(
+                f"batch marginals failed in the final solve: {exc}", field="estimators.batch"
+            ) from None
         poses = np.array([pose_to_array(self.values.atPose2(X(i))) for i in range(self._n)])
         if not (np.isfinite(poses).all() and np.isfinite(covs).all()):
-            raise GraphlocError("batch solution is not finite")
+            raise GraphlocError(
+                "batch solution is not finite in the final solve", field="estimators.batch"
+            )
         return Trajectory(
             self.name,
             self.step_indices(),
@@ -216,4 +220,6 @@ def cramer_rao_bound(
         marginals = gtsam.Marginals(graph, values)
         return np.array([marginals.marginalCovariance(X(i)) for i in range(len(truth))])
     except RuntimeError as exc:
-        raise GraphlocError(f"Cramér–Rao bound: information matrix singular ({exc})") from None
+        raise GraphlocError(
+            f"Cramér–Rao bound: information matrix singular ({exc})", field="estimators"
+        ) from None
