@@ -322,7 +322,7 @@ def _stack_measurements(
     try:
         z = np.array([features[i].z for i in f_idx], dtype=float).reshape(-1, 2)
         R = np.array([features[i].covariance for i in f_idx], dtype=float).reshape(-1, 2, 2)
-        shape_ok = np.ones(len(f_idx), dtype=bool)
+        shape_ok = True
         if z.shape[0] != len(f_idx) or R.shape[0] != len(f_idx):
             raise ValueError("a measurement or covariance of the wrong size")
     except ValueError:  # rare: some feature has the wrong shape; sort them one by one
@@ -334,13 +334,13 @@ def _stack_measurements(
         z = np.array([a if ok else np.zeros(2) for a, ok in zip(zs, shape_ok, strict=True)])
         R = np.array([c if ok else np.eye(2) for c, ok in zip(Rs, shape_ok, strict=True)])
         z, R = z.reshape(-1, 2), R.reshape(-1, 2, 2)
-    finite = np.isfinite(z).all(axis=1) & np.isfinite(R).all(axis=(1, 2))
-    a, b, c, d = R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1]
-    with np.errstate(invalid="ignore"):  # NaN rows are already caught by ``finite``
-        # Symmetric up to rounding, and positive definite: a 2x2 is so iff a > 0, det > 0.
-        symmetric = np.abs(b - c) <= 1e-9 * np.sqrt(np.abs(a * d))
-        pd = (a > 0.0) & (a * d - b * c > 0.0)
-    return z, R, ~(shape_ok & finite & symmetric & pd)
+    R4 = R.reshape(-1, 4)
+    a, b, c, d = R4.T
+    with np.errstate(invalid="ignore", over="ignore"):  # such rows fail the finite test
+        # Positive definite (for a 2x2: a > 0 and det > 0), symmetric up to rounding.
+        ok = (a > 0.0) & (a * d - b * c > 0.0) & (np.abs(b - c) <= 1e-9 * (a + d))
+    ok &= np.isfinite(z).all(axis=1) & np.isfinite(R4).all(axis=1) & shape_ok
+    return z, R, ~ok
 
 
 def associate_candidates(
