@@ -45,7 +45,7 @@ from typing import Any
 
 import numpy as np
 
-from graphloc.config import section_from_table
+from graphloc.config_loader import section_from_table
 from graphloc.errors import FieldError, GraphlocError
 
 __all__ = [

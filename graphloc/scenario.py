@@ -30,8 +30,8 @@ from graphloc.config import (
     OdometryConfig,
     PathConfig,
     SonarConfig,
-    section_from_table,
 )
+from graphloc.config_loader import section_from_table
 from graphloc.errors import FieldError, GraphlocError
 from graphloc.linemap import LineMap, load_map, read_toml
 from graphloc.motion import path_legs
