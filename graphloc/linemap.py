@@ -1,5 +1,9 @@
 """Line maps: wall segments, their infinite lines, corners, visibility and ray casting.
 
+This module holds the geometry; the map file format (reading, checking, writing TOML)
+is :mod:`graphloc.map_io`, whose :func:`load_map`, :func:`map_to_toml`,
+:func:`read_toml` and :class:`WallSpec` are re-exported here.
+
 A map is a set of finite wall segments in the world frame {W} (metres). Each segment
 carries its infinite line in Hessian normal form ``[α, ρ]``,
 
@@ -36,17 +40,16 @@ with ``a × b = a_x b_y − a_y b_x``. All walls and rays are solved at once as 
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import math
-import tomllib
 from collections.abc import Iterable, Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from graphloc.config_loader import section_from_table
-from graphloc.errors import FieldError, GraphlocError
+from graphloc.map_io import WallSpec as WallSpec
+from graphloc.map_io import load_map as load_map
+from graphloc.map_io import map_to_toml as map_to_toml
+from graphloc.map_io import read_toml as read_toml
 
 __all__ = [
     "DEFAULT_REFLECTIVITY",
@@ -63,72 +66,8 @@ DEFAULT_REFLECTIVITY: float | None = None
 """Reflectivity of a wall whose map gives none: ``None`` (the sonar's default Cr applies)."""
 
 _JOIN_TOL_M = 1e-6  # endpoints closer than this are one corner
-_MIN_WALL_M = 1e-6  # shorter walls are an input error
 _PARALLEL_EPS = 1e-12  # |d × e| below this: ray parallel to the wall
 _T_EPS = 1e-9  # intersections this close to a sight line's end belong to the target
-
-
-def read_toml(path: str | Path, *, field: str | None = None) -> dict[str, Any]:
-    """Read a TOML file, turning a missing file or a syntax error into GraphlocError.
-
-    Parameters
-    ----------
-    path
-        The file to read.
-    field
-        Field to name if the file is missing (the key that pointed at it, e.g. ``map``).
-
-    Returns
-    -------
-    dict
-        The parsed document.
-
-    Raises
-    ------
-    GraphlocError
-        If the file does not exist, cannot be read, or is not valid TOML (the message
-        carries the line and column).
-    """
-    path = Path(path)
-    try:
-        raw = path.read_bytes()
-    except FileNotFoundError:
-        raise GraphlocError("file not found", path=path, field=field) from None
-    except OSError as err:
-        raise GraphlocError(f"cannot read file ({err.strerror})", path=path, field=field) from None
-    try:
-        return tomllib.loads(raw.decode("utf-8"))
-    except UnicodeDecodeError as err:
-        raise GraphlocError(f"not UTF-8 text ({err.reason})", path=path) from None
-    except tomllib.TOMLDecodeError as err:
-        raise GraphlocError(f"invalid TOML: {err}", path=path) from None
-
-
-@dataclasses.dataclass(frozen=True)
-class WallSpec:
-    """One ``[[walls]]`` table of a map file, as written (validated on construction).
-
-    Attributes
-    ----------
-    start, end
-        Segment endpoints ``[x_m, y_m]`` in the world frame (required).
-    reflectivity
-        Reflection coefficient Cr in (0, 1]; omitted: the sonar's default applies.
-    """
-
-    start: tuple[float, float] | None = None
-    end: tuple[float, float] | None = None
-    reflectivity: float | None = None
-
-    def __post_init__(self) -> None:
-        if self.start is None:
-            raise FieldError("start", "missing (give [x, y] in metres)")
-        if self.end is None:
-            raise FieldError("end", "missing (give [x, y] in metres)")
-        if math.hypot(self.end[0] - self.start[0], self.end[1] - self.start[1]) < _MIN_WALL_M:
-            raise FieldError("end", f"zero-length wall (end equals start {list(self.start)})")
-        if self.reflectivity is not None and not 0.0 < self.reflectivity <= 1.0:
-            raise FieldError("reflectivity", f"must lie in (0, 1], got {self.reflectivity}")
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -486,85 +425,3 @@ class LineMap:
             hit |= on_line & overlap
         found = np.nonzero(hit)[0]
         return int(found[0]) if found.size else -1
-
-
-# ----------------------------------------------------------------------- file format
-_MAP_KEYS = ("name", "walls")
-
-
-def load_map(path: str | Path) -> LineMap:
-    """Load a map from its TOML file (DESIGN §5: ``name`` and ``[[walls]]`` tables).
-
-    Parameters
-    ----------
-    path
-        The map file.
-
-    Returns
-    -------
-    LineMap
-        The validated map.
-
-    Raises
-    ------
-    GraphlocError
-        Naming the file and the field: missing file, bad TOML, an unknown key (with the
-        closest known one), a missing ``start``/``end``, a wrong type, NaN or infinity, a
-        zero-length or duplicate wall, no walls, a reflectivity outside (0, 1].
-    """
-    path = Path(path)
-    doc = read_toml(path)
-    for key in doc:
-        if key not in _MAP_KEYS:
-            close = difflib.get_close_matches(key, _MAP_KEYS, n=1, cutoff=0.5)
-            hint = f" (did you mean {close[0]!r}?)" if close else " (known: name, walls)"
-            raise GraphlocError(f"unknown key{hint}", path=path, field=key)
-    name = doc.get("name", path.stem)
-    if not isinstance(name, str) or not name.strip():
-        raise GraphlocError(f"must be a non-empty string, got {name!r}", path=path, field="name")
-    if "walls" not in doc:
-        raise GraphlocError("missing (add [[walls]] tables)", path=path, field="walls")
-    walls = doc["walls"]
-    if not isinstance(walls, list) or not all(isinstance(w, dict) for w in walls):
-        raise GraphlocError("must be an array of tables ([[walls]])", path=path, field="walls")
-    if not walls:
-        raise GraphlocError("the map has no walls", path=path, field="walls")
-    specs = [
-        section_from_table(WallSpec, w, path=path, section=f"walls[{i}]")
-        for i, w in enumerate(walls)
-    ]
-    seen: dict[tuple[float, ...], int] = {}
-    for i, s in enumerate(specs):
-        # Duplicate in either direction; rounding to well below the join tolerance.
-        a, b = tuple(round(v, 7) for v in s.start), tuple(round(v, 7) for v in s.end)
-        key = a + b if a <= b else b + a
-        if key in seen:
-            raise GraphlocError(
-                f"duplicates walls[{seen[key]}] ({list(s.start)} to {list(s.end)})",
-                path=path,
-                field=f"walls[{i}]",
-            )
-        seen[key] = i
-    return LineMap.from_segments(
-        name,
-        [(s.start, s.end) for s in specs],
-        reflectivity=[s.reflectivity for s in specs],
-    )
-
-
-def map_to_toml(world_map: LineMap) -> str:
-    """The map as TOML text in the format :func:`load_map` reads (full float precision)."""
-    out = [f"name = {_toml_str(world_map.name)}", ""]
-    for w in world_map.walls:
-        out.append("[[walls]]")
-        out.append(f"start = [{float(w.start[0])!r}, {float(w.start[1])!r}]")
-        out.append(f"end = [{float(w.end[0])!r}, {float(w.end[1])!r}]")
-        if w.reflectivity is not None:
-            out.append(f"reflectivity = {float(w.reflectivity)!r}")
-        out.append("")
-    return "\n".join(out)
-
-
-def _toml_str(s: str) -> str:
-    escaped = s.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n")
-    return f'"{escaped}"'

@@ -33,7 +33,8 @@ from graphloc.config import (
 )
 from graphloc.config_loader import section_from_table
 from graphloc.errors import FieldError, GraphlocError
-from graphloc.linemap import LineMap, load_map, read_toml
+from graphloc.linemap import LineMap
+from graphloc.map_io import load_map, read_toml
 from graphloc.motion import path_legs
 
 __all__ = [

@@ -1,0 +1,187 @@
+"""The map file format: reading, checking and writing a line map as TOML.
+
+A map file (DESIGN §5) holds an optional ``name`` (default: the file's stem) and one
+``[[walls]]`` table per wall segment::
+
+    name = "corridor"
+
+    [[walls]]
+    start = [0.0, 0.0]      # [x_m, y_m], world frame
+    end = [10.0, 0.0]
+    reflectivity = 0.9      # optional, in (0, 1]
+
+:func:`load_map` checks what a user can get wrong (unknown keys, missing or mistyped
+endpoints, NaN, zero-length or duplicate walls, no walls) and raises
+:class:`~graphloc.errors.GraphlocError` naming the file and the field; the geometry is
+:class:`graphloc.linemap.LineMap`. :func:`map_to_toml` writes the same format back, at
+full float precision, and :func:`read_toml` is the TOML reader scenario files share.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+import tomllib
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from graphloc.config_loader import section_from_table
+from graphloc.errors import FieldError, GraphlocError
+
+if TYPE_CHECKING:
+    from graphloc.linemap import LineMap
+
+__all__ = [
+    "WallSpec",
+    "load_map",
+    "map_to_toml",
+    "read_toml",
+]
+
+_MIN_WALL_M = 1e-6  # shorter walls are an input error
+_MAP_KEYS = ("name", "walls")
+
+
+def read_toml(path: str | Path, *, field: str | None = None) -> dict[str, Any]:
+    """Read a TOML file, turning a missing file or a syntax error into GraphlocError.
+
+    Parameters
+    ----------
+    path
+        The file to read.
+    field
+        Field to name if the file is missing (the key that pointed at it, e.g. ``map``).
+
+    Returns
+    -------
+    dict
+        The parsed document.
+
+    Raises
+    ------
+    GraphlocError
+        If the file does not exist, cannot be read, or is not valid TOML (the message
+        carries the line and column).
+    """
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise GraphlocError("file not found", path=path, field=field) from None
+    except OSError as err:
+        raise GraphlocError(f"cannot read file ({err.strerror})", path=path, field=field) from None
+    try:
+        return tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as err:
+        raise GraphlocError(f"not UTF-8 text ({err.reason})", path=path) from None
+    except tomllib.TOMLDecodeError as err:
+        raise GraphlocError(f"invalid TOML: {err}", path=path) from None
+
+
+@dataclasses.dataclass(frozen=True)
+class WallSpec:
+    """One ``[[walls]]`` table of a map file, as written (validated on construction).
+
+    Attributes
+    ----------
+    start, end
+        Segment endpoints ``[x_m, y_m]`` in the world frame (required).
+    reflectivity
+        Reflection coefficient Cr in (0, 1]; omitted: the sonar's default applies.
+    """
+
+    start: tuple[float, float] | None = None
+    end: tuple[float, float] | None = None
+    reflectivity: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.start is None:
+            raise FieldError("start", "missing (give [x, y] in metres)")
+        if self.end is None:
+            raise FieldError("end", "missing (give [x, y] in metres)")
+        if math.hypot(self.end[0] - self.start[0], self.end[1] - self.start[1]) < _MIN_WALL_M:
+            raise FieldError("end", f"zero-length wall (end equals start {list(self.start)})")
+        if self.reflectivity is not None and not 0.0 < self.reflectivity <= 1.0:
+            raise FieldError("reflectivity", f"must lie in (0, 1], got {self.reflectivity}")
+
+
+def load_map(path: str | Path) -> LineMap:
+    """Load a map from its TOML file (DESIGN §5: ``name`` and ``[[walls]]`` tables).
+
+    Parameters
+    ----------
+    path
+        The map file.
+
+    Returns
+    -------
+    LineMap
+        The validated map.
+
+    Raises
+    ------
+    GraphlocError
+        Naming the file and the field: missing file, bad TOML, an unknown key (with the
+        closest known one), a missing ``start``/``end``, a wrong type, NaN or infinity, a
+        zero-length or duplicate wall, no walls, a reflectivity outside (0, 1].
+    """
+    # Imported here: graphloc.linemap re-exports this module's names at its top.
+    from graphloc.linemap import LineMap
+
+    path = Path(path)
+    doc = read_toml(path)
+    for key in doc:
+        if key not in _MAP_KEYS:
+            close = difflib.get_close_matches(key, _MAP_KEYS, n=1, cutoff=0.5)
+            hint = f" (did you mean {close[0]!r}?)" if close else " (known: name, walls)"
+            raise GraphlocError(f"unknown key{hint}", path=path, field=key)
+    name = doc.get("name", path.stem)
+    if not isinstance(name, str) or not name.strip():
+        raise GraphlocError(f"must be a non-empty string, got {name!r}", path=path, field="name")
+    if "walls" not in doc:
+        raise GraphlocError("missing (add [[walls]] tables)", path=path, field="walls")
+    walls = doc["walls"]
+    if not isinstance(walls, list) or not all(isinstance(w, dict) for w in walls):
+        raise GraphlocError("must be an array of tables ([[walls]])", path=path, field="walls")
+    if not walls:
+        raise GraphlocError("the map has no walls", path=path, field="walls")
+    specs = [
+        section_from_table(WallSpec, w, path=path, section=f"walls[{i}]")
+        for i, w in enumerate(walls)
+    ]
+    seen: dict[tuple[float, ...], int] = {}
+    for i, s in enumerate(specs):
+        # Duplicate in either direction; rounding to well below the join tolerance.
+        a, b = tuple(round(v, 7) for v in s.start), tuple(round(v, 7) for v in s.end)
+        key = a + b if a <= b else b + a
+        if key in seen:
+            raise GraphlocError(
+                f"duplicates walls[{seen[key]}] ({list(s.start)} to {list(s.end)})",
+                path=path,
+                field=f"walls[{i}]",
+            )
+        seen[key] = i
+    return LineMap.from_segments(
+        name,
+        [(s.start, s.end) for s in specs],
+        reflectivity=[s.reflectivity for s in specs],
+    )
+
+
+def map_to_toml(world_map: LineMap) -> str:
+    """The map as TOML text in the format :func:`load_map` reads (full float precision)."""
+    out = [f"name = {_toml_str(world_map.name)}", ""]
+    for w in world_map.walls:
+        out.append("[[walls]]")
+        out.append(f"start = [{float(w.start[0])!r}, {float(w.start[1])!r}]")
+        out.append(f"end = [{float(w.end[0])!r}, {float(w.end[1])!r}]")
+        if w.reflectivity is not None:
+            out.append(f"reflectivity = {float(w.reflectivity)!r}")
+        out.append("")
+    return "\n".join(out)
+
+
+def _toml_str(s: str) -> str:
+    escaped = s.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n")
+    return f'"{escaped}"'
