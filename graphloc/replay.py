@@ -23,6 +23,9 @@ No X server is needed. The OpenGL backend does not work on such a machine (headl
 viewer panics with "Failed to get render context"; in a window llvmpipe's GL cannot draw
 to ``R32Float`` textures), so Vulkan is selected unless ``WGPU_BACKEND`` says otherwise.
 :func:`rendering_available` reports whether this machine can render, and why not.
+
+Checking the ``.rrd`` file itself is :mod:`graphloc.recording_check`
+(:func:`check_recording` and :data:`RRD_MAGIC` are re-exported here).
 """
 
 from __future__ import annotations
@@ -39,18 +42,16 @@ import subprocess
 import sys
 import tempfile
 import time
-import warnings
 from pathlib import Path
 from typing import IO, Any
 
 from graphloc.atomic import write_bytes
 from graphloc.errors import GraphlocError
 from graphloc.recording import TIMELINE
+from graphloc.recording_check import RRD_MAGIC as RRD_MAGIC
+from graphloc.recording_check import check_recording as check_recording
 
 __all__ = ["RRD_MAGIC", "check_recording", "rendering_available", "replay", "viewer_executable"]
-
-RRD_MAGIC = b"RRF2"
-"""The first four bytes of every Rerun 0.41 ``.rrd`` file."""
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -71,72 +72,6 @@ _VULKAN_ICD_DIRS = (
     "/etc/vulkan/icd.d",
     "/usr/local/share/vulkan/icd.d",
 )
-
-
-# ---------------------------------------------------------------------------------------
-# Input validation
-# ---------------------------------------------------------------------------------------
-
-
-def check_recording(rrd_path: str | Path) -> Path:
-    """Check that ``rrd_path`` is a complete, readable Rerun recording.
-
-    Reads the magic bytes, then every message with ``rerun.chunk.RrdReader`` (a file
-    cut short fails with a "payload exceeds file size" frame error).
-
-    Parameters
-    ----------
-    rrd_path
-        The ``.rrd`` file.
-
-    Returns
-    -------
-    Path
-        The path, resolved.
-
-    Raises
-    ------
-    GraphlocError
-        Naming the file when it is missing, not a Rerun recording, truncated, or holds no
-        recording.
-    """
-    path = Path(rrd_path)
-    if not path.exists():
-        raise GraphlocError("no such recording", path=path)
-    if not path.is_file():
-        raise GraphlocError("not a file", path=path)
-    try:
-        with path.open("rb") as f:
-            head = f.read(len(RRD_MAGIC))
-    except OSError as err:
-        raise GraphlocError(
-            f"cannot read the recording ({err.strerror or err})", path=path
-        ) from None
-    if not head:
-        raise GraphlocError("empty file, not a Rerun recording (.rrd)", path=path)
-    if head != RRD_MAGIC:
-        raise GraphlocError("not a Rerun recording (.rrd): wrong magic bytes", path=path)
-
-    from rerun.chunk import RrdReader
-
-    try:
-        with warnings.catch_warnings():
-            # A recording whose writer was killed has no footer; it still plays, and a
-            # cut inside a message is caught by the full read below.
-            warnings.simplefilter("ignore")
-            reader = RrdReader(path)
-            recordings = reader.recordings()
-            if recordings:
-                for _chunk in reader.stream():
-                    pass
-    except (RuntimeError, ValueError, OSError) as err:
-        reason = str(err).split(": ", 1)[-1] if str(path) in str(err) else str(err)
-        raise GraphlocError(
-            f"unreadable or truncated Rerun recording ({reason})", path=path
-        ) from None
-    if not recordings:
-        raise GraphlocError("the file holds no Rerun recording (only blueprints?)", path=path)
-    return path.resolve()
 
 
 # ---------------------------------------------------------------------------------------
