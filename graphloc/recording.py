@@ -1,24 +1,12 @@
-r"""The Rerun recording of a run: entity paths, a logger, and the default blueprint.
+r"""The Rerun recording of a run: a logger, its colours and geometry, and the default blueprint.
 
 The runner owns the logger and calls it with data; simulators and estimators never
 touch Rerun. :class:`NullLogger` has the same methods and does nothing, so a run without
-a recording takes the same code path.
+a recording takes the same code path. Where each thing is logged (the entity paths and
+the timeline) is :mod:`graphloc.entities`; its names are re-exported here.
 
-Layout (all on the sequence timeline ``step``, except the static map and paths):
-
-- ``world/map/walls`` (static ``LineStrips2D``), ``world/map/corners`` (static ``Points2D``);
-- ``world/robot/true``: the true pose (an arrow along the heading);
-- ``world/estimators/<name>/pose`` and ``.../ellipse``: each estimator's pose and the 3σ
-  ellipse of its position. The covariance is in the Pose2 *body* tangent, so its position
-  block is rotated to the world before drawing: ``Σ_W = R(θ) Σ_B R(θ)ᵀ``;
-- ``world/paths/<name>``: each whole trajectory, logged once at the end (static);
-- ``world/sonar/scan``: the sweep's echoes placed from the primary estimator's pose,
-  coloured by log amplitude; ``world/sonar/walls`` / ``world/sonar/corners``: extracted
-  features in the world (walls as 1 m segments along the measured line, corners as
-  points), coloured by class; ``world/sonar/associations``: feature → map wall segments;
-- ``metrics/<series>/<name>``: position error, heading error, NEES, NIS and step time,
-  sent in bulk with ``send_columns`` at the end;
-- ``events``: a text log of gate rejections and run events.
+An estimator's covariance is in the Pose2 *body* tangent, so its position block is
+rotated to the world before its 3σ ellipse is drawn: ``Σ_W = R(θ) Σ_B R(θ)ᵀ``.
 
 Scan and features are drawn from the primary estimator's pose, not the true one: what
 the user sees is how well the estimate makes the sonar agree with the map.
@@ -28,11 +16,28 @@ from __future__ import annotations
 
 import math
 import uuid
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from graphloc.entities import ASSOCIATIONS as ASSOCIATIONS
+from graphloc.entities import EVENTS as EVENTS
+from graphloc.entities import FEATURE_CORNERS as FEATURE_CORNERS
+from graphloc.entities import FEATURE_WALLS as FEATURE_WALLS
+from graphloc.entities import MAP_CORNERS as MAP_CORNERS
+from graphloc.entities import MAP_WALLS as MAP_WALLS
+from graphloc.entities import METRICS, TRUTH_NAME, WORLD
+from graphloc.entities import SCAN as SCAN
+from graphloc.entities import SERIES as SERIES
+from graphloc.entities import TIMELINE as TIMELINE
+from graphloc.entities import TRUE_POSE as TRUE_POSE
+from graphloc.entities import entity_paths as entity_paths
+from graphloc.entities import estimator_ellipse as estimator_ellipse
+from graphloc.entities import estimator_path as estimator_path
+from graphloc.entities import estimator_pose as estimator_pose
+from graphloc.entities import series_path as series_path
 
 __all__ = [
     "ASSOCIATIONS",
@@ -56,44 +61,6 @@ __all__ = [
     "map_bounds",
     "series_path",
 ]
-
-TIMELINE = "step"
-WORLD = "world"
-MAP_WALLS = "world/map/walls"
-MAP_CORNERS = "world/map/corners"
-TRUE_POSE = "world/robot/true"
-SCAN = "world/sonar/scan"
-FEATURE_WALLS = "world/sonar/walls"
-FEATURE_CORNERS = "world/sonar/corners"
-ASSOCIATIONS = "world/sonar/associations"
-EVENTS = "events"
-METRICS = "metrics"
-#: Scalar series logged per estimator, ``metrics/<series>/<estimator>``.
-SERIES = ("position_error_m", "heading_error_rad", "nees", "nis", "step_ms")
-TRUTH_NAME = "truth"
-
-
-def estimator_pose(name: str) -> str:
-    """Entity of an estimator's pose arrow."""
-    return f"world/estimators/{name}/pose"
-
-
-def estimator_ellipse(name: str) -> str:
-    """Entity of an estimator's 3σ position ellipse."""
-    return f"world/estimators/{name}/ellipse"
-
-
-def estimator_path(name: str) -> str:
-    """Entity of a whole trajectory (static, logged at the end); ``truth`` for the truth."""
-    return f"world/paths/{name}"
-
-
-def series_path(series: str, name: str) -> str:
-    """Entity of one scalar series of one estimator."""
-    if series not in SERIES:
-        raise ValueError(f"unknown series {series!r}")
-    return f"{METRICS}/{series}/{name}"
-
 
 _PALETTE = {
     TRUTH_NAME: (40, 170, 60),
@@ -473,11 +440,3 @@ class RerunLogger(NullLogger):
         self._closed = True
         self._rec.disconnect()
         self._tmp.unlink(missing_ok=True)
-
-
-def entity_paths(estimator_names: Iterable[str]) -> list[str]:
-    """Every per-step entity a run with these estimators logs (for checks and tests)."""
-    paths = [TRUE_POSE, SCAN, FEATURE_WALLS, FEATURE_CORNERS, ASSOCIATIONS]
-    for n in estimator_names:
-        paths += [estimator_pose(n), estimator_ellipse(n)]
-    return paths

@@ -46,8 +46,8 @@ from pathlib import Path
 from typing import IO, Any
 
 from graphloc.atomic import write_bytes
+from graphloc.entities import TIMELINE
 from graphloc.errors import GraphlocError
-from graphloc.recording import TIMELINE
 from graphloc.recording_check import RRD_MAGIC as RRD_MAGIC
 from graphloc.recording_check import check_recording as check_recording
 
