@@ -47,7 +47,7 @@ from graphloc.classify import (
 )
 from graphloc.config import SonarConfig
 from graphloc.measurements import Feature, FeatureKind
-from graphloc.sonar import SOURCE_CORNER, SOURCE_WALL, Scan
+from graphloc.scan import SOURCE_CORNER, SOURCE_WALL, Scan
 
 __all__ = ["Extraction", "extract_features"]
 
