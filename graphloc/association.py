@@ -291,7 +291,9 @@ def _assign(
     inside = valid & (best < gate_d2)
     if cand.size > 1:
         second = np.partition(d2, 1, axis=1)[:, 1]
-        ambiguous = inside & (second < gate_d2) & (second - best < margin)
+        ambiguous = inside & (second < gate_d2)
+        # Only where both are inside the gate (finite): no inf - inf.
+        ambiguous[ambiguous] = second[ambiguous] - best[ambiguous] < margin
     else:
         ambiguous = np.zeros_like(inside)
     status[feat_idx[valid & ~inside]] = MatchStatus.GATED
