@@ -21,7 +21,11 @@ which is exactly the marginal of the new pose in the linearized graph
 Kidnap detection. Each step's innovation statistic is the median over its features of the
 nearest candidate's squared Mahalanobis distance, gate or not (features without any
 candidate, and invalid ones, are left out); a median ignores a minority of spurious
-echoes. A step with at least two such features and a statistic above
+echoes. Multipath echoes can be the majority of a sweep, and they have a signature: a ghost
+comes back at the bearing of a real wall but later. So a wall feature with a nearer wall
+feature within three standard deviations of its bearing (and at least
+``MULTIPATH_MIN_EXTRA_M`` nearer) is left out of the median too. A step with at least two
+such features and a statistic above
 ``kidnap_nis_threshold`` is suspicious; ``kidnap_steps`` consecutive suspicious steps
 declare a kidnapping at the last of them. Steps with fewer features neither extend nor
 break the run.
@@ -41,6 +45,7 @@ import abc
 import math
 import statistics
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import gtsam
@@ -49,9 +54,10 @@ import numpy as np
 from graphloc.association import Association, associate, gate_threshold
 from graphloc.config import EstimatorsConfig, SonarConfig
 from graphloc.errors import GraphlocError
-from graphloc.measurements import FeatureKind, OdometryIncrement, StepData
+from graphloc.measurements import Feature, FeatureKind, OdometryIncrement, StepData
 
 __all__ = [
+    "MULTIPATH_MIN_EXTRA_M",
     "Estimator",
     "KidnapMonitor",
     "RowBuffer",
@@ -59,6 +65,7 @@ __all__ = [
     "Trajectory",
     "check_state",
     "measurement_arrays",
+    "multipath_candidates",
     "odometry_covariance",
     "pose_to_array",
     "predict_pose",
@@ -308,6 +315,32 @@ class RowBuffer:
         self._n = 0
 
 
+#: A wall feature this much farther than another at its bearing may be a multipath ghost.
+MULTIPATH_MIN_EXTRA_M = 0.1
+
+
+def multipath_candidates(features: Sequence[Feature]) -> np.ndarray:
+    """``(n,)`` bool: wall features with a nearer wall feature at about their bearing.
+
+    "About" is within three standard deviations of the farther feature's bearing (from
+    its covariance); "nearer" is by at least ``MULTIPATH_MIN_EXTRA_M``.
+    """
+    out = np.zeros(len(features), dtype=bool)
+    walls = [i for i, f in enumerate(features) if f.kind is FeatureKind.WALL]
+    if len(walls) < 2:
+        return out
+    z = np.array([features[i].z for i in walls], dtype=float).reshape(-1, 2)
+    var = np.array([features[i].covariance[0, 0] for i in walls], dtype=float)
+    with np.errstate(invalid="ignore"):  # an invalid feature compares False
+        tol = 3.0 * np.sqrt(np.maximum(var, 0.0))
+        # [i, j]: bearing of j relative to i, wrapped to [-π, π); j nearer than i.
+        dphi = np.abs(np.remainder(z[None, :, 0] - z[:, None, 0] + np.pi, 2 * np.pi) - np.pi)
+        hit = (dphi < tol[:, None]) & (z[None, :, 1] < z[:, None, 1] - MULTIPATH_MIN_EXTRA_M)
+    np.fill_diagonal(hit, False)
+    out[walls] = hit.any(axis=1)
+    return out
+
+
 class KidnapMonitor:
     """Consecutive-step innovation test (see the module docstring).
 
@@ -324,27 +357,37 @@ class KidnapMonitor:
         self.steps = int(steps)
         self.run = 0
         self.detected: list[int] = []
+        self._features: Sequence[Feature] | None = None
+        self._ghosts: list[bool] = []
 
-    def statistic(self, association: Association | None) -> float:
+    def statistic(self, association: Association | None, features: Sequence[Feature] = ()) -> float:
         """Median nearest-candidate ``d²`` over the features that have a candidate.
 
         Invalid features and features without any candidate (``nearest_d2 = inf``) say
         nothing about how far the prediction is off, and would drag an even-sized median
-        to ``inf``: they are left out. ``nan`` with fewer than two features left.
+        to ``inf``: they are left out; with the step's ``features`` given, so are the
+        multipath candidates. ``nan`` with fewer than two features left.
         """
         if association is None:
             return float("nan")
+        values = association.nearest_d2.tolist()
+        if len(features) == len(values) and len(values) > 1:
+            if features is not self._features:  # one step asks up to three times
+                self._features, self._ghosts = features, multipath_candidates(features).tolist()
+            values = [v for v, g in zip(values, self._ghosts, strict=True) if not g]
         # statistics.median on a short list: a tenth of np.median's cost on 8 values.
-        d2 = [v for v in association.nearest_d2.tolist() if math.isfinite(v)]
+        d2 = [v for v in values if math.isfinite(v)]
         return statistics.median(d2) if len(d2) >= 2 else float("nan")
 
-    def suspicious(self, association: Association | None) -> bool:
+    def suspicious(self, association: Association | None, features: Sequence[Feature] = ()) -> bool:
         """Whether the step's statistic is over the threshold."""
-        return self.statistic(association) > self.threshold
+        return self.statistic(association, features) > self.threshold
 
-    def observe(self, association: Association | None, index: int) -> tuple[float, bool]:
+    def observe(
+        self, association: Association | None, index: int, features: Sequence[Feature] = ()
+    ) -> tuple[float, bool]:
         """Feed one step; returns ``(innovation_stat, kidnap_declared_now)``."""
-        stat = self.statistic(association)
+        stat = self.statistic(association, features)
         if math.isnan(stat):
             return stat, False
         if stat > self.threshold:
@@ -417,7 +460,7 @@ class Estimator(abc.ABC):
         pose, P, assoc = self._step(data)
         check_state(pose, P, data.index, self.name)
         raw = self._raw_association if self._raw_association is not None else assoc
-        stat, kidnapped = self.kidnap.observe(raw, data.index)
+        stat, kidnapped = self.kidnap.observe(raw, data.index, data.features)
         elapsed = time.perf_counter() - t0
         xyt = pose_to_array(pose)
         self._n += 1
@@ -497,10 +540,10 @@ class Estimator(abc.ABC):
         pose_pred, P_pred = predict_pose(pose, P, data.odometry, Q)
         assoc = self.associate(data, pose_pred, P_pred)
         self._Q = Q
-        if self.recovery_boost is not None and self.kidnap.suspicious(assoc):
+        if self.recovery_boost is not None and self.kidnap.suspicious(assoc, data.features):
             P_wide = P_pred + self.recovery_boost
             wide = self.associate(data, pose_pred, P_wide)
-            if wide.n_accepted and not self.kidnap.suspicious(wide):
+            if wide.n_accepted and not self.kidnap.suspicious(wide, data.features):
                 self._raw_association, self._recovered = assoc, True
                 self._Q = Q + self.recovery_boost
                 return pose_pred, P_wide, wide
