@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
+import math
 
 import gtsam
 import numpy as np
@@ -269,3 +270,52 @@ def test_the_recording_logs_the_fault_and_the_detection_at_their_steps(tmp_path)
     assert (ev.step, f"fault at step {ev.step}: kidnap: {ev.detail}") in events
     for k in declared:
         assert (k, f"step {k}: ekf detected a kidnapping") in events
+
+
+# ---- multipath and slips beyond the recovery's reach
+
+
+def test_multipath_candidates_are_farther_echoes_at_a_nearer_walls_bearing():
+    from graphloc.estimators.base import multipath_candidates
+
+    R = np.diag([math.radians(3.0) ** 2, 0.03**2])
+    wall = Feature(FeatureKind.WALL, np.array([0.50, 1.0]), R)
+    ghost = Feature(FeatureKind.WALL, np.array([0.52, 2.1]), R)  # same bearing, 1.1 m later
+    other = Feature(FeatureKind.WALL, np.array([2.00, 2.1]), R)  # another bearing: a real wall
+    corner = Feature(FeatureKind.CORNER, np.array([1.0, 1.0]), np.eye(2) * 1e-3)
+    assert multipath_candidates((wall, ghost, other, corner)).tolist() == [
+        False, True, False, False
+    ]  # fmt: skip
+    assert multipath_candidates((ghost, wall)).tolist() == [True, False]
+
+
+def test_multipath_echoes_raise_no_kidnapping_alarm():
+    sc = load_scenario(SCENARIOS / "faults_ghost.toml").with_overrides(
+        faults={"ghost_rate": 3.0, "ghost_start_step": 1, "ghost_end_step": -1}
+    )
+    run = simulate(sc, sc.seed)
+    (ev,) = run.faults
+    assert ev.kind == "ghost" and "ghost walls added" in ev.detail
+    for name in ("ekf", "isam2"):
+        est = estimators.create(name, sc)
+        est.initialize(gtsam.Pose2(*run.initial_pose), sc.estimators.initial_covariance)
+        outs = [est.step(s) for s in run.steps]
+        assert not any(o.kidnap_detected for o in outs), name
+        err = np.hypot(*(np.array([o.pose[:2] for o in outs]) - run.poses_true[:, :2]).T)
+        assert err.max() < TARGET_M, (name, err.max())
+
+
+def test_a_slip_beyond_the_recoverys_reach_is_declared_a_kidnapping(recwarn):
+    sc = load_scenario(SCENARIOS / "faults_slip.toml").with_overrides(
+        faults={"slip_m": 1.0, "slip_rad": 0.3}  # beyond recovery_sigma_* (0.2 m, 10°)
+    )
+    run = simulate(sc, sc.seed)
+    (ev,) = run.faults
+    est = estimators.create("ekf", sc)
+    est.initialize(gtsam.Pose2(*run.initial_pose), sc.estimators.initial_covariance)
+    outs = [est.step(s) for s in run.steps]
+    assert all(np.isfinite(o.pose).all() for o in outs)
+    declared = [o.index for o in outs if o.kidnap_detected]
+    need = sc.estimators.kidnap_steps
+    assert declared and declared[0] == ev.step + need - 1
+    assert not [w for w in recwarn if issubclass(w.category, RuntimeWarning)]
