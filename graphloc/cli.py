@@ -4,7 +4,8 @@ Subcommands (each a thin wrapper over one library function):
 
 - ``graphloc run [SCENARIO]``: :func:`graphloc.runner.run_scenario`;
 - ``graphloc compare [SCENARIO]``: :func:`graphloc.compare.compare_scenario`;
-- ``graphloc replay RUN.rrd``: :func:`graphloc.replay.replay`.
+- ``graphloc replay RUN.rrd``: :func:`graphloc.replay.replay`;
+- ``graphloc bench [--quick] [--out FILE]``: :func:`graphloc.bench.run_benchmark`.
 
 A user error (:class:`~graphloc.errors.GraphlocError`, a bad argument, an OS error on a
 file) prints one line, ``graphloc: error: <message>``, on stderr and exits with status 2;
@@ -133,8 +134,31 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_bench(args: argparse.Namespace) -> int:
+    import json
+
+    from graphloc.atomic import ensure_writable_dir, write_text
+    from graphloc.bench import format_table, run_benchmark
+
+    if args.out.is_dir():
+        raise GraphlocError("the output path is a folder, not a file", path=args.out, field="--out")
+    ensure_writable_dir(args.out.parent if str(args.out.parent) else Path("."), field="--out")
+
+    def progress(row: str, size: int, figures: dict) -> None:
+        if not args.quiet:
+            status = figures.get("error") or f"{figures.get('elapsed_s', 0.0):.1f} s"
+            print(f"  {row} {size:,}: {status}", file=sys.stderr, flush=True)
+
+    result = run_benchmark(quick=args.quick, progress=progress)
+    write_text(args.out, json.dumps(result, indent=2) + "\n")
+    print(format_table(result))
+    if not args.quiet:
+        print(f"\nwrote {args.out}")
+    return EXIT_OK
+
+
 def build_parser() -> argparse.ArgumentParser:
-    """The argument parser (subcommands ``run``, ``compare``, ``replay``)."""
+    """The argument parser (subcommands ``run``, ``compare``, ``replay``, ``bench``)."""
     parser = _Parser(
         prog="graphloc",
         description="Line-map robot localization from a rotary sonar and odometry on GTSAM.",
@@ -235,6 +259,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="step to show in the screenshot (default: the last)",
     )
     rep.set_defaults(handler=_cmd_replay)
+
+    bench = sub.add_parser("bench", help="time every stage beside GTSAM's floor, write JSON")
+    bench.add_argument("--quick", action="store_true", help="a reduced set, under a minute")
+    bench.add_argument(
+        "--out", type=Path, default=Path("bench.json"), help="JSON file (default bench.json)"
+    )
+    bench.add_argument("--quiet", "-q", action="store_true", help="no per-row progress")
+    bench.set_defaults(handler=_cmd_bench)
     return parser
 
 

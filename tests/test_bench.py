@@ -102,3 +102,15 @@ def test_targets_are_judged_from_the_rows():
         }
     )
     assert "MISSED" in table and "fixed_lag" in table
+
+
+def test_graphloc_bench_refuses_a_bad_output_path_before_measuring(tmp_path, capsys):
+    from graphloc.cli import main
+
+    assert main(["bench", "--quick", "--out", str(tmp_path)]) == 2  # a folder, not a file
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--out" in err[0] and "folder" in err[0]
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    assert main(["bench", "--out", str(blocker / "bench.json")]) == 2
+    assert "--out" in capsys.readouterr().err
