@@ -20,7 +20,7 @@ Workloads.
 Rows (``ROWS``): the sonar sweep and extraction; the linearization of one step's line
 measurements (stacked custom factor, built-in priors, and built-in ``PriorFactorPose2``
 per measurement as the floor); the EKF, iSAM2 and fixed-lag step (median, 99th percentile,
-medians of the first and last 10 % of steps); batch smoothing (the causal pass plus the
+medians of the first and last 10 % of steps); batch smoothing (its causal iSAM2 pass plus the
 final solve); ``graphloc run`` end to end; and where an online step's time goes. The floor
 rows feed GTSAM the graphs ours builds (same poses, same measurements, the true
 associations): one ``BetweenFactorPose2`` per step and the step's lines as one
@@ -863,7 +863,7 @@ def format_table(result: dict[str, Any]) -> str:
             out.append(f"{'':20s} {'':>7s} {'':>14s} medians: {parts}")
         if t["what"] == "batch":
             out.append(
-                f"{'':20s} {'':>7s} {'':>14s} causal (EKF) pass before it: {t['pass_s']:.2f} s"
+                f"{'':20s} {'':>7s} {'':>14s} causal (iSAM2) pass before it: {t['pass_s']:.2f} s"
             )
     out += ["", "targets:"]
     for t in result["targets"]:
