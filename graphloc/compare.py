@@ -419,6 +419,24 @@ def _mend_tail(path: Path) -> bool:
     return cut
 
 
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_record(rec: dict[str, Any]) -> bool:
+    """Whether ``rec`` has the top-level keys and types :func:`run_trial` writes."""
+    return (
+        _is_int(rec.get("trial"))
+        and _is_int(rec.get("seed"))
+        and _is_int(rec.get("steps"))
+        and isinstance(rec.get("distance_m"), (int, float))
+        and not isinstance(rec.get("distance_m"), bool)
+        and isinstance(rec.get("estimators"), dict)
+        and all(isinstance(b, dict) for b in rec["estimators"].values())
+        and isinstance(rec.get("features"), dict)
+    )
+
+
 def _load_finished(path: Path, fingerprint: str, seeds: set[int]) -> dict[int, dict]:
     done: dict[int, dict] = {}
     if not path.is_file():
@@ -430,7 +448,15 @@ def _load_finished(path: Path, fingerprint: str, seeds: set[int]) -> dict[int, d
         except json.JSONDecodeError:
             dropped += 1  # a line cut by a crash: that trial simply runs again
             continue
-        if rec.get("config") == fingerprint and rec.get("seed") in seeds:
+        if not isinstance(rec, dict):
+            dropped += 1
+            continue
+        if rec.get("config") != fingerprint:
+            continue  # another configuration's trial
+        if not _is_record(rec):
+            dropped += 1  # valid JSON but not a trial record: treated like a cut line
+            continue
+        if rec["seed"] in seeds:
             done[rec["trial"]] = rec
     if dropped:
         print(

@@ -58,3 +58,24 @@ def test_a_complete_last_line_without_its_newline_is_kept(two_trials, tmp_path, 
     assert _resume(tmp_path, trials=3) == [2]
     assert "unreadable" not in capsys.readouterr().err
     assert _trials(jsonl) == [0, 1, 2]
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        lambda rec: [rec["trial"]],  # valid JSON, not an object
+        lambda rec: {k: v for k, v in rec.items() if k != "trial"},  # a key missing
+        lambda rec: {**rec, "trial": str(rec["trial"])},  # a wrong type
+        lambda rec: {**rec, "seed": [rec["seed"]]},  # an unhashable seed
+        lambda rec: {**rec, "estimators": None},
+    ],
+)
+def test_a_well_formed_line_that_is_not_a_record_is_skipped_like_a_cut_one(
+    two_trials, tmp_path, capsys, bad
+):
+    first, second = two_trials.splitlines(keepends=True)
+    jsonl = tmp_path / "trials.jsonl"
+    jsonl.write_bytes(first + json.dumps(bad(json.loads(second))).encode() + b"\n")
+    assert _resume(tmp_path) == [1]
+    assert "skipped 1 unreadable line" in capsys.readouterr().err
+    assert _resume(tmp_path) == []
