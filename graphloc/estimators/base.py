@@ -491,12 +491,19 @@ class Estimator(abc.ABC):
         return self._online_trajectory()
 
     def _online_trajectory(self) -> Trajectory:
+        return self._trajectory(self._poses.array(), self._covs.array())
+
+    def _trajectory(
+        self, poses: np.ndarray, covariances: np.ndarray, map_lines: np.ndarray | None = None
+    ) -> Trajectory:
+        """This run's :class:`Trajectory` from ``(n, 3)`` poses and body-tangent covariances."""
         return Trajectory(
             self.name,
             self.step_indices(),
-            self._poses.array(),
-            self._covs.array().reshape(-1, 3, 3),
+            poses,
+            covariances.reshape(-1, 3, 3),
             tuple(self.kidnap.detected),
+            map_lines,
         )
 
     def step_indices(self) -> np.ndarray:

@@ -150,14 +150,7 @@ class BatchEstimator(Estimator):
             raise GraphlocError(
                 "batch solution is not finite in the final solve", field="estimators.batch"
             )
-        return Trajectory(
-            self.name,
-            self.step_indices(),
-            poses,
-            covs.reshape(-1, 3, 3),
-            tuple(self.kidnap.detected),
-            self.builder.refined_lines(self.values),
-        )
+        return self._trajectory(poses, covs, self.builder.refined_lines(self.values))
 
 
 def cramer_rao_bound(

@@ -77,13 +77,7 @@ class FixedLagEstimator(Estimator):
             for k in range(len(self._smoothed), self._n)
         ]
         rows = np.concatenate([self._smoothed.array(), np.array(window).reshape(-1, 12)])
-        return Trajectory(
-            self.name,
-            self.step_indices(),
-            rows[:, :3].copy(),
-            rows[:, 3:].reshape(-1, 3, 3),
-            tuple(self.kidnap.detected),
-        )
+        return self._trajectory(rows[:, :3].copy(), rows[:, 3:])
 
     def _forget_old_lines(self, n: int) -> None:
         # The smoother marginalizes keys stamped before n − lag at the coming update; a line

@@ -121,11 +121,4 @@ class Isam2Estimator(Estimator):
         est = self.isam.calculateBestEstimate()
         poses = self._pose_array(est)
         covs = np.array([self.isam.marginalCovariance(X(i)) for i in range(self._n)])
-        return Trajectory(
-            self.name,
-            self.step_indices(),
-            poses,
-            covs.reshape(-1, 3, 3),
-            tuple(self.kidnap.detected),
-            self.builder.refined_lines(est),
-        )
+        return self._trajectory(poses, covs, self.builder.refined_lines(est))
