@@ -448,16 +448,10 @@ def associate(
 
     Parameters
     ----------
-    features
-        The step's features (sensor frame).
-    pose
-        Predicted robot pose, world frame.
-    P_pose
-        ``(3, 3)`` its covariance, GTSAM Pose2 body tangent.
+    features, pose, P_pose, gate_d2, ambiguity_margin, C_line
+        As in :func:`associate_candidates`.
     world_map
         A ``graphloc.linemap.LineMap``.
-    gate_d2, ambiguity_margin, C_line
-        As in :func:`associate_candidates`.
     max_range_m
         Sonar range, metres.
     visibility_margin_m
