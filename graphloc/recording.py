@@ -22,44 +22,31 @@ from typing import Any
 
 import numpy as np
 
-from graphloc.entities import ASSOCIATIONS as ASSOCIATIONS
-from graphloc.entities import EVENTS as EVENTS
-from graphloc.entities import FEATURE_CORNERS as FEATURE_CORNERS
-from graphloc.entities import FEATURE_WALLS as FEATURE_WALLS
-from graphloc.entities import MAP_CORNERS as MAP_CORNERS
-from graphloc.entities import MAP_WALLS as MAP_WALLS
-from graphloc.entities import METRICS, TRUTH_NAME, WORLD
-from graphloc.entities import SCAN as SCAN
-from graphloc.entities import SERIES as SERIES
-from graphloc.entities import TIMELINE as TIMELINE
-from graphloc.entities import TRUE_POSE as TRUE_POSE
-from graphloc.entities import entity_paths as entity_paths
-from graphloc.entities import estimator_ellipse as estimator_ellipse
-from graphloc.entities import estimator_path as estimator_path
-from graphloc.entities import estimator_pose as estimator_pose
-from graphloc.entities import series_path as series_path
+from graphloc.entities import (
+    ASSOCIATIONS,
+    EVENTS,
+    FEATURE_CORNERS,
+    FEATURE_WALLS,
+    MAP_CORNERS,
+    MAP_WALLS,
+    METRICS,
+    SCAN,
+    TIMELINE,
+    TRUE_POSE,
+    TRUTH_NAME,
+    WORLD,
+    estimator_ellipse,
+    estimator_path,
+    estimator_pose,
+    series_path,
+)
 
 __all__ = [
-    "ASSOCIATIONS",
-    "EVENTS",
-    "FEATURE_CORNERS",
-    "FEATURE_WALLS",
-    "MAP_CORNERS",
-    "MAP_WALLS",
-    "SCAN",
-    "SERIES",
-    "TIMELINE",
-    "TRUE_POSE",
     "NullLogger",
     "RerunLogger",
     "covariance_ellipse_world",
     "default_blueprint",
-    "entity_paths",
-    "estimator_ellipse",
-    "estimator_path",
-    "estimator_pose",
     "map_bounds",
-    "series_path",
 ]
 
 _PALETTE = {

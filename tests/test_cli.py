@@ -11,7 +11,7 @@ import pyarrow as pa
 import pytest
 from rerun.chunk import RrdReader
 
-from graphloc import recording
+from graphloc import entities
 from graphloc.cli import main
 from graphloc.compare import compare_scenario
 from graphloc.runner import run_scenario
@@ -117,11 +117,11 @@ def test_recording_of_a_real_run(cli_run):
             batch = chunk.to_record_batch()
             steps = pa.array(batch.column(batch.schema.get_field_index("step"))).to_pylist()
             rows[chunk.entity_path] += len(steps)
-    assert static["/" + recording.MAP_WALLS] and static["/" + recording.MAP_CORNERS]
-    for entity in recording.entity_paths(["isam2", "odometry"]):
+    assert static["/" + entities.MAP_WALLS] and static["/" + entities.MAP_CORNERS]
+    for entity in entities.entity_paths(["isam2", "odometry"]):
         assert rows["/" + entity] == n, entity
-    for series in recording.SERIES:
-        assert rows["/" + recording.series_path(series, "isam2")] == n
+    for series in entities.SERIES:
+        assert rows["/" + entities.series_path(series, "isam2")] == n
 
 
 def test_run_prints_table_one(tmp_path, capsys):

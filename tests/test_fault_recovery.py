@@ -255,13 +255,13 @@ def test_comparison_results_and_report_count_the_kidnapping_alarms():
 def test_the_recording_logs_the_fault_and_the_detection_at_their_steps(tmp_path):
     from rerun.chunk import RrdReader
 
-    from graphloc import recording
+    from graphloc import entities
 
     sc = load_scenario(SCENARIOS / "faults_kidnap.toml")
     run_scenario(sc, "ekf", out_dir=tmp_path, progress=False, timing=False)
     events = []
     for chunk in RrdReader(tmp_path / "run.rrd").stream().to_chunks():
-        if chunk.entity_path == "/" + recording.EVENTS:
+        if chunk.entity_path == "/" + entities.EVENTS:
             batch = chunk.to_record_batch()
             col = {n: batch.column(i).to_pylist() for i, n in enumerate(batch.schema.names)}
             events += [(s, t[0]) for s, t in zip(col["step"], col["TextLog:text"], strict=True)]

@@ -11,6 +11,7 @@ import pyarrow as pa
 import pytest
 from rerun.chunk import RrdReader
 
+from graphloc import entities as ent
 from graphloc import recording as rec
 from graphloc.measurements import Feature, FeatureKind
 
@@ -62,7 +63,7 @@ def _fake_run(path, n_steps=12, names=("odometry", "isam2")):
             logger.log_event(f"step {k}: isam2 gated out 1 feature", level="WARN")
     steps = np.arange(n_steps)
     for n in names:
-        logger.log_series(n, steps, **{s: np.linspace(0, 1, n_steps) for s in rec.SERIES})
+        logger.log_series(n, steps, **{s: np.linspace(0, 1, n_steps) for s in ent.SERIES})
         logger.log_path(n, np.column_stack([1.5 * steps, 0 * steps, 0 * steps]))
     logger.close()
     return names
@@ -95,21 +96,21 @@ def test_file_is_renamed_into_place(fake_recording):
 
 def test_map_is_static(fake_recording):
     _, static = _read(fake_recording[0])
-    assert static["/" + rec.MAP_WALLS] is True
-    assert static["/" + rec.MAP_CORNERS] is True
-    assert static["/" + rec.estimator_path("isam2")] is True
+    assert static["/" + ent.MAP_WALLS] is True
+    assert static["/" + ent.MAP_CORNERS] is True
+    assert static["/" + ent.estimator_path("isam2")] is True
 
 
 def test_every_per_step_entity_has_one_row_per_step(fake_recording):
     path, names = fake_recording
     rows, static = _read(path)
-    for entity in rec.entity_paths(names):
+    for entity in ent.entity_paths(names):
         assert sorted(rows["/" + entity]) == list(range(12)), entity
         assert static["/" + entity] is False
     for n in names:
-        for s in rec.SERIES:
-            assert sorted(rows["/" + rec.series_path(s, n)]) == list(range(12))
-    assert sorted(rows["/" + rec.EVENTS]) == [0, 4, 8]
+        for s in ent.SERIES:
+            assert sorted(rows["/" + ent.series_path(s, n)]) == list(range(12))
+    assert sorted(rows["/" + ent.EVENTS]) == [0, 4, 8]
 
 
 def test_recording_has_a_blueprint(fake_recording):
