@@ -48,13 +48,21 @@ factor on a ``Pose2`` carries both rows with an error linear in ``(t, θ)``. Cor
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import gtsam
 import numpy as np
 
 from factors.lines import wrap_angle
 
-__all__ = ["line_prior_factors", "separable_covariances", "side_normalized_lines"]
+__all__ = [
+    "LineCollapse",
+    "collapse_line_measurements",
+    "collapsed_prior_factors",
+    "line_prior_factors",
+    "separable_covariances",
+    "side_normalized_lines",
+]
 
 #: Eigenvalue ratio below which the normal matrix counts as rank one (parallel lines).
 _RANK_TOL = 1e-12
@@ -137,6 +145,123 @@ def _translation_sqrt_info(
     return np.array([[sl * vx, sl * vy], [0.0, 0.0]]), np.array([vx * proj, vy * proj])
 
 
+class LineCollapse(NamedTuple):
+    """A step's lines summed into the two quadratics of the collapsed form.
+
+    Attributes
+    ----------
+    m00, m01, m11
+        ``M = Σ n nᵀ / σ_r²`` (world frame, m⁻²).
+    r0, r1
+        ``M p* = [r0, r1]`` (m⁻¹).
+    theta_rad
+        ``θ̄``, the information-weighted mean heading.
+    w_sum
+        ``W = Σ σ_φ⁻²`` (rad⁻²): the rotation prior's information.
+    """
+
+    m00: float
+    m01: float
+    m11: float
+    r0: float
+    r1: float
+    theta_rad: float
+    w_sum: float
+
+
+def _checked(
+    lines_world: np.ndarray, z_meas: np.ndarray, covariances: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    z = np.asarray(z_meas, dtype=float).reshape(-1, 2)
+    cov = np.asarray(covariances, dtype=float).reshape(-1, 2, 2)
+    lines_w = np.asarray(lines_world, dtype=float).reshape(-1, 2)
+    k = len(lines_w)
+    if z.shape != (k, 2) or cov.shape != (k, 2, 2):
+        raise ValueError(f"{k} lines but {len(z)} measurements and {len(cov)} covariances")
+    if cov[:, 0, 1].any() or cov[:, 1, 0].any():
+        raise ValueError("line priors need diagonal covariances with positive variances")
+    return lines_w, z, cov
+
+
+def _side(a_w: float, rho_w: float, x: float, y: float) -> tuple[float, float, float, float]:
+    """``(n_x, n_y, ρ, α)`` of a world line on the robot's side (the rule of
+    :func:`side_normalized_lines`, ``−0`` flips too)."""
+    nx, ny = math.cos(a_w), math.sin(a_w)
+    if math.copysign(1.0, rho_w - x * nx - y * ny) < 0.0:
+        return -nx, -ny, -rho_w, a_w + math.pi
+    return nx, ny, rho_w, a_w
+
+
+def collapse_line_measurements(
+    lines_world: np.ndarray,
+    z_meas: np.ndarray,
+    covariances: np.ndarray,
+    pose_side: gtsam.Pose2 | np.ndarray,
+) -> LineCollapse:
+    """Sum ``k ≥ 1`` line measurements into :class:`LineCollapse` (the module docstring).
+
+    Parameters are those of :func:`line_prior_factors`.
+
+    Raises
+    ------
+    ValueError
+        On mismatched shapes, ``k = 0``, or a covariance that is not diagonal with
+        positive variances.
+    """
+    lines_w, z, cov = _checked(lines_world, z_meas, covariances)
+    if len(lines_w) == 0:
+        raise ValueError("no lines to collapse")
+    x, y = _xy(pose_side)
+    # One scalar pass over the (few) lines: cheaper than a dozen small numpy calls.
+    a00 = a01 = a11 = r0 = r1 = 0.0  # M and its right-hand side
+    anchor = w_sum = off_sum = 0.0
+    rows = zip(lines_w.tolist(), z.tolist(), cov.tolist(), strict=True)
+    for i, ((a_w, rho_w), (phi, r), ((var_phi, _), (_, var_r))) in enumerate(rows):
+        if not (var_phi > 0.0 and var_r > 0.0):
+            raise ValueError("line priors need diagonal covariances with positive variances")
+        nx, ny, rho, alpha = _side(a_w, rho_w, x, y)
+        c = rho - r  # n·t* = c for the position the range row wants
+        theta_star = alpha - phi
+        w = 1.0 / var_r
+        a00 += w * nx * nx
+        a01 += w * nx * ny
+        a11 += w * ny * ny
+        r0 += w * c * nx
+        r1 += w * c * ny
+        # Offsets from one anchor, wrapped: a plain mean of angles near ±π would be wrong.
+        if i == 0:
+            anchor = theta_star
+        w_sum += 1.0 / var_phi
+        off_sum += (1.0 / var_phi) * wrap_angle(theta_star - anchor)
+    return LineCollapse(a00, a01, a11, r0, r1, anchor + off_sum / w_sum, w_sum)
+
+
+def collapsed_prior_factors(pose_key: int, collapse: LineCollapse) -> list[gtsam.NonlinearFactor]:
+    """One ``PoseTranslationPrior2D`` and one ``PoseRotationPrior2D`` from a collapse.
+
+    Parameters
+    ----------
+    pose_key
+        Key of the ``Pose2`` variable.
+    collapse
+        The step's :class:`LineCollapse` (from :func:`collapse_line_measurements` or an
+        equivalent compiled path).
+    """
+    c = collapse
+    U, p_star = _translation_sqrt_info(c.m00, c.m01, c.m11, c.r0, c.r1)
+    key = int(pose_key)
+    return [
+        gtsam.PoseTranslationPrior2D(
+            key, p_star, gtsam.noiseModel.Gaussian.SqrtInformation(U, False)
+        ),
+        gtsam.PoseRotationPrior2D(
+            key,
+            gtsam.Rot2(c.theta_rad),
+            gtsam.noiseModel.Isotropic.Sigma(1, 1.0 / math.sqrt(c.w_sum)),
+        ),
+    ]
+
+
 def line_prior_factors(
     pose_key: int,
     lines_world: np.ndarray,
@@ -175,65 +300,26 @@ def line_prior_factors(
     ValueError
         On mismatched shapes or a covariance that is not diagonal with positive variances.
     """
-    z = np.asarray(z_meas, dtype=float).reshape(-1, 2)
-    cov = np.asarray(covariances, dtype=float).reshape(-1, 2, 2)
-    lines_w = np.asarray(lines_world, dtype=float).reshape(-1, 2)
-    k = len(lines_w)
-    if z.shape != (k, 2) or cov.shape != (k, 2, 2):
-        raise ValueError(f"{k} lines but {len(z)} measurements and {len(cov)} covariances")
-    if k == 0:
+    lines_w, z, cov = _checked(lines_world, z_meas, covariances)
+    if len(lines_w) == 0:
         return []
-    if cov[:, 0, 1].any() or cov[:, 1, 0].any():
-        raise ValueError("line priors need diagonal covariances with positive variances")
+    if collapse:
+        return collapsed_prior_factors(
+            pose_key, collapse_line_measurements(lines_w, z, cov, pose_side)
+        )
     key = int(pose_key)
     x, y = _xy(pose_side)
-    # One scalar pass over the (few) lines: cheaper than a dozen small numpy calls, and
-    # this runs once per step on the online path.
-    a00 = a01 = a11 = r0 = r1 = 0.0  # M and its right-hand side
-    thetas: list[float] = []
-    w_phis: list[float] = []
     out: list[gtsam.NonlinearFactor] = []
     rows = zip(lines_w.tolist(), z.tolist(), cov.tolist(), strict=True)
     for (a_w, rho_w), (phi, r), ((var_phi, _), (_, var_r)) in rows:
         if not (var_phi > 0.0 and var_r > 0.0):
             raise ValueError("line priors need diagonal covariances with positive variances")
-        nx, ny = math.cos(a_w), math.sin(a_w)
-        # The side rule of side_normalized_lines (−0 flips too): n = ±n_W, ρ = ±ρ_W.
-        if math.copysign(1.0, rho_w - x * nx - y * ny) < 0.0:
-            nx, ny, rho_w, a_w = -nx, -ny, -rho_w, a_w + math.pi
-        c = rho_w - r  # n·t* = c for the position the range row wants
-        theta_star = a_w - phi
-        if not collapse:
-            sr = math.sqrt(var_r)
-            U = np.array([[-nx / sr, -ny / sr], [0.0, 0.0]])
-            noise = gtsam.noiseModel.Gaussian.SqrtInformation(U, False)
-            out.append(gtsam.PoseTranslationPrior2D(key, np.array([nx * c, ny * c]), noise))
-            rot_noise = gtsam.noiseModel.Isotropic.Sigma(1, math.sqrt(var_phi))
-            out.append(gtsam.PoseRotationPrior2D(key, gtsam.Rot2(theta_star), rot_noise))
-            continue
-        w = 1.0 / var_r
-        a00 += w * nx * nx
-        a01 += w * nx * ny
-        a11 += w * ny * ny
-        r0 += w * c * nx
-        r1 += w * c * ny
-        thetas.append(theta_star)
-        w_phis.append(1.0 / var_phi)
-    if not collapse:
-        return out
-    U, p_star = _translation_sqrt_info(a00, a01, a11, r0, r1)
-    # Offsets from one anchor, wrapped: a plain mean of angles near ±π would be wrong.
-    anchor = thetas[0]
-    w_phi = np.array(w_phis)
-    w_sum = float(w_phi.sum())
-    off_sum = float(w_phi @ wrap_angle(np.array(thetas) - anchor))
-    return [
-        gtsam.PoseTranslationPrior2D(
-            key, p_star, gtsam.noiseModel.Gaussian.SqrtInformation(U, False)
-        ),
-        gtsam.PoseRotationPrior2D(
-            key,
-            gtsam.Rot2(anchor + off_sum / w_sum),
-            gtsam.noiseModel.Isotropic.Sigma(1, 1.0 / math.sqrt(w_sum)),
-        ),
-    ]
+        nx, ny, rho, alpha = _side(a_w, rho_w, x, y)
+        c = rho - r
+        sr = math.sqrt(var_r)
+        U = np.array([[-nx / sr, -ny / sr], [0.0, 0.0]])
+        noise = gtsam.noiseModel.Gaussian.SqrtInformation(U, False)
+        out.append(gtsam.PoseTranslationPrior2D(key, np.array([nx * c, ny * c]), noise))
+        rot_noise = gtsam.noiseModel.Isotropic.Sigma(1, math.sqrt(var_phi))
+        out.append(gtsam.PoseRotationPrior2D(key, gtsam.Rot2(alpha - phi), rot_noise))
+    return out

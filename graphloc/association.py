@@ -26,13 +26,20 @@ uncertainty does not hide the right wall.
 Collinear segments share one infinite line; they are one candidate, not an ambiguity.
 
 Everything here is pure: features, a pose and a map in, a frozen :class:`Association` out.
+
+Two implementations of :func:`associate` compute the same thing: a compiled one
+(``graphloc.native``, one call per step) and the NumPy reference here
+(:func:`candidate_walls`, :func:`candidate_corners`, :func:`associate_candidates`).
+``backend="auto"`` takes the compiled one when it was built; the tests hold the two to
+the same statuses, matches and ``d²``.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import cached_property
 from typing import NamedTuple
 
 import gtsam
@@ -40,7 +47,8 @@ import numpy as np
 
 from factors.corners import predict_corners
 from factors.lines import predict_lines, wrap_angle
-from graphloc.measurements import Feature, FeatureKind
+from graphloc.measurements import Feature, FeatureKind, FeatureStack, stack_features
+from graphloc.native import KERNELS
 
 __all__ = [
     "Association",
@@ -84,24 +92,52 @@ class Match(NamedTuple):
     d2: float
 
 
+def _empty(dtype: type) -> np.ndarray:
+    return np.zeros(0, dtype=dtype)
+
+
 @dataclass(frozen=True)
 class Association:
     """The outcome of associating one step's features.
 
     Attributes
     ----------
-    matches
-        Accepted pairings, walls first then corners, each in feature order.
     status
         ``(n_features,)`` :class:`MatchStatus` code of each feature.
     nearest_d2
         ``(n_features,)`` smallest ``d²`` over the feature's candidates, gate or not
         (``inf`` without any candidate): the statistic behind kidnap detection.
+    feature_index, map_index, is_wall, d2
+        ``(n_accepted,)`` each: the accepted pairings as arrays, walls first then corners,
+        each in feature order — the feature, the wall or corner index in the map, its
+        kind, and the match's ``d²``.
+    stack_rows
+        ``(n_accepted,)`` the rows of the matched features in the step's
+        :class:`~graphloc.measurements.FeatureStack`.
     """
 
-    matches: tuple[Match, ...]
     status: np.ndarray
     nearest_d2: np.ndarray
+    feature_index: np.ndarray = field(default_factory=lambda: _empty(int))
+    map_index: np.ndarray = field(default_factory=lambda: _empty(int))
+    is_wall: np.ndarray = field(default_factory=lambda: _empty(bool))
+    d2: np.ndarray = field(default_factory=lambda: _empty(float))
+    stack_rows: np.ndarray = field(default_factory=lambda: _empty(int))
+
+    @cached_property
+    def matches(self) -> tuple[Match, ...]:
+        """The accepted pairings as :class:`Match` tuples (same order as the arrays)."""
+        wall, corner = FeatureKind.WALL, FeatureKind.CORNER
+        return tuple(
+            Match(f, j, wall if w else corner, d)
+            for f, j, w, d in zip(
+                self.feature_index.tolist(),
+                self.map_index.tolist(),
+                self.is_wall.tolist(),
+                self.d2.tolist(),
+                strict=True,
+            )
+        )
 
     @property
     def n_features(self) -> int:
@@ -111,7 +147,7 @@ class Association:
     @property
     def n_accepted(self) -> int:
         """Features matched."""
-        return len(self.matches)
+        return int(self.feature_index.shape[0])
 
     @property
     def n_gated(self) -> int:
@@ -128,7 +164,7 @@ class Association:
     @property
     def nis(self) -> np.ndarray:
         """``(n_accepted,)`` squared Mahalanobis distances of the matches."""
-        return np.array([m.d2 for m in self.matches], dtype=float)
+        return self.d2
 
     def of_kind(self, kind: FeatureKind) -> tuple[Match, ...]:
         """The matches of one kind."""
@@ -240,113 +276,71 @@ def candidate_corners(
 
 
 def _mahalanobis(
-    z_meas: np.ndarray,
-    R: np.ndarray,
-    z_pred: np.ndarray,
-    C_pred: np.ndarray,
-    n_wall_rows: int,
-    n_wall_cols: int,
+    z_meas: np.ndarray, R: np.ndarray, z_pred: np.ndarray, C_pred: np.ndarray, wrap: bool
 ) -> np.ndarray:
-    """``(n_features, n_candidates)`` ``d²`` with ``S = C_pred[c] + R[f]`` (2x2, closed form).
+    """``(n_rows, n_candidates)`` ``d²`` with ``S = C_pred[c] + R[f]`` (2x2, closed form).
 
-    The first ``n_wall_rows`` features and ``n_wall_cols`` candidates are walls (angle row
-    wrapped); wall-corner pairs get ``+inf``.
+    ``wrap``: the first coordinate is an angle (walls), its innovation is wrapped.
     """
     nu = z_meas[:, None, :] - z_pred[None, :, :]
-    if n_wall_rows and n_wall_cols:
-        block = nu[:n_wall_rows, :n_wall_cols, 0]
-        nu[:n_wall_rows, :n_wall_cols, 0] = wrap_angle(block)
+    n0, n1 = (wrap_angle(nu[..., 0]) if wrap else nu[..., 0]), nu[..., 1]
     # S = R[f] + C_pred[c], entry by entry; a covariance is symmetric, so one off-diagonal
     # term (the mean of the two, should rounding have split them).
     a = R[:, 0, 0][:, None] + C_pred[:, 0, 0][None, :]
     b = 0.5 * ((R[:, 0, 1] + R[:, 1, 0])[:, None] + (C_pred[:, 0, 1] + C_pred[:, 1, 0])[None, :])
     d = R[:, 1, 1][:, None] + C_pred[:, 1, 1][None, :]
     det = a * d - b * b
-    n0, n1 = nu[..., 0], nu[..., 1]
     q = d * n0 * n0 - 2.0 * b * n0 * n1 + a * n1 * n1
     d2 = np.full(q.shape, np.inf)
     np.divide(q, det, out=d2, where=det > 0)  # a singular S explains nothing
-    d2[:n_wall_rows, n_wall_cols:] = np.inf
-    d2[n_wall_rows:, :n_wall_cols] = np.inf
     return d2
 
 
 def _assign(
-    d2: np.ndarray,
-    cand: np.ndarray,
-    cand_is_wall: np.ndarray,
-    gate_d2: float,
-    margin: float,
-    status: np.ndarray,
-    nearest: np.ndarray,
-    feat_idx: np.ndarray,
-) -> list[Match]:
-    valid = status[feat_idx] != MatchStatus.INVALID
-    if cand.size == 0:
-        status[feat_idx[valid]] = MatchStatus.GATED
-        return []
-    best_col = np.argmin(d2, axis=1)
-    best = d2[np.arange(d2.shape[0]), best_col]
-    nearest[feat_idx[valid]] = best[valid]
-    inside = valid & (best < gate_d2)
-    if cand.size > 1:
+    d2: np.ndarray, gate_d2: float, margin: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per row: status code, nearest ``d²`` (``inf`` without candidates), nearest column."""
+    n_rows, n_cand = d2.shape
+    if n_cand == 0:
+        return (
+            np.full(n_rows, MatchStatus.GATED, dtype=np.int8),
+            np.full(n_rows, np.inf),
+            np.zeros(n_rows, dtype=int),
+        )
+    col = np.argmin(d2, axis=1)
+    best = d2[np.arange(n_rows), col]
+    inside = best < gate_d2
+    status = np.where(inside, MatchStatus.ACCEPTED, MatchStatus.GATED).astype(np.int8)
+    if n_cand > 1:
         second = np.partition(d2, 1, axis=1)[:, 1]
         ambiguous = inside & (second < gate_d2)
         # Only where both are inside the gate (finite): no inf - inf.
         ambiguous[ambiguous] = second[ambiguous] - best[ambiguous] < margin
-    else:
-        ambiguous = np.zeros_like(inside)
-    status[feat_idx[valid & ~inside]] = MatchStatus.GATED
-    status[feat_idx[ambiguous]] = MatchStatus.AMBIGUOUS
-    accepted = inside & ~ambiguous
-    status[feat_idx[accepted]] = MatchStatus.ACCEPTED
-    wall, corner = FeatureKind.WALL, FeatureKind.CORNER
-    return [
-        Match(
-            int(feat_idx[r]),
-            int(cand[best_col[r]]),
-            wall if cand_is_wall[best_col[r]] else corner,
-            float(best[r]),
-        )
-        for r in np.nonzero(accepted)[0]
-    ]
+        status[ambiguous] = MatchStatus.AMBIGUOUS
+    return status, best, col
 
 
-def _stack_measurements(
-    features: Sequence[Feature], f_idx: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(n, 2)`` measurements, ``(n, 2, 2)`` covariances and the ``(n,)`` invalid mask.
-
-    Invalid: a measurement that is not a finite 2-vector, or a covariance that is not a
-    finite, symmetric, positive-definite 2x2 matrix (a zero or negative variance would
-    give the feature infinite weight in the estimators' updates).
-    """
-    try:
-        z = np.array([features[i].z for i in f_idx], dtype=float).reshape(-1, 2)
-        R = np.array([features[i].covariance for i in f_idx], dtype=float).reshape(-1, 2, 2)
-        shape_ok = True
-        if z.shape[0] != len(f_idx) or R.shape[0] != len(f_idx):
-            raise ValueError("a measurement or covariance of the wrong size")
-    except ValueError:  # rare: some feature has the wrong shape; sort them one by one
-        zs = [np.asarray(features[i].z, dtype=float) for i in f_idx]
-        Rs = [np.asarray(features[i].covariance, dtype=float) for i in f_idx]
-        shape_ok = np.array(
-            [a.shape == (2,) and c.shape == (2, 2) for a, c in zip(zs, Rs, strict=True)], bool
-        )
-        z = np.array([a if ok else np.zeros(2) for a, ok in zip(zs, shape_ok, strict=True)])
-        R = np.array([c if ok else np.eye(2) for c, ok in zip(Rs, shape_ok, strict=True)])
-        z, R = z.reshape(-1, 2), R.reshape(-1, 2, 2)
-    R4 = R.reshape(-1, 4)
-    a, b, c, d = R4.T
-    with np.errstate(invalid="ignore", over="ignore"):  # such rows fail the finite test
-        # Positive definite (for a 2x2: a > 0 and det > 0), symmetric up to rounding.
-        ok = (a > 0.0) & (a * d - b * c > 0.0) & (np.abs(b - c) <= 1e-9 * (a + d))
-    ok &= np.isfinite(z).all(axis=1) & np.isfinite(R4).all(axis=1) & shape_ok
-    return z, R, ~ok
+def _result(
+    stack: FeatureStack,
+    row_status: np.ndarray,
+    row_nearest: np.ndarray,
+    rows: np.ndarray,
+    map_index: np.ndarray,
+    d2: np.ndarray,
+) -> Association:
+    """Per-row outcomes (stack order) to an :class:`Association` (feature order)."""
+    n = len(stack)
+    status = np.empty(n, dtype=np.int8)
+    nearest = np.empty(n)
+    status[stack.order] = row_status
+    nearest[stack.order] = row_nearest
+    return Association(
+        status, nearest, stack.order[rows], map_index, rows < stack.n_walls, d2, rows
+    )
 
 
 def associate_candidates(
-    features: Sequence[Feature],
+    features: Sequence[Feature] | FeatureStack,
     pose: gtsam.Pose2,
     P_pose: np.ndarray,
     lines_world: np.ndarray,
@@ -358,12 +352,12 @@ def associate_candidates(
     ambiguity_margin: float,
     C_line: np.ndarray | None = None,
 ) -> Association:
-    """Associate features with given candidate walls and corners (the pure core).
+    """Associate features with given candidate walls and corners (the NumPy reference core).
 
     Parameters
     ----------
     features
-        The step's features (sensor frame).
+        The step's features (sensor frame), or their :class:`FeatureStack`.
     pose
         Predicted robot pose, world frame.
     P_pose
@@ -388,52 +382,125 @@ def associate_candidates(
     -------
     Association
     """
-    n = len(features)
-    status = np.full(n, MatchStatus.GATED, dtype=np.int8)
-    nearest = np.full(n, np.inf)
-    if n == 0:
-        return Association((), status, nearest)
-    # One pass over both kinds: rows are features (walls first), columns candidates (walls
-    # first); a wall never matches a corner, so the cross blocks are +inf.
-    is_wall = [f.kind is FeatureKind.WALL for f in features]
-    f_idx = np.array(
-        [i for i in range(n) if is_wall[i]] + [i for i in range(n) if not is_wall[i]], dtype=int
-    )
-    n_fw = sum(is_wall)
-    z, R, bad = _stack_measurements(features, f_idx)
-    if bad.any():
-        status[f_idx[bad]] = MatchStatus.INVALID
-        z[bad], R[bad] = 0.0, np.eye(2)  # placeholders; these rows are never assigned
-    wall_cand = np.asarray(wall_candidates, dtype=int) if n_fw else np.zeros(0, dtype=int)
-    corner_cand = np.asarray(corner_candidates, dtype=int) if n_fw < n else np.zeros(0, dtype=int)
+    stack = features if isinstance(features, FeatureStack) else stack_features(features)
+    n, n_fw = len(stack), stack.n_walls
     x, y, th = pose.x(), pose.y(), pose.theta()
-    z_parts, J_parts = [], []
-    if wall_cand.size:
-        zl, Jl, Jm = predict_lines(x, y, th, np.asarray(lines_world, dtype=float)[wall_cand])
-        z_parts.append(zl)
-        J_parts.append(Jl)
-    if corner_cand.size:
-        pts = np.asarray(corners_world, dtype=float)[corner_cand]
-        zc, Jc, _ = predict_corners(x, y, th, pts)
-        z_parts.append(zc)
-        J_parts.append(Jc)
-    cand = np.concatenate([wall_cand, corner_cand])
-    cand_is_wall = np.arange(cand.size) < wall_cand.size
-    if cand.size:
-        z_pred = z_parts[0] if len(z_parts) == 1 else np.concatenate(z_parts)
-        J = J_parts[0] if len(J_parts) == 1 else np.concatenate(J_parts)
-        C_pred = J @ np.asarray(P_pose, dtype=float) @ J.transpose(0, 2, 1)
-        if C_line is not None and wall_cand.size:
-            C_pred[: wall_cand.size] += Jm @ C_line @ Jm.transpose(0, 2, 1)
-        d2 = _mahalanobis(z, R, z_pred, C_pred, n_fw, wall_cand.size)
-    else:
-        d2 = np.zeros((n, 0))
-    matches = _assign(d2, cand, cand_is_wall, gate_d2, ambiguity_margin, status, nearest, f_idx)
-    return Association(tuple(matches), status, nearest)
+    P = np.asarray(P_pose, dtype=float)
+    parts = []  # per kind: status, nearest, column of the nearest, the candidates
+    if n_fw:
+        cand = np.asarray(wall_candidates, dtype=int)
+        d2 = np.zeros((n_fw, 0))
+        if cand.size:
+            lines = np.asarray(lines_world, dtype=float)[cand]
+            zl, Jl, Jm = predict_lines(x, y, th, lines, line_jacobian=C_line is not None)
+            C_pred = Jl @ P @ Jl.transpose(0, 2, 1)
+            if C_line is not None:
+                C_pred += Jm @ C_line @ Jm.transpose(0, 2, 1)
+            d2 = _mahalanobis(stack.z[:n_fw], stack.covariance[:n_fw], zl, C_pred, True)
+        parts.append((*_assign(d2, gate_d2, ambiguity_margin), cand))
+    if n_fw < n:
+        cand = np.asarray(corner_candidates, dtype=int)
+        d2 = np.zeros((n - n_fw, 0))
+        if cand.size:
+            pts = np.asarray(corners_world, dtype=float)[cand]
+            zc, Jc, _ = predict_corners(x, y, th, pts)
+            C_pred = Jc @ P @ Jc.transpose(0, 2, 1)
+            d2 = _mahalanobis(stack.z[n_fw:], stack.covariance[n_fw:], zc, C_pred, False)
+        parts.append((*_assign(d2, gate_d2, ambiguity_margin), cand))
+    if not parts:
+        return Association(np.zeros(0, dtype=np.int8), np.zeros(0))
+    status = np.concatenate([p[0] for p in parts])
+    nearest = np.concatenate([p[1] for p in parts])
+    status[stack.invalid] = MatchStatus.INVALID
+    nearest[stack.invalid] = np.inf
+    map_of_row = np.concatenate(
+        [p[3][p[2]] if p[3].size else np.zeros(len(p[2]), dtype=int) for p in parts]
+    )
+    rows = np.nonzero(status == MatchStatus.ACCEPTED)[0]
+    return _result(stack, status, nearest, rows, map_of_row[rows], nearest[rows])
+
+
+class _KernelMap(NamedTuple):
+    """A map's arrays as the compiled kernel reads them (contiguous float64 / int64)."""
+
+    starts: np.ndarray
+    edges: np.ndarray
+    len2: np.ndarray
+    lines: np.ndarray
+    rep: np.ndarray
+    corners: np.ndarray
+    corner_dirs: np.ndarray
+    corner_walls: np.ndarray
+
+
+_KERNEL_MAPS: dict[int, tuple[object, _KernelMap]] = {}
+
+
+def _kernel_map(world_map) -> _KernelMap:
+    hit = _KERNEL_MAPS.get(id(world_map))
+    if hit is not None and hit[0] is world_map:
+        return hit[1]
+    starts = np.ascontiguousarray(world_map.starts, dtype=float).reshape(-1, 2)
+    edges = np.ascontiguousarray(np.asarray(world_map.ends, dtype=float) - starts)
+    _, _, rep = _wall_geometry(world_map)
+    km = _KernelMap(
+        starts,
+        edges,
+        np.ascontiguousarray(np.einsum("ij,ij->i", edges, edges)),
+        np.ascontiguousarray(world_map.lines, dtype=float).reshape(-1, 2),
+        np.ascontiguousarray(np.arange(len(starts)) if rep is None else rep, dtype=np.int64),
+        np.ascontiguousarray(world_map.corner_points, dtype=float).reshape(-1, 2),
+        np.ascontiguousarray(world_map.corner_dirs, dtype=float).reshape(-1, 2, 2),
+        np.ascontiguousarray(world_map.corner_walls, dtype=np.int64).reshape(-1, 2),
+    )
+    if len(_KERNEL_MAPS) > 16:  # a few maps per process; keep the cache small
+        _KERNEL_MAPS.clear()
+    _KERNEL_MAPS[id(world_map)] = (world_map, km)
+    return km
+
+
+def _associate_kernel(
+    stack: FeatureStack,
+    pose: gtsam.Pose2,
+    P_pose: np.ndarray,
+    world_map,
+    gate_d2: float,
+    ambiguity_margin: float,
+    reach_m: float,
+    margin_m: float,
+    C_line: np.ndarray | None,
+) -> Association:
+    km = _kernel_map(world_map)
+    n = len(stack)
+    status, nearest = np.empty(n, dtype=np.int8), np.empty(n)
+    rows, map_index, d2 = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64), np.empty(n)
+    k = KERNELS.associate(
+        pose.x(),
+        pose.y(),
+        pose.theta(),
+        np.ascontiguousarray(P_pose, dtype=float),
+        stack.z,
+        stack.covariance,
+        stack.invalid,
+        stack.n_walls,
+        *km,
+        reach_m,
+        margin_m,
+        gate_d2,
+        ambiguity_margin,
+        None if C_line is None else np.ascontiguousarray(C_line, dtype=float),
+        status,
+        nearest,
+        rows,
+        map_index,
+        d2,
+    )
+    rows = rows[:k]
+    return _result(stack, status, nearest, rows, map_index[:k], d2[:k])
 
 
 def associate(
-    features: Sequence[Feature],
+    features: Sequence[Feature] | FeatureStack,
     pose: gtsam.Pose2,
     P_pose: np.ndarray,
     world_map,
@@ -443,6 +510,7 @@ def associate(
     max_range_m: float,
     visibility_margin_m: float,
     C_line: np.ndarray | None = None,
+    backend: str = "auto",
 ) -> Association:
     """Associate a step's features with the map seen from a predicted pose.
 
@@ -456,14 +524,38 @@ def associate(
         Sonar range, metres.
     visibility_margin_m
         Position allowance for visibility (see :func:`candidate_walls`).
+    backend
+        ``"auto"`` (the compiled kernel if built, else NumPy), ``"c"`` or ``"numpy"``.
 
     Returns
     -------
     Association
+
+    Raises
+    ------
+    ValueError
+        For an unknown backend, or ``"c"`` when the kernel was not built.
     """
+    stack = features if isinstance(features, FeatureStack) else stack_features(features)
+    if backend not in ("auto", "c", "numpy"):
+        raise ValueError(f"backend must be 'auto', 'c' or 'numpy', got {backend!r}")
+    if backend == "c" and KERNELS is None:
+        raise ValueError("the compiled association kernel is not built in this install")
+    if backend != "numpy" and KERNELS is not None:
+        reach = max_range_m + visibility_margin_m
+        return _associate_kernel(
+            stack,
+            pose,
+            P_pose,
+            world_map,
+            gate_d2,
+            ambiguity_margin,
+            reach,
+            visibility_margin_m,
+            C_line,
+        )
     xy = np.array([pose.x(), pose.y()])
-    has_walls = any(f.kind is FeatureKind.WALL for f in features)
-    has_corners = any(f.kind is FeatureKind.CORNER for f in features)
+    has_walls, has_corners = stack.n_walls > 0, stack.n_walls < len(stack)
     walls = (
         candidate_walls(world_map, xy, max_range_m, visibility_margin_m)
         if has_walls
@@ -480,7 +572,7 @@ def associate(
         else np.zeros((0, 2))
     )
     return associate_candidates(
-        features,
+        stack,
         pose,
         P_pose,
         world_map.lines,

@@ -7,13 +7,24 @@ odometry increments are in the frame of the previous pose (a ``Pose2.between``).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
+from functools import cached_property
 
 import gtsam
 import numpy as np
 
-__all__ = ["Feature", "FeatureKind", "OdometryIncrement", "StepData"]
+from graphloc.native import KERNELS
+
+__all__ = [
+    "Feature",
+    "FeatureKind",
+    "FeatureStack",
+    "OdometryIncrement",
+    "StepData",
+    "stack_features",
+]
 
 
 class FeatureKind(StrEnum):
@@ -87,6 +98,95 @@ class Feature:
 
 
 @dataclass(frozen=True)
+class FeatureStack:
+    """A step's features as arrays, walls first: what association and the factors read.
+
+    Attributes
+    ----------
+    order
+        ``(n,)`` feature index (into the step's tuple) of each row: the wall features in
+        feature order, then the corner features in feature order.
+    n_walls
+        Rows ``0 … n_walls − 1`` are walls, the rest corners.
+    z
+        ``(n, 2)`` measurements (wall ``[φ_rad, r_m]``, corner ``[x_m, y_m]``, sensor frame).
+    covariance
+        ``(n, 2, 2)`` their covariances.
+    invalid
+        ``(n,)`` rows whose measurement is not a finite 2-vector or whose covariance is not
+        a finite, symmetric, positive-definite 2x2 matrix; their ``z`` and ``covariance``
+        are placeholders (0 and the identity) that nothing may use.
+    """
+
+    order: np.ndarray
+    n_walls: int
+    z: np.ndarray
+    covariance: np.ndarray
+    invalid: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.order.shape[0])
+
+
+def _feature_arrays(features: Sequence[Feature], rows: list[int]) -> tuple:
+    """``z (n, 2)``, ``R (n, 2, 2)`` and a per-row shape mask (True where shapes are right)."""
+    try:
+        z = np.array([features[i].z for i in rows], dtype=float).reshape(-1, 2)
+        R = np.array([features[i].covariance for i in rows], dtype=float).reshape(-1, 2, 2)
+        if z.shape[0] == len(rows) and R.shape[0] == len(rows):
+            return z, R, True
+    except ValueError:
+        pass
+    # Rare: some feature has the wrong shape; sort them one by one.
+    zs = [np.asarray(features[i].z, dtype=float) for i in rows]
+    Rs = [np.asarray(features[i].covariance, dtype=float) for i in rows]
+    ok = np.array([a.shape == (2,) and c.shape == (2, 2) for a, c in zip(zs, Rs, strict=True)])
+    z = np.array([a if g else np.zeros(2) for a, g in zip(zs, ok, strict=True)]).reshape(-1, 2)
+    R = np.array([c if g else np.eye(2) for c, g in zip(Rs, ok, strict=True)]).reshape(-1, 2, 2)
+    return z, R, ok.astype(bool)
+
+
+def invalid_features(z: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """``(n,)`` rows whose ``z`` is not finite or whose ``R`` is not finite SPD (reference).
+
+    Positive definite for a 2x2 is ``R₀₀ > 0`` and ``det R > 0``; symmetric up to rounding
+    (``|R₀₁ − R₁₀| ≤ 10⁻⁹ tr R``). A zero or negative variance would give the feature
+    infinite weight in an update.
+    """
+    R4 = R.reshape(-1, 4)
+    a, b, c, d = R4.T
+    with np.errstate(invalid="ignore", over="ignore"):  # such rows fail the finite test
+        ok = (a > 0.0) & (a * d - b * c > 0.0) & (np.abs(b - c) <= 1e-9 * (a + d))
+    ok &= np.isfinite(z).all(axis=1) & np.isfinite(R4).all(axis=1)
+    return ~ok
+
+
+def stack_features(features: Sequence[Feature]) -> FeatureStack:
+    """Stack and check a step's features once (see :class:`FeatureStack`).
+
+    Parameters
+    ----------
+    features
+        The step's features.
+
+    Returns
+    -------
+    FeatureStack
+    """
+    walls = [i for i, f in enumerate(features) if f.kind is FeatureKind.WALL]
+    rows = walls + [i for i, f in enumerate(features) if f.kind is not FeatureKind.WALL]
+    z, R, shape_ok = _feature_arrays(features, rows)
+    if KERNELS is not None and shape_ok is True:
+        invalid = np.empty(len(rows), dtype=bool)
+        KERNELS.check_features(z, R, invalid)
+    else:
+        invalid = invalid_features(z, R) | ~np.asarray(shape_ok)
+    if invalid.any():
+        z[invalid], R[invalid] = 0.0, np.eye(2)
+    return FeatureStack(np.array(rows, dtype=int), len(walls), z, R, invalid)
+
+
+@dataclass(frozen=True)
 class StepData:
     """Everything one stop-and-go step produces.
 
@@ -109,3 +209,8 @@ class StepData:
     features: tuple[Feature, ...]
     pose_true: np.ndarray | None = None
     scan: object | None = field(default=None, repr=False)
+
+    @cached_property
+    def feature_stack(self) -> FeatureStack:
+        """The features as arrays, stacked and checked once per step (every estimator reads it)."""
+        return stack_features(self.features)

@@ -283,10 +283,10 @@ def test_kidnap_statistic_leaves_out_features_without_a_candidate():
     monitor = KidnapMonitor(threshold=20.0, steps=1)
     codes = [MatchStatus.ACCEPTED, MatchStatus.ACCEPTED, MatchStatus.INVALID, MatchStatus.GATED]
     status = np.array(codes, dtype=np.int8)
-    assoc = Association((), status, np.array([1.0, 3.0, np.inf, np.inf]))
+    assoc = Association(status, np.array([1.0, 3.0, np.inf, np.inf]))
     assert monitor.statistic(assoc) == 2.0
     assert not monitor.suspicious(assoc)
-    one_left = Association((), status, np.array([1.0, np.inf, np.inf, np.inf]))
+    one_left = Association(status, np.array([1.0, np.inf, np.inf, np.inf]))
     assert math.isnan(monitor.statistic(one_left))
 
 

@@ -51,10 +51,18 @@ from dataclasses import dataclass, field
 import gtsam
 import numpy as np
 
+from factors.lines import predict_lines
 from graphloc.association import Association, associate, gate_threshold
 from graphloc.config import EstimatorsConfig, SonarConfig
 from graphloc.errors import GraphlocError
-from graphloc.measurements import Feature, FeatureKind, OdometryIncrement, StepData
+from graphloc.measurements import (
+    Feature,
+    FeatureStack,
+    OdometryIncrement,
+    StepData,
+    stack_features,
+)
+from graphloc.native import KERNELS
 
 __all__ = [
     "MULTIPATH_MIN_EXTRA_M",
@@ -246,7 +254,7 @@ def check_state(
 
 def measurement_arrays(
     association: Association,
-    features,
+    features: Sequence[Feature] | FeatureStack,
     world_map,
     C_line: np.ndarray | None = None,
     pose: gtsam.Pose2 | None = None,
@@ -258,7 +266,8 @@ def measurement_arrays(
     association
         The step's association.
     features
-        The step's features.
+        The step's features, or their ``FeatureStack`` (``StepData.feature_stack``: no
+        re-stacking).
     world_map
         The ``LineMap``.
     C_line, pose
@@ -270,23 +279,17 @@ def measurement_arrays(
     -------
     wall_idx, lines (k, 2), z (k, 2), cov (k, 2, 2), corners (m, 2), z_c (m, 2), cov_c (m, 2, 2)
     """
-    walls = association.of_kind(FeatureKind.WALL)
-    corners = association.of_kind(FeatureKind.CORNER)
-    wall_idx = np.array([m.map_index for m in walls], dtype=int)
-    lines = np.asarray(world_map.lines, dtype=float)[wall_idx].reshape(-1, 2)
-    z = np.array([features[m.feature_index].z for m in walls], dtype=float).reshape(-1, 2)
-    cov = np.array([features[m.feature_index].covariance for m in walls], dtype=float)
-    cov = cov.reshape(-1, 2, 2)
-    if C_line is not None and len(walls):
-        from factors.lines import predict_lines
-
+    stack = features if isinstance(features, FeatureStack) else stack_features(features)
+    w = association.is_wall
+    rows_w, rows_c = association.stack_rows[w], association.stack_rows[~w]
+    wall_idx = association.map_index[w]
+    lines = world_map.lines[wall_idx]
+    z, cov = stack.z[rows_w], stack.covariance[rows_w]
+    if C_line is not None and len(wall_idx):
         _, _, J_line = predict_lines(pose.x(), pose.y(), pose.theta(), lines)
         cov = cov + J_line @ C_line @ J_line.transpose(0, 2, 1)
-    c_idx = [m.map_index for m in corners]
-    pts = np.asarray(world_map.corner_points, dtype=float).reshape(-1, 2)[c_idx].reshape(-1, 2)
-    zc = np.array([features[m.feature_index].z for m in corners], dtype=float).reshape(-1, 2)
-    covc = np.array([features[m.feature_index].covariance for m in corners], dtype=float)
-    return wall_idx, lines, z, cov, pts, zc, covc.reshape(-1, 2, 2)
+    pts = world_map.corner_points[association.map_index[~w]].reshape(-1, 2)
+    return wall_idx, lines, z, cov, pts, stack.z[rows_c], stack.covariance[rows_c]
 
 
 class RowBuffer:
@@ -319,25 +322,39 @@ class RowBuffer:
 MULTIPATH_MIN_EXTRA_M = 0.1
 
 
-def multipath_candidates(features: Sequence[Feature]) -> np.ndarray:
+def multipath_candidates(features: Sequence[Feature] | FeatureStack) -> np.ndarray:
     """``(n,)`` bool: wall features with a nearer wall feature at about their bearing.
 
     "About" is within three standard deviations of the farther feature's bearing (from
-    its covariance); "nearer" is by at least ``MULTIPATH_MIN_EXTRA_M``.
+    its covariance); "nearer" is by at least ``MULTIPATH_MIN_EXTRA_M``. Invalid features
+    (see ``FeatureStack.invalid``) take part neither way.
+
+    Parameters
+    ----------
+    features
+        The step's features (feature order out), or their ``FeatureStack``.
     """
-    out = np.zeros(len(features), dtype=bool)
-    walls = [i for i, f in enumerate(features) if f.kind is FeatureKind.WALL]
-    if len(walls) < 2:
+    stack = features if isinstance(features, FeatureStack) else stack_features(features)
+    out = np.zeros(len(stack), dtype=bool)
+    nw = stack.n_walls
+    if nw < 2:
         return out
-    z = np.array([features[i].z for i in walls], dtype=float).reshape(-1, 2)
-    var = np.array([features[i].covariance[0, 0] for i in walls], dtype=float)
-    with np.errstate(invalid="ignore"):  # an invalid feature compares False
-        tol = 3.0 * np.sqrt(np.maximum(var, 0.0))
-        # [i, j]: bearing of j relative to i, wrapped to [-π, π); j nearer than i.
-        dphi = np.abs(np.remainder(z[None, :, 0] - z[:, None, 0] + np.pi, 2 * np.pi) - np.pi)
-        hit = (dphi < tol[:, None]) & (z[None, :, 1] < z[:, None, 1] - MULTIPATH_MIN_EXTRA_M)
+    if KERNELS is not None:
+        rows = np.empty(len(stack), dtype=bool)
+        KERNELS.multipath(stack.z, stack.covariance, stack.invalid, nw, MULTIPATH_MIN_EXTRA_M, rows)
+        out[stack.order] = rows
+        return out
+    z = stack.z[:nw]
+    tol = 3.0 * np.sqrt(stack.covariance[:nw, 0, 0])
+    # [i, j]: bearing of j relative to i, wrapped to [-π, π); j nearer than i.
+    dphi = np.abs(np.remainder(z[None, :, 0] - z[:, None, 0] + np.pi, 2 * np.pi) - np.pi)
+    hit = (dphi < tol[:, None]) & (z[None, :, 1] < z[:, None, 1] - MULTIPATH_MIN_EXTRA_M)
     np.fill_diagonal(hit, False)
-    out[walls] = hit.any(axis=1)
+    bad = stack.invalid[:nw]
+    if bad.any():
+        hit[bad, :] = False
+        hit[:, bad] = False
+    out[stack.order[:nw]] = hit.any(axis=1)
     return out
 
 
@@ -357,34 +374,48 @@ class KidnapMonitor:
         self.steps = int(steps)
         self.run = 0
         self.detected: list[int] = []
-        self._features: Sequence[Feature] | None = None
-        self._ghosts: list[bool] = []
+        self._ghost_of: tuple[object, np.ndarray] | None = None
+        self._stat_of: tuple[object, object, float] | None = None
 
-    def statistic(self, association: Association | None, features: Sequence[Feature] = ()) -> float:
+    def statistic(
+        self, association: Association | None, features: Sequence[Feature] | FeatureStack = ()
+    ) -> float:
         """Median nearest-candidate ``d²`` over the features that have a candidate.
 
         Invalid features and features without any candidate (``nearest_d2 = inf``) say
         nothing about how far the prediction is off, and would drag an even-sized median
-        to ``inf``: they are left out; with the step's ``features`` given, so are the
-        multipath candidates. ``nan`` with fewer than two features left.
+        to ``inf``: they are left out; with the step's ``features`` (or their
+        ``FeatureStack``) given, so are the multipath candidates. ``nan`` with fewer than
+        two features left.
         """
         if association is None:
             return float("nan")
-        values = association.nearest_d2.tolist()
+        # One step asks up to three times about the same association and features.
+        memo = self._stat_of
+        if memo is not None and memo[0] is association and memo[1] is features:
+            return memo[2]
+        values = association.nearest_d2
         if len(features) == len(values) and len(values) > 1:
-            if features is not self._features:  # one step asks up to three times
-                self._features, self._ghosts = features, multipath_candidates(features).tolist()
-            values = [v for v, g in zip(values, self._ghosts, strict=True) if not g]
+            if self._ghost_of is None or self._ghost_of[0] is not features:
+                self._ghost_of = (features, multipath_candidates(features))
+            values = values[~self._ghost_of[1]]
+        d2 = values[np.isfinite(values)].tolist()
         # statistics.median on a short list: a tenth of np.median's cost on 8 values.
-        d2 = [v for v in values if math.isfinite(v)]
-        return statistics.median(d2) if len(d2) >= 2 else float("nan")
+        stat = statistics.median(d2) if len(d2) >= 2 else float("nan")
+        self._stat_of = (association, features, stat)
+        return stat
 
-    def suspicious(self, association: Association | None, features: Sequence[Feature] = ()) -> bool:
+    def suspicious(
+        self, association: Association | None, features: Sequence[Feature] | FeatureStack = ()
+    ) -> bool:
         """Whether the step's statistic is over the threshold."""
         return self.statistic(association, features) > self.threshold
 
     def observe(
-        self, association: Association | None, index: int, features: Sequence[Feature] = ()
+        self,
+        association: Association | None,
+        index: int,
+        features: Sequence[Feature] | FeatureStack = (),
     ) -> tuple[float, bool]:
         """Feed one step; returns ``(innovation_stat, kidnap_declared_now)``."""
         stat = self.statistic(association, features)
@@ -460,7 +491,7 @@ class Estimator(abc.ABC):
         pose, P, assoc = self._step(data)
         check_state(pose, P, data.index, self.name)
         raw = self._raw_association if self._raw_association is not None else assoc
-        stat, kidnapped = self.kidnap.observe(raw, data.index, data.features)
+        stat, kidnapped = self.kidnap.observe(raw, data.index, data.feature_stack)
         elapsed = time.perf_counter() - t0
         xyt = pose_to_array(pose)
         self._n += 1
@@ -513,7 +544,7 @@ class Estimator(abc.ABC):
     def associate(self, data: StepData, pose: gtsam.Pose2, P: np.ndarray) -> Association:
         """Associate the step's features from a predicted pose and covariance."""
         return associate(
-            data.features,
+            data.feature_stack,
             pose,
             P,
             self.world_map,
@@ -547,10 +578,11 @@ class Estimator(abc.ABC):
         pose_pred, P_pred = predict_pose(pose, P, data.odometry, Q)
         assoc = self.associate(data, pose_pred, P_pred)
         self._Q = Q
-        if self.recovery_boost is not None and self.kidnap.suspicious(assoc, data.features):
+        stack = data.feature_stack
+        if self.recovery_boost is not None and self.kidnap.suspicious(assoc, stack):
             P_wide = P_pred + self.recovery_boost
             wide = self.associate(data, pose_pred, P_wide)
-            if wide.n_accepted and not self.kidnap.suspicious(wide, data.features):
+            if wide.n_accepted and not self.kidnap.suspicious(wide, stack):
                 self._raw_association, self._recovered = assoc, True
                 self._Q = Q + self.recovery_boost
                 return pose_pred, P_wide, wide

@@ -144,7 +144,7 @@ class EkfEstimator(Estimator):
         self.pose, self.P, assoc = self.predict_and_associate(data, self.pose, self.P)
         if assoc.n_accepted:
             _, lines, z, cov, pts, zc, covc = measurement_arrays(
-                assoc, data.features, self.world_map, self.C_line, self.pose
+                assoc, data.feature_stack, self.world_map, self.C_line, self.pose
             )
             self.pose, self.P = ekf_update_stacked(
                 self.pose,

@@ -32,11 +32,17 @@ import gtsam
 import numpy as np
 
 from factors.line_factors import pose_line_factor, stacked_line_factor
-from factors.line_priors import line_prior_factors, separable_covariances
+from factors.line_priors import (
+    LineCollapse,
+    collapse_line_measurements,
+    collapsed_prior_factors,
+    separable_covariances,
+)
 from graphloc.association import Association
 from graphloc.config import EstimatorsConfig
 from graphloc.estimators.base import measurement_arrays, odometry_covariance
 from graphloc.measurements import StepData
+from graphloc.native import KERNELS
 
 __all__ = ["LINE_KEY_STRIDE", "L", "StepFactors", "StepGraphBuilder", "X"]
 
@@ -74,6 +80,13 @@ class StepFactors:
     values: gtsam.Values
     new_keys: tuple[int, ...]
     line_keys: tuple[int, ...]
+
+
+def _collapse(lines: np.ndarray, z: np.ndarray, cov: np.ndarray, pose: gtsam.Pose2) -> LineCollapse:
+    """``factors.line_priors.collapse_line_measurements``, compiled where built."""
+    if KERNELS is None:
+        return collapse_line_measurements(lines, z, cov, pose)
+    return LineCollapse(*KERNELS.collapse_lines(pose.x(), pose.y(), lines, z, cov))
 
 
 class StepGraphBuilder:
@@ -182,13 +195,13 @@ class StepGraphBuilder:
         line_keys: list[int] = []
         if association is not None and association.n_accepted:
             wall_idx, lines, z, cov, pts, zc, covc = measurement_arrays(
-                association, data.features, self.world_map
+                association, data.feature_stack, self.world_map
             )
             kernel = self.config.robust_kernel
             param = self.config.robust_kernel_param
             if self.known_map and self._priors_apply(lines, cov):
                 # Same linearization as the stacked factor, in C++: no Python callback.
-                for f in line_prior_factors(key, lines, z, cov, pose_initial):
+                for f in collapsed_prior_factors(key, _collapse(lines, z, cov, pose_initial)):
                     graph.add(f)
                 if len(pts):
                     graph.add(

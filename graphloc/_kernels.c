@@ -1,0 +1,462 @@
+/*
+ * Compiled fast paths of graphloc's per-step work; each mirrors a NumPy/Python reference
+ * that the tests hold it to:
+ *
+ * - check_features: graphloc.measurements.stack_features's validity test;
+ * - multipath: graphloc.estimators.base.multipath_candidates on a FeatureStack;
+ * - collapse_lines: factors.line_priors.collapse_line_measurements;
+ * - associate: graphloc.association.associate, one call per step.
+ *
+ * associate follows the NumPy reference in graphloc/association.py loop for loop:
+ * candidate walls (visible from the predicted position within the range plus a margin,
+ * near misses within the margin, one wall per infinite line), candidate concave corners,
+ * predicted features with their covariance C = J P J^T (+ J_line C_W J_line^T), the
+ * squared Mahalanobis distance d2 = nu^T (C + R)^-1 nu with the angle row wrapped, and
+ * nearest-neighbour assignment with the ambiguity test. The Python side checks dtypes
+ * and shapes; this file checks buffer sizes, so a wrong call raises instead of reading
+ * out of bounds.
+ *
+ * Built by hatch_build.py; graphloc.native is None without it and the references run.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+#include <stdint.h>
+#include <string.h>
+
+#define PARALLEL_EPS 1e-12 /* graphloc.linemap._PARALLEL_EPS */
+#define T_EPS 1e-9         /* graphloc.linemap._T_EPS */
+
+enum { ACCEPTED = 0, GATED = 1, AMBIGUOUS = 2, INVALID = 3 }; /* MatchStatus */
+
+static const double PI = 3.14159265358979323846;
+static const double TWO_PI = 6.28318530717958647692;
+static const double INV_TWO_PI = 0.15915494309189533577;
+
+typedef struct {
+    const double *starts, *edges, *len2, *lines;
+    const int64_t *rep;
+    Py_ssize_t n_walls;
+    const double *corners, *dirs;
+    const int64_t *corner_walls;
+    Py_ssize_t n_corners;
+} Map;
+
+/* factors.lines.wrap_angle: to (-pi, pi], in-range values returned unchanged. */
+static double wrap(double a) {
+    if (a > -PI && a <= PI) return a;
+    double w = a - TWO_PI * ceil(a * INV_TWO_PI - 0.5);
+    if (w <= -PI) w += TWO_PI;
+    else if (w > PI) w -= TWO_PI;
+    return w;
+}
+
+/* LineMap._blocked for one sight line o -> t, ignoring walls ex0 and ex1. */
+static int blocked(const Map *m, double ox, double oy, double tx, double ty, int64_t ex0,
+                   int64_t ex1) {
+    const double dx = tx - ox, dy = ty - oy;
+    for (Py_ssize_t i = 0; i < m->n_walls; i++) {
+        if (i == ex0 || i == ex1) continue;
+        const double ex = m->edges[2 * i], ey = m->edges[2 * i + 1];
+        const double denom = dx * ey - dy * ex;
+        if (!(fabs(denom) > PARALLEL_EPS)) continue;
+        const double sx = m->starts[2 * i] - ox, sy = m->starts[2 * i + 1] - oy;
+        const double t = (sx * ey - sy * ex) / denom;
+        const double u = (sx * dy - sy * dx) / denom;
+        if (t > T_EPS && t < 1.0 - T_EPS && u >= -T_EPS && u <= 1.0 + T_EPS) return 1;
+    }
+    return 0;
+}
+
+/* association.candidate_walls: ascending indices, one per infinite line. */
+static Py_ssize_t candidate_walls(const Map *m, double px, double py, double reach,
+                                  double margin, int64_t *out) {
+    Py_ssize_t k = 0;
+    for (Py_ssize_t i = 0; i < m->n_walls; i++) {
+        const double sx = m->starts[2 * i], sy = m->starts[2 * i + 1];
+        const double ex = m->edges[2 * i], ey = m->edges[2 * i + 1];
+        const double rx = px - sx, ry = py - sy;
+        const double u = (rx * ex + ry * ey) / m->len2[i];
+        int take = 0;
+        if (u >= 0.0 && u <= 1.0) { /* LineMap.visible_walls */
+            const double fx = sx + u * ex, fy = sy + u * ey;
+            const double dist = hypot(fx - px, fy - py);
+            take = dist > 0.0 && dist <= reach && !blocked(m, px, py, fx, fy, i, -1);
+        }
+        if (!take && margin > 0.0) { /* a near miss: the foot just off the segment */
+            const double length = hypot(ex, ey);
+            const double along = (rx * ex + ry * ey) / length;
+            const double dist = fabs(rx * ey - ry * ex) / length;
+            const double off = fmax(-along, along - length);
+            take = off > 0.0 && off <= margin && dist > 0.0 && dist <= reach;
+        }
+        if (!take) continue;
+        int dup = 0; /* collinear walls: the lowest index of the line stands for it */
+        for (Py_ssize_t j = 0; j < k && !dup; j++) dup = m->rep[out[j]] == m->rep[i];
+        if (!dup) out[k++] = i;
+    }
+    return k;
+}
+
+/* LineMap.visible_corners within reach. */
+static Py_ssize_t candidate_corners(const Map *m, double px, double py, double reach,
+                                    int64_t *out) {
+    Py_ssize_t k = 0;
+    for (Py_ssize_t i = 0; i < m->n_corners; i++) {
+        const double cx = m->corners[2 * i], cy = m->corners[2 * i + 1];
+        const double vx = px - cx, vy = py - cy;
+        const double dist = hypot(vx, vy);
+        const double *u1 = m->dirs + 4 * i, *u2 = m->dirs + 4 * i + 2;
+        const double cr = u1[0] * u2[1] - u1[1] * u2[0];
+        const double side = (double)((cr > 0.0) - (cr < 0.0));
+        const int inside = side * (u1[0] * vy - u1[1] * vx) > 0.0 &&
+                           side * (vx * u2[1] - vy * u2[0]) > 0.0;
+        if (!(inside && dist > 0.0 && dist <= reach)) continue;
+        if (blocked(m, px, py, cx, cy, m->corner_walls[2 * i], m->corner_walls[2 * i + 1]))
+            continue;
+        out[k++] = i;
+    }
+    return k;
+}
+
+/* C = J P J^T for a 2x3 J (row-major), P 3x3 row-major; out 2x2. */
+static void jpjt(const double J[6], const double P[9], double out[4]) {
+    double JP[6];
+    for (int a = 0; a < 2; a++)
+        for (int j = 0; j < 3; j++)
+            JP[3 * a + j] = J[3 * a] * P[j] + J[3 * a + 1] * P[3 + j] + J[3 * a + 2] * P[6 + j];
+    for (int a = 0; a < 2; a++)
+        for (int b = 0; b < 2; b++)
+            out[2 * a + b] = JP[3 * a] * J[3 * b] + JP[3 * a + 1] * J[3 * b + 1] +
+                             JP[3 * a + 2] * J[3 * b + 2];
+}
+
+/* d2 of one innovation against S = R + C (2x2, the mean of the off-diagonals). */
+static double mahalanobis(double n0, double n1, const double R[4], const double C[4]) {
+    const double a = R[0] + C[0];
+    const double b = 0.5 * ((R[1] + R[2]) + (C[1] + C[2]));
+    const double d = R[3] + C[3];
+    const double det = a * d - b * b;
+    if (!(det > 0.0)) return INFINITY; /* a singular S explains nothing */
+    return (d * n0 * n0 - 2.0 * b * n0 * n1 + a * n1 * n1) / det;
+}
+
+/* Nearest and second-nearest over one row; assigns the row's status. */
+static void assign(const double *d2, Py_ssize_t n_cand, double gate, double margin,
+                   int8_t *status, double *nearest, Py_ssize_t *best_col) {
+    double best = INFINITY, second = INFINITY;
+    Py_ssize_t col = 0;
+    for (Py_ssize_t j = 0; j < n_cand; j++) {
+        if (d2[j] < best) {
+            second = best;
+            best = d2[j];
+            col = j;
+        } else if (d2[j] < second) {
+            second = d2[j];
+        }
+    }
+    *best_col = col;
+    *nearest = n_cand ? best : INFINITY;
+    if (!(n_cand && best < gate)) {
+        *status = GATED;
+    } else if (n_cand > 1 && second < gate && second - best < margin) {
+        *status = AMBIGUOUS;
+    } else {
+        *status = ACCEPTED;
+    }
+}
+
+static int need(Py_buffer *b, Py_ssize_t count, Py_ssize_t itemsize, const char *name) {
+    if (b->len != count * itemsize) {
+        PyErr_Format(PyExc_ValueError, "associate: %s has %zd bytes, expected %zd", name,
+                     b->len, count * itemsize);
+        return 0;
+    }
+    return 1;
+}
+
+static PyObject *associate(PyObject *self, PyObject *args) {
+    double x, y, th, reach, margin, gate, amb;
+    Py_ssize_t n_walls_rows;
+    Py_buffer P, z, R, invalid, starts, edges, len2, lines, rep, corners, dirs, cwalls;
+    Py_buffer st_out, near_out, rows_out, map_out, d2_out;
+    PyObject *c_line_obj;
+    memset(&P, 0, sizeof(Py_buffer));
+    if (!PyArg_ParseTuple(args, "dddy*y*y*y*ny*y*y*y*y*y*y*y*ddddOw*w*w*w*w*", &x, &y, &th, &P,
+                          &z, &R, &invalid, &n_walls_rows, &starts, &edges, &len2, &lines, &rep,
+                          &corners, &dirs, &cwalls, &reach, &margin, &gate, &amb, &c_line_obj,
+                          &st_out, &near_out, &rows_out, &map_out, &d2_out))
+        return NULL;
+    Py_buffer *bufs[] = {&P,     &z,    &R,      &invalid, &starts,  &edges,    &len2,
+                         &lines, &rep,  &corners, &dirs,   &cwalls,  &st_out,   &near_out,
+                         &rows_out, &map_out, &d2_out};
+    const int n_bufs = (int)(sizeof(bufs) / sizeof(bufs[0]));
+    PyObject *result = NULL;
+    double *work = NULL;
+    int64_t *cand = NULL;
+    Py_buffer c_line;
+    int have_c_line = 0;
+
+    const Py_ssize_t n = invalid.len;
+    const Py_ssize_t W = len2.len / 8;
+    const Py_ssize_t M = corners.len / 16;
+    if (!(need(&P, 9, 8, "P") && need(&z, 2 * n, 8, "z") && need(&R, 4 * n, 8, "R") &&
+          need(&starts, 2 * W, 8, "starts") && need(&edges, 2 * W, 8, "edges") &&
+          need(&lines, 2 * W, 8, "lines") && need(&rep, W, 8, "rep") &&
+          need(&dirs, 4 * M, 8, "dirs") && need(&cwalls, 2 * M, 8, "corner_walls") &&
+          need(&st_out, n, 1, "status") && need(&near_out, n, 8, "nearest") &&
+          need(&rows_out, n, 8, "rows") && need(&map_out, n, 8, "map_index") &&
+          need(&d2_out, n, 8, "d2")))
+        goto done;
+    if (n_walls_rows < 0 || n_walls_rows > n) {
+        PyErr_SetString(PyExc_ValueError, "associate: n_walls out of range");
+        goto done;
+    }
+    if (c_line_obj != Py_None) {
+        if (PyObject_GetBuffer(c_line_obj, &c_line, PyBUF_SIMPLE) < 0) goto done;
+        have_c_line = 1;
+        if (!need(&c_line, 4, 8, "C_line")) goto done;
+    }
+
+    const Map m = {starts.buf, edges.buf, len2.buf, lines.buf, rep.buf, W,
+                   corners.buf, dirs.buf, cwalls.buf, M};
+    const double *Pm = P.buf, *zm = z.buf, *Rm = R.buf;
+    const uint8_t *bad = invalid.buf;
+    int8_t *status = st_out.buf;
+    double *nearest = near_out.buf, *d2o = d2_out.buf;
+    int64_t *rows = rows_out.buf, *mapi = map_out.buf;
+    const Py_ssize_t n_corner_rows = n - n_walls_rows;
+    const Py_ssize_t n_cand_max = W > M ? W : M;
+
+    cand = PyMem_Malloc(sizeof(int64_t) * (n_cand_max + 1));
+    /* per candidate: predicted z (2), C (4); then one row of d2 */
+    work = PyMem_Malloc(sizeof(double) * (7 * n_cand_max + 1));
+    if (!cand || !work) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    double *zp = work, *C = work + 2 * n_cand_max, *row = work + 6 * n_cand_max;
+    Py_ssize_t n_match = 0;
+    Py_ssize_t col;
+
+    /* ---- walls: rows [0, n_walls_rows) against the candidate walls */
+    if (n_walls_rows) {
+        const Py_ssize_t k = candidate_walls(&m, x, y, reach, margin, cand);
+        for (Py_ssize_t j = 0; j < k; j++) { /* factors.lines.predict_lines */
+            const double aw = m.lines[2 * cand[j]], rw = m.lines[2 * cand[j] + 1];
+            const double ca = cos(aw), sa = sin(aw);
+            const double rho = rw - x * ca - y * sa;
+            const double sign = copysign(1.0, rho);
+            const double rel = aw - th;
+            const double c = sign * cos(rel), s = sign * sin(rel);
+            double alpha = atan2(s, c);
+            if (alpha <= -PI) alpha = PI;
+            zp[2 * j] = alpha;
+            zp[2 * j + 1] = sign * rho;
+            const double J[6] = {0.0, 0.0, -1.0, -c, -s, 0.0};
+            jpjt(J, Pm, C + 4 * j);
+            if (have_c_line) { /* + J_line C_W J_line^T */
+                const double *Cw = c_line.buf;
+                const double l10 = sign * (x * sa - y * ca), l11 = sign;
+                const double JC[4] = {Cw[0], Cw[1], l10 * Cw[0] + l11 * Cw[2],
+                                      l10 * Cw[1] + l11 * Cw[3]};
+                C[4 * j] += JC[0];
+                C[4 * j + 1] += JC[0] * l10 + JC[1] * l11;
+                C[4 * j + 2] += JC[2];
+                C[4 * j + 3] += JC[2] * l10 + JC[3] * l11;
+            }
+        }
+        for (Py_ssize_t r = 0; r < n_walls_rows; r++) {
+            if (bad[r]) {
+                status[r] = INVALID;
+                nearest[r] = INFINITY;
+                continue;
+            }
+            for (Py_ssize_t j = 0; j < k; j++)
+                row[j] = mahalanobis(wrap(zm[2 * r] - zp[2 * j]), zm[2 * r + 1] - zp[2 * j + 1],
+                                     Rm + 4 * r, C + 4 * j);
+            assign(row, k, gate, amb, status + r, nearest + r, &col);
+            if (status[r] == ACCEPTED) {
+                rows[n_match] = r;
+                mapi[n_match] = cand[col];
+                d2o[n_match++] = nearest[r];
+            }
+        }
+    }
+    /* ---- corners: rows [n_walls_rows, n) against the visible concave corners */
+    if (n_corner_rows) {
+        const Py_ssize_t k = candidate_corners(&m, x, y, reach, cand);
+        const double ct = cos(th), st = sin(th);
+        for (Py_ssize_t j = 0; j < k; j++) { /* factors.corners.predict_corners */
+            const double dx = m.corners[2 * cand[j]] - x, dy = m.corners[2 * cand[j] + 1] - y;
+            const double z0 = ct * dx + st * dy, z1 = -st * dx + ct * dy;
+            zp[2 * j] = z0;
+            zp[2 * j + 1] = z1;
+            const double J[6] = {-1.0, 0.0, z1, 0.0, -1.0, -z0};
+            jpjt(J, Pm, C + 4 * j);
+        }
+        for (Py_ssize_t r = n_walls_rows; r < n; r++) {
+            if (bad[r]) {
+                status[r] = INVALID;
+                nearest[r] = INFINITY;
+                continue;
+            }
+            for (Py_ssize_t j = 0; j < k; j++)
+                row[j] = mahalanobis(zm[2 * r] - zp[2 * j], zm[2 * r + 1] - zp[2 * j + 1],
+                                     Rm + 4 * r, C + 4 * j);
+            assign(row, k, gate, amb, status + r, nearest + r, &col);
+            if (status[r] == ACCEPTED) {
+                rows[n_match] = r;
+                mapi[n_match] = cand[col];
+                d2o[n_match++] = nearest[r];
+            }
+        }
+    }
+    result = PyLong_FromSsize_t(n_match);
+
+done:
+    PyMem_Free(cand);
+    PyMem_Free(work);
+    if (have_c_line) PyBuffer_Release(&c_line);
+    for (int i = 0; i < n_bufs; i++)
+        if (bufs[i]->obj) PyBuffer_Release(bufs[i]);
+    return result;
+}
+
+
+/* ------------------------------------------------------------------ check_features */
+static PyObject *check_features(PyObject *self, PyObject *args) {
+    Py_buffer z, R, out;
+    if (!PyArg_ParseTuple(args, "y*y*w*", &z, &R, &out)) return NULL;
+    PyObject *result = NULL;
+    const Py_ssize_t n = out.len;
+    if (need(&z, 2 * n, 8, "z") && need(&R, 4 * n, 8, "R")) {
+        const double *zm = z.buf, *Rm = R.buf;
+        uint8_t *bad = out.buf;
+        for (Py_ssize_t i = 0; i < n; i++) {
+            const double a = Rm[4 * i], b = Rm[4 * i + 1], c = Rm[4 * i + 2], d = Rm[4 * i + 3];
+            /* positive definite (a 2x2: a > 0, det > 0), symmetric up to rounding, finite */
+            const int ok = a > 0.0 && a * d - b * c > 0.0 && fabs(b - c) <= 1e-9 * (a + d) &&
+                           isfinite(zm[2 * i]) && isfinite(zm[2 * i + 1]) && isfinite(a) &&
+                           isfinite(b) && isfinite(c) && isfinite(d);
+            bad[i] = (uint8_t)!ok;
+        }
+        Py_INCREF(Py_None);
+        result = Py_None;
+    }
+    PyBuffer_Release(&z);
+    PyBuffer_Release(&R);
+    PyBuffer_Release(&out);
+    return result;
+}
+
+/* ------------------------------------------------------------------ multipath */
+static PyObject *multipath(PyObject *self, PyObject *args) {
+    Py_buffer z, R, invalid, out;
+    Py_ssize_t nw;
+    double min_extra;
+    if (!PyArg_ParseTuple(args, "y*y*y*ndw*", &z, &R, &invalid, &nw, &min_extra, &out))
+        return NULL;
+    PyObject *result = NULL;
+    const Py_ssize_t n = invalid.len;
+    if (need(&z, 2 * n, 8, "z") && need(&R, 4 * n, 8, "R") && need(&out, n, 1, "out") &&
+        nw >= 0 && nw <= n) {
+        const double *zm = z.buf, *Rm = R.buf;
+        const uint8_t *bad = invalid.buf;
+        uint8_t *hit = out.buf;
+        const double two_pi = 2.0 * PI; /* as 2 * np.pi */
+        for (Py_ssize_t i = 0; i < n; i++) hit[i] = 0;
+        for (Py_ssize_t i = 0; i < nw; i++) {
+            if (bad[i]) continue;
+            const double tol = 3.0 * sqrt(Rm[4 * i]);
+            for (Py_ssize_t j = 0; j < nw && !hit[i]; j++) {
+                if (j == i || bad[j]) continue;
+                /* bearing of j relative to i wrapped to [-pi, pi), as np.remainder */
+                double r = fmod(zm[2 * j] - zm[2 * i] + PI, two_pi);
+                if (r != 0.0 && r < 0.0) r += two_pi;
+                const double dphi = fabs(r - PI);
+                if (dphi < tol && zm[2 * j + 1] < zm[2 * i + 1] - min_extra) hit[i] = 1;
+            }
+        }
+        Py_INCREF(Py_None);
+        result = Py_None;
+    } else if (!PyErr_Occurred()) {
+        PyErr_SetString(PyExc_ValueError, "multipath: n_walls out of range");
+    }
+    PyBuffer_Release(&z);
+    PyBuffer_Release(&R);
+    PyBuffer_Release(&invalid);
+    PyBuffer_Release(&out);
+    return result;
+}
+
+/* ------------------------------------------------------------------ collapse_lines */
+static PyObject *collapse_lines(PyObject *self, PyObject *args) {
+    double x, y;
+    Py_buffer lines, z, cov;
+    if (!PyArg_ParseTuple(args, "ddy*y*y*", &x, &y, &lines, &z, &cov)) return NULL;
+    PyObject *result = NULL;
+    const Py_ssize_t k = lines.len / 16;
+    if (need(&lines, 2 * k, 8, "lines") && need(&z, 2 * k, 8, "z") &&
+        need(&cov, 4 * k, 8, "covariances")) {
+        const double *L = lines.buf, *Z = z.buf, *C = cov.buf;
+        double a00 = 0.0, a01 = 0.0, a11 = 0.0, r0 = 0.0, r1 = 0.0;
+        double anchor = 0.0, w_sum = 0.0, off_sum = 0.0;
+        int ok = k > 0;
+        for (Py_ssize_t i = 0; i < k && ok; i++) {
+            const double var_phi = C[4 * i], var_r = C[4 * i + 3];
+            if (!(var_phi > 0.0 && var_r > 0.0) || C[4 * i + 1] != 0.0 || C[4 * i + 2] != 0.0) {
+                ok = 0;
+                break;
+            }
+            double a_w = L[2 * i], rho_w = L[2 * i + 1];
+            double nx = cos(a_w), ny = sin(a_w);
+            if (copysign(1.0, rho_w - x * nx - y * ny) < 0.0) { /* the robot's side */
+                nx = -nx;
+                ny = -ny;
+                rho_w = -rho_w;
+                a_w = a_w + PI;
+            }
+            const double c = rho_w - Z[2 * i + 1];
+            const double theta_star = a_w - Z[2 * i];
+            const double w = 1.0 / var_r;
+            a00 += w * nx * nx;
+            a01 += w * nx * ny;
+            a11 += w * ny * ny;
+            r0 += w * c * nx;
+            r1 += w * c * ny;
+            if (i == 0) anchor = theta_star;
+            w_sum += 1.0 / var_phi;
+            off_sum += (1.0 / var_phi) * wrap(theta_star - anchor);
+        }
+        if (ok) {
+            result = Py_BuildValue("(ddddddd)", a00, a01, a11, r0, r1,
+                                   anchor + off_sum / w_sum, w_sum);
+        } else if (!PyErr_Occurred()) {
+            PyErr_SetString(PyExc_ValueError,
+                            "line priors need diagonal covariances with positive variances");
+        }
+    }
+    PyBuffer_Release(&lines);
+    PyBuffer_Release(&z);
+    PyBuffer_Release(&cov);
+    return result;
+}
+
+static PyMethodDef methods[] = {
+    {"associate", associate, METH_VARARGS,
+     "associate(x, y, th, P, z, R, invalid, n_wall_rows, starts, edges, len2, lines, rep, "
+     "corners, corner_dirs, corner_walls, reach_m, margin_m, gate_d2, ambiguity_margin, "
+     "C_line_or_None, out_status, out_nearest, out_rows, out_map_index, out_d2) -> n_matches"},
+    {"check_features", check_features, METH_VARARGS,
+     "check_features(z, R, out_invalid): flag rows that are not finite or not SPD"},
+    {"multipath", multipath, METH_VARARGS,
+     "multipath(z, R, invalid, n_wall_rows, min_extra_m, out): rows with a nearer echo"},
+    {"collapse_lines", collapse_lines, METH_VARARGS,
+     "collapse_lines(x, y, lines, z, cov) -> (M00, M01, M11, r0, r1, theta_bar, w_sum)"},
+    {NULL, NULL, 0, NULL}};
+
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_kernels",
+                                    "Compiled fast paths of graphloc's per-step work.", -1, methods};
+
+PyMODINIT_FUNC PyInit__kernels(void) { return PyModule_Create(&module); }

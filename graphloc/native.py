@@ -1,0 +1,40 @@
+"""The compiled fast paths, or ``None`` where this install has no C build.
+
+``graphloc/_kernels.c`` is compiled when graphloc is installed (``hatch_build.py``). Each of
+its functions mirrors a Python/NumPy reference in the module that owns the step:
+
+- ``check_features``: :func:`graphloc.measurements.stack_features`'s validity test;
+- ``multipath``: :func:`graphloc.estimators.base.multipath_candidates`;
+- ``collapse_lines``: :func:`factors.line_priors.collapse_line_measurements`;
+- ``associate``: :func:`graphloc.association.associate`.
+
+Callers take ``KERNELS`` when it is not ``None`` and the reference otherwise; the tests
+hold each pair to the same results. ``GRAPHLOC_PURE_PYTHON=1`` in the environment, read at
+import, runs the references even where the build exists.
+"""
+
+from __future__ import annotations
+
+import os
+from types import ModuleType
+
+__all__ = ["KERNELS", "available"]
+
+
+def _load() -> ModuleType | None:
+    if os.environ.get("GRAPHLOC_PURE_PYTHON", "") not in ("", "0"):
+        return None
+    try:
+        from graphloc import _kernels
+    except ImportError:  # no C compiler at install time: the references run
+        return None
+    return _kernels
+
+
+#: The compiled module, or ``None``.
+KERNELS: ModuleType | None = _load()
+
+
+def available() -> bool:
+    """Whether the compiled fast paths are in use."""
+    return KERNELS is not None
