@@ -54,9 +54,9 @@ class OdometryIncrement:
     covariance: np.ndarray
     distance_m: float = 0.0
 
-    @property
+    @cached_property
     def pose(self) -> gtsam.Pose2:
-        """The increment as a ``gtsam.Pose2``."""
+        """The increment as a ``gtsam.Pose2`` (made once; every estimator reads it)."""
         return gtsam.Pose2(float(self.delta[0]), float(self.delta[1]), float(self.delta[2]))
 
 

@@ -52,7 +52,7 @@ import gtsam
 import numpy as np
 
 from factors.lines import predict_lines
-from graphloc.association import Association, associate, gate_threshold
+from graphloc.association import Association, MatchStatus, associate, gate_threshold
 from graphloc.config import EstimatorsConfig, SonarConfig
 from graphloc.errors import GraphlocError
 from graphloc.measurements import (
@@ -175,7 +175,8 @@ def odometry_covariance(odometry: OdometryIncrement) -> np.ndarray:
     """
     Q = np.asarray(odometry.covariance, dtype=float).reshape(3, 3)
     Q = 0.5 * (Q + Q.T)
-    if not np.isfinite(Q).all() or not np.isfinite(np.asarray(odometry.delta, float)).all():
+    # A sum is finite only if every term is (or an overflow, as bad): two calls, not four.
+    if not (math.isfinite(float(Q.sum())) and math.isfinite(float(np.sum(odometry.delta)))):
         raise GraphlocError("odometry increment or its covariance is not finite", field="odometry")
     if not _positive_definite_3x3(Q):
         raise GraphlocError(
@@ -184,9 +185,14 @@ def odometry_covariance(odometry: OdometryIncrement) -> np.ndarray:
     return Q
 
 
-def _positive_definite_3x3(P: np.ndarray) -> bool:
-    """Sylvester's criterion on a symmetric 3x3 (leading principal minors > 0)."""
-    (a, b, c), (_, d, e), (_, _, f) = P.tolist()
+def _positive_definite_3x3(P: np.ndarray, symmetrize: bool = False) -> bool:
+    """Sylvester's criterion on a symmetric 3x3 (leading principal minors > 0).
+
+    ``symmetrize``: test ``(P + Pᵀ)/2`` (its lower triangle is read too).
+    """
+    (a, b, c), (b2, d, e), (c2, e2, f) = P.tolist()
+    if symmetrize:
+        b, c, e = 0.5 * (b + b2), 0.5 * (c + c2), 0.5 * (e + e2)
     m2 = a * d - b * b
     det = a * (d * f - e * e) - b * (b * f - e * c) + c * (b * e - d * c)
     return a > 0.0 and m2 > 0.0 and det > 0.0
@@ -246,7 +252,7 @@ def check_state(
     field = "estimators" if estimator is None else f"estimators.{estimator}"
     if not (math.isfinite(float(xyt.sum())) and math.isfinite(float(P.sum()))):
         raise GraphlocError(f"estimate became non-finite at step {index}", field=field)
-    if P.shape != (3, 3) or not _positive_definite_3x3(0.5 * (P + P.T)):
+    if P.shape != (3, 3) or not _positive_definite_3x3(P, symmetrize=True):
         raise GraphlocError(
             f"pose covariance stopped being positive definite at step {index}", field=field
         )
@@ -460,9 +466,7 @@ class Estimator(abc.ABC):
         self._Q: np.ndarray | None = None
         self._initialized = False
         self._n = 0  # steps taken
-        self._indices = RowBuffer(1)
-        self._poses = RowBuffer(3)
-        self._covs = RowBuffer(9)
+        self._rows = RowBuffer(13)  # per step: index, pose (3), covariance (9)
 
     def initialize(self, pose0: gtsam.Pose2, cov0: np.ndarray) -> None:
         """Set the first pose (world frame) and its covariance (body tangent)."""
@@ -472,9 +476,7 @@ class Estimator(abc.ABC):
         self.cov0 = 0.5 * (cov0 + cov0.T)
         self._initialized = True
         self._n = 0
-        self._indices.clear()
-        self._poses.clear()
-        self._covs.clear()
+        self._rows.clear()
         self.kidnap = KidnapMonitor(self.config.kidnap_nis_threshold, self.config.kidnap_steps)
         self._reset()
 
@@ -489,24 +491,23 @@ class Estimator(abc.ABC):
         t0 = time.perf_counter()
         self._raw_association, self._recovered, self._Q = None, False, None
         pose, P, assoc = self._step(data)
-        check_state(pose, P, data.index, self.name)
+        xyt = pose_to_array(pose)
+        check_state(xyt, P, data.index, self.name)
         raw = self._raw_association if self._raw_association is not None else assoc
         stat, kidnapped = self.kidnap.observe(raw, data.index, data.feature_stack)
         elapsed = time.perf_counter() - t0
-        xyt = pose_to_array(pose)
         self._n += 1
-        self._indices.append(data.index)
-        self._poses.append(xyt)
-        self._covs.append(P)
+        self._rows.append(np.concatenate(((data.index,), xyt, P), axis=None))
         if assoc is None:
             return StepEstimate(data.index, xyt, P, elapsed_s=elapsed, odometry_covariance=self._Q)
+        counts = np.bincount(assoc.status, minlength=4)
         return StepEstimate(
             data.index,
             xyt,
             P,
             n_accepted=assoc.n_accepted,
-            n_gated=assoc.n_gated,
-            n_ambiguous=assoc.n_ambiguous,
+            n_gated=int(counts[MatchStatus.GATED] + counts[MatchStatus.INVALID]),
+            n_ambiguous=int(counts[MatchStatus.AMBIGUOUS]),
             nis=assoc.nis,
             associations=assoc,
             elapsed_s=elapsed,
@@ -522,7 +523,8 @@ class Estimator(abc.ABC):
         return self._online_trajectory()
 
     def _online_trajectory(self) -> Trajectory:
-        return self._trajectory(self._poses.array(), self._covs.array())
+        rows = self._rows.array()
+        return self._trajectory(rows[:, 1:4].copy(), rows[:, 4:].copy())
 
     def _trajectory(
         self, poses: np.ndarray, covariances: np.ndarray, map_lines: np.ndarray | None = None
@@ -539,7 +541,7 @@ class Estimator(abc.ABC):
 
     def step_indices(self) -> np.ndarray:
         """``(n,)`` the indices of the steps taken."""
-        return self._indices.array().reshape(-1).astype(int)
+        return self._rows.array()[:, 0].astype(int)
 
     def associate(self, data: StepData, pose: gtsam.Pose2, P: np.ndarray) -> Association:
         """Associate the step's features from a predicted pose and covariance."""

@@ -7,8 +7,14 @@ dropped). Each step adds the same new factors as :mod:`graphloc.estimators.isam2
 reports the estimate and marginal covariance of the newest pose.
 
 The trajectory from :meth:`FixedLagEstimator.finish` is the fixed-lag smoothed one: each
-pose's estimate and marginal covariance at the last update before it leaves the window
-(``lag`` steps after it was added), and the window's estimates at the end. With an
+pose's estimate and marginal covariance from the window shortly before it leaves, and the
+window's estimates at the end. Departing poses are read in blocks of
+``b = min(DEPARTURE_BLOCK, lag + 1)``: when pose ``k₀`` (a multiple of ``b``) is about to
+leave, poses ``k₀ … k₀ + b − 1`` are read from that update, so pose ``k`` carries
+``lag − (k − k₀)`` later steps of smoothing, between ``lag − b + 1`` and ``lag``. Why: a
+marginal deep in the window costs a pass over the whole window's Bayes tree after each
+update (about 0.1 ms at a lag of 20), and the first of a block's marginals pays it for
+all of them (the cached shortcuts serve the rest). With an
 uncertain map each line variable carries the timestamp of its latest sighting; a line
 that leaves the window is marginalized with its information, and a later sighting
 starts a fresh variable from the map's prior (conservative: that sighting ignores the
@@ -27,7 +33,10 @@ from graphloc.estimators.graph import StepGraphBuilder, X
 from graphloc.estimators.isam2 import isam2_params
 from graphloc.measurements import StepData
 
-__all__ = ["FixedLagEstimator"]
+__all__ = ["DEPARTURE_BLOCK", "FixedLagEstimator"]
+
+#: Departing poses are read from the window this many at a time (see the module docstring).
+DEPARTURE_BLOCK = 5
 
 
 class FixedLagEstimator(Estimator):
@@ -38,6 +47,7 @@ class FixedLagEstimator(Estimator):
     def __init__(self, world_map, config: EstimatorsConfig, sonar: SonarConfig | None = None):
         super().__init__(world_map, config, sonar)
         self.lag = float(config.fixed_lag_steps)
+        self.block = min(DEPARTURE_BLOCK, int(config.fixed_lag_steps) + 1)
 
     def _reset(self) -> None:
         self.smoother = gtsam.IncrementalFixedLagSmoother(self.lag, isam2_params(self.config))
@@ -61,9 +71,11 @@ class FixedLagEstimator(Estimator):
         self.smoother.update(sf.graph, sf.values, stamps)
         self.pose = self.smoother.calculateEstimatePose2(X(n))
         self.P = np.asarray(self.smoother.marginalCovariance(X(n)), dtype=float)
-        leaving = n - int(self.lag)  # marginalized at the next update: its final estimate
-        if leaving >= 0:
-            self._smoothed.append(np.concatenate(self._estimate(leaving), axis=None))
+        leaving = n - int(self.lag)  # marginalized at the next update
+        if leaving >= 0 and leaving % self.block == 0:
+            # This pose and the next block − 1, all still in the window (block ≤ lag + 1).
+            for k in range(leaving, leaving + self.block):
+                self._smoothed.append(np.concatenate(self._estimate(k), axis=None))
         return self.pose, self.P, assoc
 
     def _estimate(self, k: int) -> tuple[np.ndarray, np.ndarray]:
