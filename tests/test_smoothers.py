@@ -159,3 +159,26 @@ def test_an_imprecise_map_is_refined_when_its_lines_are_variables(name):
     assert err_after.sum() < err_before.sum()
     known = run(name, steps, pose0, cov0, EstimatorsConfig(), world=bad_map)[2]
     assert known.map_lines is None
+
+
+def test_fixed_lag_block_reading_matches_reading_each_pose_at_its_departure(monkeypatch):
+    # Departing poses are read DEPARTURE_BLOCK at a time; a pose read up to block − 1
+    # updates early has lost little smoothing at lag 20: the trajectories agree far inside
+    # one standard deviation. With the block at 1, each pose is read at its departure.
+    from graphloc.estimators import fixed_lag
+
+    steps, _, pose0, cov0 = synthetic_run(80, np.random.default_rng(8), corners=True)
+    cfg = EstimatorsConfig(fixed_lag_steps=20)
+    _, _, blocks = run("fixed_lag", steps, pose0, cov0, cfg)
+    monkeypatch.setattr(fixed_lag, "DEPARTURE_BLOCK", 1)
+    _, _, each = run("fixed_lag", steps, pose0, cov0, cfg)
+    sigma = np.sqrt(np.einsum("nii->ni", each.covariances))
+    d = blocks.poses - each.poses
+    d[:, 2] = wrap_angle(d[:, 2])
+    assert np.all(np.abs(d) < 1e-3 * sigma)
+    np.testing.assert_allclose(blocks.covariances, each.covariances, rtol=1e-3, atol=0)
+    # The last lag + 1 poses come from the final window in both: identical.
+    np.testing.assert_array_equal(blocks.poses[-21:], each.poses[-21:])
+    # And the block is a real difference: poses were read early (the estimates, below
+    # iSAM2's wildfire threshold, may not move; the covariances do).
+    assert np.any(blocks.covariances != each.covariances)
