@@ -360,6 +360,11 @@ class EstimatorsConfig:
         iSAM2 relinearizes a variable whose tangent update exceeds this.
     relinearize_skip
         iSAM2 checks for relinearization every this many updates.
+    isam2_segment_steps
+        With a known map, iSAM2 starts a fresh Bayes tree every this many steps, seeded
+        with a prior from the last pose's estimate and marginal, so an update's cost stays
+        bounded (see ``graphloc.estimators.isam2``); ``finish`` still smooths the whole
+        graph. An integer >= 0; 0: one tree for the whole run.
     fixed_lag_steps
         Window of the fixed-lag smoother, in steps.
     kidnap_nis_threshold
@@ -384,6 +389,7 @@ class EstimatorsConfig:
     initial_sigma_theta_deg: float = 1.0
     relinearize_threshold: float = 0.1
     relinearize_skip: int = 10
+    isam2_segment_steps: int = 500
     fixed_lag_steps: int = 20
     kidnap_nis_threshold: float = 13.8
     kidnap_steps: int = 3
@@ -417,6 +423,14 @@ class EstimatorsConfig:
         _positive("relinearize_threshold", self.relinearize_threshold)
         if self.relinearize_skip < 1:
             raise FieldError("relinearize_skip", f"must be >= 1, got {self.relinearize_skip}")
+        seg = self.isam2_segment_steps
+        # Checked here too, not only by the loader: True or 2.5 from code would pass `>= 0`.
+        if isinstance(seg, bool) or not isinstance(seg, int | np.integer):
+            raise FieldError(
+                "isam2_segment_steps", f"must be an integer, got {type(seg).__name__} {seg!r}"
+            )
+        if seg < 0:
+            raise FieldError("isam2_segment_steps", f"must be >= 0, got {seg}")
         if self.fixed_lag_steps < 1:
             raise FieldError("fixed_lag_steps", f"must be >= 1, got {self.fixed_lag_steps}")
         _positive("kidnap_nis_threshold", self.kidnap_nis_threshold)

@@ -9,11 +9,33 @@ stacked custom factor, see :mod:`graphloc.estimators.graph`) and only the new va
 ``X(n) = x̂⁻``. The online output is the estimate of ``X(n)`` and its marginal covariance
 (body tangent); the earlier poses are smoothed as a by-product.
 
-Cost. GTSAM 4.3's ``ISAM2.update`` does work that grows with the number of poses even on
-a chain with no loop closures (measured here: about 0.02 ms per update at 100 poses,
-0.3 ms at 10,000 with warm caches, two to three times that when the step's Python work
-runs between updates). For unbounded runs use :mod:`graphloc.estimators.fixed_lag`, whose
-update stays flat.
+Cost. GTSAM 4.3's ``ISAM2.update`` is O(N) in the number of poses even on a chain: the
+freshly eliminated top of the tree is a temporary ``BayesTree`` whose roots adopt every
+orphan subtree, and its destructor walks every clique reachable from them — the whole
+tree — on every update (about 40 % of an update at 6,000 poses; an update takes 0.03 ms at
+100 poses, 0.5–0.7 ms at 10,000).
+
+Segments. So with a known map the live tree is bounded: every ``isam2_segment_steps = S``
+steps (at step ``n > 0`` with ``n mod S = 0``) the current ISAM2 is archived (its estimate
+kept, the object dropped) and a fresh one starts from a ``PriorFactorPose2`` on ``X(n−1)``
+plus the step's usual new factors; the live tree never holds more than ``S + 1`` poses.
+The prior is the old tree's marginal of ``X(n−1)``: mean the online estimate ``x̂``,
+covariance ``P`` (body tangent at the old linearization point ``θ₀``, where ``X(n−1)``
+starts again), corrected for the prior's Jacobian at ``θ₀`` so that it linearizes to
+``‖δ − Local(θ₀, x̂)‖²_P`` exactly. On a chain that marginal carries everything the older
+factors say about the later poses, so the new tree holds the same linearized system as a
+single tree would, and the online estimates and marginals are the one tree's: exactly for
+a linear model; here to the level at which one tree itself reacts to rounding (a 1e-14
+nudge of one pose moves a later estimate by up to 4e-8 m), measured 1e-9 on the corridor
+and 3e-8 m on the 300-step loop. They part only where the one tree would relinearize an
+older pose, which the archived part no longer is. A handoff step costs a few
+milliseconds at ``S = 500`` (mostly freeing the old tree), work in ``S``, never in ``N``.
+Every step's factors (never the handoff priors) are kept, and
+:meth:`Isam2Estimator.finish` solves them in one fresh ISAM2 started from each pose's
+latest estimate: the final trajectory is the full-smoothing optimum, as with one tree.
+``S = 0``: one tree for the whole run. With map lines as variables the graph is not a
+chain (a line links poses far apart) and a prior on one pose does not summarize the past:
+segments do not apply, one tree as before.
 
 Relinearization: a variable is relinearized when its tangent update exceeds
 ``relinearize_threshold``, checked every ``relinearize_skip`` updates. :meth:`finish` sets
@@ -21,9 +43,9 @@ the threshold to zero and adds forced-relinearization updates with no new factor
 the solution stops moving, so the final trajectory is the converged optimum of the same
 graph a batch solver sees.
 
-``isam.getLinearizationPoint()`` is held for the object's life: GTSAM then hands the
-Python sonar factors a reference to the linearization point instead of a fresh copy of the
-whole ``Values`` on every callback.
+``isam.getLinearizationPoint()`` is held for the ISAM2 object's life (re-taken for each new
+segment's object): GTSAM then hands the Python sonar factors a reference to the
+linearization point instead of a fresh copy of the whole ``Values`` on every callback.
 """
 
 from __future__ import annotations
@@ -62,31 +84,91 @@ def isam2_params(config: EstimatorsConfig) -> gtsam.ISAM2Params:
 
 
 class Isam2Estimator(Estimator):
-    """iSAM2 over odometry and stacked sonar factors."""
+    """iSAM2 over odometry and stacked sonar factors, in segments with a known map.
+
+    Attributes
+    ----------
+    segment_steps
+        Steps per segment (``config.isam2_segment_steps``; 0 with map lines as variables,
+        where segments do not apply): 0 is one tree for the whole run.
+    """
 
     name = "isam2"
 
     def __init__(self, world_map, config: EstimatorsConfig, sonar: SonarConfig | None = None):
         super().__init__(world_map, config, sonar)
         self.params = isam2_params(config)
+        self.segment_steps = config.isam2_segment_steps if config.map_line_known else 0
 
     def _reset(self) -> None:
-        self.isam = gtsam.ISAM2(self.params)
-        # Held on purpose: see the module docstring (no Values copy per callback).
-        self._lp = self.isam.getLinearizationPoint()
+        self._new_isam()
         self.builder = StepGraphBuilder(self.world_map, self.config)
         self.pose = self.pose0
         self.P = self.cov0.copy()
+        # Segments only: every step's factors, and the archived segments' estimates of
+        # their poses (a boundary pose belongs to the newer segment), for finish().
+        self._graph = gtsam.NonlinearFactorGraph()
+        self._archived: list[gtsam.Values] = []  # since the last full solve
+
+    def _new_isam(self) -> None:
+        self.isam = gtsam.ISAM2(self.params)
+        # Held on purpose: see the module docstring (no Values copy per callback).
+        self._lp = self.isam.getLinearizationPoint()
 
     def _step(self, data: StepData) -> tuple[gtsam.Pose2, np.ndarray, Association]:
         n = self._n
         prev = (self.pose0, self.cov0) if n == 0 else (self.pose, self.P)
         pose_pred, _, assoc = self.predict_and_associate(data, *prev)
         sf = self.builder.build(n, data, assoc, pose_pred, prior=(self.pose0, self.cov0), Q=self._Q)
-        self.isam.update(sf.graph, sf.values)
+        S = self.segment_steps
+        if S:
+            self._graph.push_back(sf.graph)
+        if S and n % S == 0 and n > 0:
+            self._start_segment(n, sf.graph, sf.values)
+        else:
+            self.isam.update(sf.graph, sf.values)
         self.pose = self.isam.calculateEstimatePose2(X(n))
         self.P = np.asarray(self.isam.marginalCovariance(X(n)), dtype=float)
         return self.pose, self.P, assoc
+
+    def _start_segment(
+        self, n: int, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values
+    ) -> None:
+        """Archive the live tree and start a fresh one at step ``n`` from ``X(n−1)``'s state.
+
+        Work proportional to the segment, never to the run: the old tree's estimate
+        (one vector per pose) is kept, the old ISAM2 is dropped.
+
+        Parameters
+        ----------
+        n
+            The step starting the segment (``n > 0``).
+        graph, values
+            The step's new factors and the initial value of ``X(n)`` (the builder's).
+        """
+        key = X(n - 1)
+        # The old tree's linear system holds X(n−1) as δ in the tangent at its
+        # linearization point θ₀, with marginal N(δ̂, P) (δ̂ = Local(θ₀, x̂), P = self.P).
+        theta0 = self._lp.atPose2(key)
+        est = self.isam.calculateEstimate()
+        est.erase(key)  # the new segment owns the boundary pose
+        self._archived.append(est)  # merged at finish(): no insert into a growing map now
+        self._new_isam()
+        # PriorFactorPose2(x̂, Σ) linearized at θ₀ is ‖J δ − δ̂‖²_Σ, J = dLog at x̂⁻¹θ₀ (and
+        # J δ̂ = δ̂): Σ = J P Jᵀ makes it ‖δ − δ̂‖²_P, the old tree's marginal exactly, so the
+        # new tree starts from the same linearized system as the single tree would hold.
+        J = gtsam.Pose2.LogmapDerivative(self.pose.between(theta0))
+        seeded = gtsam.NonlinearFactorGraph()
+        seeded.add(
+            gtsam.PriorFactorPose2(
+                key, self.pose, gtsam.noiseModel.Gaussian.Covariance(J @ self.P @ J.T)
+            )
+        )
+        seeded.push_back(graph)
+        init = gtsam.Values()
+        init.insert(key, theta0)
+        init.insert(values)
+        self.isam.update(seeded, init)
 
     def converge(self) -> int:
         """Forced-relinearization updates until the poses stop moving; returns how many."""
@@ -114,9 +196,22 @@ class Isam2Estimator(Estimator):
         return np.array([pose_to_array(values.atPose2(X(i))) for i in range(self._n)])
 
     def finish(self) -> Trajectory:
-        """The smoothed trajectory: converged estimate and marginal covariances."""
+        """The smoothed trajectory: converged estimate and marginal covariances.
+
+        After one or more segment handoffs, the whole graph (every step's factors, no
+        handoff prior) is first loaded into one fresh ISAM2, initialized at each pose's
+        latest estimate, so the result is the optimum of the same graph as with one tree.
+        """
         if self._n == 0:
             return self._online_trajectory()
+        if self._archived:
+            init = self.isam.calculateEstimate()
+            for est in self._archived:
+                init.insert(est)
+            self._new_isam()
+            self.isam.update(self._graph, init)
+            # One tree now holds the whole run: a second finish() only re-converges it.
+            self._archived = []
         self.converge()
         est = self.isam.calculateBestEstimate()
         poses = self._pose_array(est)
