@@ -44,9 +44,11 @@ from __future__ import annotations
 import abc
 import math
 import statistics
+import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import TypeVar
 
 import gtsam
 import numpy as np
@@ -64,6 +66,8 @@ from graphloc.measurements import (
 )
 from graphloc.native import KERNELS
 
+T = TypeVar("T")
+
 __all__ = [
     "MULTIPATH_MIN_EXTRA_M",
     "Estimator",
@@ -77,6 +81,7 @@ __all__ = [
     "odometry_covariance",
     "pose_to_array",
     "predict_pose",
+    "with_deep_stack",
 ]
 
 
@@ -158,6 +163,44 @@ class Trajectory:
     covariances: np.ndarray
     kidnap_steps: tuple[int, ...] = ()
     map_lines: np.ndarray | None = None
+
+
+#: Stack of the thread a whole-run solve runs in (reserved, touched only as deep as used).
+SOLVE_STACK_BYTES = 1 << 30
+
+
+def with_deep_stack(fn: Callable[[], T]) -> T:
+    """Run ``fn()`` in a thread with a ``SOLVE_STACK_BYTES`` stack and return its result.
+
+    GTSAM recurses along the elimination tree when it eliminates or frees a whole graph,
+    one frame per pose on a chain: a run of 100,000 poses overflows the main thread's
+    default 8 MB stack (the process dies, no exception). The online steps touch a few
+    cliques and need none of this; the whole-run solves at ``finish`` do.
+
+    Raises
+    ------
+    BaseException
+        Whatever ``fn`` raised, re-raised in the calling thread.
+    """
+    out: list = []
+
+    def target() -> None:
+        try:
+            out.append((True, fn()))
+        except BaseException as exc:  # handed back to the caller
+            out.append((False, exc))
+
+    old = threading.stack_size(SOLVE_STACK_BYTES)
+    try:
+        worker = threading.Thread(target=target, name="graphloc-solve")
+        worker.start()
+    finally:
+        threading.stack_size(old)
+    worker.join()
+    ok, value = out[0]
+    if not ok:
+        raise value
+    return value
 
 
 def pose_to_array(pose: gtsam.Pose2) -> np.ndarray:

@@ -33,7 +33,7 @@ import numpy as np
 from graphloc.association import Association
 from graphloc.config import EstimatorsConfig, SonarConfig
 from graphloc.errors import GraphlocError
-from graphloc.estimators.base import Estimator, Trajectory, pose_to_array
+from graphloc.estimators.base import Estimator, Trajectory, pose_to_array, with_deep_stack
 from graphloc.estimators.graph import StepGraphBuilder, X
 from graphloc.estimators.isam2 import Isam2Estimator
 from graphloc.measurements import StepData
@@ -137,6 +137,9 @@ class BatchEstimator(Estimator):
         """Gauss–Newton to convergence over the whole graph, then marginal covariances."""
         if self._n == 0:
             return self._online_trajectory()
+        return with_deep_stack(self._finish)
+
+    def _finish(self) -> Trajectory:
         self.values, self.iterations = gauss_newton(self.graph, self.values)
         try:
             marginals = gtsam.Marginals(self.graph, self.values)

@@ -56,7 +56,7 @@ import numpy as np
 from factors.lines import wrap_angle
 from graphloc.association import Association
 from graphloc.config import EstimatorsConfig, SonarConfig
-from graphloc.estimators.base import Estimator, Trajectory, pose_to_array
+from graphloc.estimators.base import Estimator, Trajectory, pose_to_array, with_deep_stack
 from graphloc.estimators.graph import StepGraphBuilder, X
 from graphloc.measurements import StepData
 
@@ -204,6 +204,9 @@ class Isam2Estimator(Estimator):
         """
         if self._n == 0:
             return self._online_trajectory()
+        return with_deep_stack(self._finish)
+
+    def _finish(self) -> Trajectory:
         if self._archived:
             init = self.isam.calculateEstimate()
             for est in self._archived:
