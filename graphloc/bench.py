@@ -32,6 +32,7 @@ calls in a loop that does nothing else. The ratio ours/floor is what the Python 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -188,9 +189,19 @@ def _loop_config(line_factor_form: str = "auto") -> tuple[EstimatorsConfig, Sona
     )
 
 
-def row_online(estimator: str, n_steps: int, line_factor_form: str = "auto") -> dict[str, Any]:
-    """Per-step time of an online estimator on ``n_steps`` of the loop workload."""
+def row_online(
+    estimator: str,
+    n_steps: int,
+    line_factor_form: str = "auto",
+    segment_steps: int | None = None,
+) -> dict[str, Any]:
+    """Per-step time of an online estimator on ``n_steps`` of the loop workload.
+
+    ``segment_steps``: iSAM2's ``isam2_segment_steps`` (default the config's; 0 one tree).
+    """
     config, sonar = _loop_config(line_factor_form)
+    if segment_steps is not None:
+        config = dataclasses.replace(config, isam2_segment_steps=segment_steps)
     t, _ = _time_estimator(estimator, loop_map(), loop_steps(n_steps), config, sonar, loop_truth(0))
     return _step_stats(t)
 
@@ -245,6 +256,14 @@ def row_breakdown(estimator: str, n_steps: int) -> dict[str, Any]:
     est.builder.build = wrap(est.builder.build, acc["build"])
     attr = "isam" if hasattr(est, "isam") else "smoother"
     setattr(est, attr, _TimedProxy(getattr(est, attr), acc["gtsam"]))
+    if hasattr(est, "_new_isam"):  # a segment handoff makes a new ISAM2: time it too
+        new_isam = est._new_isam
+
+        def new_timed_isam() -> None:
+            new_isam()
+            est.isam = _TimedProxy(est.isam, acc["gtsam"])
+
+        est._new_isam = new_timed_isam
     parts: dict[str, list[float]] = {k: [] for k in (*acc, "rest", "total")}
     for data in loop_steps(n_steps):
         for clock in acc.values():
@@ -296,18 +315,22 @@ def _key(i: int) -> int:
     return gtsam.symbol("x", i)
 
 
-def row_floor_online(kind: str, n_steps: int) -> dict[str, Any]:
+def row_floor_online(kind: str, n_steps: int, segment_steps: int | None = None) -> dict[str, Any]:
     """The loop graphs in iSAM2 / the fixed-lag smoother, built-in factors, GTSAM calls only.
 
     Per step the graph (one ``BetweenFactorPose2``, the step's lines as one
     ``PoseTranslationPrior2D`` and one ``PoseRotationPrior2D``) is built outside the timed
     region from the true associations; the timed region is what GTSAM does for an online
-    estimate: ``update``, the newest pose's estimate and its marginal covariance.
+    estimate: ``update``, the newest pose's estimate and its marginal covariance. iSAM2 is
+    segmented as ours is (``segment_steps``, default the config's
+    ``isam2_segment_steps``; 0: one tree): at a handoff a fresh ISAM2 starts from a prior
+    on the previous pose (its estimate and marginal), inside the timed region.
     """
     from graphloc.estimators.isam2 import isam2_params
 
     config, _ = _loop_config()
     params = isam2_params(config)
+    seg = config.isam2_segment_steps if segment_steps is None else segment_steps
     lines = np.asarray(loop_map().lines, dtype=float)
     if kind == "isam2":
         solver = gtsam.ISAM2(params)
@@ -316,7 +339,8 @@ def row_floor_online(kind: str, n_steps: int) -> dict[str, Any]:
     else:
         raise ValueError(f"no floor for {kind!r}")
     pose = gtsam.Pose2(*loop_truth(0))
-    cov0 = gtsam.noiseModel.Gaussian.Covariance(_initial_covariance(config))
+    P = _initial_covariance(config)
+    cov0 = gtsam.noiseModel.Gaussian.Covariance(P)
     clock = time.perf_counter
     times = np.empty(n_steps)
     for n, data in enumerate(loop_steps(n_steps)):
@@ -329,11 +353,16 @@ def row_floor_online(kind: str, n_steps: int) -> dict[str, Any]:
         stamps = {_key(n): float(n)}
         t0 = clock()
         if kind == "isam2":
+            if seg and n and n % seg == 0:
+                solver = gtsam.ISAM2(params)
+                prior = gtsam.noiseModel.Gaussian.Covariance(P)
+                g.add(gtsam.PriorFactorPose2(_key(n - 1), pose, prior))
+                v.insert(_key(n - 1), pose)
             solver.update(g, v)
         else:
             solver.update(g, v, stamps)
         pose = solver.calculateEstimatePose2(_key(n))
-        solver.marginalCovariance(_key(n))
+        P = solver.marginalCovariance(_key(n))
         times[n] = clock() - t0
     return _step_stats(times)
 
@@ -493,11 +522,13 @@ ROWS: dict[str, Callable[[int, int], dict[str, Any]]] = {
     "isam2": lambda n, r: _median_of(lambda: row_online("isam2", n), r),
     "fixed_lag": lambda n, r: _median_of(lambda: row_online("fixed_lag", n), r),
     "isam2_stacked": lambda n, r: _median_of(lambda: row_online("isam2", n, "stacked"), r),
+    "isam2_one_tree": lambda n, r: _median_of(lambda: row_online("isam2", n, "auto", 0), r),
     "batch": lambda n, r: _median_of(lambda: row_batch(n), r),
     "breakdown_isam2": lambda n, r: _median_of(lambda: row_breakdown("isam2", n), r),
     "breakdown_fixed_lag": lambda n, r: _median_of(lambda: row_breakdown("fixed_lag", n), r),
     "floor_ekf": lambda n, r: _median_of(lambda: row_floor_ekf(n), r),
     "floor_isam2": lambda n, r: _median_of(lambda: row_floor_online("isam2", n), r),
+    "floor_isam2_one_tree": lambda n, r: _median_of(lambda: row_floor_online("isam2", n, 0), r),
     "floor_fixed_lag": lambda n, r: _median_of(lambda: row_floor_online("fixed_lag", n), r),
     "floor_batch": lambda n, r: _median_of(lambda: row_floor_batch(n), r),
 }
@@ -547,7 +578,7 @@ class BenchPlan:
     notes: tuple[str, ...] = field(default_factory=tuple)
 
 
-#: iSAM2 rows stop here: gtsam 4.3's update is linear in the pose count (see the README).
+#: The online-step target covers iSAM2 runs up to this many steps (fixed_lag: any length).
 ISAM2_MAX_STEPS = 10_000
 
 
@@ -583,8 +614,9 @@ def benchmark_plan(quick: bool = False) -> BenchPlan:
     ]
     for n in (1000, 10_000):
         entries += [("ekf", n, 3 if n == 1000 else 1), ("floor_ekf", n, 1)]
-    for n in (1000, 10_000):
+    for n in (1000, 10_000, 100_000):
         entries += [("isam2", n, 3 if n == 1000 else 1), ("floor_isam2", n, 1)]
+    entries += [("isam2_one_tree", 10_000, 1), ("floor_isam2_one_tree", 10_000, 1)]
     entries += [("isam2_stacked", 1000, 1)]
     for n in (1000, 10_000, 100_000):
         entries += [("fixed_lag", n, 3 if n == 1000 else 1), ("floor_fixed_lag", n, 1)]
@@ -592,9 +624,8 @@ def benchmark_plan(quick: bool = False) -> BenchPlan:
         entries += [("batch", n, 3 if n == 1000 else 1), ("floor_batch", n, 1)]
     entries += [("breakdown_isam2", 1000, 3), ("breakdown_fixed_lag", 1000, 3)]
     notes = (
-        f"iSAM2 capped at {ISAM2_MAX_STEPS:,} steps: each gtsam 4.3 update walks the whole "
-        "Bayes tree, so its step grows with the poses and a run's total with their square; "
-        "fixed_lag is the estimator for runs of that length",
+        "isam2 keeps its Bayes tree to isam2_segment_steps poses (gtsam 4.3's update walks "
+        "the whole tree); isam2_one_tree is the same estimator with one tree, for scale",
     )
     return BenchPlan(tuple(entries), notes)
 
@@ -602,7 +633,12 @@ def benchmark_plan(quick: bool = False) -> BenchPlan:
 # --------------------------------------------------------------------------- the table
 
 #: ``(row, floor row)``: the floor measured beside each of ours.
-_FLOOR_OF = {"ekf": "floor_ekf", "isam2": "floor_isam2", "fixed_lag": "floor_fixed_lag"}
+_FLOOR_OF = {
+    "ekf": "floor_ekf",
+    "isam2": "floor_isam2",
+    "isam2_one_tree": "floor_isam2_one_tree",
+    "fixed_lag": "floor_fixed_lag",
+}
 
 
 def _machine() -> dict[str, Any]:

@@ -355,7 +355,8 @@ class RowBuffer:
         """Append one row (any shape with ``width`` elements)."""
         if self._n == len(self._a):
             self._a = np.concatenate([self._a, np.empty_like(self._a)])
-        self._a[self._n] = np.ravel(row)
+        # ndarray.ravel is a view for the usual contiguous row (np.ravel is a Python wrapper).
+        self._a[self._n] = row.ravel() if isinstance(row, np.ndarray) else np.ravel(row)
         self._n += 1
 
     def array(self) -> np.ndarray:
