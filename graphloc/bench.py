@@ -688,21 +688,6 @@ def run_benchmark(
         if progress is not None:
             progress(row, size, figures)
     notes = list(plan.notes)
-    longest = max(
-        (r for r in raw if r["row"] == "isam2" and "error" not in r),
-        key=lambda r: r["size"],
-        default=None,
-    )
-    if longest is not None and not quick:
-        n, first = 100_000, longest["first10_ms"]
-        slope = max(longest["slope_ns_per_pose"], 0.0) * 1e-6  # ms per pose
-        projected_s = (n * first + slope * n * n / 2.0) / 1e3
-        notes.append(
-            f"iSAM2 at {n:,} steps, projected from the {longest['size']:,}-step row "
-            f"({longest['slope_ns_per_pose']:.0f} ns more per step for every pose in the "
-            f"graph): about {projected_s / 60:.0f} min, "
-            f"{first + slope * n:.1f} ms per step at the end"
-        )
     result = {"machine": _machine(), "quick": quick, "notes": notes, "raw": raw}
     result["table"] = _table(raw)
     result["targets"] = check_targets(raw)

@@ -389,7 +389,7 @@ class EstimatorsConfig:
     initial_sigma_theta_deg: float = 1.0
     relinearize_threshold: float = 0.1
     relinearize_skip: int = 10
-    isam2_segment_steps: int = 500
+    isam2_segment_steps: int = 250
     fixed_lag_steps: int = 20
     kidnap_nis_threshold: float = 13.8
     kidnap_steps: int = 3

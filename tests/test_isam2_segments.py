@@ -111,13 +111,13 @@ def test_online_estimates_and_covariances_equal_one_tree(workload, S):
 
 
 def test_the_default_segment_length_on_a_run_longer_than_it():
-    w = loop(1100)  # handoffs at steps 500 and 1000
-    assert EstimatorsConfig().isam2_segment_steps == 500
+    w = loop(1100)  # handoffs at steps 250, 500, 750 and 1000
+    assert EstimatorsConfig().isam2_segment_steps == 250
     _, one, tr_one, live_one = run(w)
-    _, seg, tr_seg, live = run(w, S=500)
+    _, seg, tr_seg, live = run(w, S=250)
     assert max(pose_diff(a.pose, b.pose) for a, b in zip(seg, one, strict=True)) < 2e-7
     assert max(cov_diff(a.covariance, b.covariance) for a, b in zip(seg, one, strict=True)) < 1e-5
-    assert max(live) == 501 and live[-1] == 1100 - 1000 + 1 and live_one[-1] == 1100
+    assert max(live) == 251 and live[-1] == 1100 - 1000 + 1 and live_one[-1] == 1100
     # finish() on the whole graph: the one tree's final trajectory (to its convergence).
     assert pose_diff(tr_seg.poses, tr_one.poses) < 1e-5
 
