@@ -28,8 +28,8 @@ single tree would, and the online estimates and marginals are the one tree's: ex
 a linear model; here to the level at which one tree itself reacts to rounding (a 1e-14
 nudge of one pose moves a later estimate by up to 4e-8 m), measured 1e-9 on the corridor
 and 3e-8 m on the 300-step loop. They part only where the one tree would relinearize an
-older pose, which the archived part no longer is. A handoff step costs a few
-milliseconds at ``S = 500`` (mostly freeing the old tree; 250 is the default), work in ``S``, never in ``N``.
+older pose, which the archived part no longer is. A handoff step costs about 1.2 ms at
+the default ``S = 250`` (mostly freeing the old tree), work in ``S``, never in ``N``.
 Every step's factors (never the handoff priors) are kept, and
 :meth:`Isam2Estimator.finish` solves them in one fresh ISAM2 started from each pose's
 latest estimate: the final trajectory is the full-smoothing optimum, as with one tree.
