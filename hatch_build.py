@@ -3,13 +3,16 @@
 The extension uses only the CPython API (buffers in, buffers out), so it needs a C
 compiler and the Python headers, nothing else. Editable installs build it in place, next
 to the source; wheels carry it and are tagged for the platform. Without a compiler the
-build goes on with a warning and graphloc runs its NumPy reference path.
+build goes on with a warning and graphloc runs its Python references (graphloc.native).
+``CC``, ``CFLAGS`` and ``LDFLAGS`` from the environment are honoured;
+``GRAPHLOC_NO_EXTENSION=1`` skips the build.
 """
 
 from __future__ import annotations
 
 import os
 import shlex
+import shutil
 import subprocess
 import sys
 import sysconfig
@@ -22,11 +25,21 @@ MODULE = "_kernels"
 
 
 def compile_extension(source: Path, target: Path) -> None:
-    """Compile ``source`` into the extension module ``target`` with the interpreter's compiler."""
-    cc = shlex.split(sysconfig.get_config_var("CC") or "cc")
+    """Compile ``source`` into the extension module ``target`` with the interpreter's compiler.
+
+    Raises
+    ------
+    OSError, subprocess.CalledProcessError
+        No compiler, or the compile failed (its stderr is on the exception).
+    """
+    cc = shlex.split(os.environ.get("CC") or sysconfig.get_config_var("CC") or "cc")
     include = sysconfig.get_paths()["include"]
-    flags = ["-O2", "-fPIC", "-shared", "-std=c11", "-ffp-contract=off", "-Wall"]
-    cmd = [*cc, *flags, f"-I{include}", str(source), "-o", str(target), "-lm"]
+    # A loadable module: on macOS a bundle whose Python symbols resolve at load time.
+    link = ["-bundle", "-undefined", "dynamic_lookup"] if sys.platform == "darwin" else ["-shared"]
+    flags = ["-O2", "-fPIC", "-std=c11", "-ffp-contract=off", "-Wall", *link]
+    extra = shlex.split(os.environ.get("CFLAGS", "")) + shlex.split(os.environ.get("LDFLAGS", ""))
+    target.unlink(missing_ok=True)  # never leave an old build behind a failed one
+    cmd = [*cc, *flags, *extra, f"-I{include}", str(source), "-o", str(target), "-lm"]
     subprocess.run(cmd, check=True, capture_output=True, text=True)
 
 
@@ -36,6 +49,7 @@ class KernelBuildHook(BuildHookInterface):
     PLUGIN_NAME = "custom"
 
     def initialize(self, version: str, build_data: dict) -> None:
+        self._tmp: str | None = None
         if self.target_name != "wheel" or os.environ.get("GRAPHLOC_NO_EXTENSION"):
             return
         source = Path(self.root, "graphloc", f"{MODULE}.c")
@@ -43,14 +57,15 @@ class KernelBuildHook(BuildHookInterface):
         if version == "editable":
             target = Path(self.root, "graphloc", name)
         else:
-            target = Path(tempfile.mkdtemp(prefix="graphloc-build-"), name)
+            self._tmp = tempfile.mkdtemp(prefix="graphloc-build-")
+            target = Path(self._tmp, name)
         try:
             compile_extension(source, target)
         except (OSError, subprocess.CalledProcessError) as exc:
             detail = getattr(exc, "stderr", "") or str(exc)
             print(
                 f"graphloc: C fast path not built ({detail.strip()[:200]}); "
-                "the NumPy reference path will be used",
+                "the Python references will run",
                 file=sys.stderr,
             )
             return
@@ -58,3 +73,7 @@ class KernelBuildHook(BuildHookInterface):
         build_data["infer_tag"] = True
         if version != "editable":
             build_data["force_include"][str(target)] = f"graphloc/{name}"
+
+    def finalize(self, version: str, build_data: dict, artifact_path: str) -> None:
+        if getattr(self, "_tmp", None):
+            shutil.rmtree(self._tmp, ignore_errors=True)

@@ -138,7 +138,8 @@ static double mahalanobis(double n0, double n1, const double R[4], const double 
     const double d = R[3] + C[3];
     const double det = a * d - b * b;
     if (!(det > 0.0)) return INFINITY; /* a singular S explains nothing */
-    return (d * n0 * n0 - 2.0 * b * n0 * n1 + a * n1 * n1) / det;
+    const double d2 = (d * n0 * n0 - 2.0 * b * n0 * n1 + a * n1 * n1) / det;
+    return d2 == d2 ? d2 : INFINITY; /* NaN explains nothing either */
 }
 
 /* Nearest and second-nearest over one row; assigns the row's status. */
@@ -166,9 +167,10 @@ static void assign(const double *d2, Py_ssize_t n_cand, double gate, double marg
     }
 }
 
-static int need(Py_buffer *b, Py_ssize_t count, Py_ssize_t itemsize, const char *name) {
+static int need_in(const char *fn, Py_buffer *b, Py_ssize_t count, Py_ssize_t itemsize,
+                   const char *name) {
     if (b->len != count * itemsize) {
-        PyErr_Format(PyExc_ValueError, "associate: %s has %zd bytes, expected %zd", name,
+        PyErr_Format(PyExc_ValueError, "%s: %s has %zd bytes, expected %zd", fn, name,
                      b->len, count * itemsize);
         return 0;
     }
@@ -200,13 +202,13 @@ static PyObject *associate(PyObject *self, PyObject *args) {
     const Py_ssize_t n = invalid.len;
     const Py_ssize_t W = len2.len / 8;
     const Py_ssize_t M = corners.len / 16;
-    if (!(need(&P, 9, 8, "P") && need(&z, 2 * n, 8, "z") && need(&R, 4 * n, 8, "R") &&
-          need(&starts, 2 * W, 8, "starts") && need(&edges, 2 * W, 8, "edges") &&
-          need(&lines, 2 * W, 8, "lines") && need(&rep, W, 8, "rep") &&
-          need(&dirs, 4 * M, 8, "dirs") && need(&cwalls, 2 * M, 8, "corner_walls") &&
-          need(&st_out, n, 1, "status") && need(&near_out, n, 8, "nearest") &&
-          need(&rows_out, n, 8, "rows") && need(&map_out, n, 8, "map_index") &&
-          need(&d2_out, n, 8, "d2")))
+    if (!(need_in("associate", &P, 9, 8, "P") && need_in("associate", &z, 2 * n, 8, "z") && need_in("associate", &R, 4 * n, 8, "R") &&
+          need_in("associate", &starts, 2 * W, 8, "starts") && need_in("associate", &edges, 2 * W, 8, "edges") &&
+          need_in("associate", &lines, 2 * W, 8, "lines") && need_in("associate", &rep, W, 8, "rep") &&
+          need_in("associate", &dirs, 4 * M, 8, "dirs") && need_in("associate", &cwalls, 2 * M, 8, "corner_walls") &&
+          need_in("associate", &st_out, n, 1, "status") && need_in("associate", &near_out, n, 8, "nearest") &&
+          need_in("associate", &rows_out, n, 8, "rows") && need_in("associate", &map_out, n, 8, "map_index") &&
+          need_in("associate", &d2_out, n, 8, "d2")))
         goto done;
     if (n_walls_rows < 0 || n_walls_rows > n) {
         PyErr_SetString(PyExc_ValueError, "associate: n_walls out of range");
@@ -215,7 +217,7 @@ static PyObject *associate(PyObject *self, PyObject *args) {
     if (c_line_obj != Py_None) {
         if (PyObject_GetBuffer(c_line_obj, &c_line, PyBUF_SIMPLE) < 0) goto done;
         have_c_line = 1;
-        if (!need(&c_line, 4, 8, "C_line")) goto done;
+        if (!need_in("associate", &c_line, 4, 8, "C_line")) goto done;
     }
 
     const Map m = {starts.buf, edges.buf, len2.buf, lines.buf, rep.buf, W,
@@ -330,7 +332,7 @@ static PyObject *check_features(PyObject *self, PyObject *args) {
     if (!PyArg_ParseTuple(args, "y*y*w*", &z, &R, &out)) return NULL;
     PyObject *result = NULL;
     const Py_ssize_t n = out.len;
-    if (need(&z, 2 * n, 8, "z") && need(&R, 4 * n, 8, "R")) {
+    if (need_in("check_features", &z, 2 * n, 8, "z") && need_in("check_features", &R, 4 * n, 8, "R")) {
         const double *zm = z.buf, *Rm = R.buf;
         uint8_t *bad = out.buf;
         for (Py_ssize_t i = 0; i < n; i++) {
@@ -359,7 +361,7 @@ static PyObject *multipath(PyObject *self, PyObject *args) {
         return NULL;
     PyObject *result = NULL;
     const Py_ssize_t n = invalid.len;
-    if (need(&z, 2 * n, 8, "z") && need(&R, 4 * n, 8, "R") && need(&out, n, 1, "out") &&
+    if (need_in("multipath", &z, 2 * n, 8, "z") && need_in("multipath", &R, 4 * n, 8, "R") && need_in("multipath", &out, n, 1, "out") &&
         nw >= 0 && nw <= n) {
         const double *zm = z.buf, *Rm = R.buf;
         const uint8_t *bad = invalid.buf;
@@ -397,12 +399,16 @@ static PyObject *collapse_lines(PyObject *self, PyObject *args) {
     if (!PyArg_ParseTuple(args, "ddy*y*y*", &x, &y, &lines, &z, &cov)) return NULL;
     PyObject *result = NULL;
     const Py_ssize_t k = lines.len / 16;
-    if (need(&lines, 2 * k, 8, "lines") && need(&z, 2 * k, 8, "z") &&
-        need(&cov, 4 * k, 8, "covariances")) {
+    if (need_in("collapse_lines", &lines, 2 * k, 8, "lines") && need_in("collapse_lines", &z, 2 * k, 8, "z") &&
+        need_in("collapse_lines", &cov, 4 * k, 8, "covariances")) {
         const double *L = lines.buf, *Z = z.buf, *C = cov.buf;
         double a00 = 0.0, a01 = 0.0, a11 = 0.0, r0 = 0.0, r1 = 0.0;
         double anchor = 0.0, w_sum = 0.0, off_sum = 0.0;
-        int ok = k > 0;
+        if (k == 0) {
+            PyErr_SetString(PyExc_ValueError, "no lines to collapse");
+            goto release;
+        }
+        int ok = 1;
         for (Py_ssize_t i = 0; i < k && ok; i++) {
             const double var_phi = C[4 * i], var_r = C[4 * i + 3];
             if (!(var_phi > 0.0 && var_r > 0.0) || C[4 * i + 1] != 0.0 || C[4 * i + 2] != 0.0) {
@@ -437,6 +443,7 @@ static PyObject *collapse_lines(PyObject *self, PyObject *args) {
                             "line priors need diagonal covariances with positive variances");
         }
     }
+release:
     PyBuffer_Release(&lines);
     PyBuffer_Release(&z);
     PyBuffer_Release(&cov);
@@ -459,4 +466,14 @@ static PyMethodDef methods[] = {
 static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_kernels",
                                     "Compiled fast paths of graphloc's per-step work.", -1, methods};
 
-PyMODINIT_FUNC PyInit__kernels(void) { return PyModule_Create(&module); }
+/* graphloc.native refuses a build whose API differs from the Python side's (a stale .so). */
+#define API_VERSION 1
+
+PyMODINIT_FUNC PyInit__kernels(void) {
+    PyObject *m = PyModule_Create(&module);
+    if (m && PyModule_AddIntConstant(m, "API_VERSION", API_VERSION) < 0) {
+        Py_DECREF(m);
+        return NULL;
+    }
+    return m;
+}

@@ -47,6 +47,7 @@ import numpy as np
 
 from factors.corners import predict_corners
 from factors.lines import predict_lines, wrap_angle
+from graphloc.linemap import LineMap
 from graphloc.measurements import Feature, FeatureKind, FeatureStack, stack_features
 from graphloc.native import KERNELS
 
@@ -163,8 +164,8 @@ class Association:
 
     @property
     def nis(self) -> np.ndarray:
-        """``(n_accepted,)`` squared Mahalanobis distances of the matches."""
-        return self.d2
+        """``(n_accepted,)`` squared Mahalanobis distances of the matches (a copy)."""
+        return self.d2.copy()
 
     def of_kind(self, kind: FeatureKind) -> tuple[Match, ...]:
         """The matches of one kind."""
@@ -293,6 +294,7 @@ def _mahalanobis(
     q = d * n0 * n0 - 2.0 * b * n0 * n1 + a * n1 * n1
     d2 = np.full(q.shape, np.inf)
     np.divide(q, det, out=d2, where=det > 0)  # a singular S explains nothing
+    d2[np.isnan(d2)] = np.inf  # nor does a NaN
     return d2
 
 
@@ -436,7 +438,7 @@ class _KernelMap(NamedTuple):
 _KERNEL_MAPS: dict[int, tuple[object, _KernelMap]] = {}
 
 
-def _kernel_map(world_map) -> _KernelMap:
+def _kernel_map(world_map: LineMap) -> _KernelMap:
     hit = _KERNEL_MAPS.get(id(world_map))
     if hit is not None and hit[0] is world_map:
         return hit[1]

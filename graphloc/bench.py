@@ -653,12 +653,16 @@ def _machine() -> dict[str, Any]:
                     break
     except OSError:
         pass
+    from graphloc import native
+
     return {
         "cpu": cpu,
         "cores": os.cpu_count(),
         "python": sys.version.split()[0],
         "gtsam": version("gtsam"),
         "numpy": np.__version__,
+        # Which per-step path the rows ran (their processes inherit this install and env).
+        "per_step_path": "compiled" if native.available() else "python references",
     }
 
 
@@ -858,7 +862,7 @@ def format_table(result: dict[str, Any]) -> str:
     m = result["machine"]
     out = [
         f"machine: {m['cpu']}, {m['cores']} cores; python {m['python']}, gtsam {m['gtsam']}, "
-        f"numpy {m['numpy']}",
+        f"numpy {m['numpy']}; per-step path: {m.get('per_step_path', '?')}",
         "",
         f"{'what':20s} {'size':>7s} {'unit':>14s} {'median':>8s} {'p99':>8s} {'first10%':>9s} "
         f"{'last10%':>8s} {'floor':>8s} {'ratio':>6s} {'RSS MB':>7s}",
@@ -900,7 +904,7 @@ def format_markdown(result: dict[str, Any]) -> str:
     m = result["machine"]
     out = [
         f"Machine: {m['cpu']}, {m['cores']} cores; Python {m['python']}, gtsam {m['gtsam']}, "
-        f"numpy {m['numpy']}.",
+        f"numpy {m['numpy']}; per-step path: {m.get('per_step_path', '?')}.",
         "",
         "| row | size | unit | median | p99 | first 10 % | last 10 % | floor | ours/floor "
         "| peak RSS MB |",

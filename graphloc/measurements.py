@@ -23,6 +23,7 @@ __all__ = [
     "FeatureStack",
     "OdometryIncrement",
     "StepData",
+    "invalid_features",
     "stack_features",
 ]
 
@@ -128,7 +129,9 @@ class FeatureStack:
         return int(self.order.shape[0])
 
 
-def _feature_arrays(features: Sequence[Feature], rows: list[int]) -> tuple:
+def _feature_arrays(
+    features: Sequence[Feature], rows: list[int]
+) -> tuple[np.ndarray, np.ndarray, bool | np.ndarray]:
     """``z (n, 2)``, ``R (n, 2, 2)`` and a per-row shape mask (True where shapes are right)."""
     try:
         z = np.array([features[i].z for i in rows], dtype=float).reshape(-1, 2)
@@ -147,11 +150,24 @@ def _feature_arrays(features: Sequence[Feature], rows: list[int]) -> tuple:
 
 
 def invalid_features(z: np.ndarray, R: np.ndarray) -> np.ndarray:
-    """``(n,)`` rows whose ``z`` is not finite or whose ``R`` is not finite SPD (reference).
+    """Rows whose ``z`` is not finite or whose ``R`` is not finite SPD (the reference test).
 
     Positive definite for a 2x2 is ``R₀₀ > 0`` and ``det R > 0``; symmetric up to rounding
     (``|R₀₁ − R₁₀| ≤ 10⁻⁹ tr R``). A zero or negative variance would give the feature
-    infinite weight in an update.
+    infinite weight in an update. ``graphloc.native``'s ``check_features`` computes the
+    same in one call.
+
+    Parameters
+    ----------
+    z
+        ``(n, 2)`` measurements.
+    R
+        ``(n, 2, 2)`` their covariances.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(n,)`` bool, True where the row is invalid.
     """
     R4 = R.reshape(-1, 4)
     a, b, c, d = R4.T

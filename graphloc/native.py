@@ -16,9 +16,13 @@ import, runs the references even where the build exists.
 from __future__ import annotations
 
 import os
+import warnings
 from types import ModuleType
 
-__all__ = ["KERNELS", "available"]
+__all__ = ["API_VERSION", "KERNELS", "available"]
+
+#: The interface the Python side calls; a build reporting another is stale and not used.
+API_VERSION = 1
 
 
 def _load() -> ModuleType | None:
@@ -27,6 +31,14 @@ def _load() -> ModuleType | None:
     try:
         from graphloc import _kernels
     except ImportError:  # no C compiler at install time: the references run
+        return None
+    if getattr(_kernels, "API_VERSION", None) != API_VERSION:
+        warnings.warn(
+            "graphloc: the compiled fast path is stale (reinstall graphloc to rebuild it); "
+            "running the Python references",
+            RuntimeWarning,
+            stacklevel=2,
+        )
         return None
     return _kernels
 

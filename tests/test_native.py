@@ -8,7 +8,11 @@ only, no candidates, an uncertain map.
 
 from __future__ import annotations
 
+import json
 import math
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import gtsam
@@ -212,3 +216,33 @@ def test_collapse_lines_kernel_refuses_what_the_reference_refuses():
             line_prior_factors(1, lines, z, cov, np.zeros(3))
         with pytest.raises(ValueError, match="diagonal covariances with positive variances"):
             native.KERNELS.collapse_lines(0.0, 0.0, lines, z, cov)
+
+
+def _run_corridor(tmp_path: Path, estimator: str, pure: bool) -> tuple[np.ndarray, dict]:
+    out = tmp_path / f"{estimator}-{'pure' if pure else 'native'}"
+    env = {**os.environ, "GRAPHLOC_PURE_PYTHON": "1" if pure else "0"}
+    scenario = MAPS.parent / "scenarios" / "corridor.toml"
+    cmd = [sys.executable, "-m", "graphloc.cli", "run", str(scenario), "--estimator", estimator]
+    cmd += ["--no-rerun", "--no-timing", "--quiet", "--out", str(out)]
+    subprocess.run(cmd, check=True, env=env, capture_output=True, timeout=300)
+    tum = np.loadtxt(out / f"{estimator}.tum", comments="#")
+    return tum, json.loads((out / "summary.json").read_text())
+
+
+@pytest.mark.parametrize("estimator", ["isam2", "ekf", "fixed_lag"])
+def test_a_whole_run_is_the_same_with_the_python_references(tmp_path, estimator):
+    # GRAPHLOC_PURE_PYTHON=1 swaps every compiled path for its reference: the paper
+    # corridor, end to end, must give the same trajectory and the same feature counts.
+    fast, fast_summary = _run_corridor(tmp_path, estimator, pure=False)
+    ref, ref_summary = _run_corridor(tmp_path, estimator, pure=True)
+    np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-8)
+    assert fast_summary["features"] == ref_summary["features"]
+    assert fast_summary["estimators"].keys() == ref_summary["estimators"].keys()
+
+
+def test_a_stale_build_is_not_used(monkeypatch):
+    monkeypatch.setattr(native.KERNELS, "API_VERSION", native.API_VERSION + 1)
+    with pytest.warns(RuntimeWarning, match="stale"):
+        assert native._load() is None
+    monkeypatch.setenv("GRAPHLOC_PURE_PYTHON", "1")
+    assert native._load() is None

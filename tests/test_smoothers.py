@@ -167,18 +167,20 @@ def test_fixed_lag_block_reading_matches_reading_each_pose_at_its_departure(monk
     # one standard deviation. With the block at 1, each pose is read at its departure.
     from graphloc.estimators import fixed_lag
 
-    steps, _, pose0, cov0 = synthetic_run(80, np.random.default_rng(8), corners=True)
+    steps, _, pose0, cov0 = synthetic_run(78, np.random.default_rng(8), corners=True)
     cfg = EstimatorsConfig(fixed_lag_steps=20)
-    _, _, blocks = run("fixed_lag", steps, pose0, cov0, cfg)
+    est_b, _, blocks = run("fixed_lag", steps, pose0, cov0, cfg)
     monkeypatch.setattr(fixed_lag, "DEPARTURE_BLOCK", 1)
-    _, _, each = run("fixed_lag", steps, pose0, cov0, cfg)
+    est_e, _, each = run("fixed_lag", steps, pose0, cov0, cfg)
     sigma = np.sqrt(np.einsum("nii->ni", each.covariances))
     d = blocks.poses - each.poses
     d[:, 2] = wrap_angle(d[:, 2])
     assert np.all(np.abs(d) < 1e-3 * sigma)
     np.testing.assert_allclose(blocks.covariances, each.covariances, rtol=1e-3, atol=0)
-    # The last lag + 1 poses come from the final window in both: identical.
-    np.testing.assert_array_equal(blocks.poses[-21:], each.poses[-21:])
-    # And the block is a real difference: poses were read early (the estimates, below
-    # iSAM2's wildfire threshold, may not move; the covariances do).
-    assert np.any(blocks.covariances != each.covariances)
+    # 78 steps: the last block, poses 55-59, is read at step 75, poses 58 and 59 ahead of
+    # their departure; read each at its departure, the last is pose 57 at step 77. The
+    # rest come from the final window, the same in both.
+    assert (len(est_b._smoothed), len(est_e._smoothed)) == (60, 58)
+    final = len(est_b._smoothed)
+    np.testing.assert_array_equal(blocks.poses[final:], each.poses[final:])
+    np.testing.assert_array_equal(blocks.covariances[final:], each.covariances[final:])

@@ -169,6 +169,10 @@ class Trajectory:
 SOLVE_STACK_BYTES = 1 << 30
 
 
+#: ``threading.stack_size`` is process-wide: one setter at a time (dask runs trials in threads).
+_STACK_LOCK = threading.Lock()
+
+
 def with_deep_stack(fn: Callable[[], T]) -> T:
     """Run ``fn()`` in a thread with a ``SOLVE_STACK_BYTES`` stack and return its result.
 
@@ -177,12 +181,24 @@ def with_deep_stack(fn: Callable[[], T]) -> T:
     default 8 MB stack (the process dies, no exception). The online steps touch a few
     cliques and need none of this; the whole-run solves at ``finish`` do.
 
+    Parameters
+    ----------
+    fn
+        The solve, without arguments.
+
+    Returns
+    -------
+    T
+        What ``fn`` returned.
+
     Raises
     ------
     BaseException
-        Whatever ``fn`` raised, re-raised in the calling thread.
+        Whatever ``fn`` raised, re-raised in the calling thread. Where the system refuses
+        a thread with that stack (an address-space limit), ``fn`` runs in the calling
+        thread instead.
     """
-    out: list = []
+    out: list[tuple[bool, object]] = []
 
     def target() -> None:
         try:
@@ -190,17 +206,26 @@ def with_deep_stack(fn: Callable[[], T]) -> T:
         except BaseException as exc:  # handed back to the caller
             out.append((False, exc))
 
-    old = threading.stack_size(SOLVE_STACK_BYTES)
-    try:
-        worker = threading.Thread(target=target, name="graphloc-solve")
-        worker.start()
-    finally:
-        threading.stack_size(old)
+    with _STACK_LOCK:
+        try:
+            old = threading.stack_size(SOLVE_STACK_BYTES)
+        except (ValueError, RuntimeError):  # stack size not settable here
+            return fn()
+        try:
+            # A daemon: a Ctrl-C in the caller does not wait for the solve to end.
+            worker = threading.Thread(target=target, name="graphloc-solve", daemon=True)
+            worker.start()
+        except RuntimeError:  # the stack could not be reserved
+            worker = None
+        finally:
+            threading.stack_size(old)
+    if worker is None:
+        return fn()
     worker.join()
     ok, value = out[0]
     if not ok:
         raise value
-    return value
+    return value  # type: ignore[return-value]
 
 
 def pose_to_array(pose: gtsam.Pose2) -> np.ndarray:
