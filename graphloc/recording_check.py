@@ -4,8 +4,8 @@ A run's ``.rrd`` file is usable when it exists, starts with the magic bytes
 :data:`RRD_MAGIC`, every message in it can be read to the end (a file cut short fails
 with a "payload exceeds file size" frame error), and it holds at least one recording
 (not only blueprints). :func:`check_recording` tests all of that and raises
-:class:`~graphloc.errors.GraphlocError` naming the file otherwise; the viewer and the
-screenshot are :mod:`graphloc.replay`.
+:class:`~graphloc.errors.GraphlocError` naming the file otherwise; the replay and the
+screenshot are :mod:`graphloc.replay`, the viewer process :mod:`graphloc.viewer`.
 """
 
 from __future__ import annotations

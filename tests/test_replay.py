@@ -10,9 +10,10 @@ import pytest
 import rerun as rr
 from PIL import Image
 
-from graphloc import replay as replay_module
+from graphloc import viewer as viewer_module
 from graphloc.errors import GraphlocError
-from graphloc.replay import RRD_MAGIC, check_recording, rendering_available, replay
+from graphloc.replay import RRD_MAGIC, check_recording, replay
+from graphloc.viewer import rendering_available
 
 RED = (255, 0, 0)
 GREEN = (0, 255, 0)
@@ -66,17 +67,17 @@ def test_a_broken_viewer_is_an_error_not_a_missing_renderer(monkeypatch, tmp_pat
         def __init__(self, *args, **kwargs):
             raise GraphlocError("the viewer did not start within 30 s", path=tmp_path / "rerun")
 
-    monkeypatch.setattr(replay_module, "viewer_executable", lambda: tmp_path / "rerun")
-    monkeypatch.setattr(replay_module, "_vulkan_problem", lambda: None)
-    monkeypatch.setattr(replay_module, "_Viewer", ViewerThatNeverStarts)
+    monkeypatch.setattr(viewer_module, "viewer_executable", lambda: tmp_path / "rerun")
+    monkeypatch.setattr(viewer_module, "vulkan_problem", lambda: None)
+    monkeypatch.setattr(viewer_module, "Viewer", ViewerThatNeverStarts)
     with pytest.raises(GraphlocError, match="did not start"):
         rendering_available.__wrapped__()
 
 
 def test_a_missing_vulkan_driver_is_a_reason(monkeypatch, tmp_path):
-    monkeypatch.setattr(replay_module, "viewer_executable", lambda: tmp_path / "rerun")
-    monkeypatch.setattr(replay_module, "_vulkan_problem", lambda: "no Vulkan driver installed")
-    monkeypatch.setattr(replay_module.sys, "platform", "linux")
+    monkeypatch.setattr(viewer_module, "viewer_executable", lambda: tmp_path / "rerun")
+    monkeypatch.setattr(viewer_module, "vulkan_problem", lambda: "no Vulkan driver installed")
+    monkeypatch.setattr(viewer_module.sys, "platform", "linux")
     assert rendering_available.__wrapped__() == (False, "no Vulkan driver installed")
 
 
