@@ -7,48 +7,21 @@ The smoothers are scored twice: on their final (smoothed) trajectory, and on the
 online estimates (``isam2_online``, ``fixed_lag_online``: the newest pose at each step).
 
 Nothing finished is lost: each trial is appended to ``trials.jsonl`` the moment it
-completes (one JSON object a line, flushed and fsynced). A rerun into the same folder
-with the same settings and ``resume=True`` (``--resume``) reuses those trials. On an
-interrupt the results, the report and the figures are written from the trials that
-finished.
+completes (:mod:`graphloc.trial_store`). A rerun into the same folder with the same
+settings and ``resume=True`` (``--resume``) reuses those trials. On an interrupt the
+results, the report and the figures are written from the trials that finished.
 
 Aggregates (``results.json``): median, mean and 95th percentile over trials of the end
 errors and the ATE; the Cramér–Rao bound of batch smoothing on each run
 (``cramer_rao_batch``: the predicted position RMSE over all poses, ``sqrt(mean_k tr P_k)``,
 and at the end, from the information matrix at the true poses, see
-:func:`graphloc.estimators.batch.cramer_rao_bound`); the pose NEES (below); per-step wall
-time (median, p99) and the final solve's time.
-
-NEES verdict. The trials are independent, the steps of one trial are not: treating the
-``N·K`` values as independent (a χ² band of ``3NK`` degrees of freedom for their mean) is
-wrong. Both tests below use the trials as the independent units, and the verdict passes iff
-both do (each fails a consistent estimator with probability about ``α = 1 %``).
-
-- Per step: the mean over the trials, ``ANEES_k = (1/N) Σ_i ε_ik``, of a consistent
-  estimator is distributed as ``χ²_{3N} / N`` and lies in the two-sided 95 % band
-  ``[χ²_{3N}(0.025), χ²_{3N}(0.975)] / N`` with probability 0.95 at every step. The
-  fraction of the ``K`` steps in band must reach the lower ``α`` quantile of
-  ``Binomial(K_eff, 0.95) / K_eff``.
-- Run average: the mean of all ``ε_ik`` has variance ``6 / (N·K_eff)`` (a χ²_3 value has
-  variance 6), so it must lie in the two-sided ``1 − α`` band of a mean of ``N·K_eff``
-  independent χ²_3 values. This catches a bias that moves every step a little.
-
-``K_eff = K / (1 + 2 Σ_l (1 − l/K) ρ_l)`` is the effective number of independent steps,
-``ρ_l`` the correlation of ``ε_{i,k}`` and ``ε_{i,k+l}`` across the trials (each step
-centred on its own mean, so that a trend is not taken for correlation), averaged over ``k``
-and summed over the initial run of positive lags. For jointly Gaussian values the in-band
-indicators correlate no more than the values themselves, so ``K_eff`` does not make the
-per-step allowance too tight. A NEES 15 % too large everywhere (a covariance 1/1.15 of
-the true one) fails with 100 trials of 103 steps, unless the steps are so correlated that they
-are worth only a couple of independent ones (then the data cannot tell).
+:func:`graphloc.estimators.batch.cramer_rao_bound`); the pose NEES and its verdict
+(:mod:`graphloc.consistency`); per-step wall time (median, p99) and the final solve's time.
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
 import math
-import os
 import sys
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
@@ -57,8 +30,9 @@ from typing import Any
 
 import numpy as np
 
-from graphloc import metrics
+from graphloc import metrics, trial_store
 from graphloc.atomic import ensure_writable_dir, write_text
+from graphloc.consistency import nees_verdict
 from graphloc.errors import GraphlocError
 from graphloc.report import PAPER_TABLE1, markdown_report
 from graphloc.runner import (
@@ -73,12 +47,9 @@ from graphloc.runner import (
 )
 
 __all__ = [
-    "NEES_ALPHA",
     "CompareResult",
-    "NeesVerdict",
     "aggregate",
     "compare_scenario",
-    "nees_verdict",
     "run_trial",
 ]
 
@@ -86,8 +57,6 @@ _ONLINE = ("isam2", "fixed_lag")
 #: Two median end errors closer than this (0.1 mm) count as equal in the claims.
 EQUAL_WITHIN_M = 1e-4
 _PRIMARY = "isam2"
-#: Probability that a consistent estimator fails the NEES verdict.
-NEES_ALPHA = 0.01
 
 
 @dataclass(frozen=True)
@@ -204,72 +173,6 @@ def _per_step(trials: Sequence[dict], name: str, key: str) -> np.ndarray:
     return np.array([[np.nan if v is None else v for v in r[:n]] for r in rows], dtype=float)
 
 
-@dataclass(frozen=True)
-class NeesVerdict:
-    """The per-step NEES test of an estimator over the trials (see the module docstring)."""
-
-    in_band: float
-    """Fraction of the steps whose mean over the trials lies in the 95 % band."""
-    in_band_min: float
-    """The fraction a consistent estimator reaches with probability ``1 − alpha``."""
-    mean: float
-    """Mean NEES over all trials and steps."""
-    mean_band: tuple[float, float]
-    """Two-sided ``1 − alpha`` band of ``mean`` for a consistent estimator."""
-    effective_steps: float
-    """``K_eff``, the number of independent steps the ``K`` correlated ones are worth."""
-    passed: bool
-
-
-def _effective_steps(nees_trials: np.ndarray) -> float:
-    """``K_eff`` from the across-trial correlation of steps ``l`` apart, ``(N, K)`` input."""
-    n, k = nees_trials.shape
-    if n < 3 or k < 2:
-        return float(k)  # no correlation to estimate from so few trials: steps as independent
-    sd = nees_trials.std(axis=0)
-    z = (nees_trials - nees_trials.mean(axis=0)) / np.where(sd > 0, sd, np.inf)
-    inflation = 1.0
-    for lag in range(1, k):
-        rho = float(np.mean(z[:, lag:] * z[:, :-lag]))  # Pearson, step by step
-        if rho <= 0.0:
-            break
-        inflation += 2.0 * (1.0 - lag / k) * rho
-    return float(min(k, max(1.0, k / inflation)))
-
-
-def nees_verdict(
-    nees_trials: np.ndarray, band: tuple[float, float], alpha: float = NEES_ALPHA
-) -> NeesVerdict:
-    """Judge per-step NEES values ``(N trials, K steps)`` against the ``N``-trial band.
-
-    Parameters
-    ----------
-    nees_trials
-        Pose NEES of each trial (rows) at each step (columns), dimensionless; steps with a
-        missing value in any trial are left out.
-    band
-        The two-sided 95 % band of a mean of ``N`` χ²_3 values (:func:`metrics.chi2_band`).
-    alpha
-        Probability that a consistent estimator fails.
-    """
-    from scipy import stats
-
-    x = np.asarray(nees_trials, dtype=float)
-    x = x[:, np.all(np.isfinite(x), axis=0)]
-    if x.shape[1] == 0:
-        return NeesVerdict(math.nan, math.nan, math.nan, (math.nan, math.nan), 0.0, False)
-    anees = x.mean(axis=0)
-    in_band = float(np.mean((anees >= band[0]) & (anees <= band[1])))
-    k_eff = _effective_steps(x)
-    m = max(1, round(k_eff))
-    in_band_min = float(stats.binom.ppf(alpha, m, 0.95)) / m
-    dof = 3.0 * len(x) * k_eff  # N·K_eff independent χ²_3 values
-    lo, hi = (float(stats.chi2.ppf(q, dof) / (dof / 3.0)) for q in (alpha / 2, 1 - alpha / 2))
-    mean = float(np.mean(x))
-    passed = in_band >= in_band_min and lo <= mean <= hi
-    return NeesVerdict(in_band, in_band_min, mean, (lo, hi), k_eff, passed)
-
-
 def aggregate(
     trials: Sequence[dict[str, Any]], scenario_name: str, trials_requested: int
 ) -> dict[str, Any]:
@@ -384,94 +287,6 @@ def _checks(est: dict[str, Any]) -> dict[str, bool | None]:
         else bool(isam <= ekf_pos + EQUAL_WITHIN_M),
         "batch_ate_below_1cm": None if batch_ate is None else bool(batch_ate < 0.01),
     }
-
-
-def _fingerprint(config: dict[str, Any]) -> str:
-    from graphloc import __version__
-
-    text = json.dumps({"config": config, "version": __version__}, sort_keys=True)
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
-
-
-def _mend_tail(path: Path) -> bool:
-    """End ``path`` with a newline so that the next record starts a line of its own.
-
-    A crash while appending leaves the last line without its newline: a complete record
-    gets the newline, a cut one is truncated away. True if a cut record was dropped.
-    """
-    data = path.read_bytes()
-    if not data or data.endswith(b"\n"):
-        return False
-    start = data.rfind(b"\n") + 1
-    try:
-        json.loads(data[start:])
-        cut = False
-    except (json.JSONDecodeError, UnicodeDecodeError):
-        cut = True
-    with open(path, "r+b") as f:
-        if cut:
-            f.truncate(start)
-        else:
-            f.seek(0, os.SEEK_END)
-            f.write(b"\n")
-        f.flush()
-        os.fsync(f.fileno())
-    return cut
-
-
-def _is_int(value: Any) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
-def _is_record(rec: dict[str, Any]) -> bool:
-    """Whether ``rec`` has the top-level keys and types :func:`run_trial` writes."""
-    return (
-        _is_int(rec.get("trial"))
-        and _is_int(rec.get("seed"))
-        and _is_int(rec.get("steps"))
-        and isinstance(rec.get("distance_m"), (int, float))
-        and not isinstance(rec.get("distance_m"), bool)
-        and isinstance(rec.get("estimators"), dict)
-        and all(isinstance(b, dict) for b in rec["estimators"].values())
-        and isinstance(rec.get("features"), dict)
-    )
-
-
-def _load_finished(path: Path, fingerprint: str, seeds: set[int]) -> dict[int, dict]:
-    done: dict[int, dict] = {}
-    if not path.is_file():
-        return done
-    dropped = int(_mend_tail(path))
-    for line in path.read_text(encoding="utf-8").splitlines():
-        try:
-            rec = json.loads(line)
-        except json.JSONDecodeError:
-            dropped += 1  # a line cut by a crash: that trial simply runs again
-            continue
-        if not isinstance(rec, dict):
-            dropped += 1
-            continue
-        if rec.get("config") != fingerprint:
-            continue  # another configuration's trial
-        if not _is_record(rec):
-            dropped += 1  # valid JSON but not a trial record: treated like a cut line
-            continue
-        if rec["seed"] in seeds:
-            done[rec["trial"]] = rec
-    if dropped:
-        print(
-            f"graphloc: {path}: skipped {dropped} unreadable line(s) (a trial cut by a crash "
-            "runs again)",
-            file=sys.stderr,
-        )
-    return done
-
-
-def _append(path: Path, record: dict[str, Any]) -> None:
-    with open(path, "a", encoding="utf-8") as f:
-        f.write(json.dumps(record, allow_nan=False) + "\n")
-        f.flush()
-        os.fsync(f.fileno())
 
 
 def _iter_local(
@@ -619,12 +434,12 @@ def compare_scenario(
     out = ensure_writable_dir(out, field="--out")
     client = _connect(scheduler) if scheduler else None  # fail before writing a file
     cfg = scenario_config(sc, estimators=list(ESTIMATOR_NAMES), first_seed=first)
-    fingerprint = _fingerprint({k: v for k, v in cfg.items() if k != "run"})
+    fingerprint = trial_store.fingerprint({k: v for k, v in cfg.items() if k != "run"})
     files: dict[str, Path] = {"config.json": write_text(out / "config.json", dumps_json(cfg))}
     jsonl = out / "trials.jsonl"
     wanted = [(i, first + i) for i in range(trials)]
     if resume:
-        finished = _load_finished(jsonl, fingerprint, {s for _, s in wanted})
+        finished = trial_store.load_finished(jsonl, fingerprint, {s for _, s in wanted})
     else:
         finished = {}
         write_text(jsonl, "")
@@ -645,7 +460,7 @@ def compare_scenario(
     try:
         for record in source:
             record["config"] = fingerprint
-            _append(jsonl, record)
+            trial_store.append(jsonl, record)
             finished[record["trial"]] = record
             bar.update(1)
             if on_trial is not None:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from graphloc import metrics
-from graphloc.compare import nees_verdict
+from graphloc.consistency import nees_verdict
 
 TRIALS, STEPS = 100, 103
 

@@ -1,0 +1,150 @@
+"""The resumable trial store of a comparison: ``trials.jsonl``.
+
+Each finished trial is appended the moment it completes, one JSON object a line, flushed
+and fsynced (:func:`append`), with the :func:`fingerprint` of the configuration that ran
+it. :func:`load_finished` reads back the trials of one configuration and one set of
+seeds: a crash while appending leaves a last line cut short, which is dropped (that trial
+runs again), and lines of another configuration are passed over.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+__all__ = ["append", "fingerprint", "load_finished"]
+
+
+def fingerprint(config: dict[str, Any]) -> str:
+    """The key that tells one configuration's trials from another's.
+
+    Parameters
+    ----------
+    config
+        The comparison's settings (JSON-ready), without what does not change the trials.
+
+    Returns
+    -------
+    str
+        16 hexadecimal digits of the SHA-256 of ``config`` and the graphloc version.
+    """
+    from graphloc import __version__
+
+    text = json.dumps({"config": config, "version": __version__}, sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _mend_tail(path: Path) -> bool:
+    """End ``path`` with a newline so that the next record starts a line of its own.
+
+    A crash while appending leaves the last line without its newline: a complete record
+    gets the newline, a cut one is truncated away. True if a cut record was dropped.
+    """
+    data = path.read_bytes()
+    if not data or data.endswith(b"\n"):
+        return False
+    start = data.rfind(b"\n") + 1
+    try:
+        json.loads(data[start:])
+        cut = False
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        cut = True
+    with open(path, "r+b") as f:
+        if cut:
+            f.truncate(start)
+        else:
+            f.seek(0, os.SEEK_END)
+            f.write(b"\n")
+        f.flush()
+        os.fsync(f.fileno())
+    return cut
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_record(rec: dict[str, Any]) -> bool:
+    """Whether ``rec`` has the top-level keys and types of a trial record.
+
+    Those are what :func:`graphloc.compare.run_trial` writes.
+    """
+    return (
+        _is_int(rec.get("trial"))
+        and _is_int(rec.get("seed"))
+        and _is_int(rec.get("steps"))
+        and isinstance(rec.get("distance_m"), (int, float))
+        and not isinstance(rec.get("distance_m"), bool)
+        and isinstance(rec.get("estimators"), dict)
+        and all(isinstance(b, dict) for b in rec["estimators"].values())
+        and isinstance(rec.get("features"), dict)
+    )
+
+
+def load_finished(path: Path, fingerprint: str, seeds: set[int]) -> dict[int, dict]:
+    """The trials in ``path`` that one configuration finished for the given seeds.
+
+    The file's cut last line, if any, is mended first (see the module docstring). Lines
+    that cannot be read as a trial record are skipped and counted on stderr.
+
+    Parameters
+    ----------
+    path
+        The ``trials.jsonl`` file; a missing one holds no trial.
+    fingerprint
+        The configuration's :func:`fingerprint`; records of another are passed over.
+    seeds
+        The seeds wanted; records of other seeds are passed over.
+
+    Returns
+    -------
+    dict[int, dict]
+        The records by trial index.
+    """
+    done: dict[int, dict] = {}
+    if not path.is_file():
+        return done
+    dropped = int(_mend_tail(path))
+    for line in path.read_text(encoding="utf-8").splitlines():
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError:
+            dropped += 1  # a line cut by a crash: that trial simply runs again
+            continue
+        if not isinstance(rec, dict):
+            dropped += 1
+            continue
+        if rec.get("config") != fingerprint:
+            continue  # another configuration's trial
+        if not _is_record(rec):
+            dropped += 1  # valid JSON but not a trial record: treated like a cut line
+            continue
+        if rec["seed"] in seeds:
+            done[rec["trial"]] = rec
+    if dropped:
+        print(
+            f"graphloc: {path}: skipped {dropped} unreadable line(s) (a trial cut by a crash "
+            "runs again)",
+            file=sys.stderr,
+        )
+    return done
+
+
+def append(path: Path, record: dict[str, Any]) -> None:
+    """Append ``record`` to ``path`` as one JSON line, flushed and fsynced.
+
+    Parameters
+    ----------
+    path
+        The ``trials.jsonl`` file.
+    record
+        The trial's record, with its configuration's :func:`fingerprint` under ``config``.
+    """
+    with open(path, "a", encoding="utf-8") as f:
+        f.write(json.dumps(record, allow_nan=False) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
