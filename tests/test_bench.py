@@ -11,22 +11,23 @@ import pytest
 
 from factors import predict_lines
 from graphloc import bench
+from graphloc.bench import report, workload
 
 
 def test_every_wall_of_the_loop_room_is_visible_from_every_stop():
-    world = bench.loop_map()
-    truth = bench.loop_truth(np.arange(200))
+    world = workload.loop_map()
+    truth = workload.loop_truth(np.arange(200))
     for p in truth:
-        assert len(world.visible_walls(p[:2], bench.LOOP_RANGE_M)) == 8
+        assert len(world.visible_walls(p[:2], workload.LOOP_RANGE_M)) == 8
     # Consecutive stops are LOOP_STEP_M apart along the circle, heading along it.
     chord = np.hypot(*(truth[1, :2] - truth[0, :2]))
-    assert chord == pytest.approx(2 * bench.LOOP_RADIUS_M * math.sin(0.1), rel=1e-12)
+    assert chord == pytest.approx(2 * workload.LOOP_RADIUS_M * math.sin(0.1), rel=1e-12)
     assert truth[0, 2] == pytest.approx(math.pi / 2)
 
 
 def test_loop_steps_are_the_model_plus_noise_of_the_stated_size():
-    world = bench.loop_map()
-    steps = list(bench.loop_steps(400, seed=3))
+    world = workload.loop_map()
+    steps = list(workload.loop_steps(400, seed=3))
     assert steps[0].odometry is None and all(s.odometry is not None for s in steps[1:])
     res, odo = [], []
     for prev, s in itertools.pairwise(steps):
@@ -38,8 +39,10 @@ def test_loop_steps_are_the_model_plus_noise_of_the_stated_size():
         u_true = gtsam.Pose2(*prev.pose_true).between(gtsam.Pose2(*t))
         odo.append(s.odometry.pose.localCoordinates(u_true))
     res = np.concatenate(res)
-    np.testing.assert_allclose(res.std(axis=0), [bench.SIGMA_PHI_RAD, bench.SIGMA_R_M], rtol=0.05)
-    np.testing.assert_allclose(np.std(odo, axis=0), np.sqrt(np.diag(bench.Q_ODOMETRY)), rtol=0.1)
+    np.testing.assert_allclose(
+        res.std(axis=0), [workload.SIGMA_PHI_RAD, workload.SIGMA_R_M], rtol=0.05
+    )
+    np.testing.assert_allclose(np.std(odo, axis=0), np.sqrt(np.diag(workload.Q_ODOMETRY)), rtol=0.1)
 
 
 def test_targets_are_judged_from_the_rows():
@@ -86,8 +89,8 @@ def test_targets_are_judged_from_the_rows():
             "rss_mb": 90,
         },
     ]
-    got = {t["target"]: t["ok"] for t in bench.check_targets(raw)}
-    names = [name for name, _ in bench.TARGETS]
+    got = {t["target"]: t["ok"] for t in report.check_targets(raw)}
+    names = [name for name, _ in report.TARGETS]
     assert list(got) == names
     assert got[names[0]] and got[names[1]] and got[names[2]]
     assert got[names[3]] is True  # the fixed_lag step is under 0.25 ms / 1 ms
@@ -97,8 +100,8 @@ def test_targets_are_judged_from_the_rows():
         {
             "machine": bench._machine(),
             "notes": [],
-            "table": bench._table(raw),
-            "targets": bench.check_targets(raw),
+            "table": report.table(raw),
+            "targets": report.check_targets(raw),
         }
     )
     assert "MISSED" in table and "fixed_lag" in table

@@ -18,7 +18,8 @@ import pytest
 from synthetic_runs import room_map, synthetic_run
 
 from factors.lines import wrap_angle
-from graphloc import bench, estimators
+from graphloc import estimators
+from graphloc.bench.workload import loop_map, loop_steps, loop_truth
 from graphloc.cli import main
 from graphloc.config import EstimatorsConfig, SonarConfig, section_from_table
 from graphloc.errors import FieldError, GraphlocError
@@ -54,9 +55,9 @@ def corridor() -> Workload:
 def loop(n_steps: int) -> Workload:
     """The benchmark's loop room: 8 walls, all within the sonar's reach from every stop."""
     config, sonar = EstimatorsConfig(), SonarConfig(max_range_m=12.0)
-    steps = tuple(bench.loop_steps(n_steps))
-    pose0 = gtsam.Pose2(*bench.loop_truth(0))
-    return Workload(bench.loop_map(), config, sonar, steps, pose0, config.initial_covariance)
+    steps = tuple(loop_steps(n_steps))
+    pose0 = gtsam.Pose2(*loop_truth(0))
+    return Workload(loop_map(), config, sonar, steps, pose0, config.initial_covariance)
 
 
 @functools.cache

@@ -23,7 +23,7 @@ from factors.line_priors import collapse_line_measurements, line_prior_factors
 from factors.lines import predict_lines
 from graphloc import native
 from graphloc.association import MatchStatus, associate
-from graphloc.bench import loop_map
+from graphloc.bench.workload import loop_map
 from graphloc.estimators import base as estimator_base
 from graphloc.estimators.base import multipath_candidates
 from graphloc.linemap import load_map

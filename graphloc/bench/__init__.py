@@ -1,0 +1,229 @@
+r"""Performance benchmark: per-step and total costs of every stage, with GTSAM's C++ floor.
+
+Every row is measured in its own Python process (:func:`measure_row` there, launched by
+:func:`run_benchmark`), so its peak resident memory (``ru_maxrss``) is its own; the
+process's import of numpy + gtsam (about 80 MB) is part of every figure.
+
+Rows (:data:`ROWS`): ours (:mod:`graphloc.bench.rows`) on the bundled corridor and the
+synthetic loop (:mod:`graphloc.bench.workload`), and GTSAM's floor beside them
+(:mod:`graphloc.bench.floor`); :mod:`graphloc.bench.report` lays them out and judges the
+targets. ``python -m graphloc.bench <row> <size> <repeats>`` measures one row in the
+calling process and prints its figures as JSON (:mod:`graphloc.bench.__main__`).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from graphloc.bench.floor import row_floor_batch, row_floor_ekf, row_floor_online
+from graphloc.bench.report import check_targets, format_markdown, format_table, table
+from graphloc.bench.rows import (
+    row_batch,
+    row_breakdown,
+    row_corridor,
+    row_linearize,
+    row_online,
+    row_run,
+    row_sonar,
+)
+
+__all__ = [
+    "ROWS",
+    "BenchPlan",
+    "benchmark_plan",
+    "format_markdown",
+    "format_table",
+    "measure_row",
+    "run_benchmark",
+]
+
+
+def _rss_mb() -> float:
+    # Linux reports ru_maxrss in KiB.
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _median_of(fn: Callable[[], dict[str, Any]], repeats: int) -> dict[str, Any]:
+    runs = [fn() for _ in range(max(1, repeats))]
+    return {k: statistics.median(r[k] for r in runs) for k in runs[0]}
+
+
+#: Row name → function of (size, repeats) returning the measured figures.
+ROWS: dict[str, Callable[[int, int], dict[str, Any]]] = {
+    "sonar": lambda n, r: row_sonar(n),
+    "linearize": lambda n, r: row_linearize(n),
+    "run": lambda n, r: row_run(max(1, r)),
+    "corridor_ekf": lambda n, r: row_corridor("ekf", r),
+    "corridor_isam2": lambda n, r: row_corridor("isam2", r),
+    "corridor_fixed_lag": lambda n, r: row_corridor("fixed_lag", r),
+    "ekf": lambda n, r: _median_of(lambda: row_online("ekf", n), r),
+    "isam2": lambda n, r: _median_of(lambda: row_online("isam2", n), r),
+    "fixed_lag": lambda n, r: _median_of(lambda: row_online("fixed_lag", n), r),
+    "isam2_stacked": lambda n, r: _median_of(lambda: row_online("isam2", n, "stacked"), r),
+    "isam2_one_tree": lambda n, r: _median_of(lambda: row_online("isam2", n, "auto", 0), r),
+    "batch": lambda n, r: _median_of(lambda: row_batch(n), r),
+    "breakdown_isam2": lambda n, r: _median_of(lambda: row_breakdown("isam2", n), r),
+    "breakdown_fixed_lag": lambda n, r: _median_of(lambda: row_breakdown("fixed_lag", n), r),
+    "floor_ekf": lambda n, r: _median_of(lambda: row_floor_ekf(n), r),
+    "floor_isam2": lambda n, r: _median_of(lambda: row_floor_online("isam2", n), r),
+    "floor_isam2_one_tree": lambda n, r: _median_of(lambda: row_floor_online("isam2", n, 0), r),
+    "floor_fixed_lag": lambda n, r: _median_of(lambda: row_floor_online("fixed_lag", n), r),
+    "floor_batch": lambda n, r: _median_of(lambda: row_floor_batch(n), r),
+}
+
+
+def measure_row(row: str, size: int, repeats: int = 1) -> dict[str, Any]:
+    """Measure one row in this process; adds its peak RSS (MB) and wall time.
+
+    Parameters
+    ----------
+    row
+        A key of :data:`ROWS`.
+    size
+        Steps (loop rows), calls (sonar, linearize), ignored by corridor rows and ``run``.
+    repeats
+        Independent repetitions; each figure is their median.
+    """
+    t0 = time.perf_counter()
+    out = ROWS[row](size, repeats)
+    out["rss_mb"] = _rss_mb()
+    out["elapsed_s"] = time.perf_counter() - t0
+    return out
+
+
+def _measure_in_subprocess(row: str, size: int, repeats: int) -> dict[str, Any]:
+    # A fresh process per row: its ru_maxrss is that row's peak, nothing carried over.
+    proc = subprocess.run(
+        [sys.executable, "-m", "graphloc.bench", row, str(size), str(repeats)],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS", "1")},
+    )
+    if proc.returncode != 0:
+        tail = proc.stderr.strip().splitlines()[-1:] or ["(no output)"]
+        return {"error": tail[0]}
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+@dataclass(frozen=True)
+class BenchPlan:
+    """What to measure: ``(row, size, repeats)`` entries in order, and notes."""
+
+    entries: tuple[tuple[str, int, int], ...]
+    notes: tuple[str, ...] = field(default_factory=tuple)
+
+
+def benchmark_plan(quick: bool = False) -> BenchPlan:
+    """The rows of the full benchmark (a few minutes) or of ``--quick`` (under a minute)."""
+    if quick:
+        entries = [
+            ("sonar", 300, 1),
+            ("linearize", 2000, 1),
+            ("corridor_ekf", 0, 3),
+            ("corridor_isam2", 0, 3),
+            ("corridor_fixed_lag", 0, 3),
+            ("ekf", 1000, 1),
+            ("floor_ekf", 1000, 1),
+            ("isam2", 1000, 1),
+            ("floor_isam2", 1000, 1),
+            ("fixed_lag", 1000, 1),
+            ("floor_fixed_lag", 1000, 1),
+            ("batch", 1000, 1),
+            ("floor_batch", 1000, 1),
+            ("breakdown_isam2", 1000, 1),
+            ("breakdown_fixed_lag", 1000, 1),
+            ("run", 0, 1),
+        ]
+        return BenchPlan(tuple(entries), ("quick: 1,000-step loop rows only",))
+    entries = [
+        ("sonar", 3000, 1),
+        ("linearize", 20000, 1),
+        ("corridor_ekf", 0, 5),
+        ("corridor_isam2", 0, 5),
+        ("corridor_fixed_lag", 0, 5),
+        ("run", 0, 5),
+    ]
+    for n in (1000, 10_000):
+        entries += [("ekf", n, 3 if n == 1000 else 1), ("floor_ekf", n, 1)]
+    for n in (1000, 10_000, 100_000):
+        entries += [("isam2", n, 3 if n == 1000 else 1), ("floor_isam2", n, 1)]
+    entries += [("isam2_one_tree", 10_000, 1), ("floor_isam2_one_tree", 10_000, 1)]
+    entries += [("isam2_stacked", 1000, 1)]
+    for n in (1000, 10_000, 100_000):
+        entries += [("fixed_lag", n, 3 if n == 1000 else 1), ("floor_fixed_lag", n, 1)]
+    for n in (1000, 10_000):
+        entries += [("batch", n, 3 if n == 1000 else 1), ("floor_batch", n, 1)]
+    entries += [("breakdown_isam2", 1000, 3), ("breakdown_fixed_lag", 1000, 3)]
+    notes = (
+        "isam2 keeps its Bayes tree to isam2_segment_steps poses (gtsam 4.3's update walks "
+        "the whole tree); isam2_one_tree is the same estimator with one tree, for scale",
+    )
+    return BenchPlan(tuple(entries), notes)
+
+
+def _machine() -> dict[str, Any]:
+    from importlib.metadata import version
+
+    cpu = "unknown"
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    from graphloc import native
+
+    return {
+        "cpu": cpu,
+        "cores": os.cpu_count(),
+        "python": sys.version.split()[0],
+        "gtsam": version("gtsam"),
+        "numpy": np.__version__,
+        # Which per-step path the rows ran (their processes inherit this install and env).
+        "per_step_path": "compiled" if native.available() else "python references",
+    }
+
+
+def run_benchmark(
+    quick: bool = False, progress: Callable[[str, int, dict[str, Any]], None] | None = None
+) -> dict[str, Any]:
+    """Measure every row of the plan, each in a fresh process, and assemble the table.
+
+    Parameters
+    ----------
+    quick
+        The reduced plan (under a minute) instead of the full one (a few minutes).
+    progress
+        Called as ``progress(row, size, figures)`` after each row (the edge prints).
+
+    Returns
+    -------
+    dict
+        ``machine``, ``plan`` notes, ``raw`` (every measured row), ``table`` (ours beside
+        the floor with the ratio) and ``targets`` (:func:`check_targets`).
+    """
+    plan = benchmark_plan(quick)
+    raw: list[dict[str, Any]] = []
+    for row, size, repeats in plan.entries:
+        figures = _measure_in_subprocess(row, size, repeats)
+        raw.append({"row": row, "size": size, "repeats": repeats, **figures})
+        if progress is not None:
+            progress(row, size, figures)
+    notes = list(plan.notes)
+    result = {"machine": _machine(), "quick": quick, "notes": notes, "raw": raw}
+    result["table"] = table(raw)
+    result["targets"] = check_targets(raw)
+    return result

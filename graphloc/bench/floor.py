@@ -1,0 +1,149 @@
+r"""GTSAM's floor beside our rows: the loop graphs, built-in factors, GTSAM calls only.
+
+The floor rows feed GTSAM the graphs ours builds (same poses, same measurements, the true
+associations): one ``BetweenFactorPose2`` per step and the step's lines as one
+``PoseTranslationPrior2D`` and one ``PoseRotationPrior2D`` (:mod:`factors.line_priors`),
+built outside the timed region, then the same ``update``, estimate and marginal covariance
+calls in a loop that does nothing else. The ratio ours/floor is what the Python layer
+(association, factor construction, bookkeeping) costs on top of GTSAM.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import gtsam
+import numpy as np
+
+from graphloc.bench.rows import initial_covariance, pose_key, step_stats
+from graphloc.bench.workload import loop_config, loop_map, loop_steps, loop_truth
+from graphloc.measurements import StepData
+
+__all__ = ["row_floor_batch", "row_floor_ekf", "row_floor_online"]
+
+
+def _collapsed_step_graph(
+    n: int, data: StepData, lines: np.ndarray, pose_side: np.ndarray, key: Callable[[int], int]
+) -> gtsam.NonlinearFactorGraph:
+    """Built-in factors of loop step ``n``: its odometry and its collapsed line priors."""
+    from factors.line_priors import line_prior_factors
+
+    g = gtsam.NonlinearFactorGraph()
+    if n:
+        g.add(
+            gtsam.BetweenFactorPose2(
+                key(n - 1),
+                key(n),
+                data.odometry.pose,
+                gtsam.noiseModel.Gaussian.Covariance(data.odometry.covariance),
+            )
+        )
+    z = np.array([f.z for f in data.features])
+    cov = np.array([f.covariance for f in data.features])
+    for f in line_prior_factors(key(n), lines, z, cov, pose_side):
+        g.add(f)
+    return g
+
+
+def row_floor_online(kind: str, n_steps: int, segment_steps: int | None = None) -> dict[str, Any]:
+    """The loop graphs in iSAM2 / the fixed-lag smoother, built-in factors, GTSAM calls only.
+
+    Per step the graph (one ``BetweenFactorPose2``, the step's lines as one
+    ``PoseTranslationPrior2D`` and one ``PoseRotationPrior2D``) is built outside the timed
+    region from the true associations; the timed region is what GTSAM does for an online
+    estimate: ``update``, the newest pose's estimate and its marginal covariance. iSAM2 is
+    segmented as ours is (``segment_steps``, default the config's
+    ``isam2_segment_steps``; 0: one tree): at a handoff a fresh ISAM2 starts from a prior
+    on the previous pose (its estimate and marginal), inside the timed region.
+    """
+    from graphloc.estimators.isam2 import isam2_params
+
+    config, _ = loop_config()
+    params = isam2_params(config)
+    seg = config.isam2_segment_steps if segment_steps is None else segment_steps
+    lines = np.asarray(loop_map().lines, dtype=float)
+    if kind == "isam2":
+        solver = gtsam.ISAM2(params)
+    elif kind == "fixed_lag":
+        solver = gtsam.IncrementalFixedLagSmoother(float(config.fixed_lag_steps), params)
+    else:
+        raise ValueError(f"no floor for {kind!r}")
+    pose = gtsam.Pose2(*loop_truth(0))
+    P = initial_covariance(config)
+    cov0 = gtsam.noiseModel.Gaussian.Covariance(P)
+    clock = time.perf_counter
+    times = np.empty(n_steps)
+    for n, data in enumerate(loop_steps(n_steps)):
+        guess = pose if n == 0 else pose.compose(data.odometry.pose)
+        g = _collapsed_step_graph(n, data, lines, np.array([guess.x(), guess.y()]), pose_key)
+        if n == 0:
+            g.add(gtsam.PriorFactorPose2(pose_key(0), pose, cov0))
+        v = gtsam.Values()
+        v.insert(pose_key(n), guess)
+        stamps = {pose_key(n): float(n)}
+        t0 = clock()
+        if kind == "isam2":
+            if seg and n and n % seg == 0:
+                solver = gtsam.ISAM2(params)
+                prior = gtsam.noiseModel.Gaussian.Covariance(P)
+                g.add(gtsam.PriorFactorPose2(pose_key(n - 1), pose, prior))
+                v.insert(pose_key(n - 1), pose)
+            solver.update(g, v)
+        else:
+            solver.update(g, v, stamps)
+        pose = solver.calculateEstimatePose2(pose_key(n))
+        P = solver.marginalCovariance(pose_key(n))
+        times[n] = clock() - t0
+    return step_stats(times)
+
+
+def row_floor_ekf(n_steps: int) -> dict[str, Any]:
+    """``gtsam.ExtendedKalmanFilterPose2`` on the loop: predict, update with the two priors."""
+    config, _ = loop_config()
+    lines = np.asarray(loop_map().lines, dtype=float)
+    pose = gtsam.Pose2(*loop_truth(0))
+    ekf = gtsam.ExtendedKalmanFilterPose2(
+        pose_key(0), pose, gtsam.noiseModel.Gaussian.Covariance(initial_covariance(config))
+    )
+    clock = time.perf_counter
+    times = np.empty(n_steps)
+    for n, data in enumerate(loop_steps(n_steps)):
+        g = _collapsed_step_graph(n, data, lines, np.array([pose.x(), pose.y()]), pose_key)
+        factors = [g.at(i) for i in range(g.size())]
+        t0 = clock()
+        if n:
+            ekf.predict(factors[0])
+            factors = factors[1:]
+        for f in factors:
+            pose = ekf.update(f)
+        times[n] = clock() - t0
+    return step_stats(times)
+
+
+def row_floor_batch(n_steps: int) -> dict[str, Any]:
+    """The loop graph solved by GTSAM's C++ Gauss–Newton, then every pose's marginal."""
+    config, _ = loop_config()
+    lines = np.asarray(loop_map().lines, dtype=float)
+    graph = gtsam.NonlinearFactorGraph()
+    values = gtsam.Values()
+    for n, data in enumerate(loop_steps(n_steps)):
+        graph.push_back(_collapsed_step_graph(n, data, lines, data.pose_true, pose_key))
+        values.insert(pose_key(n), gtsam.Pose2(*data.pose_true))
+    graph.add(
+        gtsam.PriorFactorPose2(
+            pose_key(0),
+            gtsam.Pose2(*loop_truth(0)),
+            gtsam.noiseModel.Gaussian.Covariance(initial_covariance(config)),
+        )
+    )
+    t0 = time.perf_counter()
+    params = gtsam.GaussNewtonParams()
+    params.setRelativeErrorTol(1e-12)
+    params.setAbsoluteErrorTol(1e-12)
+    result = gtsam.GaussNewtonOptimizer(graph, values, params).optimize()
+    marginals = gtsam.Marginals(graph, result)
+    for i in range(n_steps):
+        marginals.marginalCovariance(pose_key(i))
+    return {"solve_s": time.perf_counter() - t0}

@@ -1,0 +1,275 @@
+r"""Our benchmark rows: each stage timed as ``graphloc`` runs it, and how a row is measured.
+
+Workloads: ``corridor``, the bundled paper corridor through the full pipeline (sonar
+simulation, feature extraction, association, estimator); ``loop``, long synthetic runs for
+scale (:mod:`graphloc.bench.workload`).
+
+Rows: the sonar sweep and extraction; the linearization of one step's line measurements
+(stacked custom factor, built-in priors, and built-in ``PriorFactorPose2`` per measurement
+as the floor); the EKF, iSAM2 and fixed-lag step (median, 99th percentile, medians of the
+first and last 10 % of steps); batch smoothing (its causal iSAM2 pass plus the final
+solve); ``graphloc run`` end to end; and where an online step's time goes. GTSAM's floor
+beside them is :mod:`graphloc.bench.floor`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from typing import Any
+
+import gtsam
+import numpy as np
+
+from graphloc.bench.workload import SIGMA_PHI_RAD, loop_config, loop_map, loop_steps, loop_truth
+from graphloc.config import EstimatorsConfig, SonarConfig
+
+__all__ = [
+    "initial_covariance",
+    "pose_key",
+    "row_batch",
+    "row_breakdown",
+    "row_corridor",
+    "row_linearize",
+    "row_online",
+    "row_run",
+    "row_sonar",
+    "step_stats",
+]
+
+
+def step_stats(t_s: np.ndarray) -> dict[str, float]:
+    """Per-step figures of step times ``t_s`` (s): median, p99, first and last 10 %, growth."""
+    t = np.asarray(t_s, dtype=float) * 1e3
+    k = max(1, len(t) // 10)
+    first, last = float(np.median(t[:k])), float(np.median(t[-k:]))
+    return {
+        "median_ms": float(np.median(t)),
+        "p99_ms": float(np.percentile(t, 99)),
+        "first10_ms": first,
+        "last10_ms": last,
+        "growth": last / first if first > 0 else float("nan"),
+        "total_s": float(t.sum() / 1e3),
+        # Growth per pose already in the graph: the first and last 10 % are 0.9 n apart.
+        "slope_ns_per_pose": (last - first) * 1e6 / (0.9 * len(t)) if len(t) >= 10 else 0.0,
+    }
+
+
+def initial_covariance(config: EstimatorsConfig) -> np.ndarray:
+    """The first pose's covariance from ``config``'s initial sigmas (Pose2 tangent)."""
+    s_xy, s_th = config.initial_sigma_xy_m, math.radians(config.initial_sigma_theta_deg)
+    return np.diag([s_xy**2, s_xy**2, s_th**2])
+
+
+def _time_estimator(
+    name: str, world, steps, config: EstimatorsConfig, sonar: SonarConfig, pose0: np.ndarray
+) -> tuple[np.ndarray, Any]:
+    from graphloc import estimators
+
+    est = estimators.create(name, world, config, sonar=sonar)
+    est.initialize(gtsam.Pose2(*pose0), initial_covariance(config))
+    clock = time.perf_counter
+    times = []
+    for data in steps:
+        t0 = clock()
+        est.step(data)
+        times.append(clock() - t0)
+    return np.asarray(times), est
+
+
+def pose_key(i: int) -> int:
+    """GTSAM key of pose ``i`` in the graphs the rows build themselves."""
+    return gtsam.symbol("x", i)
+
+
+def row_online(
+    estimator: str,
+    n_steps: int,
+    line_factor_form: str = "auto",
+    segment_steps: int | None = None,
+) -> dict[str, Any]:
+    """Per-step time of an online estimator on ``n_steps`` of the loop workload.
+
+    ``segment_steps``: iSAM2's ``isam2_segment_steps`` (default the config's; 0 one tree).
+    """
+    config, sonar = loop_config(line_factor_form)
+    if segment_steps is not None:
+        config = dataclasses.replace(config, isam2_segment_steps=segment_steps)
+    t, _ = _time_estimator(estimator, loop_map(), loop_steps(n_steps), config, sonar, loop_truth(0))
+    return step_stats(t)
+
+
+class _TimedProxy:
+    """Forwards to a GTSAM solver object, adding the wall time of every call to a clock."""
+
+    def __init__(self, target: Any, acc: list[float]):
+        self._target, self._acc = target, acc
+
+    def __getattr__(self, name: str) -> Any:
+        attr = getattr(self._target, name)
+        if not callable(attr):
+            return attr
+        acc = self._acc
+
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            t0 = time.perf_counter()
+            try:
+                return attr(*args, **kwargs)
+            finally:
+                acc[0] += time.perf_counter() - t0
+
+        return timed
+
+
+def row_breakdown(estimator: str, n_steps: int) -> dict[str, Any]:
+    """Where an online step's time goes: association, factor building, GTSAM calls, rest.
+
+    The estimator's ``associate`` and its graph builder's ``build`` are wrapped, and its
+    GTSAM solver (``isam`` / ``smoother``) is replaced by a forwarding proxy that times every
+    call; "rest" is the step's total minus those (prediction, checks, bookkeeping).
+    """
+    from graphloc import estimators
+
+    config, sonar = loop_config()
+    est = estimators.create(estimator, loop_map(), config, sonar=sonar)
+    est.initialize(gtsam.Pose2(*loop_truth(0)), initial_covariance(config))
+    acc = {"associate": [0.0], "build": [0.0], "gtsam": [0.0]}
+
+    def wrap(fn: Callable[..., Any], clock: list[float]) -> Callable[..., Any]:
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            t0 = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                clock[0] += time.perf_counter() - t0
+
+        return timed
+
+    est.associate = wrap(est.associate, acc["associate"])
+    est.builder.build = wrap(est.builder.build, acc["build"])
+    attr = "isam" if hasattr(est, "isam") else "smoother"
+    setattr(est, attr, _TimedProxy(getattr(est, attr), acc["gtsam"]))
+    if hasattr(est, "_new_isam"):  # a segment handoff makes a new ISAM2: time it too
+        new_isam = est._new_isam
+
+        def new_timed_isam() -> None:
+            new_isam()
+            est.isam = _TimedProxy(est.isam, acc["gtsam"])
+
+        est._new_isam = new_timed_isam
+    parts: dict[str, list[float]] = {k: [] for k in (*acc, "rest", "total")}
+    for data in loop_steps(n_steps):
+        for clock in acc.values():
+            clock[0] = 0.0
+        t0 = time.perf_counter()
+        est.step(data)
+        total = time.perf_counter() - t0
+        for k, clock in acc.items():
+            parts[k].append(clock[0])
+        parts["rest"].append(total - sum(c[0] for c in acc.values()))
+        parts["total"].append(total)
+    return {f"{k}_ms": float(np.median(v)) * 1e3 for k, v in parts.items()}
+
+
+def row_batch(n_steps: int, line_factor_form: str = "auto") -> dict[str, Any]:
+    """Batch smoothing of ``n_steps`` loop poses: the causal pass, then the final solve."""
+    config, sonar = loop_config(line_factor_form)
+    t, est = _time_estimator("batch", loop_map(), loop_steps(n_steps), config, sonar, loop_truth(0))
+    t0 = time.perf_counter()
+    est.finish()
+    solve = time.perf_counter() - t0
+    return {"pass_s": float(t.sum()), "solve_s": solve, "total_s": float(t.sum()) + solve}
+
+
+def row_sonar(n_calls: int) -> dict[str, Any]:
+    """One corridor sweep simulated and its features extracted, per call."""
+    from graphloc.scenario import default_scenario_path, load_scenario
+    from graphloc.simulation import simulate_run
+    from graphloc.sonar_eval import time_sonar
+
+    sc = load_scenario(default_scenario_path())
+    poses = simulate_run(sc).poses_true
+    t = time_sonar(sc.world_map, poses, sc.sonar, np.random.default_rng(0), n_calls)
+    return {"median_ms": t.median_s * 1e3, "p99_ms": t.p99_s * 1e3}
+
+
+def row_linearize(n_calls: int, k: int = 8) -> dict[str, Any]:
+    """``graph.linearize`` of one step's ``k`` line measurements, µs per measurement.
+
+    ``stacked``: the stacked custom factor (one Python callback); ``priors``: the two
+    built-in priors of :mod:`factors.line_priors`; ``floor``: ``k`` built-in
+    ``PriorFactorPose2`` (one per measurement).
+    """
+    from factors import line_prior_factors, stacked_line_factor
+
+    world = loop_map()
+    data = next(iter(loop_steps(1)))
+    lines = np.asarray(world.lines, dtype=float)[:k]
+    z = np.array([f.z for f in data.features])[:k]
+    cov = np.array([f.covariance for f in data.features])[:k]
+    pose = gtsam.Pose2(*data.pose_true)
+    values = gtsam.Values()
+    values.insert(pose_key(0), pose)
+    graphs = {name: gtsam.NonlinearFactorGraph() for name in ("stacked", "priors", "floor")}
+    graphs["stacked"].add(stacked_line_factor(pose_key(0), lines, z, cov))
+    for f in line_prior_factors(pose_key(0), lines, z, cov, pose):
+        graphs["priors"].add(f)
+    noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([0.03, 0.03, SIGMA_PHI_RAD]))
+    for _ in range(k):
+        graphs["floor"].add(gtsam.PriorFactorPose2(pose_key(0), pose, noise))
+    inner = 200
+    samples: dict[str, list[float]] = {name: [] for name in graphs}
+    for _ in range(max(1, n_calls // inner)):
+        for name, g in graphs.items():  # interleaved, so load drifts hit all alike
+            t0 = time.perf_counter()
+            for _ in range(inner):
+                g.linearize(values)
+            samples[name].append((time.perf_counter() - t0) / inner)
+    out = {f"{name}_us": statistics.median(s) * 1e6 / k for name, s in samples.items()}
+    out["k"] = k
+    return out
+
+
+def _corridor():
+    from graphloc.scenario import default_scenario_path, load_scenario
+    from graphloc.simulation import simulate_run
+
+    sc = load_scenario(default_scenario_path())
+    run = simulate_run(sc)
+    return sc, run
+
+
+def row_corridor(estimator: str, repeats: int) -> dict[str, Any]:
+    """Per-step time of an estimator on the corridor (full pipeline's features)."""
+    sc, run = _corridor()
+    stats = []
+    for _ in range(repeats):
+        t, _ = _time_estimator(
+            estimator, sc.world_map, run.steps, sc.estimators, sc.sonar, run.poses_true[0]
+        )
+        stats.append(step_stats(t))
+    out = {k: statistics.median(s[k] for s in stats) for k in stats[0]}
+    out["steps"] = len(run.steps)
+    return out
+
+
+def row_run(repeats: int) -> dict[str, Any]:
+    """``graphloc run`` on the corridor, end to end: a fresh Python process each time."""
+    walls = []
+    code = "import sys; from graphloc.cli import main; sys.exit(main(sys.argv[1:]))"
+    for _ in range(repeats):
+        with tempfile.TemporaryDirectory() as out:
+            t0 = time.perf_counter()
+            subprocess.run(
+                [sys.executable, "-c", code, "run", "--quiet", "--out", out],
+                check=True,
+                stdout=subprocess.DEVNULL,
+            )
+            walls.append(time.perf_counter() - t0)
+    return {"wall_s": statistics.median(walls), "runs": repeats}
