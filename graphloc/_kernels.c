@@ -3,7 +3,7 @@
  * that the tests hold it to:
  *
  * - check_features: graphloc.measurements.stack_features's validity test;
- * - multipath: graphloc.estimators.base.multipath_candidates on a FeatureStack;
+ * - multipath: graphloc.estimators.kidnap.multipath_candidates on a FeatureStack;
  * - collapse_lines: factors.line_priors.collapse_line_measurements;
  * - associate: graphloc.association.associate, one call per step.
  *

@@ -4,7 +4,7 @@
 its functions mirrors a Python/NumPy reference in the module that owns the step:
 
 - ``check_features``: :func:`graphloc.measurements.stack_features`'s validity test;
-- ``multipath``: :func:`graphloc.estimators.base.multipath_candidates`;
+- ``multipath``: :func:`graphloc.estimators.kidnap.multipath_candidates`;
 - ``collapse_lines``: :func:`factors.line_priors.collapse_line_measurements`;
 - ``associate``: :func:`graphloc.association.associate`.
 

@@ -9,8 +9,9 @@ from synthetic_runs import room_map, synthetic_run
 
 from factors.line_factors import stacked_line_factor
 from graphloc.config import EstimatorsConfig
-from graphloc.estimators.base import measurement_arrays, odometry_covariance
 from graphloc.estimators.ekf import EkfEstimator, ekf_predict, ekf_update_stacked
+from graphloc.estimators.matched import measurement_arrays
+from graphloc.estimators.prediction import odometry_covariance
 
 X0, X1 = gtsam.symbol("x", 0), gtsam.symbol("x", 1)
 

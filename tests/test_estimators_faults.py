@@ -15,7 +15,8 @@ from graphloc import estimators
 from graphloc.association import Association, MatchStatus
 from graphloc.config import EstimatorsConfig, section_from_table
 from graphloc.errors import GraphlocError
-from graphloc.estimators.base import KidnapMonitor, predict_pose
+from graphloc.estimators.kidnap import KidnapMonitor
+from graphloc.estimators.prediction import predict_pose
 from graphloc.measurements import Feature, FeatureKind, OdometryIncrement, StepData
 
 NAMES = estimators.ESTIMATOR_NAMES

@@ -276,7 +276,7 @@ def test_the_recording_logs_the_fault_and_the_detection_at_their_steps(tmp_path)
 
 
 def test_multipath_candidates_are_farther_echoes_at_a_nearer_walls_bearing():
-    from graphloc.estimators.base import multipath_candidates
+    from graphloc.estimators.kidnap import multipath_candidates
 
     R = np.diag([math.radians(3.0) ** 2, 0.03**2])
     wall = Feature(FeatureKind.WALL, np.array([0.50, 1.0]), R)

@@ -163,8 +163,8 @@ def test_a_single_line_and_bad_inputs():
 def test_a_graph_filter_step_with_the_priors_is_the_ekf_update():
     """Prior from the marginal + odometry + the step's line priors, one Gauss–Newton step,
     marginalized: the EKF's correction to rounding, as with the stacked factor."""
-    from graphloc.estimators.base import odometry_covariance
     from graphloc.estimators.ekf import ekf_predict, ekf_update_stacked
+    from graphloc.estimators.prediction import odometry_covariance
     from graphloc.measurements import OdometryIncrement
 
     rng = np.random.default_rng(12)

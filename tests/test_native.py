@@ -24,8 +24,8 @@ from factors.lines import predict_lines
 from graphloc import native
 from graphloc.association import MatchStatus, associate
 from graphloc.bench.workload import loop_map
-from graphloc.estimators import base as estimator_base
-from graphloc.estimators.base import multipath_candidates
+from graphloc.estimators import kidnap
+from graphloc.estimators.kidnap import multipath_candidates
 from graphloc.linemap import load_map
 from graphloc.measurements import Feature, FeatureKind, invalid_features, stack_features
 
@@ -174,7 +174,7 @@ def test_multipath_kernel_equals_reference(monkeypatch):
             feats.append(Feature(kind, np.array([phi, rng.uniform(0.5, 4.0)]), cov))
         stack = stack_features(feats)
         fast = multipath_candidates(stack)
-        monkeypatch.setattr(estimator_base, "KERNELS", None)
+        monkeypatch.setattr(kidnap, "KERNELS", None)
         ref = multipath_candidates(stack)
         monkeypatch.undo()
         np.testing.assert_array_equal(fast, ref, err_msg=f"trial {trial}")

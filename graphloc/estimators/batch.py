@@ -33,9 +33,11 @@ import numpy as np
 from graphloc.association import Association
 from graphloc.config import EstimatorsConfig, SonarConfig
 from graphloc.errors import GraphlocError
-from graphloc.estimators.base import Estimator, Trajectory, pose_to_array, with_deep_stack
+from graphloc.estimators.base import Estimator, Trajectory
+from graphloc.estimators.deep_stack import with_deep_stack
 from graphloc.estimators.graph import StepGraphBuilder, X
 from graphloc.estimators.isam2 import Isam2Estimator
+from graphloc.estimators.prediction import pose_to_array
 from graphloc.measurements import StepData
 
 __all__ = ["BatchEstimator", "cramer_rao_bound", "gauss_newton"]

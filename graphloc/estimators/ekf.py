@@ -3,7 +3,7 @@ r"""The source paper's extended Kalman filter, in numpy, over the factors' own m
 State: a ``gtsam.Pose2`` ``x̂`` and its covariance ``P`` in the body tangent.
 
 Predict (odometry ``u``, covariance ``Q``): ``x̂⁻ = x̂ · u``, ``P⁻ = F P Fᵀ + Q`` with
-``F = Ad(u⁻¹)`` (see :mod:`graphloc.estimators.base`).
+``F = Ad(u⁻¹)`` (see :mod:`graphloc.estimators.prediction`).
 
 Update. The step's matched measurements are stacked and whitened by the same function the
 stacked factor evaluates (``factors.stacked_error_and_jacobian``): error ``e = W (h(x̂⁻) − z)``
@@ -33,7 +33,9 @@ import numpy as np
 
 from factors.line_factors import sqrt_information, stacked_error_and_jacobian
 from graphloc.association import Association
-from graphloc.estimators.base import Estimator, measurement_arrays, predict_pose
+from graphloc.estimators.base import Estimator
+from graphloc.estimators.matched import measurement_arrays
+from graphloc.estimators.prediction import predict_pose
 from graphloc.measurements import OdometryIncrement, StepData
 
 __all__ = ["EkfEstimator", "ekf_predict", "ekf_update", "ekf_update_stacked"]

@@ -28,9 +28,10 @@ import numpy as np
 
 from graphloc.association import Association
 from graphloc.config import EstimatorsConfig, SonarConfig
-from graphloc.estimators.base import Estimator, RowBuffer, Trajectory, pose_to_array
+from graphloc.estimators.base import Estimator, RowBuffer, Trajectory
 from graphloc.estimators.graph import StepGraphBuilder, X
 from graphloc.estimators.isam2 import isam2_params
+from graphloc.estimators.prediction import pose_to_array
 from graphloc.measurements import StepData
 
 __all__ = ["DEPARTURE_BLOCK", "FixedLagEstimator"]

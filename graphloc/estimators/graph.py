@@ -40,7 +40,8 @@ from factors.line_priors import (
 )
 from graphloc.association import Association
 from graphloc.config import EstimatorsConfig
-from graphloc.estimators.base import measurement_arrays, odometry_covariance
+from graphloc.estimators.matched import measurement_arrays
+from graphloc.estimators.prediction import odometry_covariance
 from graphloc.measurements import StepData
 from graphloc.native import KERNELS
 

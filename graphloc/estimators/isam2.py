@@ -56,8 +56,10 @@ import numpy as np
 from factors.lines import wrap_angle
 from graphloc.association import Association
 from graphloc.config import EstimatorsConfig, SonarConfig
-from graphloc.estimators.base import Estimator, Trajectory, pose_to_array, with_deep_stack
+from graphloc.estimators.base import Estimator, Trajectory
+from graphloc.estimators.deep_stack import with_deep_stack
 from graphloc.estimators.graph import StepGraphBuilder, X
+from graphloc.estimators.prediction import pose_to_array
 from graphloc.measurements import StepData
 
 __all__ = ["Isam2Estimator", "isam2_params"]

@@ -1,7 +1,7 @@
 r"""Dead reckoning: odometry increments composed, covariance grown, features ignored.
 
 ``x_k = x_{k−1} · u_k`` and ``P_k = F P_{k−1} Fᵀ + Q_k`` with ``F = Ad(u_k⁻¹)``, the
-covariance in the body tangent (see :mod:`graphloc.estimators.base`). The baseline every
+covariance in the body tangent (see :mod:`graphloc.estimators.prediction`). The baseline every
 other estimator is measured against.
 """
 
@@ -10,7 +10,8 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
-from graphloc.estimators.base import Estimator, predict_pose
+from graphloc.estimators.base import Estimator
+from graphloc.estimators.prediction import predict_pose
 from graphloc.measurements import StepData
 
 __all__ = ["OdometryEstimator"]
