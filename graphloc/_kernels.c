@@ -7,9 +7,10 @@
  * - collapse_lines: factors.line_priors.collapse_line_measurements;
  * - associate: graphloc.association.associate, one call per step.
  *
- * associate follows the NumPy reference in graphloc/association.py loop for loop:
- * candidate walls (visible from the predicted position within the range plus a margin,
- * near misses within the margin, one wall per infinite line), candidate concave corners,
+ * associate follows the NumPy reference loop for loop (graphloc/candidates.py, then
+ * graphloc/association.py): candidate walls (visible from the predicted position within
+ * the range plus a margin, near misses within the margin, one wall per infinite line),
+ * candidate concave corners,
  * predicted features with their covariance C = J P J^T (+ J_line C_W J_line^T), the
  * squared Mahalanobis distance d2 = nu^T (C + R)^-1 nu with the angle row wrapped, and
  * nearest-neighbour assignment with the ambiguity test. The Python side checks dtypes
@@ -68,7 +69,7 @@ static int blocked(const Map *m, double ox, double oy, double tx, double ty, int
     return 0;
 }
 
-/* association.candidate_walls: ascending indices, one per infinite line. */
+/* candidates.candidate_walls: ascending indices, one per infinite line. */
 static Py_ssize_t candidate_walls(const Map *m, double px, double py, double reach,
                                   double margin, int64_t *out) {
     Py_ssize_t k = 0;

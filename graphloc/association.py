@@ -17,19 +17,14 @@ validation gate when ``d² < γ``, ``γ`` the χ²₂ quantile of the gate proba
 the ambiguity margin of the best: then the two explain it about equally well and the
 feature is rejected rather than guessed. Corner features (robot-frame points) are matched
 the same way against the map's concave corners with ``predict_corner``; walls match lines
-and corners match corners, never across.
-
-Candidates are the walls a sonar can see specularly from the predicted position
-(``LineMap.visible_walls``, within the sonar's range plus a margin) and the near misses
-whose perpendicular foot falls off the segment by less than the margin, so that pose
-uncertainty does not hide the right wall.
-Collinear segments share one infinite line; they are one candidate, not an ambiguity.
+and corners match corners, never across. Which walls and corners are candidates from
+``x̂`` is :mod:`graphloc.candidates`'s step.
 
 Everything here is pure: features, a pose and a map in, a frozen :class:`Association` out.
 
 Two implementations of :func:`associate` compute the same thing: a compiled one
 (``graphloc.native``, one call per step) and the NumPy reference here
-(:func:`candidate_walls`, :func:`candidate_corners`, :func:`associate_candidates`).
+(:func:`associate_candidates`, fed by :mod:`graphloc.candidates`).
 ``backend="auto"`` takes the compiled one when it was built; the tests hold the two to
 the same statuses, matches and ``d²``.
 """
@@ -47,6 +42,7 @@ import numpy as np
 
 from factors.corners import predict_corners
 from factors.lines import predict_lines, wrap_angle
+from graphloc.candidates import candidate_corners, candidate_walls, line_representatives
 from graphloc.linemap import LineMap
 from graphloc.measurements import Feature, FeatureKind, FeatureStack, stack_features
 from graphloc.native import KERNELS
@@ -57,8 +53,6 @@ __all__ = [
     "MatchStatus",
     "associate",
     "associate_candidates",
-    "candidate_corners",
-    "candidate_walls",
     "gate_threshold",
 ]
 
@@ -188,94 +182,6 @@ def gate_threshold(probability: float) -> float:
     return -2.0 * math.log1p(-probability)
 
 
-_GEOMETRY: dict[int, tuple[object, np.ndarray, np.ndarray, np.ndarray | None]] = {}
-
-
-def _wall_geometry(world_map) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """Per-map constants, computed once: wall vectors, lengths, and line representatives.
-
-    ``rep[i]`` is the lowest wall index on the same infinite line as wall ``i`` (``None``
-    when no two walls share a line).
-    """
-    hit = _GEOMETRY.get(id(world_map))
-    if hit is not None and hit[0] is world_map:
-        return hit[1], hit[2], hit[3]
-    e = np.asarray(world_map.ends, dtype=float) - np.asarray(world_map.starts, dtype=float)
-    length = np.hypot(e[:, 0], e[:, 1])
-    lines = np.asarray(world_map.lines, dtype=float).reshape(-1, 2)
-    rep = np.arange(len(lines))
-    for i in range(len(lines)):
-        d_alpha = np.abs(wrap_angle(lines[:i, 0] - lines[i, 0]))
-        same = np.nonzero((d_alpha < 1e-9) & (np.abs(lines[:i, 1] - lines[i, 1]) < 1e-9))[0]
-        if same.size:
-            rep[i] = rep[same[0]]
-    if len(_GEOMETRY) > 16:  # a few maps per process; keep the cache small
-        _GEOMETRY.clear()
-    rep = None if np.array_equal(rep, np.arange(len(rep))) else rep  # no collinear walls
-    _GEOMETRY[id(world_map)] = (world_map, e, length, rep)
-    return e, length, rep
-
-
-def candidate_walls(
-    world_map, position_xy: np.ndarray, max_range_m: float, margin_m: float
-) -> np.ndarray:
-    """Walls visible from the position, plus near misses within a margin.
-
-    A near miss is a wall whose perpendicular foot falls off its segment by at most
-    ``margin_m`` (the pose uncertainty could put it on); occlusion is not tested for those,
-    the gate decides. Of collinear walls (one infinite line) only the lowest-index
-    candidate is kept.
-
-    Parameters
-    ----------
-    world_map
-        A ``graphloc.linemap.LineMap``.
-    position_xy
-        Predicted robot position, world frame, metres.
-    max_range_m
-        Sonar range; the margin is added to it.
-    margin_m
-        Position uncertainty allowance, metres (0: ``visible_walls`` alone).
-
-    Returns
-    -------
-    numpy.ndarray
-        Sorted unique wall indices, one per infinite line.
-    """
-    p = np.asarray(position_xy, dtype=float)
-    reach = max_range_m + margin_m
-    cand = np.asarray(world_map.visible_walls(p, reach), dtype=int)
-    if len(world_map.walls) == 0:
-        return cand
-    e, length, rep = _wall_geometry(world_map)
-    if margin_m > 0.0:
-        rel = p - world_map.starts
-        along = (rel[:, 0] * e[:, 0] + rel[:, 1] * e[:, 1]) / length
-        dist = np.abs(rel[:, 0] * e[:, 1] - rel[:, 1] * e[:, 0]) / length
-        off = np.maximum(-along, along - length)
-        near = np.nonzero((off > 0.0) & (off <= margin_m) & (dist > 0.0) & (dist <= reach))[0]
-        if near.size:
-            cand = np.union1d(cand, near)
-    if cand.size > 1 and rep is not None:
-        _, first = np.unique(rep[cand], return_index=True)
-        if first.size < cand.size:
-            cand = np.sort(cand[first])
-    return cand
-
-
-def candidate_corners(
-    world_map, position_xy: np.ndarray, max_range_m: float, margin_m: float
-) -> np.ndarray:
-    """Concave corners visible from the position within the range plus the margin.
-
-    Parameters are those of :func:`candidate_walls`.
-    """
-    if len(world_map.corners) == 0:
-        return np.zeros(0, dtype=int)
-    p = np.asarray(position_xy, dtype=float)
-    return np.asarray(world_map.visible_corners(p, max_range_m + margin_m), dtype=int)
-
-
 def _mahalanobis(
     z_meas: np.ndarray, R: np.ndarray, z_pred: np.ndarray, C_pred: np.ndarray, wrap: bool
 ) -> np.ndarray:
@@ -368,7 +274,8 @@ def associate_candidates(
         ``(n, 2)`` all map lines ``[α_W, ρ_W]``.
     wall_candidates
         Indices into ``lines_world`` that may be seen, one per infinite line
-        (:func:`candidate_walls`); two entries for one line would make it ambiguous.
+        (:func:`~graphloc.candidates.candidate_walls`); two entries for one line would
+        make it ambiguous.
     corners_world
         ``(m, 2)`` all map corners, world frame.
     corner_candidates
@@ -444,7 +351,7 @@ def _kernel_map(world_map: LineMap) -> _KernelMap:
         return hit[1]
     starts = np.ascontiguousarray(world_map.starts, dtype=float).reshape(-1, 2)
     edges = np.ascontiguousarray(np.asarray(world_map.ends, dtype=float) - starts)
-    _, _, rep = _wall_geometry(world_map)
+    rep = line_representatives(world_map)
     km = _KernelMap(
         starts,
         edges,
@@ -525,7 +432,7 @@ def associate(
     max_range_m
         Sonar range, metres.
     visibility_margin_m
-        Position allowance for visibility (see :func:`candidate_walls`).
+        Position allowance for visibility (see :func:`~graphloc.candidates.candidate_walls`).
     backend
         ``"auto"`` (the compiled kernel if built, else NumPy), ``"c"`` or ``"numpy"``.
 

@@ -15,9 +15,9 @@ from graphloc.association import (
     MatchStatus,
     associate,
     associate_candidates,
-    candidate_walls,
     gate_threshold,
 )
+from graphloc.candidates import candidate_walls
 from graphloc.linemap import LineMap
 from graphloc.measurements import Feature, FeatureKind
 
