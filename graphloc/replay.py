@@ -20,8 +20,7 @@ keeps its gRPC viewer-control server, which ``rerun.experimental.ViewerClient`` 
 Running the viewer process, and whether this machine can render at all
 (:func:`~graphloc.viewer.rendering_available`), is :mod:`graphloc.viewer`.
 
-Checking the ``.rrd`` file itself is :mod:`graphloc.recording_check`
-(:func:`check_recording` and :data:`RRD_MAGIC` are re-exported here).
+Checking the ``.rrd`` file itself is :mod:`graphloc.recording_check`.
 """
 
 from __future__ import annotations
@@ -36,11 +35,10 @@ from typing import Any
 from graphloc.atomic import write_bytes
 from graphloc.entities import TIMELINE
 from graphloc.errors import GraphlocError
-from graphloc.recording_check import RRD_MAGIC as RRD_MAGIC
-from graphloc.recording_check import check_recording as check_recording
+from graphloc.recording_check import check_recording
 from graphloc.viewer import PNG_MAGIC, Viewer, viewer_executable, vulkan_problem
 
-__all__ = ["RRD_MAGIC", "check_recording", "replay"]
+__all__ = ["replay"]
 
 # Frames painted at most while waiting for the viewer to settle before the screenshot.
 MAX_SETTLE_FRAMES = 40

@@ -335,7 +335,7 @@ def test_bad_input_gives_one_line_exit_2_and_writes_nothing(case, tmp_path, caps
 
 
 def test_the_truncated_recording_is_really_cut_inside_a_message(recording_bytes, tmp_path):
-    from graphloc.replay import RRD_MAGIC, check_recording
+    from graphloc.recording_check import RRD_MAGIC, check_recording
 
     whole = tmp_path / "whole.rrd"
     whole.write_bytes(recording_bytes)

@@ -12,7 +12,8 @@ from PIL import Image
 
 from graphloc import viewer as viewer_module
 from graphloc.errors import GraphlocError
-from graphloc.replay import RRD_MAGIC, check_recording, replay
+from graphloc.recording_check import RRD_MAGIC, check_recording
+from graphloc.replay import replay
 from graphloc.viewer import rendering_available
 
 RED = (255, 0, 0)

@@ -17,7 +17,7 @@ from typing import Any
 import gtsam
 import numpy as np
 
-from graphloc.bench.rows import initial_covariance, pose_key, step_stats
+from graphloc.bench.rows import pose_key, step_stats
 from graphloc.bench.workload import loop_config, loop_map, loop_steps, loop_truth
 from graphloc.measurements import StepData
 
@@ -71,7 +71,7 @@ def row_floor_online(kind: str, n_steps: int, segment_steps: int | None = None) 
     else:
         raise ValueError(f"no floor for {kind!r}")
     pose = gtsam.Pose2(*loop_truth(0))
-    P = initial_covariance(config)
+    P = config.initial_covariance
     cov0 = gtsam.noiseModel.Gaussian.Covariance(P)
     clock = time.perf_counter
     times = np.empty(n_steps)
@@ -105,7 +105,7 @@ def row_floor_ekf(n_steps: int) -> dict[str, Any]:
     lines = np.asarray(loop_map().lines, dtype=float)
     pose = gtsam.Pose2(*loop_truth(0))
     ekf = gtsam.ExtendedKalmanFilterPose2(
-        pose_key(0), pose, gtsam.noiseModel.Gaussian.Covariance(initial_covariance(config))
+        pose_key(0), pose, gtsam.noiseModel.Gaussian.Covariance(config.initial_covariance)
     )
     clock = time.perf_counter
     times = np.empty(n_steps)
@@ -135,7 +135,7 @@ def row_floor_batch(n_steps: int) -> dict[str, Any]:
         gtsam.PriorFactorPose2(
             pose_key(0),
             gtsam.Pose2(*loop_truth(0)),
-            gtsam.noiseModel.Gaussian.Covariance(initial_covariance(config)),
+            gtsam.noiseModel.Gaussian.Covariance(config.initial_covariance),
         )
     )
     t0 = time.perf_counter()

@@ -15,7 +15,6 @@ beside them is :mod:`graphloc.bench.floor`.
 from __future__ import annotations
 
 import dataclasses
-import math
 import statistics
 import subprocess
 import sys
@@ -31,7 +30,6 @@ from graphloc.bench.workload import SIGMA_PHI_RAD, loop_config, loop_map, loop_s
 from graphloc.config import EstimatorsConfig, SonarConfig
 
 __all__ = [
-    "initial_covariance",
     "pose_key",
     "row_batch",
     "row_breakdown",
@@ -61,19 +59,13 @@ def step_stats(t_s: np.ndarray) -> dict[str, float]:
     }
 
 
-def initial_covariance(config: EstimatorsConfig) -> np.ndarray:
-    """The first pose's covariance from ``config``'s initial sigmas (Pose2 tangent)."""
-    s_xy, s_th = config.initial_sigma_xy_m, math.radians(config.initial_sigma_theta_deg)
-    return np.diag([s_xy**2, s_xy**2, s_th**2])
-
-
 def _time_estimator(
     name: str, world, steps, config: EstimatorsConfig, sonar: SonarConfig, pose0: np.ndarray
 ) -> tuple[np.ndarray, Any]:
     from graphloc import estimators
 
     est = estimators.create(name, world, config, sonar=sonar)
-    est.initialize(gtsam.Pose2(*pose0), initial_covariance(config))
+    est.initialize(gtsam.Pose2(*pose0), config.initial_covariance)
     clock = time.perf_counter
     times = []
     for data in steps:
@@ -138,7 +130,7 @@ def row_breakdown(estimator: str, n_steps: int) -> dict[str, Any]:
 
     config, sonar = loop_config()
     est = estimators.create(estimator, loop_map(), config, sonar=sonar)
-    est.initialize(gtsam.Pose2(*loop_truth(0)), initial_covariance(config))
+    est.initialize(gtsam.Pose2(*loop_truth(0)), config.initial_covariance)
     acc = {"associate": [0.0], "build": [0.0], "gtsam": [0.0]}
 
     def wrap(fn: Callable[..., Any], clock: list[float]) -> Callable[..., Any]:
