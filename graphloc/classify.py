@@ -153,7 +153,7 @@ def confusion_matrices(
     extractions
         ``graphloc.features.Extraction`` objects (each carries, per feature, the eq. 7
         ``N``, the profile likelihood ratio and the ground-truth class), or simulated
-        ``graphloc.sonar.Scan`` objects, extracted here with ``config``. Features of
+        ``graphloc.scan.Scan`` objects, extracted here with ``config``. Features of
         spurious echoes (no ground truth) are left out.
     config
         Needed only when scans are given.

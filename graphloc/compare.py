@@ -34,9 +34,9 @@ from graphloc import metrics, trial_store
 from graphloc.atomic import ensure_writable_dir, write_text
 from graphloc.consistency import nees_verdict
 from graphloc.errors import GraphlocError
+from graphloc.estimators import ESTIMATOR_NAMES
 from graphloc.report import PAPER_TABLE1, markdown_report
 from graphloc.runner import (
-    ESTIMATOR_NAMES,
     dumps_json,
     estimator_metrics,
     feature_statistics,

@@ -19,8 +19,6 @@ from typing import Literal
 
 import numpy as np
 
-from graphloc.config_loader import config_to_dict as config_to_dict
-from graphloc.config_loader import section_from_table as section_from_table
 from graphloc.errors import FieldError
 
 __all__ = [
@@ -29,8 +27,6 @@ __all__ = [
     "OdometryConfig",
     "PathConfig",
     "SonarConfig",
-    "config_to_dict",
-    "section_from_table",
 ]
 
 #: Most bearings a sweep may have (0.01° steps).

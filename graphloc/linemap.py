@@ -1,8 +1,7 @@
 """Line maps: wall segments, their infinite lines, corners, visibility and ray casting.
 
 This module holds the geometry; the map file format (reading, checking, writing TOML)
-is :mod:`graphloc.map_io`, whose :func:`load_map`, :func:`map_to_toml`,
-:func:`read_toml` and :class:`WallSpec` are re-exported here.
+is :mod:`graphloc.map_io`.
 
 A map is a set of finite wall segments in the world frame {W} (metres). Each segment
 carries its infinite line in Hessian normal form ``[α, ρ]``,
@@ -46,20 +45,11 @@ from typing import Any
 
 import numpy as np
 
-from graphloc.map_io import WallSpec as WallSpec
-from graphloc.map_io import load_map as load_map
-from graphloc.map_io import map_to_toml as map_to_toml
-from graphloc.map_io import read_toml as read_toml
-
 __all__ = [
     "DEFAULT_REFLECTIVITY",
     "Corner",
     "LineMap",
     "Wall",
-    "WallSpec",
-    "load_map",
-    "map_to_toml",
-    "read_toml",
 ]
 
 DEFAULT_REFLECTIVITY: float | None = None
@@ -162,7 +152,7 @@ def _find_corners(starts: np.ndarray, ends: np.ndarray) -> tuple[Corner, ...]:
 class LineMap:
     """A map of wall segments with vectorised views for the sonar and the estimators.
 
-    Build it with :meth:`from_segments` or :func:`load_map`.
+    Build it with :meth:`from_segments` or :func:`~graphloc.map_io.load_map`.
 
     Attributes
     ----------

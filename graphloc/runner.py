@@ -38,16 +38,15 @@ import numpy as np
 
 from graphloc import metrics
 from graphloc.atomic import ensure_writable_dir, write_text
-from graphloc.config import config_to_dict
+from graphloc.config_loader import config_to_dict
 from graphloc.errors import GraphlocError
-from graphloc.estimators import ESTIMATOR_NAMES, check_name
+from graphloc.estimators import check_name
 from graphloc.measurements import FeatureKind, StepData
 from graphloc.recording import NullLogger, RerunLogger
 from graphloc.report import format_run_table
 from graphloc.trajectory_io import write_tum
 
 __all__ = [
-    "ESTIMATOR_NAMES",
     "EstimatorRun",
     "RunResult",
     "dumps_json",

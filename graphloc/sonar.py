@@ -36,7 +36,7 @@ threshold (the beam pattern makes it vanish beyond), so detections of pure recei
 far outside every beam are left to the spurious-echo rate.
 
 The sweep it returns, :class:`~graphloc.scan.Scan` with its ``SOURCE_*`` truth codes, is
-:mod:`graphloc.scan` (re-exported here).
+:mod:`graphloc.scan`.
 """
 
 from __future__ import annotations
@@ -50,20 +50,9 @@ from typing import Any
 import numpy as np
 
 from graphloc.config import SonarConfig
-from graphloc.scan import SOURCE_CORNER as SOURCE_CORNER
-from graphloc.scan import SOURCE_NONE as SOURCE_NONE
-from graphloc.scan import SOURCE_SPURIOUS as SOURCE_SPURIOUS
-from graphloc.scan import SOURCE_WALL as SOURCE_WALL
-from graphloc.scan import Scan as Scan
+from graphloc.scan import SOURCE_CORNER, SOURCE_NONE, SOURCE_SPURIOUS, SOURCE_WALL, Scan
 
-__all__ = [
-    "SOURCE_CORNER",
-    "SOURCE_NONE",
-    "SOURCE_SPURIOUS",
-    "SOURCE_WALL",
-    "Scan",
-    "simulate_scan",
-]
+__all__ = ["simulate_scan"]
 
 _TWO_PI = 2.0 * math.pi
 # Largest amplitude of a spurious echo, in multiples of the detection threshold.

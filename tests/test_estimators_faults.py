@@ -13,7 +13,8 @@ from synthetic_runs import R_WALL, features_at, room_map, synthetic_run
 
 from graphloc import estimators
 from graphloc.association import Association, MatchStatus
-from graphloc.config import EstimatorsConfig, section_from_table
+from graphloc.config import EstimatorsConfig
+from graphloc.config_loader import section_from_table
 from graphloc.errors import GraphlocError
 from graphloc.estimators.kidnap import KidnapMonitor
 from graphloc.estimators.prediction import predict_pose

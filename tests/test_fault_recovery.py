@@ -20,7 +20,8 @@ import pytest
 
 from graphloc import estimators
 from graphloc.compare import aggregate, run_trial
-from graphloc.config import FaultsConfig, section_from_table
+from graphloc.config import FaultsConfig
+from graphloc.config_loader import section_from_table
 from graphloc.errors import GraphlocError
 from graphloc.faults import apply_faults
 from graphloc.measurements import Feature, FeatureKind, StepData

@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from graphloc.config import FaultsConfig, section_from_table
+from graphloc.config import FaultsConfig
+from graphloc.config_loader import section_from_table
 from graphloc.errors import GraphlocError
 from graphloc.faults import apply_faults
 from graphloc.measurements import Feature, FeatureKind, OdometryIncrement, StepData

@@ -14,7 +14,8 @@ from graphloc.config import SonarConfig
 from graphloc.features import extract_features
 from graphloc.linemap import LineMap
 from graphloc.measurements import FeatureKind
-from graphloc.sonar import Scan, simulate_scan
+from graphloc.scan import Scan
+from graphloc.sonar import simulate_scan
 
 EXACT = exact_sonar_config()
 N = EXACT.n_bearings

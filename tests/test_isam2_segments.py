@@ -21,7 +21,8 @@ from factors.lines import wrap_angle
 from graphloc import estimators
 from graphloc.bench.workload import loop_map, loop_steps, loop_truth
 from graphloc.cli import main
-from graphloc.config import EstimatorsConfig, SonarConfig, section_from_table
+from graphloc.config import EstimatorsConfig, SonarConfig
+from graphloc.config_loader import section_from_table
 from graphloc.errors import FieldError, GraphlocError
 from graphloc.runner import simulate
 from graphloc.scenario import default_scenario_path, load_scenario

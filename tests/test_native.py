@@ -26,7 +26,7 @@ from graphloc.association import MatchStatus, associate
 from graphloc.bench.workload import loop_map
 from graphloc.estimators import kidnap
 from graphloc.estimators.kidnap import multipath_candidates
-from graphloc.linemap import load_map
+from graphloc.map_io import load_map
 from graphloc.measurements import Feature, FeatureKind, invalid_features, stack_features
 
 pytestmark = pytest.mark.skipif(not native.available(), reason="the C fast path is not built")

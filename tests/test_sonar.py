@@ -9,12 +9,14 @@ import pytest
 from conftest import exact_sonar_config
 
 from factors import predict_lines, wrap_angle
-from graphloc.config import SonarConfig, section_from_table
+from graphloc.config import SonarConfig
+from graphloc.config_loader import section_from_table
 from graphloc.errors import FieldError, GraphlocError
 from graphloc.features import extract_features
 from graphloc.linemap import LineMap
 from graphloc.measurements import FeatureKind
-from graphloc.sonar import SOURCE_CORNER, SOURCE_WALL, Scan, simulate_scan
+from graphloc.scan import SOURCE_CORNER, SOURCE_WALL, Scan
+from graphloc.sonar import simulate_scan
 
 # Nearly noise-free sensor: the geometry alone.
 EXACT = exact_sonar_config()
