@@ -36,15 +36,8 @@ from graphloc.consistency import nees_verdict
 from graphloc.errors import GraphlocError
 from graphloc.estimators import ESTIMATOR_NAMES
 from graphloc.report import PAPER_TABLE1, markdown_report
-from graphloc.runner import (
-    dumps_json,
-    estimator_metrics,
-    feature_statistics,
-    localize,
-    resolve_scenario,
-    scenario_config,
-    simulate,
-)
+from graphloc.run_outputs import dumps_json, estimator_metrics, feature_statistics, scenario_config
+from graphloc.runner import localize, resolve_scenario, simulate
 
 __all__ = [
     "CompareResult",

@@ -1,4 +1,4 @@
-"""The runner's pieces that are not the command line: start estimate, metric blocks."""
+"""The run's pieces that are not the command line: start estimate, metric blocks."""
 
 from __future__ import annotations
 
@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from graphloc import metrics
-from graphloc.runner import estimator_metrics, initial_estimate
+from graphloc.run_outputs import estimator_metrics
+from graphloc.runner import initial_estimate
 
 
 def test_initial_estimate_is_distributed_as_the_prior():
