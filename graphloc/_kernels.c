@@ -168,6 +168,47 @@ static void assign(const double *d2, Py_ssize_t n_cand, double gate, double marg
     }
 }
 
+/* A step's measurements and the gate, as associate reads them. */
+typedef struct {
+    const double *z, *R;  /* (n, 2), (n, 2, 2) */
+    const uint8_t *bad;   /* (n,) invalid rows */
+    double gate, margin;  /* gate on d2, ambiguity margin */
+} Rows;
+
+/* Per-row outcomes and the accepted matches, as associate writes them. */
+typedef struct {
+    int8_t *status;
+    double *nearest, *d2;
+    int64_t *rows, *map_index;
+    Py_ssize_t n_match;
+} Outcome;
+
+/* Rows [r0, r1) against k predicted candidates zp (k, 2) with covariances C (k, 2, 2);
+ * angle_row: the first coordinate is an angle (walls), its innovation wrapped. */
+static void gate_rows(const Rows *g, Py_ssize_t r0, Py_ssize_t r1, int angle_row,
+                      const double *zp, const double *C, const int64_t *cand, Py_ssize_t k,
+                      double *row, Outcome *out) {
+    Py_ssize_t col;
+    for (Py_ssize_t r = r0; r < r1; r++) {
+        if (g->bad[r]) {
+            out->status[r] = INVALID;
+            out->nearest[r] = INFINITY;
+            continue;
+        }
+        for (Py_ssize_t j = 0; j < k; j++) {
+            const double n0 = g->z[2 * r] - zp[2 * j];
+            row[j] = mahalanobis(angle_row ? wrap(n0) : n0, g->z[2 * r + 1] - zp[2 * j + 1],
+                                 g->R + 4 * r, C + 4 * j);
+        }
+        assign(row, k, g->gate, g->margin, out->status + r, out->nearest + r, &col);
+        if (out->status[r] == ACCEPTED) {
+            out->rows[out->n_match] = r;
+            out->map_index[out->n_match] = cand[col];
+            out->d2[out->n_match++] = out->nearest[r];
+        }
+    }
+}
+
 static int need_in(const char *fn, Py_buffer *b, Py_ssize_t count, Py_ssize_t itemsize,
                    const char *name) {
     if (b->len != count * itemsize) {
@@ -239,8 +280,8 @@ static PyObject *associate(PyObject *self, PyObject *args) {
         goto done;
     }
     double *zp = work, *C = work + 2 * n_cand_max, *row = work + 6 * n_cand_max;
-    Py_ssize_t n_match = 0;
-    Py_ssize_t col;
+    const Rows g = {zm, Rm, bad, gate, amb};
+    Outcome out = {status, nearest, d2o, rows, mapi, 0};
 
     /* ---- walls: rows [0, n_walls_rows) against the candidate walls */
     if (n_walls_rows) {
@@ -269,22 +310,7 @@ static PyObject *associate(PyObject *self, PyObject *args) {
                 C[4 * j + 3] += JC[2] * l10 + JC[3] * l11;
             }
         }
-        for (Py_ssize_t r = 0; r < n_walls_rows; r++) {
-            if (bad[r]) {
-                status[r] = INVALID;
-                nearest[r] = INFINITY;
-                continue;
-            }
-            for (Py_ssize_t j = 0; j < k; j++)
-                row[j] = mahalanobis(wrap(zm[2 * r] - zp[2 * j]), zm[2 * r + 1] - zp[2 * j + 1],
-                                     Rm + 4 * r, C + 4 * j);
-            assign(row, k, gate, amb, status + r, nearest + r, &col);
-            if (status[r] == ACCEPTED) {
-                rows[n_match] = r;
-                mapi[n_match] = cand[col];
-                d2o[n_match++] = nearest[r];
-            }
-        }
+        gate_rows(&g, 0, n_walls_rows, 1, zp, C, cand, k, row, &out);
     }
     /* ---- corners: rows [n_walls_rows, n) against the visible concave corners */
     if (n_corner_rows) {
@@ -298,24 +324,9 @@ static PyObject *associate(PyObject *self, PyObject *args) {
             const double J[6] = {-1.0, 0.0, z1, 0.0, -1.0, -z0};
             jpjt(J, Pm, C + 4 * j);
         }
-        for (Py_ssize_t r = n_walls_rows; r < n; r++) {
-            if (bad[r]) {
-                status[r] = INVALID;
-                nearest[r] = INFINITY;
-                continue;
-            }
-            for (Py_ssize_t j = 0; j < k; j++)
-                row[j] = mahalanobis(zm[2 * r] - zp[2 * j], zm[2 * r + 1] - zp[2 * j + 1],
-                                     Rm + 4 * r, C + 4 * j);
-            assign(row, k, gate, amb, status + r, nearest + r, &col);
-            if (status[r] == ACCEPTED) {
-                rows[n_match] = r;
-                mapi[n_match] = cand[col];
-                d2o[n_match++] = nearest[r];
-            }
-        }
+        gate_rows(&g, n_walls_rows, n, 0, zp, C, cand, k, row, &out);
     }
-    result = PyLong_FromSsize_t(n_match);
+    result = PyLong_FromSsize_t(out.n_match);
 
 done:
     PyMem_Free(cand);
