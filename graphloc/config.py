@@ -297,6 +297,15 @@ class OdometryConfig:
     k_slip_m2_per_m
         Random skid of the robot's centre, forward and sideways: variance per metre the
         wheels roll, m²/m, > 0.
+    calibration_sigma_radius
+        How well the robot's wheel radii are known: the standard deviation of each wheel's
+        radius scale error as the estimators believe it (dimensionless, >= 0). It only
+        widens the increments' covariance; the simulated errors are
+        ``radius_error_right`` and ``radius_error_left``. 0: the covariance models the
+        random error alone.
+    calibration_sigma_wheelbase
+        The same for the wheelbase scale error (dimensionless, >= 0; the simulated error
+        is ``wheelbase_error``).
     """
 
     wheel_radius_m: float = 0.08
@@ -307,6 +316,8 @@ class OdometryConfig:
     k_right_m2_per_m: float = 5e-8
     k_left_m2_per_m: float = 5e-8
     k_slip_m2_per_m: float = 1e-6
+    calibration_sigma_radius: float = 0.0
+    calibration_sigma_wheelbase: float = 0.0
 
     def __post_init__(self) -> None:
         _positive("wheel_radius_m", self.wheel_radius_m)
@@ -317,6 +328,8 @@ class OdometryConfig:
         _positive("k_right_m2_per_m", self.k_right_m2_per_m)
         _positive("k_left_m2_per_m", self.k_left_m2_per_m)
         _positive("k_slip_m2_per_m", self.k_slip_m2_per_m)
+        _non_negative("calibration_sigma_radius", self.calibration_sigma_radius)
+        _non_negative("calibration_sigma_wheelbase", self.calibration_sigma_wheelbase)
 
     @property
     def systematic(self) -> bool:

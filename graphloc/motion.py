@@ -34,7 +34,25 @@ with ``J_P`` the body-tangent Jacobian of arc ``P`` w.r.t. its two wheel reading
     Σ = Σ_P J_P' diag(k_R |d̃_R|, k_L |d̃_L|) J_P'ᵀ + k_slip D diag(1, 1, 0),
 
 computed from the *measured* readings (what the robot knows). The systematic errors
-``e_R``, ``e_L``, ``e_b`` are a bias the covariance does not model, as on a real robot.
+``e_R``, ``e_L``, ``e_b`` are a bias this covariance does not model, as on a real robot.
+
+**Calibration uncertainty.** A robot whose calibration is known only to within ``σ_r``
+(each wheel radius's scale error, ``calibration_sigma_radius``) and ``σ_b`` (the
+wheelbase's, ``calibration_sigma_wheelbase``) can let the covariance carry it:
+
+    Σ += J_e diag(σ_r², σ_r², σ_b²) J_eᵀ,     J_e = Σ_P J_P' G_P,
+    G_P = ∂(d̃_R, d̃_L)/∂(e_R, e_L, e_b) at e = 0 = [[−d̃_R, 0, τ_P d̃_R], [0, −d̃_L, τ_P d̃_L]],
+
+with ``τ_P = 1`` for the two turns (their rolls scale with the real wheelbase) and 0 for
+the straight: ``J_e`` (3 × 3, same tangent as ``Σ``) is how the reported increment would
+move if the real radii and wheelbase differed from the nominal ones by those scale
+factors. The bias is constant over a run, but each step's term treats it as drawn afresh,
+independent of the other steps': every increment's covariance covers the bias's effect on
+that step (conservative per step), while over ``n`` steps the modelled errors add up as
+``√n`` where the bias's grow as ``n``. It is not an exact model of a bias (that needs the
+three errors as estimated states); it is a cheap one for filter consistency: the
+estimators stop trusting the part of each increment the calibration leaves uncertain,
+with no change to their state. Both sigmas 0 (the default): no term, ``Σ`` as above.
 """
 
 from __future__ import annotations
@@ -52,6 +70,7 @@ from graphloc.measurements import OdometryIncrement
 
 __all__ = [
     "DiffDriveOdometry",
+    "calibration_jacobian",
     "compose",
     "compose_increments",
     "path_legs",
@@ -126,6 +145,51 @@ def wheel_arc(
     return delta, rot_t @ J_start @ J_twist_wheels
 
 
+def _integrate(
+    readings: np.ndarray, wheelbase_m: float
+) -> tuple[gtsam.Pose2, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """The three arcs composed, and each arc's wheel Jacobian in the end tangent."""
+    (a, J_a), (b, J_b), (c, J_c) = (wheel_arc(right, left, wheelbase_m) for right, left in readings)
+    pc = _pose(c)
+    bc = _pose(b).compose(pc)
+    # Each arc's tangent moved to the end of the increment: Ad(rest⁻¹).
+    jacobians = (bc.inverse().AdjointMap() @ J_a, pc.inverse().AdjointMap() @ J_b, J_c)
+    return _pose(a).compose(bc), jacobians
+
+
+_TURN_PORTIONS = np.array([1.0, 0.0, 1.0])  # τ_P: rolls that scale with the real wheelbase
+
+
+def _calibration_jacobian(readings: np.ndarray, jacobians: Sequence[np.ndarray]) -> np.ndarray:
+    J_e = np.zeros((3, 3))
+    for J, (right, left), turn in zip(jacobians, readings, _TURN_PORTIONS, strict=True):
+        G = np.array([[-right, 0.0, turn * right], [0.0, -left, turn * left]])
+        J_e += J @ G
+    return J_e
+
+
+def calibration_jacobian(readings: np.ndarray, wheelbase_m: float) -> np.ndarray:
+    """How the reported increment moves with the robot's calibration errors.
+
+    Parameters
+    ----------
+    readings
+        The wheel readings of one step, ``[[d̃_R, d̃_L]] × (turn, straight, turn)``, metres,
+        shape (3, 2).
+    wheelbase_m
+        Nominal wheelbase the odometry integrates with, metres.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``J_e``: derivative of the increment, in the Pose2 tangent at the increment, w.r.t.
+        the scale errors ``[e_R, e_L, e_b]`` at 0, shape (3, 3).
+    """
+    readings = np.asarray(readings, dtype=float).reshape(3, 2)
+    _, jacobians = _integrate(readings, wheelbase_m)
+    return _calibration_jacobian(readings, jacobians)
+
+
 @dataclass(frozen=True)
 class DiffDriveOdometry:
     """A differential-drive robot's wheel odometry with systematic and random errors.
@@ -192,19 +256,17 @@ class DiffDriveOdometry:
         if normals is not None:
             normals = np.asarray(normals, dtype=float).reshape(N_NORMALS_PER_STEP)
             rolls = rolls + np.sqrt(k * np.abs(rolls_true)) * normals[:6].reshape(3, 2)
-        arcs = [wheel_arc(right, left, cfg.wheelbase_m) for right, left in rolls]
-        (a, J_a), (b, J_b), (c, J_c) = arcs
-        pc = _pose(c)
-        bc = _pose(b).compose(pc)
-        delta_pose = _pose(a).compose(bc)
-        # Each arc's tangent moved to the end of the increment: Ad(rest⁻¹).
-        jacobians = (bc.inverse().AdjointMap() @ J_a, pc.inverse().AdjointMap() @ J_b, J_c)
+        delta_pose, jacobians = _integrate(rolls, cfg.wheelbase_m)
         cov = np.zeros((3, 3))
         for J, roll in zip(jacobians, rolls, strict=True):
             cov += J @ np.diag(k * np.abs(roll)) @ J.T
         travel_meas = float(np.abs(rolls).sum() / 2.0)
         cov[0, 0] += cfg.k_slip_m2_per_m * travel_meas
         cov[1, 1] += cfg.k_slip_m2_per_m * travel_meas
+        if cfg.calibration_sigma_radius > 0.0 or cfg.calibration_sigma_wheelbase > 0.0:
+            J_e = _calibration_jacobian(rolls, jacobians)
+            sigma_r2, sigma_b2 = cfg.calibration_sigma_radius**2, cfg.calibration_sigma_wheelbase**2
+            cov += J_e @ np.diag([sigma_r2, sigma_r2, sigma_b2]) @ J_e.T
         if normals is not None:
             skid = math.sqrt(cfg.k_slip_m2_per_m * travel_m) * normals[6:8]
             delta_pose = delta_pose.compose(gtsam.Pose2(float(skid[0]), float(skid[1]), 0.0))

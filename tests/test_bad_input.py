@@ -174,6 +174,9 @@ CASES = [
         "odometry.k_left_m2_per_m", "> 0"),
     scn("skid-noise-negative", "wheelbase_m = 0.40",
         "wheelbase_m = 0.40\nk_slip_m2_per_m = -1e-6", "odometry.k_slip_m2_per_m", "> 0"),
+    scn("calibration-sigma-negative", "wheelbase_m = 0.40",
+        "wheelbase_m = 0.40\ncalibration_sigma_radius = -2e-5",
+        "odometry.calibration_sigma_radius", ">= 0"),
     # ---- impossible sonar settings
     scn("beam-width-zero", "beam_width_deg = 25.0", "beam_width_deg = 0.0",
         "sonar.beam_width_deg", "> 0"),

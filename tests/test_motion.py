@@ -12,6 +12,7 @@ import pytest
 from graphloc.config import OdometryConfig
 from graphloc.motion import (
     DiffDriveOdometry,
+    calibration_jacobian,
     compose_increments,
     plan_stops,
     simulate_odometry,
@@ -180,3 +181,121 @@ def test_corridor_drift_matches_paper():
 def test_non_positive_noise_is_rejected(field, value):
     with pytest.raises(ValueError, match=field):
         OdometryConfig(**{field: value})
+
+
+CALIBRATION_STEPS = [
+    [1.45, 0.0, 0.0],  # straight
+    [-1.45, 0.0, math.pi],  # the far end of the corridor: turn pi, drive back
+    [1.0, 1.0, math.pi / 2],  # turn, drive, turn
+    [0.0, 0.0, -math.pi / 2],  # pure rotation
+    [0.3, -0.05, -0.2],  # short, with small turns
+]
+CALIBRATION_IDS = ["straight", "u-turn", "turn-drive-turn", "rotation", "short"]
+SCALE_ERRORS = ("radius_error_right", "radius_error_left", "wheelbase_error")
+
+
+@pytest.mark.parametrize("delta_true", CALIBRATION_STEPS, ids=CALIBRATION_IDS)
+def test_calibration_jacobian_numerical(delta_true):
+    """J_e is the derivative of the simulated reported increment w.r.t. each scale error."""
+    delta_true = np.asarray(delta_true, dtype=float)
+    robot = DiffDriveOdometry(UNBIASED)
+    reported = robot.measure(delta_true).delta
+    J = calibration_jacobian(robot.wheel_rolls(delta_true), UNBIASED.wheelbase_m)
+    h = 1e-6
+    num = np.zeros((3, 3))
+    for k, name in enumerate(SCALE_ERRORS):
+        plus = DiffDriveOdometry(dataclasses.replace(UNBIASED, **{name: h})).measure(delta_true)
+        minus = DiffDriveOdometry(dataclasses.replace(UNBIASED, **{name: -h})).measure(delta_true)
+        num[:, k] = (_local(reported, plus.delta) - _local(reported, minus.delta)) / (2 * h)
+    np.testing.assert_allclose(J, num, atol=1e-8)
+
+
+def test_zero_calibration_sigmas_leave_the_covariance_unchanged():
+    """Both sigmas 0 (default or explicit): exactly the random-error covariance."""
+    delta_true = np.array([1.0, 1.0, math.pi / 2])
+    normals = np.random.default_rng(3).standard_normal(8)
+    default = DiffDriveOdometry(OdometryConfig()).measure(delta_true, normals)
+    explicit = DiffDriveOdometry(
+        OdometryConfig(calibration_sigma_radius=0.0, calibration_sigma_wheelbase=0.0)
+    ).measure(delta_true, normals)
+    # The covariance this increment had before the calibration term existed.
+    before = [
+        [2.06955495916176e-06, 2.9895439790889317e-07, 5.404500112037223e-07],
+        [2.9895439790889317e-07, 2.0690827881250607e-06, 5.400237592024351e-07],
+        [5.404500112037223e-07, 5.400237592024351e-07, 1.0804012387974084e-06],
+    ]
+    assert np.array_equal(default.covariance, np.array(before))
+    assert np.array_equal(explicit.covariance, default.covariance)
+    assert np.array_equal(explicit.delta, default.delta)
+
+
+@pytest.mark.parametrize(
+    ("sigma_r", "sigma_b"), [(2e-5, 0.0), (0.0, 3e-4), (2e-5, 3e-4), (0.05, 0.1)]
+)
+def test_calibration_term_is_psd_and_keeps_the_covariance_spd(sigma_r, sigma_b):
+    calibrated = dataclasses.replace(
+        OdometryConfig(), calibration_sigma_radius=sigma_r, calibration_sigma_wheelbase=sigma_b
+    )
+    rng = np.random.default_rng(11)
+    widened = 0.0
+    for delta_true in np.asarray(CALIBRATION_STEPS):
+        normals = rng.standard_normal(8)
+        base = DiffDriveOdometry(OdometryConfig()).measure(delta_true, normals)
+        inc = DiffDriveOdometry(calibrated).measure(delta_true, normals)
+        assert np.array_equal(inc.delta, base.delta)  # only the covariance changes
+        added = inc.covariance - base.covariance
+        np.testing.assert_allclose(added, added.T, rtol=0, atol=1e-15 * np.abs(added).max())
+        assert added.trace() >= 0.0  # 0 only for σ_r = 0 on a step without turns
+        widened += added.trace()
+        assert np.linalg.eigvalsh(added).min() >= -1e-9 * np.abs(added).max()
+        np.linalg.cholesky(inc.covariance)
+        assert np.linalg.eigvalsh(inc.covariance).min() > 0.0
+    assert widened > 0.0
+
+
+@pytest.mark.parametrize("delta_true", CALIBRATION_STEPS, ids=CALIBRATION_IDS)
+def test_calibration_term_is_J_sigma_Jt_of_the_measured_readings(delta_true):
+    sigma_r, sigma_b = 2e-5, 3e-4
+    cfg = OdometryConfig()
+    robot = DiffDriveOdometry(cfg)
+    calibrated = DiffDriveOdometry(
+        dataclasses.replace(
+            cfg, calibration_sigma_radius=sigma_r, calibration_sigma_wheelbase=sigma_b
+        )
+    )
+    delta_true = np.asarray(delta_true, dtype=float)
+    readings = robot.wheel_rolls(delta_true) / (
+        1.0 + np.array([cfg.radius_error_right, cfg.radius_error_left])
+    )
+    J = calibration_jacobian(readings, cfg.wheelbase_m)
+    expected = J @ np.diag([sigma_r**2, sigma_r**2, sigma_b**2]) @ J.T
+    added = calibrated.measure(delta_true).covariance - robot.measure(delta_true).covariance
+    np.testing.assert_allclose(added, expected, rtol=1e-6, atol=1e-20)
+
+
+def test_calibration_sigmas_load_from_the_odometry_table(tmp_path):
+    corridor = bundled_datasets_dir() / "scenarios" / "corridor.toml"
+    text = corridor.read_text().replace(
+        '"../maps/corridor.toml"', f'"{(corridor.parent / "../maps/corridor.toml").resolve()}"'
+    )
+    path = tmp_path / "calibrated.toml"
+    path.write_text(
+        text + "\n[odometry]\ncalibration_sigma_radius = 2e-5\ncalibration_sigma_wheelbase = 3e-4\n"
+    )
+    sc, calibrated = load_scenario(corridor), load_scenario(path)
+    assert sc.odometry.calibration_sigma_radius == 0.0
+    assert sc.odometry.calibration_sigma_wheelbase == 0.0
+    assert calibrated.odometry == dataclasses.replace(
+        sc.odometry, calibration_sigma_radius=2e-5, calibration_sigma_wheelbase=3e-4
+    )
+    assert sc.with_overrides(odometry={"calibration_sigma_radius": 2e-5}).odometry == (
+        dataclasses.replace(sc.odometry, calibration_sigma_radius=2e-5)
+    )
+
+
+@pytest.mark.parametrize("field", ["calibration_sigma_radius", "calibration_sigma_wheelbase"])
+@pytest.mark.parametrize("value", [-1e-5, math.nan])
+def test_negative_calibration_sigma_is_rejected(field, value):
+    with pytest.raises(ValueError, match=field):
+        OdometryConfig(**{field: value})
+    OdometryConfig(**{field: 0.0})
