@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from factors.lines import wrap_angle
+from graphloc.linemap import LineMap
 
 __all__ = ["candidate_corners", "candidate_walls", "line_representatives"]
 
@@ -22,7 +23,7 @@ __all__ = ["candidate_corners", "candidate_walls", "line_representatives"]
 _GEOMETRY: dict[int, tuple[object, np.ndarray, np.ndarray, np.ndarray | None]] = {}
 
 
-def _wall_geometry(world_map) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+def _wall_geometry(world_map: LineMap) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """Per-map constants, computed once: wall vectors, lengths, and line representatives.
 
     ``rep[i]`` is the lowest wall index on the same infinite line as wall ``i`` (``None``
@@ -47,7 +48,7 @@ def _wall_geometry(world_map) -> tuple[np.ndarray, np.ndarray, np.ndarray | None
     return e, length, rep
 
 
-def line_representatives(world_map) -> np.ndarray | None:
+def line_representatives(world_map: LineMap) -> np.ndarray | None:
     """Each wall's representative on its infinite line: collinear walls are one line.
 
     Parameters
@@ -66,7 +67,7 @@ def line_representatives(world_map) -> np.ndarray | None:
 
 
 def candidate_walls(
-    world_map, position_xy: np.ndarray, max_range_m: float, margin_m: float
+    world_map: LineMap, position_xy: np.ndarray, max_range_m: float, margin_m: float
 ) -> np.ndarray:
     """Walls visible from the position, plus near misses within a margin.
 
@@ -113,7 +114,7 @@ def candidate_walls(
 
 
 def candidate_corners(
-    world_map, position_xy: np.ndarray, max_range_m: float, margin_m: float
+    world_map: LineMap, position_xy: np.ndarray, max_range_m: float, margin_m: float
 ) -> np.ndarray:
     """Concave corners visible from the position within the range plus the margin.
 

@@ -48,7 +48,7 @@ the straight: ``J_e`` (3 × 3, same tangent as ``Σ``) is how the reported incre
 move if the real radii and wheelbase differed from the nominal ones by those scale
 factors. The bias is constant over a run, but each step's term treats it as drawn afresh,
 independent of the other steps': every increment's covariance covers the bias's effect on
-that step (conservative per step), while over ``n`` steps the modelled errors add up as
+that step (matched to it per step), while over ``n`` steps the modelled errors add up as
 ``√n`` where the bias's grow as ``n``. It is not an exact model of a bias (that needs the
 three errors as estimated states); it is a cheap one for filter consistency: the
 estimators stop trusting the part of each increment the calibration leaves uncertain,

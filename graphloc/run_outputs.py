@@ -207,7 +207,18 @@ def run_summary(
 
 
 def timing_document(runs: Mapping[str, EstimatorRun]) -> dict[str, Any]:
-    """Per-step wall times of each estimator, milliseconds (``timing.json``)."""
+    """Per-step wall times of each estimator, milliseconds (``timing.json``).
+
+    Parameters
+    ----------
+    runs
+        The run's estimators by name.
+
+    Returns
+    -------
+    dict
+        Per estimator: its step times and their summary, milliseconds.
+    """
     return {
         name: {
             **_timing_block(r),

@@ -98,7 +98,7 @@ def test_targets_are_judged_from_the_rows():
     assert got[names[5]] is False and got[names[7]] is False and got[names[6]] is False
     table = bench.format_table(
         {
-            "machine": bench._machine(),
+            "machine": bench.machine_info(),
             "notes": [],
             "table": report.table(raw),
             "targets": report.check_targets(raw),

@@ -44,6 +44,7 @@ __all__ = [
     "benchmark_plan",
     "format_markdown",
     "format_table",
+    "machine_info",
     "measure_row",
     "run_benchmark",
 ]
@@ -172,7 +173,15 @@ def benchmark_plan(quick: bool = False) -> BenchPlan:
     return BenchPlan(tuple(entries), notes)
 
 
-def _machine() -> dict[str, Any]:
+def machine_info() -> dict[str, Any]:
+    """The machine and versions a benchmark ran on, and which per-step path it used.
+
+    Returns
+    -------
+    dict
+        ``cpu``, ``cores``, ``python``, ``gtsam``, ``numpy`` and ``per_step_path``
+        (``"compiled"`` or ``"python references"``).
+    """
     from importlib.metadata import version
 
     cpu = "unknown"
@@ -223,7 +232,7 @@ def run_benchmark(
         if progress is not None:
             progress(row, size, figures)
     notes = list(plan.notes)
-    result = {"machine": _machine(), "quick": quick, "notes": notes, "raw": raw}
+    result = {"machine": machine_info(), "quick": quick, "notes": notes, "raw": raw}
     result["table"] = table(raw)
     result["targets"] = check_targets(raw)
     return result

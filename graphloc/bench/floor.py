@@ -17,7 +17,7 @@ from typing import Any
 import gtsam
 import numpy as np
 
-from graphloc.bench.rows import pose_key, step_stats
+from graphloc.bench.measure import pose_key, step_stats
 from graphloc.bench.workload import loop_config, loop_map, loop_steps, loop_truth
 from graphloc.measurements import StepData
 

@@ -38,7 +38,20 @@ def _ratio(a: float | None, b: float | None) -> float | None:
 
 
 def table(raw: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """One line per measurement of ours: figures, the floor's, the ratio, peak RSS."""
+    """One line per measurement of ours: figures, the floor's, the ratio, peak RSS.
+
+    Parameters
+    ----------
+    raw
+        The measured rows (``run_benchmark``'s ``raw``), the floor rows among them.
+
+    Returns
+    -------
+    list of dict
+        Per row of ours: ``what``, ``size``, ``unit``, ``median`` and the row's other
+        figures, ``floor`` and ``ratio`` (ours / floor) where a floor was measured, or
+        ``error``.
+    """
     lines = []
     for r in raw:
         row, size = r["row"], r["size"]

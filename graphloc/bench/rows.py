@@ -26,11 +26,11 @@ from typing import Any
 import gtsam
 import numpy as np
 
+from graphloc.bench.measure import pose_key, step_stats
 from graphloc.bench.workload import SIGMA_PHI_RAD, loop_config, loop_map, loop_steps, loop_truth
 from graphloc.config import EstimatorsConfig, SonarConfig
 
 __all__ = [
-    "pose_key",
     "row_batch",
     "row_breakdown",
     "row_corridor",
@@ -38,25 +38,7 @@ __all__ = [
     "row_online",
     "row_run",
     "row_sonar",
-    "step_stats",
 ]
-
-
-def step_stats(t_s: np.ndarray) -> dict[str, float]:
-    """Per-step figures of step times ``t_s`` (s): median, p99, first and last 10 %, growth."""
-    t = np.asarray(t_s, dtype=float) * 1e3
-    k = max(1, len(t) // 10)
-    first, last = float(np.median(t[:k])), float(np.median(t[-k:]))
-    return {
-        "median_ms": float(np.median(t)),
-        "p99_ms": float(np.percentile(t, 99)),
-        "first10_ms": first,
-        "last10_ms": last,
-        "growth": last / first if first > 0 else float("nan"),
-        "total_s": float(t.sum() / 1e3),
-        # Growth per pose already in the graph: the first and last 10 % are 0.9 n apart.
-        "slope_ns_per_pose": (last - first) * 1e6 / (0.9 * len(t)) if len(t) >= 10 else 0.0,
-    }
 
 
 def _time_estimator(
@@ -73,11 +55,6 @@ def _time_estimator(
         est.step(data)
         times.append(clock() - t0)
     return np.asarray(times), est
-
-
-def pose_key(i: int) -> int:
-    """GTSAM key of pose ``i`` in the graphs the rows build themselves."""
-    return gtsam.symbol("x", i)
 
 
 def row_online(

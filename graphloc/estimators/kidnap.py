@@ -1,6 +1,6 @@
 """Kidnap detection: an innovation test over consecutive steps, multipath echoes left out.
 
-Kidnap detection. Each step's innovation statistic is the median over its features of the
+Each step's innovation statistic is the median over its features of the
 nearest candidate's squared Mahalanobis distance, gate or not (features without any
 candidate, and invalid ones, are left out); a median ignores a minority of spurious
 echoes. Multipath echoes can be the majority of a sweep, and they have a signature: a ghost
