@@ -198,12 +198,17 @@ def _fmt(x: Any, digits: int = 3) -> str:
     return str(x)
 
 
+def _machine_line(m: dict[str, Any]) -> str:
+    return (
+        f"{m['cpu']}, {m['cores']} cores; Python {m['python']}, gtsam {m['gtsam']}, "
+        f"numpy {m['numpy']}; per-step path: {m.get('per_step_path', '?')}"
+    )
+
+
 def format_table(result: dict[str, Any]) -> str:
     """The benchmark as plain text: the machine, one line per row, the targets."""
-    m = result["machine"]
     out = [
-        f"machine: {m['cpu']}, {m['cores']} cores; python {m['python']}, gtsam {m['gtsam']}, "
-        f"numpy {m['numpy']}; per-step path: {m.get('per_step_path', '?')}",
+        f"machine: {_machine_line(result['machine'])}",
         "",
         f"{'what':20s} {'size':>7s} {'unit':>14s} {'median':>8s} {'p99':>8s} {'first10%':>9s} "
         f"{'last10%':>8s} {'floor':>8s} {'ratio':>6s} {'RSS MB':>7s}",
@@ -242,10 +247,8 @@ def format_table(result: dict[str, Any]) -> str:
 
 def format_markdown(result: dict[str, Any]) -> str:
     """The table as Markdown (the README's Performance section is pasted from this)."""
-    m = result["machine"]
     out = [
-        f"Machine: {m['cpu']}, {m['cores']} cores; Python {m['python']}, gtsam {m['gtsam']}, "
-        f"numpy {m['numpy']}; per-step path: {m.get('per_step_path', '?')}.",
+        f"Machine: {_machine_line(result['machine'])}.",
         "",
         "| row | size | unit | median | p99 | first 10 % | last 10 % | floor | ours/floor "
         "| peak RSS MB |",
