@@ -36,7 +36,13 @@ from graphloc.consistency import nees_verdict
 from graphloc.errors import GraphlocError
 from graphloc.estimators import ESTIMATOR_NAMES
 from graphloc.report import PAPER_TABLE1, markdown_report
-from graphloc.run_outputs import dumps_json, estimator_metrics, feature_statistics, scenario_config
+from graphloc.run_outputs import (
+    dumps_json,
+    estimator_metrics,
+    feature_statistics,
+    round_significant,
+    scenario_config,
+)
 from graphloc.runner import localize, resolve_scenario, simulate
 
 __all__ = [
@@ -63,7 +69,8 @@ class CompareResult:
 
 
 def _r(x: float, digits: int = 8) -> float | None:
-    return float(f"{x:.{digits}g}") if math.isfinite(x) else None
+    # The comparison's records keep 8 significant digits (a run's outputs keep 10).
+    return round_significant(x, digits)
 
 
 def run_trial(

@@ -43,6 +43,7 @@ __all__ = [
     "dumps_json",
     "estimator_metrics",
     "feature_statistics",
+    "round_significant",
     "run_summary",
     "scenario_config",
     "timing_document",
@@ -50,8 +51,11 @@ __all__ = [
 ]
 
 
-def _round(x: float, digits: int = 10) -> float | None:
-    # Significant digits, not decimals: errors of 1e-4 m keep their precision.
+def round_significant(x: float, digits: int = 10) -> float | None:
+    """``x`` to ``digits`` significant digits for the JSON outputs; ``None`` if not finite.
+
+    Significant digits, not decimals: errors of 1e-4 m keep their precision.
+    """
     if not math.isfinite(x):
         return None
     return float(f"{x:.{digits}g}")
@@ -65,12 +69,12 @@ def estimator_metrics(
     nees = metrics.nees(poses, covariances, poses_true)
     return {
         "end_error": {
-            "x_m": _round(end.x_m),
-            "y_m": _round(end.y_m),
-            "theta_rad": _round(end.theta_rad),
+            "x_m": round_significant(end.x_m),
+            "y_m": round_significant(end.y_m),
+            "theta_rad": round_significant(end.theta_rad),
         },
-        "ate_rmse_m": _round(metrics.ate_rmse(poses, poses_true)),
-        "nees_mean": _round(float(np.mean(nees))),
+        "ate_rmse_m": round_significant(metrics.ate_rmse(poses, poses_true)),
+        "nees_mean": round_significant(float(np.mean(nees))),
     }
 
 
@@ -106,8 +110,10 @@ def feature_statistics(steps: Iterable[StepData], primary: EstimatorRun | None) 
         "classification": {
             "true_walls": n_wall_true,
             "true_corners": n_corner_true,
-            "wall_rate": _round(n_wall_ok / n_wall_true) if n_wall_true else None,
-            "corner_rate": _round(n_corner_ok / n_corner_true) if n_corner_true else None,
+            "wall_rate": round_significant(n_wall_ok / n_wall_true) if n_wall_true else None,
+            "corner_rate": round_significant(n_corner_ok / n_corner_true)
+            if n_corner_true
+            else None,
         },
     }
     return out
@@ -131,7 +137,7 @@ def dumps_json(obj: Any) -> str:
 
 def _timing_block(r: EstimatorRun) -> dict[str, Any]:
     s = metrics.timing_stats(r.step_s)
-    return {"median": _round(s.median_ms, 4), "p99": _round(s.p99_ms, 4)}
+    return {"median": round_significant(s.median_ms, 4), "p99": round_significant(s.p99_ms, 4)}
 
 
 def scenario_config(scenario: Any, **settings: Any) -> dict[str, Any]:
@@ -183,7 +189,7 @@ def run_summary(
         "scenario": scenario,
         "seed": seed,
         "steps": len(steps),
-        "distance_m": _round(_distance_m(run)),
+        "distance_m": round_significant(_distance_m(run)),
         "estimators": {},
     }
     for name in ordered:
@@ -191,7 +197,7 @@ def run_summary(
         block = estimator_metrics(r.poses, r.covariances, poses_true)
         if timing:
             block["step_ms"] = _timing_block(r)
-            block["finish_ms"] = _round(r.finish_s * 1e3, 4)
+            block["finish_ms"] = round_significant(r.finish_s * 1e3, 4)
         if not np.array_equal(r.poses, r.online_poses):
             block["online"] = estimator_metrics(r.online_poses, r.online_covariances, poses_true)
         if r.kidnap_steps:
@@ -222,9 +228,9 @@ def timing_document(runs: Mapping[str, EstimatorRun]) -> dict[str, Any]:
     return {
         name: {
             **_timing_block(r),
-            "mean": _round(metrics.timing_stats(r.step_s).mean_ms, 4),
-            "finish_ms": _round(r.finish_s * 1e3, 4),
-            "step_ms": [_round(t * 1e3, 4) for t in r.step_s],
+            "mean": round_significant(metrics.timing_stats(r.step_s).mean_ms, 4),
+            "finish_ms": round_significant(r.finish_s * 1e3, 4),
+            "step_ms": [round_significant(t * 1e3, 4) for t in r.step_s],
         }
         for name, r in runs.items()
     }
