@@ -105,6 +105,10 @@ def test_targets_are_judged_from_the_rows():
         }
     )
     assert "MISSED" in table and "fixed_lag" in table
+    # A run that measured the load says so beside the machine, for reading the figures.
+    machine = {**bench.machine_info(), "load_average": {"start": 0.25, "max_during": 1.75}}
+    loaded = bench.format_markdown({"machine": machine, "table": [], "targets": []})
+    assert "load average 0.25 at the start, at most 1.75 during the run" in loaded
 
 
 def test_graphloc_bench_refuses_a_bad_output_path_before_measuring(tmp_path, capsys):

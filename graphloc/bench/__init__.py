@@ -173,6 +173,14 @@ def benchmark_plan(quick: bool = False) -> BenchPlan:
     return BenchPlan(tuple(entries), notes)
 
 
+def _load_average() -> float | None:
+    """The 1-minute load average, or ``None`` where the system does not report it."""
+    try:
+        return round(os.getloadavg()[0], 2)
+    except (AttributeError, OSError):
+        return None
+
+
 def machine_info() -> dict[str, Any]:
     """The machine and versions a benchmark ran on, and which per-step path it used.
 
@@ -226,13 +234,19 @@ def run_benchmark(
     """
     plan = benchmark_plan(quick)
     raw: list[dict[str, Any]] = []
+    # The machine's load tells how far to trust the figures on a shared machine.
+    loads = [_load_average()]
     for row, size, repeats in plan.entries:
         figures = _measure_in_subprocess(row, size, repeats)
         raw.append({"row": row, "size": size, "repeats": repeats, **figures})
+        loads.append(_load_average())
         if progress is not None:
             progress(row, size, figures)
     notes = list(plan.notes)
-    result = {"machine": machine_info(), "quick": quick, "notes": notes, "raw": raw}
+    machine = machine_info()
+    if None not in loads:
+        machine["load_average"] = {"start": loads[0], "max_during": max(loads[1:], default=0.0)}
+    result = {"machine": machine, "quick": quick, "notes": notes, "raw": raw}
     result["table"] = table(raw)
     result["targets"] = check_targets(raw)
     return result

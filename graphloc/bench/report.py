@@ -199,10 +199,18 @@ def _fmt(x: Any, digits: int = 3) -> str:
 
 
 def _machine_line(m: dict[str, Any]) -> str:
-    return (
+    line = (
         f"{m['cpu']}, {m['cores']} cores; Python {m['python']}, gtsam {m['gtsam']}, "
         f"numpy {m['numpy']}; per-step path: {m.get('per_step_path', '?')}"
     )
+    load = m.get("load_average")
+    if load:
+        # The benchmark's own row process keeps about one core busy.
+        line += (
+            f"; load average {load['start']:.2f} at the start, at most "
+            f"{load['max_during']:.2f} during the run (its own rows add about 1)"
+        )
+    return line
 
 
 def format_table(result: dict[str, Any]) -> str:
