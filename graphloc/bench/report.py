@@ -205,10 +205,10 @@ def _machine_line(m: dict[str, Any]) -> str:
     )
     load = m.get("load_average")
     if load:
-        # The benchmark's own row process keeps about one core busy.
+        # A 1-minute average: the benchmark's own row process counts toward it (up to 1).
         line += (
             f"; load average {load['start']:.2f} at the start, at most "
-            f"{load['max_during']:.2f} during the run (its own rows add about 1)"
+            f"{load['max_during']:.2f} during the run (1-minute, its own rows included)"
         )
     return line
 
