@@ -44,7 +44,7 @@ from factors.corners import predict_corners
 from factors.lines import predict_lines, wrap_angle
 from graphloc.candidates import candidate_corners, candidate_walls, line_representatives
 from graphloc.linemap import LineMap
-from graphloc.measurements import Feature, FeatureKind, FeatureStack, stack_features
+from graphloc.measurements import Feature, FeatureKind, FeatureStack, as_stack
 from graphloc.native import KERNELS
 
 __all__ = [
@@ -144,17 +144,21 @@ class Association:
         """Features matched."""
         return int(self.feature_index.shape[0])
 
+    @cached_property
+    def _status_counts(self) -> list[int]:
+        # One pass over the statuses serves both counts (read every step).
+        return np.bincount(self.status, minlength=4).tolist()
+
     @property
     def n_gated(self) -> int:
         """Features outside every gate (including those with no candidate or invalid)."""
-        return int(np.count_nonzero(self.status == MatchStatus.GATED)) + int(
-            np.count_nonzero(self.status == MatchStatus.INVALID)
-        )
+        c = self._status_counts
+        return c[MatchStatus.GATED] + c[MatchStatus.INVALID]
 
     @property
     def n_ambiguous(self) -> int:
         """Features rejected as ambiguous."""
-        return int(np.count_nonzero(self.status == MatchStatus.AMBIGUOUS))
+        return self._status_counts[MatchStatus.AMBIGUOUS]
 
     @property
     def nis(self) -> np.ndarray:
@@ -291,7 +295,7 @@ def associate_candidates(
     -------
     Association
     """
-    stack = features if isinstance(features, FeatureStack) else stack_features(features)
+    stack = as_stack(features)
     n, n_fw = len(stack), stack.n_walls
     x, y, th = pose.x(), pose.y(), pose.theta()
     P = np.asarray(P_pose, dtype=float)
@@ -445,7 +449,7 @@ def associate(
     ValueError
         For an unknown backend, or ``"c"`` when the kernel was not built.
     """
-    stack = features if isinstance(features, FeatureStack) else stack_features(features)
+    stack = as_stack(features)
     if backend not in ("auto", "c", "numpy"):
         raise ValueError(f"backend must be 'auto', 'c' or 'numpy', got {backend!r}")
     if backend == "c" and KERNELS is None:

@@ -23,6 +23,7 @@ __all__ = [
     "FeatureStack",
     "OdometryIncrement",
     "StepData",
+    "as_stack",
     "invalid_features",
     "stack_features",
 ]
@@ -175,6 +176,17 @@ def invalid_features(z: np.ndarray, R: np.ndarray) -> np.ndarray:
         ok = (a > 0.0) & (a * d - b * c > 0.0) & (np.abs(b - c) <= 1e-9 * (a + d))
     ok &= np.isfinite(z).all(axis=1) & np.isfinite(R4).all(axis=1)
     return ~ok
+
+
+def as_stack(features: Sequence[Feature] | FeatureStack) -> FeatureStack:
+    """``features`` as a :class:`FeatureStack`: a stack as it is, a sequence stacked.
+
+    Parameters
+    ----------
+    features
+        A step's features, or their stack (``StepData.feature_stack``).
+    """
+    return features if isinstance(features, FeatureStack) else stack_features(features)
 
 
 def stack_features(features: Sequence[Feature]) -> FeatureStack:

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import gtsam
 import numpy as np
 
-from graphloc.association import Association, MatchStatus, associate, gate_threshold
+from graphloc.association import Association, associate, gate_threshold
 from graphloc.config import EstimatorsConfig, SonarConfig
 from graphloc.estimators.kidnap import KidnapMonitor
 from graphloc.estimators.prediction import (
@@ -218,14 +218,13 @@ class Estimator(abc.ABC):
         self._rows.append(np.concatenate(((data.index,), xyt, P), axis=None))
         if assoc is None:
             return StepEstimate(data.index, xyt, P, elapsed_s=elapsed, odometry_covariance=self._Q)
-        counts = np.bincount(assoc.status, minlength=4)
         return StepEstimate(
             data.index,
             xyt,
             P,
             n_accepted=assoc.n_accepted,
-            n_gated=int(counts[MatchStatus.GATED] + counts[MatchStatus.INVALID]),
-            n_ambiguous=int(counts[MatchStatus.AMBIGUOUS]),
+            n_gated=assoc.n_gated,
+            n_ambiguous=assoc.n_ambiguous,
             nis=assoc.nis,
             associations=assoc,
             elapsed_s=elapsed,

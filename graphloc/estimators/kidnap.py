@@ -22,7 +22,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from graphloc.association import Association
-from graphloc.measurements import Feature, FeatureStack, stack_features
+from graphloc.measurements import Feature, FeatureStack, as_stack
 from graphloc.native import KERNELS
 
 __all__ = ["MULTIPATH_MIN_EXTRA_M", "KidnapMonitor", "multipath_candidates"]
@@ -44,7 +44,7 @@ def multipath_candidates(features: Sequence[Feature] | FeatureStack) -> np.ndarr
     features
         The step's features (feature order out), or their ``FeatureStack``.
     """
-    stack = features if isinstance(features, FeatureStack) else stack_features(features)
+    stack = as_stack(features)
     out = np.zeros(len(stack), dtype=bool)
     nw = stack.n_walls
     if nw < 2:

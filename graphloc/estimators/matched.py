@@ -21,7 +21,7 @@ import numpy as np
 
 from factors.lines import predict_lines
 from graphloc.association import Association
-from graphloc.measurements import Feature, FeatureStack, stack_features
+from graphloc.measurements import Feature, FeatureStack, as_stack
 
 __all__ = ["measurement_arrays"]
 
@@ -53,7 +53,7 @@ def measurement_arrays(
     -------
     wall_idx, lines (k, 2), z (k, 2), cov (k, 2, 2), corners (m, 2), z_c (m, 2), cov_c (m, 2, 2)
     """
-    stack = features if isinstance(features, FeatureStack) else stack_features(features)
+    stack = as_stack(features)
     w = association.is_wall
     rows_w, rows_c = association.stack_rows[w], association.stack_rows[~w]
     wall_idx = association.map_index[w]
