@@ -3,8 +3,8 @@
 Subcommands (each a thin wrapper over one library function):
 
 - ``graphloc run [SCENARIO]``: :func:`graphloc.runner.run_scenario`;
-- ``graphloc compare [SCENARIO]``: :func:`graphloc.compare.compare_scenario`;
-- ``graphloc replay RUN.rrd``: :func:`graphloc.replay.replay`;
+- ``graphloc compare [SCENARIO]``: :func:`graphloc.comparison.compare_scenario`;
+- ``graphloc replay RUN.rrd``: :func:`graphloc.outputs.replay.replay`;
 - ``graphloc bench [--quick] [--out FILE]``: :func:`graphloc.bench.run_benchmark`.
 
 A user error (:class:`~graphloc.errors.GraphlocError`, a bad argument, an OS error on a
@@ -93,7 +93,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
-    from graphloc.compare import compare_scenario
+    from graphloc.comparison import compare_scenario
 
     result = compare_scenario(
         args.scenario,
@@ -126,7 +126,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
-    from graphloc.replay import replay
+    from graphloc.outputs.replay import replay
 
     out = replay(args.recording, screenshot=args.screenshot, step=args.step)
     if out is not None:

@@ -89,9 +89,9 @@ class PathConfig:
 class SonarConfig:
     """Rotary sonar, feature extraction and classification settings.
 
-    The simulator (``graphloc.sonar``), the extractor (``graphloc.features``) and the
-    classifiers (``graphloc.classify``) read this section. Degrees only at this edge: each
-    ``*_deg`` field has a ``*_rad`` property.
+    The simulator (``graphloc.sensing.sonar``), the extractor
+    (``graphloc.sensing.features``) and the classifiers (``graphloc.sensing.classify``) read
+    this section. Degrees only at this edge: each ``*_deg`` field has a ``*_rad`` property.
 
     Attributes
     ----------
@@ -270,7 +270,7 @@ class SonarConfig:
 
 @dataclasses.dataclass(frozen=True)
 class OdometryConfig:
-    """Differential-drive odometry (see ``graphloc.motion`` for the model).
+    """Differential-drive odometry (see ``graphloc.world.motion`` for the model).
 
     The defaults are a well-calibrated robot with sharp-edged encoder wheels, like the
     paper's: a small left/right radius asymmetry (curvature 1e-4 rad/m), a wheelbase
@@ -474,7 +474,7 @@ class EstimatorsConfig:
 
 @dataclasses.dataclass(frozen=True)
 class FaultsConfig:
-    """Injected faults, all off by default (see ``graphloc.faults``).
+    """Injected faults, all off by default (see ``graphloc.sensing.faults``).
 
     Steps are stop indices (0 is the start pose); a negative step turns a fault off.
 

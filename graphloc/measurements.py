@@ -229,7 +229,7 @@ class StepData:
     pose_true
         Ground-truth pose ``[x_m, y_m, theta_rad]`` in the world frame (simulation only).
     scan
-        The raw sweep (``graphloc.scan.Scan``), kept for logging; ``None`` if dropped.
+        The raw sweep (``graphloc.sensing.scan.Scan``), kept for logging; ``None`` if dropped.
     """
 
     index: int

@@ -6,7 +6,7 @@ its functions mirrors a Python/NumPy reference in the module that owns the step:
 - ``check_features``: :func:`graphloc.measurements.stack_features`'s validity test;
 - ``multipath``: :func:`graphloc.estimators.kidnap.multipath_candidates`;
 - ``collapse_lines``: :func:`factors.line_priors.collapse_line_measurements`;
-- ``associate``: :func:`graphloc.association.associate`.
+- ``associate``: :func:`graphloc.association.gate.associate`.
 
 Callers take ``KERNELS`` when it is not ``None`` and the reference otherwise; the tests
 hold each pair to the same results. ``GRAPHLOC_PURE_PYTHON=1`` in the environment, read at

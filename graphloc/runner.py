@@ -1,10 +1,10 @@
 """``graphloc run``: simulate one run, localize it step by step, write what a user opens.
 
-One run: the scenario's world is simulated once (:func:`graphloc.simulation.simulate_run`,
+One run: the scenario's world is simulated once (:func:`graphloc.sensing.simulation.simulate_run`,
 one seeded generator); the chosen estimator and dead reckoning (the paper's baseline) are
 fed the same steps in order; the runner, not the estimators, logs to Rerun and times each
 ``step`` call. The run folder (recording, trajectories, summary, timings, settings) and
-what in it is byte-identical from run to run: :mod:`graphloc.run_outputs`.
+what in it is byte-identical from run to run: :mod:`graphloc.outputs.run_folder`.
 
 The estimators start from the true start pose perturbed by a draw from their own prior
 (:func:`initial_estimate`), so that their start is as uncertain as they are told.
@@ -23,13 +23,13 @@ from typing import Any
 import gtsam
 import numpy as np
 
-from graphloc import metrics
 from graphloc.atomic import ensure_writable_dir
 from graphloc.errors import GraphlocError
 from graphloc.estimators import check_name
+from graphloc.evaluation import metrics
 from graphloc.measurements import StepData
-from graphloc.recording import NullLogger, RerunLogger
-from graphloc.run_outputs import write_run_folder
+from graphloc.outputs.recording import NullLogger, RerunLogger
+from graphloc.outputs.run_folder import write_run_folder
 
 __all__ = [
     "EstimatorRun",
@@ -99,7 +99,7 @@ class RunResult:
 
 def resolve_scenario(scenario: Any) -> Any:
     """A ``Scenario`` from a ``Scenario``, a path to a scenario file, or ``None`` (default)."""
-    from graphloc.scenario import default_scenario_path, load_scenario
+    from graphloc.world.scenario import default_scenario_path, load_scenario
 
     if scenario is None:
         return load_scenario(default_scenario_path())
@@ -144,7 +144,7 @@ def initial_estimate(pose_true: np.ndarray, cov0: np.ndarray, seed: int) -> np.n
 
 def simulate(scenario: Any, seed: int) -> _Run:
     """Simulate a run (faults included, see ``simulate_run``) and draw the start estimate."""
-    from graphloc.simulation import simulate_run
+    from graphloc.sensing.simulation import simulate_run
 
     run = simulate_run(scenario, seed=seed)
     truth = np.asarray(run.poses_true, dtype=float).reshape(-1, 3)

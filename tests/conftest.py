@@ -7,7 +7,7 @@ each call builds a new frozen object.
 from __future__ import annotations
 
 from graphloc.config import SonarConfig
-from graphloc.linemap import LineMap
+from graphloc.world.linemap import LineMap
 
 __all__ = ["exact_sonar_config", "recess_room_map"]
 

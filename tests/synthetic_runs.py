@@ -15,8 +15,8 @@ import numpy as np
 
 from factors.corners import corner_covariance_from_polar, predict_corners
 from factors.lines import normalize_line, predict_lines, wrap_angle
-from graphloc.linemap import LineMap
 from graphloc.measurements import Feature, FeatureKind, OdometryIncrement, StepData
+from graphloc.world.linemap import LineMap
 
 SIGMA_PHI = math.radians(3.0)
 SIGMA_R = 0.03

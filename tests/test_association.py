@@ -11,15 +11,15 @@ from scipy.stats import chi2
 from synthetic_runs import MAX_RANGE, SIGMA_PHI, SIGMA_R, features_at, room_map
 
 from factors.lines import line_residual, predict_line
-from graphloc.association import (
+from graphloc.association.candidates import candidate_walls
+from graphloc.association.gate import (
     MatchStatus,
     associate,
     associate_candidates,
     gate_threshold,
 )
-from graphloc.candidates import candidate_walls
-from graphloc.linemap import LineMap
 from graphloc.measurements import Feature, FeatureKind
+from graphloc.world.linemap import LineMap
 
 R = np.diag([SIGMA_PHI**2, SIGMA_R**2])
 P = np.diag([0.05**2, 0.05**2, math.radians(2.0) ** 2])

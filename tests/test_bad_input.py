@@ -21,7 +21,7 @@ import pytest
 from graphloc import cli
 from graphloc.cli import main
 from graphloc.runner import run_scenario
-from graphloc.scenario import bundled_datasets_dir
+from graphloc.world.scenario import bundled_datasets_dir
 
 # A 12 m x 3 m room with a partition wall from the floor up to y = 1.5 at x = 6.
 MAP = """name = "room"
@@ -338,7 +338,7 @@ def test_bad_input_gives_one_line_exit_2_and_writes_nothing(case, tmp_path, caps
 
 
 def test_the_truncated_recording_is_really_cut_inside_a_message(recording_bytes, tmp_path):
-    from graphloc.recording_check import RRD_MAGIC, check_recording
+    from graphloc.outputs.recording_check import RRD_MAGIC, check_recording
 
     whole = tmp_path / "whole.rrd"
     whole.write_bytes(recording_bytes)

@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 from conftest import recess_room_map
 
-from graphloc.calibration import fit_wall_noise, wall_residuals
 from graphloc.config import SonarConfig
 from graphloc.errors import GraphlocError
-from graphloc.features import extract_features
 from graphloc.measurements import StepData
-from graphloc.sonar import simulate_scan
+from graphloc.sensing.calibration import fit_wall_noise, wall_residuals
+from graphloc.sensing.features import extract_features
+from graphloc.sensing.sonar import simulate_scan
 
 ROOM = recess_room_map()
 
@@ -64,7 +64,7 @@ def test_too_few_features_is_an_error() -> None:
 
 
 def test_evaluation_counts_and_fits_the_same_sweeps() -> None:
-    from graphloc.sonar_eval import evaluate_sonar
+    from graphloc.evaluation.sonar_eval import evaluate_sonar
 
     config = SonarConfig()
     rng = np.random.default_rng(4)
@@ -80,7 +80,7 @@ def test_evaluation_counts_and_fits_the_same_sweeps() -> None:
 
 
 def test_feature_log_round_trip_gives_the_same_fit(tmp_path) -> None:
-    from graphloc.calibration import load_feature_log, save_feature_log
+    from graphloc.sensing.calibration import load_feature_log, save_feature_log
 
     config = SonarConfig()
     steps = simulated_log(config, 60, seed=9) + simulated_log(config, 60, seed=10)
@@ -103,7 +103,7 @@ def test_feature_log_round_trip_gives_the_same_fit(tmp_path) -> None:
     ],
 )
 def test_bad_feature_logs_name_the_field(tmp_path, arrays: dict, field: str) -> None:
-    from graphloc.calibration import load_feature_log
+    from graphloc.sensing.calibration import load_feature_log
 
     full = {
         "step": [0, 1],
@@ -123,7 +123,7 @@ def test_bad_feature_logs_name_the_field(tmp_path, arrays: dict, field: str) -> 
 
 
 def test_unreadable_feature_logs(tmp_path) -> None:
-    from graphloc.calibration import load_feature_log
+    from graphloc.sensing.calibration import load_feature_log
 
     with pytest.raises(GraphlocError, match="no such file"):
         load_feature_log(tmp_path / "missing.npz")

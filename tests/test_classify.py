@@ -9,19 +9,19 @@ import numpy as np
 import pytest
 from conftest import exact_sonar_config, recess_room_map
 
-from graphloc.classify import (
-    confusion_matrices,
+from graphloc.config import SonarConfig
+from graphloc.evaluation.sonar_eval import confusion_matrices
+from graphloc.measurements import FeatureKind
+from graphloc.sensing.classify import (
     eq7_is_corner,
     eq7_reflections,
     model_log_peak,
     profile_is_corner,
     profile_log_likelihood_ratio,
 )
-from graphloc.config import SonarConfig
-from graphloc.features import extract_features
-from graphloc.linemap import LineMap
-from graphloc.measurements import FeatureKind
-from graphloc.sonar import simulate_scan
+from graphloc.sensing.features import extract_features
+from graphloc.sensing.sonar import simulate_scan
+from graphloc.world.linemap import LineMap
 
 EXACT = exact_sonar_config()
 

@@ -11,12 +11,12 @@ import pyarrow as pa
 import pytest
 from rerun.chunk import RrdReader
 
-from graphloc import entities
 from graphloc.cli import main
-from graphloc.compare import compare_scenario
+from graphloc.comparison import compare_scenario
+from graphloc.outputs import entities
+from graphloc.outputs.trajectory_io import read_tum
 from graphloc.runner import run_scenario
-from graphloc.scenario import bundled_datasets_dir
-from graphloc.trajectory_io import read_tum
+from graphloc.world.scenario import bundled_datasets_dir
 
 SHORT = bundled_datasets_dir() / "scenarios" / "corridor_short.toml"
 SEED = 5

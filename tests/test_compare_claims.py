@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from graphloc.compare import EQUAL_WITHIN_M, _checks
-from graphloc.report import PAPER_TABLE1
+from graphloc.comparison import EQUAL_WITHIN_M, _checks
+from graphloc.outputs.report import PAPER_TABLE1
 
 
 def _est(odo_x: float, ekf_x: float, ekf_pos: float, isam_pos: float, batch_ate: float):

@@ -6,8 +6,8 @@ import json
 
 import pytest
 
-from graphloc.compare import compare_scenario
-from graphloc.scenario import bundled_datasets_dir
+from graphloc.comparison import compare_scenario
+from graphloc.world.scenario import bundled_datasets_dir
 
 SHORT = bundled_datasets_dir() / "scenarios" / "corridor_short.toml"
 

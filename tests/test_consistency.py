@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 from synthetic_runs import room_map, synthetic_run
 
-from graphloc import estimators, metrics
+from graphloc import estimators
 from graphloc.config import EstimatorsConfig
+from graphloc.evaluation import metrics
 
 N_TRIALS = 60
 N_STEPS = 15

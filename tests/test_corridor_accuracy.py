@@ -13,11 +13,11 @@ import math
 import numpy as np
 import pytest
 
-from graphloc import metrics
 from graphloc.estimators.batch import cramer_rao_bound
-from graphloc.report import PAPER_TABLE1
+from graphloc.evaluation import metrics
+from graphloc.outputs.report import PAPER_TABLE1
 from graphloc.runner import localize, simulate
-from graphloc.scenario import default_scenario_path, load_scenario
+from graphloc.world.scenario import default_scenario_path, load_scenario
 
 SEEDS = range(2007, 2015)
 

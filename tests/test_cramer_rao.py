@@ -10,12 +10,12 @@ from synthetic_runs import room_map, synthetic_run
 
 from factors.corners import predict_corner
 from factors.lines import predict_line
-from graphloc.compare import aggregate, run_trial
+from graphloc.comparison import aggregate, run_trial
 from graphloc.config import EstimatorsConfig, SonarConfig
 from graphloc.estimators.batch import cramer_rao_bound
 from graphloc.measurements import FeatureKind
-from graphloc.report import markdown_report
-from graphloc.scenario import bundled_datasets_dir, load_scenario
+from graphloc.outputs.report import markdown_report
+from graphloc.world.scenario import bundled_datasets_dir, load_scenario
 
 
 def _adjoint(p: gtsam.Pose2) -> np.ndarray:

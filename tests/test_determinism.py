@@ -20,9 +20,9 @@ from pathlib import Path
 import pytest
 from rerun.chunk import RrdReader
 
-from graphloc import compare
+from graphloc import comparison as compare
 from graphloc.cli import EXIT_INTERRUPTED, main
-from graphloc.scenario import bundled_datasets_dir
+from graphloc.world.scenario import bundled_datasets_dir
 
 SHORT = bundled_datasets_dir() / "scenarios" / "corridor_short.toml"
 MAP = (bundled_datasets_dir() / "maps" / "corridor.toml").resolve()

@@ -12,7 +12,7 @@ import pytest
 from synthetic_runs import R_WALL, features_at, room_map, synthetic_run
 
 from graphloc import estimators
-from graphloc.association import Association, MatchStatus
+from graphloc.association.gate import Association, MatchStatus
 from graphloc.config import EstimatorsConfig
 from graphloc.config_loader import section_from_table
 from graphloc.errors import GraphlocError

@@ -19,15 +19,15 @@ import numpy as np
 import pytest
 
 from graphloc import estimators
-from graphloc.compare import aggregate, run_trial
+from graphloc.comparison import aggregate, run_trial
 from graphloc.config import FaultsConfig
 from graphloc.config_loader import section_from_table
 from graphloc.errors import GraphlocError
-from graphloc.faults import apply_faults
 from graphloc.measurements import Feature, FeatureKind, StepData
-from graphloc.report import format_run_table, markdown_report
+from graphloc.outputs.report import format_run_table, markdown_report
 from graphloc.runner import run_scenario, simulate
-from graphloc.scenario import bundled_datasets_dir, load_scenario
+from graphloc.sensing.faults import apply_faults
+from graphloc.world.scenario import bundled_datasets_dir, load_scenario
 
 SCENARIOS = bundled_datasets_dir() / "scenarios"
 NAMES = ("ekf", "isam2", "fixed_lag", "batch")
@@ -256,7 +256,7 @@ def test_comparison_results_and_report_count_the_kidnapping_alarms():
 def test_the_recording_logs_the_fault_and_the_detection_at_their_steps(tmp_path):
     from rerun.chunk import RrdReader
 
-    from graphloc import entities
+    from graphloc.outputs import entities
 
     sc = load_scenario(SCENARIOS / "faults_kidnap.toml")
     run_scenario(sc, "ekf", out_dir=tmp_path, progress=False, timing=False)

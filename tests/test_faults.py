@@ -10,8 +10,8 @@ import pytest
 from graphloc.config import FaultsConfig
 from graphloc.config_loader import section_from_table
 from graphloc.errors import GraphlocError
-from graphloc.faults import apply_faults
 from graphloc.measurements import Feature, FeatureKind, OdometryIncrement, StepData
+from graphloc.sensing.faults import apply_faults
 
 SIGMA_PHI = math.radians(3.0)
 SIGMA_R = 0.03
@@ -129,8 +129,8 @@ def test_bad_fault_settings_name_the_field(table: dict, field: str) -> None:
 
 
 def test_simulated_run_applies_faults_without_disturbing_the_clean_draws() -> None:
-    from graphloc.scenario import bundled_datasets_dir, load_scenario
-    from graphloc.simulation import simulate_run
+    from graphloc.sensing.simulation import simulate_run
+    from graphloc.world.scenario import bundled_datasets_dir, load_scenario
 
     scenario = load_scenario(bundled_datasets_dir() / "scenarios" / "corridor_short.toml")
 

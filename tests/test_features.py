@@ -11,11 +11,11 @@ from conftest import exact_sonar_config, recess_room_map
 
 from factors import corner_covariance_from_polar, predict_corners, predict_lines, wrap_angle
 from graphloc.config import SonarConfig
-from graphloc.features import extract_features
-from graphloc.linemap import LineMap
 from graphloc.measurements import FeatureKind
-from graphloc.scan import Scan
-from graphloc.sonar import simulate_scan
+from graphloc.sensing.features import extract_features
+from graphloc.sensing.scan import Scan
+from graphloc.sensing.sonar import simulate_scan
+from graphloc.world.linemap import LineMap
 
 EXACT = exact_sonar_config()
 N = EXACT.n_bearings

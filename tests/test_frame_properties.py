@@ -29,8 +29,8 @@ from factors import (
     wrap_angle,
 )
 from graphloc.config import FaultsConfig
-from graphloc.faults import apply_faults
 from graphloc.measurements import Feature, FeatureKind, StepData
+from graphloc.sensing.faults import apply_faults
 
 REPRODUCIBLE = settings(derandomize=True, max_examples=200, deadline=None)
 

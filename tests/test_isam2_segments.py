@@ -25,7 +25,7 @@ from graphloc.config import EstimatorsConfig, SonarConfig
 from graphloc.config_loader import section_from_table
 from graphloc.errors import FieldError, GraphlocError
 from graphloc.runner import simulate
-from graphloc.scenario import default_scenario_path, load_scenario
+from graphloc.world.scenario import default_scenario_path, load_scenario
 
 FIELD = "estimators.isam2_segment_steps"
 

@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from graphloc.linemap import LineMap
-from graphloc.map_io import load_map, map_to_toml
-from graphloc.scenario import bundled_datasets_dir
+from graphloc.world.linemap import LineMap
+from graphloc.world.map_io import load_map, map_to_toml
+from graphloc.world.scenario import bundled_datasets_dir
 
 MAPS = sorted((bundled_datasets_dir() / "maps").glob("*.toml"))
 

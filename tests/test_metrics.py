@@ -8,7 +8,7 @@ import gtsam
 import numpy as np
 import pytest
 
-from graphloc import metrics
+from graphloc.evaluation import metrics
 
 
 def test_end_error_is_absolute_and_wraps_heading():

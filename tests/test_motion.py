@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from graphloc.config import OdometryConfig
-from graphloc.motion import (
+from graphloc.world.motion import (
     DiffDriveOdometry,
     calibration_jacobian,
     compose_increments,
@@ -18,7 +18,7 @@ from graphloc.motion import (
     simulate_odometry,
     wheel_arc,
 )
-from graphloc.scenario import bundled_datasets_dir, load_scenario
+from graphloc.world.scenario import bundled_datasets_dir, load_scenario
 
 UNBIASED = OdometryConfig(radius_error_right=0.0, radius_error_left=0.0, wheelbase_error=0.0)
 SCENARIOS = sorted((bundled_datasets_dir() / "scenarios").glob("*.toml"))

@@ -22,12 +22,12 @@ import pytest
 from factors.line_priors import collapse_line_measurements, line_prior_factors
 from factors.lines import predict_lines
 from graphloc import native
-from graphloc.association import MatchStatus, associate
+from graphloc.association.gate import MatchStatus, associate
 from graphloc.bench.workload import loop_map
 from graphloc.estimators import kidnap
 from graphloc.estimators.kidnap import multipath_candidates
-from graphloc.map_io import load_map
 from graphloc.measurements import Feature, FeatureKind, invalid_features, stack_features
+from graphloc.world.map_io import load_map
 
 pytestmark = pytest.mark.skipif(not native.available(), reason="the C fast path is not built")
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from graphloc import metrics
-from graphloc.consistency import nees_verdict
+from graphloc.evaluation import metrics
+from graphloc.evaluation.consistency import nees_verdict
 
 TRIALS, STEPS = 100, 103
 

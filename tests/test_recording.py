@@ -11,9 +11,9 @@ import pyarrow as pa
 import pytest
 from rerun.chunk import RrdReader
 
-from graphloc import entities as ent
-from graphloc import recording as rec
 from graphloc.measurements import Feature, FeatureKind
+from graphloc.outputs import entities as ent
+from graphloc.outputs import recording as rec
 
 
 @dataclass(frozen=True)

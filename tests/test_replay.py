@@ -10,11 +10,11 @@ import pytest
 import rerun as rr
 from PIL import Image
 
-from graphloc import viewer as viewer_module
 from graphloc.errors import GraphlocError
-from graphloc.recording_check import RRD_MAGIC, check_recording
-from graphloc.replay import replay
-from graphloc.viewer import rendering_available
+from graphloc.outputs import viewer as viewer_module
+from graphloc.outputs.recording_check import RRD_MAGIC, check_recording
+from graphloc.outputs.replay import replay
+from graphloc.outputs.viewer import rendering_available
 
 RED = (255, 0, 0)
 GREEN = (0, 255, 0)

@@ -8,8 +8,8 @@ import gtsam
 import numpy as np
 import pytest
 
-from graphloc import metrics
-from graphloc.run_outputs import estimator_metrics
+from graphloc.evaluation import metrics
+from graphloc.outputs.run_folder import estimator_metrics
 from graphloc.runner import initial_estimate
 
 

@@ -12,8 +12,8 @@ import pytest
 import graphloc
 from graphloc.config import OdometryConfig
 from graphloc.errors import GraphlocError
-from graphloc.motion import plan_stops
-from graphloc.scenario import bundled_datasets_dir, default_scenario_path, load_scenario
+from graphloc.world.motion import plan_stops
+from graphloc.world.scenario import bundled_datasets_dir, default_scenario_path, load_scenario
 
 # A 10 m x 4 m room with a partition from the floor up to y = 2 at x = 5.
 ROOM = """name = "room"

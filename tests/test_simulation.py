@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 from graphloc.measurements import Feature, FeatureKind
-from graphloc.motion import plan_stops, simulate_odometry
-from graphloc.scenario import bundled_datasets_dir, load_scenario
-from graphloc.simulation import simulate_run
+from graphloc.sensing.simulation import simulate_run
+from graphloc.world.motion import plan_stops, simulate_odometry
+from graphloc.world.scenario import bundled_datasets_dir, load_scenario
 
 SHORT = bundled_datasets_dir() / "scenarios" / "corridor_short.toml"
 

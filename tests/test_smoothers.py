@@ -139,7 +139,7 @@ def test_an_imprecise_map_is_refined_when_its_lines_are_variables(name):
         e = (w.end - w.start) / np.hypot(*(w.end - w.start))
         normal = np.array([-e[1], e[0]])  # into the room (walls counter-clockwise)
         segs.append([w.start + d * normal, w.end + d * normal])
-    from graphloc.linemap import LineMap
+    from graphloc.world.linemap import LineMap
 
     bad_map = LineMap.from_segments("shifted", segs)
     steps, _, pose0, cov0 = synthetic_run(40, rng, true_map, corners=False)

@@ -15,8 +15,8 @@ from graphloc.config import EstimatorsConfig
 from graphloc.errors import GraphlocError
 from graphloc.measurements import OdometryIncrement
 from graphloc.runner import localize
-from graphloc.scenario import default_scenario_path, load_scenario
-from graphloc.simulation import simulate_run
+from graphloc.sensing.simulation import simulate_run
+from graphloc.world.scenario import default_scenario_path, load_scenario
 
 
 @pytest.mark.parametrize("name", estimators.ESTIMATOR_NAMES)

@@ -12,11 +12,11 @@ from factors import predict_lines, wrap_angle
 from graphloc.config import SonarConfig
 from graphloc.config_loader import section_from_table
 from graphloc.errors import FieldError, GraphlocError
-from graphloc.features import extract_features
-from graphloc.linemap import LineMap
 from graphloc.measurements import FeatureKind
-from graphloc.scan import SOURCE_CORNER, SOURCE_WALL, Scan
-from graphloc.sonar import simulate_scan
+from graphloc.sensing.features import extract_features
+from graphloc.sensing.scan import SOURCE_CORNER, SOURCE_WALL, Scan
+from graphloc.sensing.sonar import simulate_scan
+from graphloc.world.linemap import LineMap
 
 # Nearly noise-free sensor: the geometry alone.
 EXACT = exact_sonar_config()

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from graphloc.errors import GraphlocError
-from graphloc.trajectory_io import format_tum, read_tum, write_tum
+from graphloc.outputs.trajectory_io import format_tum, read_tum, write_tum
 
 
 def _poses(n: int = 50, seed: int = 0) -> np.ndarray:

@@ -2,7 +2,7 @@
 
 Two workloads:
 
-- ``corridor``: the bundled paper corridor (``graphloc.simulation.simulate_run``), the
+- ``corridor``: the bundled paper corridor (``graphloc.sensing.simulation.simulate_run``), the
   real pipeline's features (about 5 per stop, walls and corners);
 - ``octagon``: a synthetic run of N stops inside a regular octagonal room, where all 8
   walls are visible from every stop: 8 wall measurements per step drawn from the model
@@ -34,8 +34,8 @@ import numpy as np
 from factors.lines import normalize_line, predict_lines
 from graphloc import estimators
 from graphloc.config import EstimatorsConfig, SonarConfig
-from graphloc.linemap import LineMap
 from graphloc.measurements import Feature, FeatureKind, OdometryIncrement, StepData
+from graphloc.world.linemap import LineMap
 
 SIGMA_PHI = math.radians(3.0)
 SIGMA_R = 0.03
@@ -85,8 +85,8 @@ def octagon_run(n_steps: int, seed: int = 0) -> tuple[LineMap, Iterator[StepData
 
 
 def corridor_run(seed: int = 0):
-    from graphloc.scenario import default_scenario_path, load_scenario
-    from graphloc.simulation import simulate_run
+    from graphloc.sensing.simulation import simulate_run
+    from graphloc.world.scenario import default_scenario_path, load_scenario
 
     sc = load_scenario(default_scenario_path())
     run = simulate_run(sc, seed=seed)

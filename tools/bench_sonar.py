@@ -12,9 +12,9 @@ import argparse
 
 import numpy as np
 
-from graphloc.scenario import default_scenario_path, load_scenario
-from graphloc.simulation import simulate_run
-from graphloc.sonar_eval import time_sonar
+from graphloc.evaluation.sonar_eval import time_sonar
+from graphloc.sensing.simulation import simulate_run
+from graphloc.world.scenario import default_scenario_path, load_scenario
 
 __all__ = ["main"]
 

@@ -3,9 +3,9 @@
 Simulates runs of a scenario (default: the paper's corridor), logs every stop's features
 with the true pose, associates each wall feature with the true predicted line
 ``h(zW, x_true)`` of the map, and fits ``R = diag(σφ², σr²)`` by maximum likelihood
-(``graphloc.calibration``). Prints the fitted values beside the configured ones.
+(``graphloc.sensing.calibration``). Prints the fitted values beside the configured ones.
 
-With ``--log features.npz`` it fits a feature log instead (``graphloc.calibration`` format,
+With ``--log features.npz`` it fits a feature log instead (``graphloc.sensing.calibration`` format,
 e.g. a real run with hand-measured poses) against the scenario's map; ``--save-log`` writes
 the simulated log in that format.
 
@@ -21,15 +21,15 @@ import argparse
 import math
 import sys
 
-from graphloc.calibration import (
+from graphloc.errors import GraphlocError
+from graphloc.sensing.calibration import (
     fit_wall_noise,
     load_feature_log,
     save_feature_log,
     wall_residuals,
 )
-from graphloc.errors import GraphlocError
-from graphloc.scenario import default_scenario_path, load_scenario
-from graphloc.simulation import simulate_run
+from graphloc.sensing.simulation import simulate_run
+from graphloc.world.scenario import default_scenario_path, load_scenario
 
 __all__ = ["main"]
 

@@ -33,7 +33,7 @@ import numpy as np
 
 from graphloc.errors import GraphlocError
 from graphloc.runner import localize, simulate
-from graphloc.scenario import bundled_datasets_dir, load_scenario
+from graphloc.world.scenario import bundled_datasets_dir, load_scenario
 
 __all__ = ["main", "recovery_steps"]
 

@@ -158,9 +158,9 @@ def row_batch(n_steps: int, line_factor_form: str = "auto") -> dict[str, Any]:
 
 def row_sonar(n_calls: int) -> dict[str, Any]:
     """One corridor sweep simulated and its features extracted, per call."""
-    from graphloc.scenario import default_scenario_path, load_scenario
-    from graphloc.simulation import simulate_run
-    from graphloc.sonar_eval import time_sonar
+    from graphloc.evaluation.sonar_eval import time_sonar
+    from graphloc.sensing.simulation import simulate_run
+    from graphloc.world.scenario import default_scenario_path, load_scenario
 
     sc = load_scenario(default_scenario_path())
     poses = simulate_run(sc).poses_true
@@ -206,8 +206,8 @@ def row_linearize(n_calls: int, k: int = 8) -> dict[str, Any]:
 
 
 def _corridor():
-    from graphloc.scenario import default_scenario_path, load_scenario
-    from graphloc.simulation import simulate_run
+    from graphloc.sensing.simulation import simulate_run
+    from graphloc.world.scenario import default_scenario_path, load_scenario
 
     sc = load_scenario(default_scenario_path())
     run = simulate_run(sc)

@@ -19,8 +19,8 @@ import numpy as np
 
 from factors.lines import normalize_line, predict_lines
 from graphloc.config import EstimatorsConfig, SonarConfig
-from graphloc.linemap import LineMap
 from graphloc.measurements import Feature, FeatureKind, OdometryIncrement, StepData
+from graphloc.world.linemap import LineMap
 
 __all__ = [
     "LOOP_RADIUS_M",

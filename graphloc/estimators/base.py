@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import gtsam
 import numpy as np
 
-from graphloc.association import Association, associate, gate_threshold
+from graphloc.association.gate import Association, associate, gate_threshold
 from graphloc.config import EstimatorsConfig, SonarConfig
 from graphloc.estimators.kidnap import KidnapMonitor
 from graphloc.estimators.prediction import (

@@ -30,7 +30,7 @@ from collections.abc import Sequence
 import gtsam
 import numpy as np
 
-from graphloc.association import Association
+from graphloc.association.gate import Association
 from graphloc.config import EstimatorsConfig, SonarConfig
 from graphloc.errors import GraphlocError
 from graphloc.estimators.base import Estimator, Trajectory

@@ -32,7 +32,7 @@ import gtsam
 import numpy as np
 
 from factors.line_factors import sqrt_information, stacked_error_and_jacobian
-from graphloc.association import Association
+from graphloc.association.gate import Association
 from graphloc.estimators.base import Estimator
 from graphloc.estimators.matched import measurement_arrays
 from graphloc.estimators.prediction import predict_pose

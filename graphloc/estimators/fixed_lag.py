@@ -26,7 +26,7 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
-from graphloc.association import Association
+from graphloc.association.gate import Association
 from graphloc.config import EstimatorsConfig, SonarConfig
 from graphloc.estimators.base import Estimator, RowBuffer, Trajectory
 from graphloc.estimators.graph import StepGraphBuilder, X

@@ -38,7 +38,7 @@ from factors.line_priors import (
     collapsed_prior_factors,
     separable_covariances,
 )
-from graphloc.association import Association
+from graphloc.association.gate import Association
 from graphloc.config import EstimatorsConfig
 from graphloc.estimators.matched import measurement_arrays
 from graphloc.estimators.prediction import odometry_covariance

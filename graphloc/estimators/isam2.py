@@ -54,7 +54,7 @@ import gtsam
 import numpy as np
 
 from factors.lines import wrap_angle
-from graphloc.association import Association
+from graphloc.association.gate import Association
 from graphloc.config import EstimatorsConfig, SonarConfig
 from graphloc.estimators.base import Estimator, Trajectory
 from graphloc.estimators.deep_stack import with_deep_stack

@@ -21,7 +21,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from graphloc.association import Association
+from graphloc.association.gate import Association
 from graphloc.measurements import Feature, FeatureStack, as_stack
 from graphloc.native import KERNELS
 

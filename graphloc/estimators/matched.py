@@ -1,6 +1,6 @@
 r"""The step's matched measurements as the arrays of the stacked measurement model.
 
-An :class:`~graphloc.association.Association` pairs features with map walls and corners;
+An :class:`~graphloc.association.gate.Association` pairs features with map walls and corners;
 the EKF's stacked update and the graphs' factors read those pairs as arrays: the matched
 map lines with their wall measurements and covariances, the matched corner points with
 theirs. A filter keeps the map out of its state, so with a map-line covariance ``C_W`` each
@@ -20,7 +20,7 @@ import gtsam
 import numpy as np
 
 from factors.lines import predict_lines
-from graphloc.association import Association
+from graphloc.association.gate import Association
 from graphloc.measurements import Feature, FeatureStack, as_stack
 
 __all__ = ["measurement_arrays"]

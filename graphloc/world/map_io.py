@@ -13,7 +13,7 @@ A map file (DESIGN §5) holds an optional ``name`` (default: the file's stem) an
 :func:`load_map` checks what a user can get wrong (unknown keys, missing or mistyped
 endpoints, NaN, zero-length or duplicate walls, no walls) and raises
 :class:`~graphloc.errors.GraphlocError` naming the file and the field; the geometry is
-:class:`graphloc.linemap.LineMap`. :func:`map_to_toml` writes the same format back, at
+:class:`graphloc.world.linemap.LineMap`. :func:`map_to_toml` writes the same format back, at
 full float precision, and :func:`read_toml` is the TOML reader scenario files share.
 """
 
@@ -30,7 +30,7 @@ from graphloc.config_loader import section_from_table
 from graphloc.errors import FieldError, GraphlocError
 
 if TYPE_CHECKING:
-    from graphloc.linemap import LineMap
+    from graphloc.world.linemap import LineMap
 
 __all__ = [
     "WallSpec",
@@ -126,8 +126,8 @@ def load_map(path: str | Path) -> LineMap:
         closest known one), a missing ``start``/``end``, a wrong type, NaN or infinity, a
         zero-length or duplicate wall, no walls, a reflectivity outside (0, 1].
     """
-    # Imported here: graphloc.linemap re-exports this module's names at its top.
-    from graphloc.linemap import LineMap
+    # Imported here: graphloc.world.linemap re-exports this module's names at its top.
+    from graphloc.world.linemap import LineMap
 
     path = Path(path)
     doc = read_toml(path)

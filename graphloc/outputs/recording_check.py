@@ -5,7 +5,7 @@ A run's ``.rrd`` file is usable when it exists, starts with the magic bytes
 with a "payload exceeds file size" frame error), and it holds at least one recording
 (not only blueprints). :func:`check_recording` tests all of that and raises
 :class:`~graphloc.errors.GraphlocError` naming the file otherwise; the replay and the
-screenshot are :mod:`graphloc.replay`, the viewer process :mod:`graphloc.viewer`.
+screenshot are :mod:`graphloc.outputs.replay`, the viewer process :mod:`graphloc.outputs.viewer`.
 """
 
 from __future__ import annotations

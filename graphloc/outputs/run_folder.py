@@ -2,7 +2,7 @@
 
 Outputs in the run folder, each written atomically:
 
-- ``run.rrd``: the Rerun recording (see :mod:`graphloc.recording`);
+- ``run.rrd``: the Rerun recording (see :mod:`graphloc.outputs.recording`);
 - ``truth.tum``, ``<estimator>.tum``, ``odometry.tum``: trajectories (final estimates:
   smoothed for the smoothers), TUM format, ``t`` = step index;
 - ``summary.json`` and ``summary.md``: accuracy, consistency and feature statistics;
@@ -29,12 +29,12 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from graphloc import metrics
 from graphloc.atomic import write_text
 from graphloc.config_loader import config_to_dict
+from graphloc.evaluation import metrics
 from graphloc.measurements import FeatureKind, StepData
-from graphloc.report import format_run_table
-from graphloc.trajectory_io import write_tum
+from graphloc.outputs.report import format_run_table
+from graphloc.outputs.trajectory_io import write_tum
 
 if TYPE_CHECKING:
     from graphloc.runner import EstimatorRun

@@ -71,7 +71,7 @@ def _is_int(value: Any) -> bool:
 def _is_record(rec: dict[str, Any]) -> bool:
     """Whether ``rec`` has the top-level keys and types of a trial record.
 
-    Those are what :func:`graphloc.compare.run_trial` writes.
+    Those are what :func:`graphloc.comparison.run_trial` writes.
     """
     return (
         _is_int(rec.get("trial"))

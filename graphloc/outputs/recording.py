@@ -3,7 +3,7 @@ r"""The Rerun recording of a run: a logger, its colours and geometry, and the de
 The runner owns the logger and calls it with data; simulators and estimators never
 touch Rerun. :class:`NullLogger` has the same methods and does nothing, so a run without
 a recording takes the same code path. Where each thing is logged (the entity paths and
-the timeline) is :mod:`graphloc.entities`; its names are re-exported here.
+the timeline) is :mod:`graphloc.outputs.entities`; its names are re-exported here.
 
 An estimator's covariance is in the Pose2 *body* tangent, so its position block is
 rotated to the world before its 3σ ellipse is drawn: ``Σ_W = R(θ) Σ_B R(θ)ᵀ``.
@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from graphloc.entities import (
+from graphloc.outputs.entities import (
     ASSOCIATIONS,
     EVENTS,
     FEATURE_CORNERS,
@@ -147,7 +147,7 @@ def _association_pairs(associations: Any) -> list[tuple[int, str, int]]:
     out: list[tuple[int, str, int]] = []
     if associations is None:
         return out
-    # graphloc.association.Association keeps its accepted pairings in ``matches``.
+    # graphloc.association.gate.Association keeps its accepted pairings in ``matches``.
     items = getattr(associations, "matches", associations)
     for a in items:
         if hasattr(a, "feature_index"):

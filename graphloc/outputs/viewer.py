@@ -3,7 +3,7 @@
 The viewer is the native binary that ships inside the ``rerun-sdk`` wheel
 (:func:`viewer_executable`); :class:`Viewer` runs it, in a window or headless, with the
 ``rerun.experimental.ViewerClient`` that drives it. What is shown in it, and the
-screenshot, is :mod:`graphloc.replay`.
+screenshot, is :mod:`graphloc.outputs.replay`.
 
 On a machine without a GPU the viewer renders in software through Mesa's Vulkan driver
 (lavapipe, Debian package ``mesa-vulkan-drivers``) and the Vulkan loader (``libvulkan1``).

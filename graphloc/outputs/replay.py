@@ -18,9 +18,9 @@ keeps its gRPC viewer-control server, which ``rerun.experimental.ViewerClient`` 
 6. write the PNG atomically, then quit the viewer and reap its whole process group.
 
 Running the viewer process, and whether this machine can render at all
-(:func:`~graphloc.viewer.rendering_available`), is :mod:`graphloc.viewer`.
+(:func:`~graphloc.outputs.viewer.rendering_available`), is :mod:`graphloc.outputs.viewer`.
 
-Checking the ``.rrd`` file itself is :mod:`graphloc.recording_check`.
+Checking the ``.rrd`` file itself is :mod:`graphloc.outputs.recording_check`.
 """
 
 from __future__ import annotations
@@ -33,10 +33,10 @@ from pathlib import Path
 from typing import Any
 
 from graphloc.atomic import write_bytes
-from graphloc.entities import TIMELINE
 from graphloc.errors import GraphlocError
-from graphloc.recording_check import check_recording
-from graphloc.viewer import PNG_MAGIC, Viewer, viewer_executable, vulkan_problem
+from graphloc.outputs.entities import TIMELINE
+from graphloc.outputs.recording_check import check_recording
+from graphloc.outputs.viewer import PNG_MAGIC, Viewer, viewer_executable, vulkan_problem
 
 __all__ = ["replay"]
 

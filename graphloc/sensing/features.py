@@ -27,7 +27,7 @@ r"""Feature extraction from a sonar sweep: regions of constant depth → walls a
 4. **Features.** Bearing ``φ = b_peak + δ``, range the mean over the fit window. A wall
    gives ``z = [φ, r]`` with ``R = diag(σφ², σr²)`` (paper eq. 11); a corner gives
    ``z = r [cos φ, sin φ]`` with ``G R Gᵀ``, ``G = ∂z/∂[φ, r]``. The class comes from the
-   classifier named by ``config.classifier`` (``graphloc.classify``); both classifiers'
+   classifier named by ``config.classifier`` (``graphloc.sensing.classify``); both classifiers'
    statistics are kept on the :class:`Extraction` for comparison.
 """
 
@@ -39,15 +39,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from factors import corner_covariances_from_polar, wrap_angle
-from graphloc.classify import (
+from graphloc.config import SonarConfig
+from graphloc.measurements import Feature, FeatureKind
+from graphloc.sensing.classify import (
     eq7_is_corner,
     eq7_reflections,
     profile_is_corner,
     profile_log_likelihood_ratio,
 )
-from graphloc.config import SonarConfig
-from graphloc.measurements import Feature, FeatureKind
-from graphloc.scan import SOURCE_CORNER, SOURCE_WALL, Scan
+from graphloc.sensing.scan import SOURCE_CORNER, SOURCE_WALL, Scan
 
 __all__ = ["Extraction", "extract_features"]
 

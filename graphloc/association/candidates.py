@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from factors.lines import wrap_angle
-from graphloc.linemap import LineMap
+from graphloc.world.linemap import LineMap
 
 __all__ = ["candidate_corners", "candidate_walls", "line_representatives"]
 
@@ -54,7 +54,7 @@ def line_representatives(world_map: LineMap) -> np.ndarray | None:
     Parameters
     ----------
     world_map
-        A ``graphloc.linemap.LineMap``.
+        A ``graphloc.world.linemap.LineMap``.
 
     Returns
     -------
@@ -79,7 +79,7 @@ def candidate_walls(
     Parameters
     ----------
     world_map
-        A ``graphloc.linemap.LineMap``.
+        A ``graphloc.world.linemap.LineMap``.
     position_xy
         Predicted robot position, world frame, metres.
     max_range_m

@@ -46,17 +46,14 @@ coefficient is unknown. Walls much more or less reflective than the nominal bias
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
 from typing import Any
 
 import numpy as np
 
 from graphloc.config import SonarConfig
-from graphloc.measurements import FeatureKind
 
 __all__ = [
     "CLASSIFIERS",
-    "confusion_matrices",
     "eq7_is_corner",
     "eq7_reflections",
     "model_log_peak",
@@ -141,63 +138,3 @@ def profile_log_likelihood_ratio(
 def profile_is_corner(llr: Any) -> np.ndarray:
     """Corner where the log-likelihood ratio favours two reflections."""
     return np.asarray(llr, dtype=float) > 0.0
-
-
-def confusion_matrices(
-    extractions: Iterable[Any], config: SonarConfig | None = None
-) -> dict[str, dict[str, Any]]:
-    """Both classifiers' confusion matrices over the same extracted features.
-
-    Parameters
-    ----------
-    extractions
-        ``graphloc.features.Extraction`` objects (each carries, per feature, the eq. 7
-        ``N``, the profile likelihood ratio and the ground-truth class), or simulated
-        ``graphloc.scan.Scan`` objects, extracted here with ``config``. Features of
-        spurious echoes (no ground truth) are left out.
-    config
-        Needed only when scans are given.
-
-    Returns
-    -------
-    dict
-        ``{"eq7": m, "profile": m}`` with ``m = {"matrix": [[ww, wc], [cw, cc]],
-        "wall_correct": rate, "corner_correct": rate, "n_walls": int, "n_corners": int}``;
-        rows are the true class (wall, corner), columns the assigned class.
-    """
-    truth: list[np.ndarray] = []
-    eq7: list[np.ndarray] = []
-    prof: list[np.ndarray] = []
-    for ex in extractions:
-        if not hasattr(ex, "features"):  # a raw scan
-            if config is None:
-                raise TypeError("confusion_matrices needs the SonarConfig to extract scans")
-            from graphloc.features import extract_features  # features imports this module
-
-            ex = extract_features(ex, config)
-        tk = np.array(
-            [
-                -1 if f.true_kind is None else int(f.true_kind == FeatureKind.CORNER)
-                for f in ex.features
-            ],
-            dtype=int,
-        )
-        truth.append(tk)
-        eq7.append(eq7_is_corner(ex.eq7_n))
-        prof.append(profile_is_corner(ex.profile_llr))
-    t = np.concatenate(truth) if truth else np.zeros(0, dtype=int)
-    result: dict[str, dict[str, Any]] = {}
-    for name, pred_list in (("eq7", eq7), ("profile", prof)):
-        p = np.concatenate(pred_list).astype(int) if pred_list else np.zeros(0, dtype=int)
-        known = t >= 0
-        m = np.zeros((2, 2), dtype=int)
-        np.add.at(m, (t[known], p[known]), 1)
-        n_w, n_c = int(m[0].sum()), int(m[1].sum())
-        result[name] = {
-            "matrix": m.tolist(),
-            "wall_correct": float(m[0, 0] / n_w) if n_w else float("nan"),
-            "corner_correct": float(m[1, 1] / n_c) if n_c else float("nan"),
-            "n_walls": n_w,
-            "n_corners": n_c,
-        }
-    return result

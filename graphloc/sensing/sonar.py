@@ -35,8 +35,8 @@ only over the bearings where the strongest reflector's clean echo reaches a tent
 threshold (the beam pattern makes it vanish beyond), so detections of pure receiver noise
 far outside every beam are left to the spurious-echo rate.
 
-The sweep it returns, :class:`~graphloc.scan.Scan` with its ``SOURCE_*`` truth codes, is
-:mod:`graphloc.scan`.
+The sweep it returns, :class:`~graphloc.sensing.scan.Scan` with its ``SOURCE_*`` truth codes, is
+:mod:`graphloc.sensing.scan`.
 """
 
 from __future__ import annotations
@@ -50,7 +50,7 @@ from typing import Any
 import numpy as np
 
 from graphloc.config import SonarConfig
-from graphloc.scan import SOURCE_CORNER, SOURCE_NONE, SOURCE_SPURIOUS, SOURCE_WALL, Scan
+from graphloc.sensing.scan import SOURCE_CORNER, SOURCE_NONE, SOURCE_SPURIOUS, SOURCE_WALL, Scan
 
 __all__ = ["simulate_scan"]
 
@@ -267,7 +267,7 @@ def simulate_scan(
     Parameters
     ----------
     world_map
-        A ``graphloc.linemap.LineMap`` (uses ``starts``, ``ends``, ``lines``,
+        A ``graphloc.world.linemap.LineMap`` (uses ``starts``, ``ends``, ``lines``,
         ``reflectivity``, ``corner_points``, ``corner_concave``, ``corner_walls``).
     pose_world
         ``(3,)`` robot pose ``[x_m, y_m, theta_rad]`` in the world frame.

@@ -2,9 +2,9 @@
 
 Three figures, each on the same sweeps:
 
-- both classifiers' confusion matrices (``graphloc.classify.confusion_matrices``);
+- both classifiers' confusion matrices (:func:`confusion_matrices`);
 - the wall features' error against the true predicted lines ``h(z_W, x_true)``: its plain
-  standard deviation and the maximum-likelihood fit (``graphloc.calibration``), beside the
+  standard deviation and the maximum-likelihood fit (``graphloc.sensing.calibration``), beside the
   configured ``σφ, σr`` the estimators assume;
 - the time to simulate one sweep and extract its features (median, p90, p99).
 
@@ -14,19 +14,26 @@ Pure: returns data. ``tools/sonar_report.py`` and ``tools/bench_sonar.py`` print
 from __future__ import annotations
 
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from graphloc.calibration import NoiseFit, fit_wall_noise, wall_residuals
-from graphloc.classify import confusion_matrices
 from graphloc.config import SonarConfig
-from graphloc.features import extract_features
-from graphloc.measurements import StepData
-from graphloc.sonar import simulate_scan
+from graphloc.measurements import FeatureKind, StepData
+from graphloc.sensing.calibration import NoiseFit, fit_wall_noise, wall_residuals
+from graphloc.sensing.classify import eq7_is_corner, profile_is_corner
+from graphloc.sensing.features import extract_features
+from graphloc.sensing.sonar import simulate_scan
 
-__all__ = ["SonarEvaluation", "SonarTiming", "evaluate_sonar", "time_sonar"]
+__all__ = [
+    "SonarEvaluation",
+    "SonarTiming",
+    "confusion_matrices",
+    "evaluate_sonar",
+    "time_sonar",
+]
 
 
 @dataclass(frozen=True)
@@ -149,3 +156,61 @@ def time_sonar(
         p90_s=float(np.percentile(t, 90)),
         p99_s=float(np.percentile(t, 99)),
     )
+
+
+def confusion_matrices(
+    extractions: Iterable[Any], config: SonarConfig | None = None
+) -> dict[str, dict[str, Any]]:
+    """Both classifiers' confusion matrices over the same extracted features.
+
+    Parameters
+    ----------
+    extractions
+        ``graphloc.sensing.features.Extraction`` objects (each carries, per feature, the eq. 7
+        ``N``, the profile likelihood ratio and the ground-truth class), or simulated
+        ``graphloc.sensing.scan.Scan`` objects, extracted here with ``config``. Features of
+        spurious echoes (no ground truth) are left out.
+    config
+        Needed only when scans are given.
+
+    Returns
+    -------
+    dict
+        ``{"eq7": m, "profile": m}`` with ``m = {"matrix": [[ww, wc], [cw, cc]],
+        "wall_correct": rate, "corner_correct": rate, "n_walls": int, "n_corners": int}``;
+        rows are the true class (wall, corner), columns the assigned class.
+    """
+    truth: list[np.ndarray] = []
+    eq7: list[np.ndarray] = []
+    prof: list[np.ndarray] = []
+    for ex in extractions:
+        if not hasattr(ex, "features"):  # a raw scan
+            if config is None:
+                raise TypeError("confusion_matrices needs the SonarConfig to extract scans")
+            ex = extract_features(ex, config)
+        tk = np.array(
+            [
+                -1 if f.true_kind is None else int(f.true_kind == FeatureKind.CORNER)
+                for f in ex.features
+            ],
+            dtype=int,
+        )
+        truth.append(tk)
+        eq7.append(eq7_is_corner(ex.eq7_n))
+        prof.append(profile_is_corner(ex.profile_llr))
+    t = np.concatenate(truth) if truth else np.zeros(0, dtype=int)
+    result: dict[str, dict[str, Any]] = {}
+    for name, pred_list in (("eq7", eq7), ("profile", prof)):
+        p = np.concatenate(pred_list).astype(int) if pred_list else np.zeros(0, dtype=int)
+        known = t >= 0
+        m = np.zeros((2, 2), dtype=int)
+        np.add.at(m, (t[known], p[known]), 1)
+        n_w, n_c = int(m[0].sum()), int(m[1].sum())
+        result[name] = {
+            "matrix": m.tolist(),
+            "wall_correct": float(m[0, 0] / n_w) if n_w else float("nan"),
+            "corner_correct": float(m[1, 1] / n_c) if n_c else float("nan"),
+            "n_walls": n_w,
+            "n_corners": n_c,
+        }
+    return result

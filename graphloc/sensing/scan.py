@@ -4,7 +4,7 @@ A :class:`Scan` holds, per bearing of a 360° sweep, the beam axis in the sensor
 (radians), the range of the nearest detected echo (metres, NaN when none) and its
 amplitude (receiver units, 0 when none), plus the ground truth of what produced it
 (``SOURCE_*`` codes and the wall or corner index; all "none" for real data). The
-simulator (:mod:`graphloc.sonar`) builds scans directly; :meth:`Scan.from_arrays`
+simulator (:mod:`graphloc.sensing.sonar`) builds scans directly; :meth:`Scan.from_arrays`
 validates data from elsewhere and raises :class:`~graphloc.errors.GraphlocError`
 naming the offending element.
 """

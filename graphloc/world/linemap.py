@@ -1,7 +1,7 @@
 """Line maps: wall segments, their infinite lines, corners, visibility and ray casting.
 
 This module holds the geometry; the map file format (reading, checking, writing TOML)
-is :mod:`graphloc.map_io`.
+is :mod:`graphloc.world.map_io`.
 
 A map is a set of finite wall segments in the world frame {W} (metres). Each segment
 carries its infinite line in Hessian normal form ``[α, ρ]``,
@@ -152,7 +152,7 @@ def _find_corners(starts: np.ndarray, ends: np.ndarray) -> tuple[Corner, ...]:
 class LineMap:
     """A map of wall segments with vectorised views for the sonar and the estimators.
 
-    Build it with :meth:`from_segments` or :func:`~graphloc.map_io.load_map`.
+    Build it with :meth:`from_segments` or :func:`~graphloc.world.map_io.load_map`.
 
     Attributes
     ----------

@@ -8,7 +8,7 @@
 - ``nees_vs_step.png``: pose NEES against step (mean over trials) with the 95 % χ² band.
 
 Ellipses come from body-tangent covariances rotated into the world
-(:func:`graphloc.recording.covariance_ellipse_world`). Files are written atomically.
+(:func:`graphloc.outputs.recording.covariance_ellipse_world`). Files are written atomically.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from graphloc.atomic import atomic_path
-from graphloc.recording import covariance_ellipse_world
+from graphloc.outputs.recording import covariance_ellipse_world
 
 __all__ = ["plot_errors", "plot_nees", "plot_paths"]
 

@@ -18,13 +18,13 @@ the ambiguity margin of the best: then the two explain it about equally well and
 feature is rejected rather than guessed. Corner features (robot-frame points) are matched
 the same way against the map's concave corners with ``predict_corner``; walls match lines
 and corners match corners, never across. Which walls and corners are candidates from
-``x̂`` is :mod:`graphloc.candidates`'s step.
+``x̂`` is :mod:`graphloc.association.candidates`'s step.
 
 Everything here is pure: features, a pose and a map in, a frozen :class:`Association` out.
 
 Two implementations of :func:`associate` compute the same thing: a compiled one
 (``graphloc.native``, one call per step) and the NumPy reference here
-(:func:`associate_candidates`, fed by :mod:`graphloc.candidates`).
+(:func:`associate_candidates`, fed by :mod:`graphloc.association.candidates`).
 ``backend="auto"`` takes the compiled one when it was built; the tests hold the two to
 the same statuses, matches and ``d²``.
 """
@@ -42,10 +42,10 @@ import numpy as np
 
 from factors.corners import predict_corners
 from factors.lines import predict_lines, wrap_angle
-from graphloc.candidates import candidate_corners, candidate_walls, line_representatives
-from graphloc.linemap import LineMap
+from graphloc.association.candidates import candidate_corners, candidate_walls, line_representatives
 from graphloc.measurements import Feature, FeatureKind, FeatureStack, as_stack
 from graphloc.native import KERNELS
+from graphloc.world.linemap import LineMap
 
 __all__ = [
     "Association",
@@ -278,7 +278,7 @@ def associate_candidates(
         ``(n, 2)`` all map lines ``[α_W, ρ_W]``.
     wall_candidates
         Indices into ``lines_world`` that may be seen, one per infinite line
-        (:func:`~graphloc.candidates.candidate_walls`); two entries for one line would
+        (:func:`~graphloc.association.candidates.candidate_walls`); two entries for one line would
         make it ambiguous.
     corners_world
         ``(m, 2)`` all map corners, world frame.
@@ -432,11 +432,12 @@ def associate(
     features, pose, P_pose, gate_d2, ambiguity_margin, C_line
         As in :func:`associate_candidates`.
     world_map
-        A ``graphloc.linemap.LineMap``.
+        A ``graphloc.world.linemap.LineMap``.
     max_range_m
         Sonar range, metres.
     visibility_margin_m
-        Position allowance for visibility (see :func:`~graphloc.candidates.candidate_walls`).
+        Position allowance for visibility
+        (see :func:`~graphloc.association.candidates.candidate_walls`).
     backend
         ``"auto"`` (the compiled kernel if built, else NumPy), ``"c"`` or ``"numpy"``.
 

@@ -81,7 +81,8 @@ def nees_verdict(
         Pose NEES of each trial (rows) at each step (columns), dimensionless; steps with a
         missing value in any trial are left out.
     band
-        The two-sided 95 % band of a mean of ``N`` χ²_3 values (:func:`graphloc.metrics.chi2_band`).
+        The two-sided 95 % band of a mean of ``N`` χ²_3 values
+        (:func:`graphloc.evaluation.metrics.chi2_band`).
     alpha
         Probability that a consistent estimator fails.
     """

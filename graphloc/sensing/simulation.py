@@ -6,7 +6,7 @@
 1. the odometry stream: ``simulate_odometry`` draws all steps' wheel and skid errors in
    one call (``(n − 1, 8)`` standard normals, step-major);
 2. the sonar stream: one ``sense`` call per stop, in stop order, from stop 0;
-3. the fault stream: :func:`graphloc.faults.apply_faults` on the clean run.
+3. the fault stream: :func:`graphloc.sensing.faults.apply_faults` on the clean run.
 
 The streams are independent, so changing the sonar's settings leaves the odometry of a
 seed unchanged, and switching a fault on leaves the clean run's draws untouched. Same
@@ -22,11 +22,11 @@ from typing import Any
 import numpy as np
 
 from graphloc.config import SonarConfig
-from graphloc.faults import FaultEvent, apply_faults
-from graphloc.linemap import LineMap
 from graphloc.measurements import Feature, StepData
-from graphloc.motion import plan_stops, simulate_odometry
-from graphloc.scenario import Scenario
+from graphloc.sensing.faults import FaultEvent, apply_faults
+from graphloc.world.linemap import LineMap
+from graphloc.world.motion import plan_stops, simulate_odometry
+from graphloc.world.scenario import Scenario
 
 __all__ = ["SenseFn", "SimulatedRun", "sense_with_sonar", "simulate_run"]
 
@@ -40,8 +40,8 @@ def sense_with_sonar(
     world_map: LineMap, pose_world: np.ndarray, config: SonarConfig, rng: np.random.Generator
 ) -> tuple[Any, tuple[Feature, ...]]:
     """One sweep of the simulated rotary sonar and the features extracted from it."""
-    from graphloc.features import extract_features  # the sonar stack loads on first use
-    from graphloc.sonar import simulate_scan
+    from graphloc.sensing.features import extract_features  # the sonar stack loads on first use
+    from graphloc.sensing.sonar import simulate_scan
 
     scan = simulate_scan(world_map, pose_world, config, rng)
     return scan, tuple(extract_features(scan, config).features)

@@ -94,7 +94,7 @@ def wall_residuals(
         Logged steps (``graphloc.measurements.StepData``) with ``pose_true`` and
         ``features``; steps without a true pose are skipped.
     world_map
-        The map (``graphloc.linemap.LineMap``).
+        The map (``graphloc.world.linemap.LineMap``).
     max_range_m
         Range within which map walls are candidates (the sonar's maximum range).
     window_bearing_rad, window_range_m

@@ -33,9 +33,9 @@ from graphloc.config import (
 )
 from graphloc.config_loader import section_from_table
 from graphloc.errors import FieldError, GraphlocError
-from graphloc.linemap import LineMap
-from graphloc.map_io import load_map, read_toml
-from graphloc.motion import path_legs
+from graphloc.world.linemap import LineMap
+from graphloc.world.map_io import load_map, read_toml
+from graphloc.world.motion import path_legs
 
 __all__ = [
     "Scenario",
@@ -127,11 +127,11 @@ class Scenario:
 
 def bundled_datasets_dir() -> Path:
     """The bundled ``datasets`` folder: inside the installed package, else the source tree's."""
-    here = Path(__file__).resolve().parent
-    installed = here / "datasets"
+    package = Path(__file__).resolve().parents[1]  # graphloc/, this file is graphloc/world/
+    installed = package / "datasets"
     if installed.is_dir():
         return installed
-    return here.parent / "datasets"
+    return package.parent / "datasets"
 
 
 def default_scenario_path() -> Path:

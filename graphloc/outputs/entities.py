@@ -1,7 +1,7 @@
 """Where a run's Rerun recording puts things: the entity paths and the timeline.
 
 Every entity path is a constant or a function here, so the logger
-(:mod:`graphloc.recording`), the replay (:mod:`graphloc.replay`) and the checks of a
+(:mod:`graphloc.outputs.recording`), the replay (:mod:`graphloc.outputs.replay`) and the checks of a
 written recording agree on one layout.
 
 Layout (all on the sequence timeline ``step``, except the static map and paths):

@@ -7,7 +7,7 @@ The smoothers are scored twice: on their final (smoothed) trajectory, and on the
 online estimates (``isam2_online``, ``fixed_lag_online``: the newest pose at each step).
 
 Nothing finished is lost: each trial is appended to ``trials.jsonl`` the moment it
-completes (:mod:`graphloc.trial_store`). A rerun into the same folder with the same
+completes (:mod:`graphloc.outputs.trial_store`). A rerun into the same folder with the same
 settings and ``resume=True`` (``--resume``) reuses those trials. On an interrupt the
 results, the report and the figures are written from the trials that finished.
 
@@ -16,7 +16,8 @@ errors and the ATE; the Cramér–Rao bound of batch smoothing on each run
 (``cramer_rao_batch``: the predicted position RMSE over all poses, ``sqrt(mean_k tr P_k)``,
 and at the end, from the information matrix at the true poses, see
 :func:`graphloc.estimators.batch.cramer_rao_bound`); the pose NEES and its verdict
-(:mod:`graphloc.consistency`); per-step wall time (median, p99) and the final solve's time.
+(:mod:`graphloc.evaluation.consistency`); per-step wall time (median, p99) and the final
+solve's time.
 """
 
 from __future__ import annotations
@@ -30,13 +31,14 @@ from typing import Any
 
 import numpy as np
 
-from graphloc import metrics, trial_store
 from graphloc.atomic import ensure_writable_dir, write_text
-from graphloc.consistency import nees_verdict
 from graphloc.errors import GraphlocError
 from graphloc.estimators import ESTIMATOR_NAMES
-from graphloc.report import PAPER_TABLE1, markdown_report
-from graphloc.run_outputs import (
+from graphloc.evaluation import metrics
+from graphloc.evaluation.consistency import nees_verdict
+from graphloc.outputs import trial_store
+from graphloc.outputs.report import PAPER_TABLE1, markdown_report
+from graphloc.outputs.run_folder import (
     dumps_json,
     estimator_metrics,
     feature_statistics,
@@ -336,7 +338,7 @@ def _iter_dask(
 def _figures(
     out: Path, scenario: Any, trials: Sequence[dict], results: dict[str, Any]
 ) -> dict[str, Path]:
-    from graphloc import figures
+    from graphloc.outputs import figures
 
     files: dict[str, Path] = {}
     if not trials:

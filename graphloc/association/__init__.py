@@ -1,0 +1,1 @@
+"""Association: which map features may be seen from a pose, and which measurement is which."""

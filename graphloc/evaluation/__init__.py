@@ -1,0 +1,1 @@
+"""Evaluation: trajectory errors, NEES consistency verdicts, sonar feature quality."""

@@ -1,0 +1,1 @@
+"""Outputs: the Rerun recording and viewer, the run folder, trajectories, reports and figures."""

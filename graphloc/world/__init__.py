@@ -1,0 +1,1 @@
+"""The world: the line map and its file, the robot's motion, the scenario."""
