@@ -2,7 +2,8 @@
 
 Subcommands (each a thin wrapper over one library function):
 
-- ``graphloc run [SCENARIO]``: :func:`graphloc.runner.run_scenario`;
+- ``graphloc run [SCENARIO]``: :func:`graphloc.runner.run`, then
+  :meth:`~graphloc.runner.RunResult.write`;
 - ``graphloc compare [SCENARIO]``: :func:`graphloc.comparison.compare_scenario`;
 - ``graphloc replay RUN.rrd``: :func:`graphloc.outputs.replay.replay`;
 - ``graphloc bench [--quick] [--out FILE]``: :func:`graphloc.bench.run_benchmark`.
@@ -21,9 +22,9 @@ import sys
 import traceback
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import NoReturn
+from typing import Any, NoReturn
 
-from graphloc import __version__
+from graphloc._version import __version__
 from graphloc.errors import GraphlocError
 
 __all__ = ["build_parser", "main"]
@@ -71,24 +72,36 @@ def _jobs(text: str) -> int:
     return value
 
 
+def _progress_bar(enabled: bool, desc: str) -> Any:
+    """A tqdm bar on stderr, shown only on a terminal (the run sets its total)."""
+    from tqdm import tqdm
+
+    return tqdm(
+        desc=desc,
+        unit="step",
+        file=sys.stderr,
+        disable=not (enabled and sys.stderr.isatty()),
+        leave=False,
+        dynamic_ncols=True,
+    )
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
+    from graphloc.atomic import ensure_writable_dir
     from graphloc.estimators import check_name
-    from graphloc.runner import run_scenario
+    from graphloc.runner import resolve_scenario, run
 
     check_name(args.estimator, field="--estimator")
-    result = run_scenario(
-        args.scenario,
-        estimator=args.estimator,
-        seed=args.seed,
-        out_dir=args.out,
-        rerun=not args.no_rerun,
-        progress=not args.quiet,
-        timing=not args.no_timing,
-    )
+    scenario = resolve_scenario(args.scenario)
+    seed = scenario.seed if args.seed is None else args.seed
+    out = args.out or Path("runs") / f"{scenario.name}-{args.estimator}-{seed}"
+    out = ensure_writable_dir(out, field="--out")
+    with _progress_bar(not args.quiet, f"{scenario.name} {args.estimator}") as bar:
+        result = run(scenario, args.estimator, seed, record=not args.no_rerun, progress=bar)
+    files = result.write(out, timing=not args.no_timing)
     print(result.table)
     if not args.quiet:
-        names = ", ".join(sorted(result.files))
-        print(f"\nwrote {result.out_dir}/: {names}")
+        print(f"\nwrote {out}/: {', '.join(sorted(files))}")
     return EXIT_OK
 
 
@@ -157,24 +170,9 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser (subcommands ``run``, ``compare``, ``replay``, ``bench``)."""
-    parser = _Parser(
-        prog="graphloc",
-        description="Line-map robot localization from a rotary sonar and odometry on GTSAM.",
-    )
-    parser.add_argument("--version", action="version", version=f"graphloc {__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
-    sub.required = True
-
+def _add_run(sub: Any) -> None:
     run = sub.add_parser("run", help="localize one simulated run, write recording and summary")
-    run.add_argument(
-        "scenario",
-        nargs="?",
-        type=Path,
-        metavar="SCENARIO",
-        help="scenario TOML file (default: the bundled paper corridor)",
-    )
+    _add_scenario(run)
     run.add_argument(
         "--estimator",
         default="isam2",
@@ -202,14 +200,20 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--quiet", "-q", action="store_true", help="no progress bar, no file list")
     run.set_defaults(handler=_cmd_run)
 
-    cmp_ = sub.add_parser("compare", help="Monte Carlo comparison of every estimator")
-    cmp_.add_argument(
+
+def _add_scenario(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
         "scenario",
         nargs="?",
         type=Path,
         metavar="SCENARIO",
-        help="scenario TOML file (default: the bundled paper corridor)",
+        help="scenario TOML file or bundled name (default: the bundled paper corridor)",
     )
+
+
+def _add_compare(sub: Any) -> None:
+    cmp_ = sub.add_parser("compare", help="Monte Carlo comparison of every estimator")
+    _add_scenario(cmp_)
     cmp_.add_argument(
         "--trials",
         type=_positive_int,
@@ -247,6 +251,8 @@ def build_parser() -> argparse.ArgumentParser:
     cmp_.add_argument("--quiet", "-q", action="store_true", help="no progress bar, no summary")
     cmp_.set_defaults(handler=_cmd_compare)
 
+
+def _add_replay(sub: Any) -> None:
     rep = sub.add_parser("replay", help="open a recording in the Rerun viewer, or screenshot it")
     rep.add_argument("recording", type=Path, metavar="RUN.rrd", help="a run's recording")
     rep.add_argument(
@@ -260,6 +266,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rep.set_defaults(handler=_cmd_replay)
 
+
+def _add_bench(sub: Any) -> None:
     bench = sub.add_parser("bench", help="time every stage beside GTSAM's floor, write JSON")
     bench.add_argument("--quick", action="store_true", help="a reduced set, under a minute")
     bench.add_argument(
@@ -267,6 +275,19 @@ def build_parser() -> argparse.ArgumentParser:
     )
     bench.add_argument("--quiet", "-q", action="store_true", help="no per-row progress")
     bench.set_defaults(handler=_cmd_bench)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser (subcommands ``run``, ``compare``, ``replay``, ``bench``)."""
+    parser = _Parser(
+        prog="graphloc",
+        description="Line-map robot localization from a rotary sonar and odometry on GTSAM.",
+    )
+    parser.add_argument("--version", action="version", version=f"graphloc {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+    for add in (_add_run, _add_compare, _add_replay, _add_bench):
+        add(sub)
     return parser
 
 

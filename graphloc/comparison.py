@@ -36,16 +36,15 @@ from graphloc.errors import GraphlocError
 from graphloc.estimators import ESTIMATOR_NAMES
 from graphloc.evaluation import metrics
 from graphloc.evaluation.consistency import nees_verdict
+from graphloc.evaluation.run_summary import (
+    FeatureStatistics,
+    TrajectoryAccuracy,
+    round_significant,
+)
 from graphloc.outputs import trial_store
 from graphloc.outputs.report import PAPER_TABLE1, markdown_report
-from graphloc.outputs.run_folder import (
-    dumps_json,
-    estimator_metrics,
-    feature_statistics,
-    round_significant,
-    scenario_config,
-)
-from graphloc.runner import localize, resolve_scenario, simulate
+from graphloc.outputs.run_folder import dumps_json, scenario_config
+from graphloc.runner import localize_many, resolve_scenario, simulate
 
 __all__ = [
     "CompareResult",
@@ -99,7 +98,7 @@ def run_trial(
     """
     run = simulate(scenario, seed)
     truth = np.asarray(run.poses_true, dtype=float).reshape(-1, 3)
-    runs = localize(scenario, run, list(names), primary=_PRIMARY if _PRIMARY in names else None)
+    runs = localize_many(run, list(names), primary=_PRIMARY if _PRIMARY in names else None)
     record: dict[str, Any] = {"trial": trial, "seed": seed, "steps": len(run.steps)}
     record["distance_m"] = _r(float(np.sum(np.hypot(*np.diff(truth[:, :2], axis=0).T))))
     ests: dict[str, Any] = {}
@@ -108,7 +107,7 @@ def run_trial(
         if name in _ONLINE and not np.array_equal(r.poses, r.online_poses):
             variants.append((f"{name}_online", r.online_poses, r.online_covariances))
         for key, poses, covs in variants:
-            block = estimator_metrics(poses, covs, truth)
+            block = TrajectoryAccuracy.of(poses, covs, truth).to_dict()
             block["position_error_m"] = [_r(v, 6) for v in metrics.position_errors(poses, truth)]
             block["nees"] = [_r(v, 6) for v in metrics.nees(poses, covs, truth)]
             t = metrics.timing_stats(r.step_s)
@@ -125,9 +124,9 @@ def run_trial(
             {"step": ev.step, "end_step": ev.end_step, "kind": ev.kind, "detail": ev.detail}
             for ev in run.faults
         ]
-    record["features"] = feature_statistics(
+    record["features"] = FeatureStatistics.of(
         run.steps, runs.get(_PRIMARY) or next(iter(runs.values()))
-    )
+    ).to_dict()
     if keep_paths:
         record["paths"] = {
             "truth": truth.round(6).tolist(),

@@ -1,162 +1,134 @@
-"""``graphloc run``: simulate one run, localize it step by step, write what a user opens.
+"""One run: simulate a scenario, localize it step by step, and the whole run computed.
 
-One run: the scenario's world is simulated once (:func:`graphloc.sensing.simulation.simulate_run`,
-one seeded generator); the chosen estimator and dead reckoning (the paper's baseline) are
-fed the same steps in order; the runner, not the estimators, logs to Rerun and times each
-``step`` call. The run folder (recording, trajectories, summary, timings, settings) and
-what in it is byte-identical from run to run: :mod:`graphloc.outputs.run_folder`.
+:func:`simulate` draws a run of a scenario (one seeded generator, see
+:mod:`graphloc.sensing.simulation`); :func:`localize` feeds its steps, in order, to one
+estimator and returns its :class:`~graphloc.estimators.localization.Localization`;
+:func:`run` does both for the chosen estimator with dead reckoning (the paper's baseline)
+beside it, records the run for the Rerun viewer, and computes its figures. Nothing here
+writes a file: :meth:`RunResult.write` writes the run folder
+(:mod:`graphloc.outputs.run_folder`).
 
-The estimators start from the true start pose perturbed by a draw from their own prior
-(:func:`initial_estimate`), so that their start is as uncertain as they are told.
+The estimators start from :attr:`SimulatedRun.initial_pose`, the true start perturbed by
+a draw from their own prior, so that their start is as uncertain as they are told. The
+runner, not the estimators, times each ``step`` call and sends what it returns to the
+logger.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
-import sys
 import time
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import gtsam
 import numpy as np
 
-from graphloc.atomic import ensure_writable_dir
-from graphloc.errors import GraphlocError
-from graphloc.estimators import check_name
+from graphloc import estimators
+from graphloc.config import EstimatorsConfig
+from graphloc.errors import FieldError, GraphlocError
+from graphloc.estimators.base import Estimator, StepEstimate
+from graphloc.estimators.localization import Localization
 from graphloc.evaluation import metrics
+from graphloc.evaluation.run_summary import RunSummary, summarize_run
 from graphloc.measurements import StepData
 from graphloc.outputs.recording import NullLogger, RerunLogger
+from graphloc.outputs.report import format_run_table
 from graphloc.outputs.run_folder import write_run_folder
+from graphloc.sensing.simulation import SimulatedRun, simulate_run
+from graphloc.world.scenario import (
+    Scenario,
+    bundled_datasets_dir,
+    default_scenario_path,
+    load_scenario,
+)
 
 __all__ = [
-    "EstimatorRun",
+    "BASELINE",
     "RunResult",
-    "initial_estimate",
+    "bundled_scenarios",
     "localize",
+    "localize_many",
     "resolve_scenario",
-    "run_scenario",
+    "run",
     "simulate",
 ]
 
+#: Dead reckoning, run beside every estimator as the paper's baseline.
 BASELINE = "odometry"
 
+ScenarioLike = Scenario | str | Path | None
+"""A ``Scenario``, a bundled scenario's name (``"corridor"``), a scenario file, or ``None``
+(the bundled paper corridor)."""
 
-@dataclass(frozen=True)
-class EstimatorRun:
-    """One estimator's output over one run.
 
-    Attributes
-    ----------
-    name
-        Estimator name.
-    online_poses, online_covariances
-        ``(n, 3)`` world poses and ``(n, 3, 3)`` body-tangent covariances returned by
-        ``step`` (the causal estimate of the newest pose at each step).
-    poses, covariances
-        The final trajectory from ``finish`` (smoothed for the smoothers).
-    step_s
-        ``(n,)`` wall time of each ``step`` call, seconds.
-    finish_s
-        Wall time of ``finish``, seconds.
-    n_accepted, n_gated, n_ambiguous
-        ``(n,)`` feature counts per step.
-    nis_mean
-        ``(n,)`` mean NIS of the step's matches (``nan`` without a match).
-    kidnap_steps
-        Steps at which a kidnapping was declared.
+def bundled_scenarios() -> tuple[str, ...]:
+    """The names of the bundled scenarios (``datasets/scenarios/<name>.toml``)."""
+    return tuple(sorted(p.stem for p in (bundled_datasets_dir() / "scenarios").glob("*.toml")))
+
+
+def resolve_scenario(scenario: ScenarioLike) -> Scenario:
+    """A ``Scenario`` from a ``Scenario``, a bundled name, a scenario file, or ``None``.
+
+    Raises
+    ------
+    GraphlocError
+        For a file that does not exist or is a folder (naming it, and the bundled names
+        when it could have been one), or a bad scenario file.
     """
-
-    name: str
-    online_poses: np.ndarray
-    online_covariances: np.ndarray
-    poses: np.ndarray
-    covariances: np.ndarray
-    step_s: np.ndarray
-    finish_s: float
-    n_accepted: np.ndarray
-    n_gated: np.ndarray
-    n_ambiguous: np.ndarray
-    nis_mean: np.ndarray
-    kidnap_steps: tuple[int, ...] = ()
-
-
-@dataclass(frozen=True)
-class RunResult:
-    """What :func:`run_scenario` produced."""
-
-    scenario: str
-    seed: int
-    out_dir: Path | None
-    poses_true: np.ndarray
-    estimators: Mapping[str, EstimatorRun]
-    summary: Mapping[str, Any]
-    table: str
-    files: Mapping[str, Path] = field(default_factory=dict)
-
-
-def resolve_scenario(scenario: Any) -> Any:
-    """A ``Scenario`` from a ``Scenario``, a path to a scenario file, or ``None`` (default)."""
-    from graphloc.world.scenario import default_scenario_path, load_scenario
-
     if scenario is None:
         return load_scenario(default_scenario_path())
+    if isinstance(scenario, Scenario):
+        return scenario
     if isinstance(scenario, str | Path):
         path = Path(scenario)
         if path.is_dir():
             raise GraphlocError("is a folder, not a scenario file", path=path)
-        if not path.is_file():
-            raise GraphlocError("scenario file not found", path=path)
-        return load_scenario(path)
-    return scenario
+        if path.is_file():
+            return load_scenario(path)
+        bundled = bundled_datasets_dir() / "scenarios" / f"{path.name}.toml"
+        if path.parent == Path(".") and not path.suffix and bundled.is_file():
+            return load_scenario(bundled)
+        names = ", ".join(bundled_scenarios())
+        raise GraphlocError(f"scenario file not found (bundled scenarios: {names})", path=path)
+    raise GraphlocError(
+        f"a scenario is a Scenario, a bundled name or a file, not {type(scenario).__name__}",
+        field="scenario",
+    )
 
 
-def _make_estimator(name: str, scenario: Any) -> Any:
-    from graphloc import estimators
+def simulate(scenario: ScenarioLike = None, seed: int | None = None) -> SimulatedRun:
+    """Simulate one run of a scenario, faults included.
 
-    return estimators.create(name, scenario)
-
-
-@dataclass(frozen=True)
-class _Run:
-    steps: tuple[StepData, ...]
-    poses_true: np.ndarray
-    initial_pose: np.ndarray
-    faults: tuple[Any, ...] = ()
-
-
-def initial_estimate(pose_true: np.ndarray, cov0: np.ndarray, seed: int) -> np.ndarray:
-    """The start pose the estimators are given: the truth perturbed by the prior.
-
-    ``x̂₀ = x₀ · Exp(e)⁻¹`` with ``e ~ N(0, P₀)``, so ``x̂₀.localCoordinates(x₀) = e``:
-    the prior ``(x̂₀, P₀)`` is then exactly as uncertain as it claims, which a Monte Carlo
-    consistency test needs. The draw comes from its own stream,
-    ``SeedSequence(seed, spawn_key=(3,))``, beside the simulation's.
+    Parameters
+    ----------
+    scenario
+        A ``Scenario``, a bundled name, a scenario file, or ``None`` (the paper corridor).
+    seed
+        The run's seed (default: the scenario's).
     """
-    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(3,)))
-    e = rng.multivariate_normal(np.zeros(3), np.asarray(cov0, dtype=float))
-    x0 = gtsam.Pose2(float(pose_true[0]), float(pose_true[1]), float(pose_true[2]))
-    est = x0.compose(gtsam.Pose2.Expmap(e).inverse())
-    return np.array([est.x(), est.y(), est.theta()])
+    return simulate_run(resolve_scenario(scenario), seed=seed)
 
 
-def simulate(scenario: Any, seed: int) -> _Run:
-    """Simulate a run (faults included, see ``simulate_run``) and draw the start estimate."""
-    from graphloc.sensing.simulation import simulate_run
+def _estimator_config(
+    run: SimulatedRun, config: EstimatorsConfig | Mapping[str, Any] | None
+) -> EstimatorsConfig:
+    """The scenario's estimator settings, replaced or overridden field by field."""
+    if config is None:
+        return run.scenario.estimators
+    if isinstance(config, EstimatorsConfig):
+        return config
+    try:
+        return dataclasses.replace(run.scenario.estimators, **dict(config))
+    except FieldError as err:
+        raise GraphlocError(err.message, field=f"estimators.{err.field}") from None
+    except TypeError as err:
+        raise GraphlocError(str(err), field="estimators") from None
 
-    run = simulate_run(scenario, seed=seed)
-    truth = np.asarray(run.poses_true, dtype=float).reshape(-1, 3)
-    x0 = initial_estimate(truth[0], scenario.estimators.initial_covariance, seed)
-    return _Run(tuple(run.steps), truth, x0, tuple(getattr(run, "fault_events", ())))
 
-
-def _initial_pose(run: Any) -> np.ndarray:
-    return np.asarray(getattr(run, "initial_pose", run.poses_true[0]), dtype=float)
-
-
-def _solver_guard(call: Any, *args: Any, name: str, scenario: Any, step: int | None) -> Any:
+def _solver_guard(call: Callable[..., Any], *args: Any, name: str, file: Any, step: int | None):
     """Call an estimator; a graph GTSAM cannot solve becomes the project's error.
 
     GTSAM raises ``RuntimeError`` ("Indeterminate linear system") when the graph is too
@@ -166,14 +138,13 @@ def _solver_guard(call: Any, *args: Any, name: str, scenario: Any, step: int | N
     no longer positive definite) name their field; here they gain the scenario's file.
     Both come out as ``file: estimators.<name>: ...``.
     """
-    path = getattr(scenario, "file", None)
     try:
         return call(*args)
     except GraphlocError as err:
         # Only the settings' errors gain the file (bad step data is not the file's fault).
-        if err.path is not None or path is None or not str(err.field).startswith("estimators"):
+        if err.path is not None or file is None or not str(err.field).startswith("estimators"):
             raise
-        raise GraphlocError(err.message, path=path, field=err.field) from None
+        raise GraphlocError(err.message, path=file, field=err.field) from None
     except RuntimeError as err:
         if "ndeterminate" not in str(err):
             raise
@@ -181,224 +152,296 @@ def _solver_guard(call: Any, *args: Any, name: str, scenario: Any, step: int | N
         raise GraphlocError(
             f"{name} could not solve the graph {where}: it is indeterminate (too poorly "
             "conditioned); check initial_sigma_*, the odometry noise and the map prior",
-            path=path,
+            path=file,
             field=f"estimators.{name}",
         ) from None
 
 
-def localize(
-    scenario: Any,
-    run: Any,
+class _Track:
+    """One estimator's per-step outputs as a run goes (the rows of its Localization)."""
+
+    def __init__(self) -> None:
+        self.poses: list[np.ndarray] = []
+        self.covariances: list[np.ndarray] = []
+        self.step_s: list[float] = []
+        self.counts: list[tuple[int, int, int]] = []
+        self.nis_mean: list[float] = []
+
+    def add(self, s: StepEstimate, elapsed_s: float) -> None:
+        self.poses.append(np.asarray(s.pose, dtype=float))
+        self.covariances.append(np.asarray(s.covariance, dtype=float))
+        self.step_s.append(elapsed_s)
+        self.counts.append((s.n_accepted, s.n_gated, s.n_ambiguous))
+        nis = np.asarray(s.nis, dtype=float)
+        self.nis_mean.append(float(np.mean(nis)) if nis.size else math.nan)
+
+    def localization(self, name: str, trajectory: Any, finish_s: float) -> Localization:
+        n = len(self.poses)
+        counts = np.asarray(self.counts, dtype=int).reshape(n, 3)
+        return Localization(
+            name=name,
+            online_poses=np.asarray(self.poses).reshape(n, 3),
+            online_covariances=np.asarray(self.covariances).reshape(n, 3, 3),
+            poses=np.asarray(trajectory.poses, dtype=float).reshape(n, 3),
+            covariances=np.asarray(trajectory.covariances, dtype=float).reshape(n, 3, 3),
+            step_s=np.asarray(self.step_s, dtype=float),
+            finish_s=finish_s,
+            n_accepted=counts[:, 0].copy(),
+            n_gated=counts[:, 1].copy(),
+            n_ambiguous=counts[:, 2].copy(),
+            nis_mean=np.asarray(self.nis_mean, dtype=float),
+            kidnap_steps=tuple(getattr(trajectory, "kidnap_steps", ())),
+        )
+
+
+def _log_step_events(log: NullLogger, name: str, data: StepData, s: StepEstimate) -> None:
+    """The step's gate rejections and kidnapping, as text log lines."""
+    if s.n_gated or s.n_ambiguous:
+        what = [f"gated out {s.n_gated}"] if s.n_gated else []
+        what += [f"rejected {s.n_ambiguous} as ambiguous"] if s.n_ambiguous else []
+        log.log_event(
+            f"step {data.index}: {name} {' and '.join(what)} of {len(data.features)} features",
+            level="WARN",
+        )
+    if s.kidnap_detected:
+        log.log_event(f"step {data.index}: {name} detected a kidnapping", "ERROR")
+
+
+def _feed_step(
+    ests: Mapping[str, Estimator],
+    tracks: Mapping[str, _Track],
+    data: StepData,
+    *,
+    log: NullLogger,
+    primary: str,
+    file: Any,
+) -> None:
+    """One stop through every estimator, timed, and what they returned to the logger."""
+    log.set_step(data.index)
+    if data.pose_true is not None:
+        log.log_truth(data.pose_true)
+    prim = None
+    for name, est in ests.items():
+        t0 = time.perf_counter()
+        s = _solver_guard(est.step, data, name=name, file=file, step=data.index)
+        tracks[name].add(s, time.perf_counter() - t0)
+        log.log_estimate(name, s.pose, s.covariance)
+        _log_step_events(log, name, data, s)
+        if name == primary:
+            prim = s
+    if prim is not None:
+        log.log_scan(prim.pose, data.scan)
+        log.log_features(prim.pose, data.features, prim.associations, ests[primary].world_map)
+    if data.scan is None and data.index > 0:
+        log.log_event(f"step {data.index}: no sonar sweep (dropout)", level="WARN")
+
+
+def localize_many(
+    run: SimulatedRun,
     names: Sequence[str],
     *,
+    config: EstimatorsConfig | Mapping[str, Any] | None = None,
     logger: NullLogger | None = None,
     primary: str | None = None,
     progress: Any = None,
-) -> dict[str, EstimatorRun]:
-    """Feed every step of a simulated run to each named estimator, in step order.
+) -> dict[str, Localization]:
+    """Feed every step of a run to each named estimator, in step order.
 
     Parameters
     ----------
-    scenario
-        The scenario (its estimator settings and map).
     run
-        A ``SimulatedRun`` (``steps``, ``poses_true``).
+        A simulated run (its scenario gives the map and the settings).
     names
         Estimators to run; each gets its own instance and the same steps.
+    config
+        Estimator settings for all of them: an ``EstimatorsConfig``, or a mapping of its
+        fields to change from the scenario's (default: the scenario's).
     logger
         Receives poses, scans, features and events per step (default: nothing logged).
     primary
         The estimator whose pose places the scan and features in the recording
         (default: the first name).
     progress
-        An object with ``update(n)`` (a tqdm bar), advanced once per step.
+        A tqdm-like bar: ``reset(total)`` with the number of steps, then ``update(1)``
+        per step.
     """
+    for name in names:
+        estimators.check_name(name, field="estimator")
     log = logger if logger is not None else NullLogger()
-    primary = primary or names[0]
-    cov0 = np.asarray(scenario.estimators.initial_covariance, dtype=float)
-    x0 = _initial_pose(run)
-    pose0 = gtsam.Pose2(float(x0[0]), float(x0[1]), float(x0[2]))
-    ests = {n: _make_estimator(n, scenario) for n in names}
+    sc, file = run.scenario, run.scenario.file
+    cfg = _estimator_config(run, config)
+    ests = {n: estimators.create(n, sc.world_map, cfg, sonar=sc.sonar) for n in names}
     for name, e in ests.items():
-        _solver_guard(e.initialize, pose0, cov0, name=name, scenario=scenario, step=0)
-    steps: Sequence[StepData] = run.steps
-    n = len(steps)
-    out: dict[str, dict[str, list]] = {
-        name: {k: [] for k in ("pose", "cov", "t", "acc", "gated", "amb", "nis")} for name in names
-    }
-    world_map = scenario.world_map
-    for data in steps:
-        log.set_step(data.index)
-        if data.pose_true is not None:
-            log.log_truth(data.pose_true)
-        prim = None
-        for name, est in ests.items():
-            t0 = time.perf_counter()
-            s = _solver_guard(est.step, data, name=name, scenario=scenario, step=data.index)
-            dt = time.perf_counter() - t0
-            rec = out[name]
-            rec["pose"].append(np.asarray(s.pose, dtype=float))
-            rec["cov"].append(np.asarray(s.covariance, dtype=float))
-            rec["t"].append(dt)
-            rec["acc"].append(s.n_accepted)
-            rec["gated"].append(s.n_gated)
-            rec["amb"].append(s.n_ambiguous)
-            nis = np.asarray(s.nis, dtype=float)
-            rec["nis"].append(float(np.mean(nis)) if nis.size else math.nan)
-            log.log_estimate(name, s.pose, s.covariance)
-            if name == primary:
-                prim = s
-            if s.n_gated or s.n_ambiguous:
-                what = [f"gated out {s.n_gated}"] if s.n_gated else []
-                what += [f"rejected {s.n_ambiguous} as ambiguous"] if s.n_ambiguous else []
-                log.log_event(
-                    f"step {data.index}: {name} {' and '.join(what)} "
-                    f"of {len(data.features)} features",
-                    level="WARN",
-                )
-            if getattr(s, "kidnap_detected", False):
-                log.log_event(f"step {data.index}: {name} detected a kidnapping", "ERROR")
-        if prim is not None:
-            log.log_scan(prim.pose, data.scan)
-            log.log_features(prim.pose, data.features, prim.associations, world_map)
-        if data.scan is None and data.index > 0:
-            log.log_event(f"step {data.index}: no sonar sweep (dropout)", level="WARN")
+        _solver_guard(
+            e.initialize, run.initial_pose, run.initial_covariance, name=name, file=file, step=0
+        )
+    tracks = {n: _Track() for n in names}
+    if progress is not None:
+        progress.reset(total=len(run.steps))
+    for data in run.steps:
+        _feed_step(ests, tracks, data, log=log, primary=primary or names[0], file=file)
         if progress is not None:
             progress.update(1)
-    result: dict[str, EstimatorRun] = {}
+    out = {}
     for name, est in ests.items():
         t0 = time.perf_counter()
-        traj = _solver_guard(est.finish, name=name, scenario=scenario, step=None)
-        finish_s = time.perf_counter() - t0
-        rec = out[name]
-        result[name] = EstimatorRun(
-            name=name,
-            online_poses=np.asarray(rec["pose"]).reshape(n, 3),
-            online_covariances=np.asarray(rec["cov"]).reshape(n, 3, 3),
-            poses=np.asarray(traj.poses, dtype=float).reshape(n, 3),
-            covariances=np.asarray(traj.covariances, dtype=float).reshape(n, 3, 3),
-            step_s=np.asarray(rec["t"], dtype=float),
-            finish_s=finish_s,
-            n_accepted=np.asarray(rec["acc"], dtype=int),
-            n_gated=np.asarray(rec["gated"], dtype=int),
-            n_ambiguous=np.asarray(rec["amb"], dtype=int),
-            nis_mean=np.asarray(rec["nis"], dtype=float),
-            kidnap_steps=tuple(getattr(traj, "kidnap_steps", ())),
+        traj = _solver_guard(est.finish, name=name, file=file, step=None)
+        out[name] = tracks[name].localization(name, traj, time.perf_counter() - t0)
+    return out
+
+
+def localize(
+    run: SimulatedRun,
+    estimator: str = "isam2",
+    config: EstimatorsConfig | Mapping[str, Any] | None = None,
+) -> Localization:
+    """Localize a simulated run with one estimator, step by step.
+
+    Parameters
+    ----------
+    run
+        A run from :func:`simulate`.
+    estimator
+        ``odometry``, ``ekf``, ``isam2``, ``batch`` or ``fixed_lag``.
+    config
+        An ``EstimatorsConfig``, or a mapping of its fields to change from the
+        scenario's (e.g. ``{"gate_probability": 0.95}``); default: the scenario's.
+
+    Returns
+    -------
+    Localization
+        Its online estimates and its final trajectory (smoothed for the smoothers).
+    """
+    return localize_many(run, [estimator], config=config)[estimator]
+
+
+@dataclass(frozen=True, eq=False)
+class RunResult:
+    """One computed run: the simulation, each estimator's output, the figures, the recording.
+
+    Attributes
+    ----------
+    run
+        The simulated run (its scenario carries the seed used).
+    estimator
+        The estimator the run was made for.
+    localizations
+        Dead reckoning's and the estimator's outputs, in the order of the outputs.
+    summary
+        The run's figures (what ``summary.json`` and the table hold).
+    recording
+        The Rerun recording's bytes, ``None`` when the run was computed without one.
+    """
+
+    run: SimulatedRun
+    estimator: str
+    localizations: Mapping[str, Localization]
+    summary: RunSummary
+    recording: bytes | None = None
+
+    @property
+    def poses_true(self) -> np.ndarray:
+        """``(n, 3)`` the true poses ``[x_m, y_m, θ_rad]``."""
+        return self.run.poses_true
+
+    @property
+    def table(self) -> str:
+        """The paper's Table 1 for this run, as the terminal and ``summary.md`` show it."""
+        return format_run_table(self.summary)
+
+    def write(self, out_dir: str | Path, *, timing: bool = True) -> dict[str, Path]:
+        """Write the run folder (as ``graphloc run`` does); the files written, by name.
+
+        ``timing=False`` leaves the wall times out of ``summary.json`` (byte-reproducible);
+        they always go to ``timing.json``.
+        """
+        from graphloc.atomic import ensure_writable_dir
+
+        out = ensure_writable_dir(Path(out_dir), field="out_dir")
+        return write_run_folder(
+            out,
+            self.run,
+            self.localizations,
+            self.summary,
+            estimator=self.estimator,
+            recording=self.recording,
+            timing=timing,
         )
-    return result
 
 
-def _progress_bar(total: int, enabled: bool, desc: str) -> Any:
-    from tqdm import tqdm
+def _record_run(
+    logger: NullLogger, run: SimulatedRun, estimator: str, locs: Mapping[str, Localization]
+) -> None:
+    """What the recording holds beside the steps: the faults, the paths, the series."""
+    truth = np.asarray(run.poses_true, dtype=float).reshape(-1, 3)
+    steps_idx = np.array([s.index for s in run.steps])
+    logger.log_path("truth", truth)
+    for name, r in locs.items():
+        logger.log_path(name, r.poses)
+        logger.log_series(
+            name,
+            steps_idx,
+            position_error_m=metrics.position_errors(r.online_poses, truth),
+            heading_error_rad=metrics.heading_errors(r.online_poses, truth),
+            nees=metrics.nees(r.online_poses, r.online_covariances, truth),
+            nis=r.nis_mean,
+            step_ms=r.step_s * 1e3,
+        )
 
-    return tqdm(
-        total=total,
-        desc=desc,
-        unit="step",
-        file=sys.stderr,
-        disable=not (enabled and sys.stderr.isatty()),
-        leave=False,
-        dynamic_ncols=True,
-    )
+
+def _start_recording(run: SimulatedRun, estimator: str, record: bool) -> NullLogger:
+    sc = run.scenario
+    if not record:
+        return NullLogger()
+    logger = RerunLogger(sc.world_map, recording_name=f"{sc.name} {estimator} seed {sc.seed}")
+    logger.log_map(sc.world_map)
+    logger.set_step(0)
+    logger.log_event(f"{sc.name}: {len(run.steps)} steps, seed {sc.seed}, estimator {estimator}")
+    for ev in run.faults:
+        logger.set_step(ev.step)
+        logger.log_event(f"fault at step {ev.step}: {ev.kind}: {ev.detail}", level="WARN")
+    return logger
 
 
-def run_scenario(
-    scenario: Any = None,
+def run(
+    scenario: ScenarioLike = None,
     estimator: str = "isam2",
     seed: int | None = None,
-    out_dir: str | Path | None = None,
-    rerun: bool = True,
-    progress: bool = True,
-    timing: bool = True,
+    *,
+    config: EstimatorsConfig | Mapping[str, Any] | None = None,
+    record: bool = True,
+    progress: Any = None,
 ) -> RunResult:
-    """Simulate and localize one run, write its files, return everything.
+    """Simulate and localize one run, with dead reckoning beside; writes nothing.
 
     Parameters
     ----------
     scenario
-        A ``Scenario``, a scenario file, or ``None`` for the bundled corridor.
+        A ``Scenario``, a bundled name, a scenario file, or ``None`` (the paper corridor).
     estimator
-        The estimator to run (``isam2`` by default); dead reckoning always runs beside it.
+        The estimator to run (``isam2`` by default).
     seed
         The run's seed (default: the scenario's).
-    out_dir
-        Output folder (default ``runs/<scenario>-<estimator>-<seed>``); ``None`` with
-        ``rerun=False`` still writes to the default folder.
-    rerun
-        Write the Rerun recording ``run.rrd``.
+    config
+        Estimator settings (see :func:`localize`).
+    record
+        Record the run for the Rerun viewer (:attr:`RunResult.recording`).
     progress
-        Show a progress bar on stderr (only when it is a terminal).
-    timing
-        Put per-step times (``step_ms``) into ``summary.json`` (they always go to
-        ``timing.json``); ``False`` makes ``summary.json`` reproducible byte for byte.
+        A tqdm-like bar (see :func:`localize_many`).
 
     Raises
     ------
     GraphlocError
-        For a missing or bad scenario, an unknown estimator, an unwritable folder.
+        For a missing or bad scenario, an unknown estimator, a graph that cannot be solved.
     """
-    check_name(estimator, field="estimator")
-    sc = resolve_scenario(scenario)
-    seed = int(sc.seed if seed is None else seed)
-    out = Path(out_dir) if out_dir is not None else Path("runs") / f"{sc.name}-{estimator}-{seed}"
-    out = ensure_writable_dir(out, field="--out")
+    estimators.check_name(estimator, field="estimator")
+    sim = simulate(scenario, seed)
     names = [estimator] + ([BASELINE] if estimator != BASELINE else [])
-
-    run = simulate(sc, seed)
-    steps = run.steps
-    poses_true = np.asarray(run.poses_true, dtype=float).reshape(-1, 3)
-    files: dict[str, Path] = {}
-    logger: NullLogger = (
-        RerunLogger(
-            out / "run.rrd", sc.world_map, recording_name=f"{sc.name} {estimator} seed {seed}"
-        )
-        if rerun
-        else NullLogger()
+    logger = _start_recording(sim, estimator, record)
+    locs = localize_many(
+        sim, names, config=config, logger=logger, primary=estimator, progress=progress
     )
-    bar = _progress_bar(len(steps), progress, f"{sc.name} {estimator}")
-    try:
-        logger.log_map(sc.world_map)
-        logger.set_step(0)
-        logger.log_event(f"{sc.name}: {len(steps)} steps, seed {seed}, estimator {estimator}")
-        for ev in run.faults:
-            logger.set_step(ev.step)
-            logger.log_event(f"fault at step {ev.step}: {ev.kind}: {ev.detail}", level="WARN")
-        runs = localize(sc, run, names, logger=logger, primary=estimator, progress=bar)
-        steps_idx = np.array([s.index for s in steps])
-        logger.log_path("truth", poses_true)
-        for name, r in runs.items():
-            logger.log_path(name, r.poses)
-            logger.log_series(
-                name,
-                steps_idx,
-                position_error_m=metrics.position_errors(r.online_poses, poses_true),
-                heading_error_rad=metrics.heading_errors(r.online_poses, poses_true),
-                nees=metrics.nees(r.online_poses, r.online_covariances, poses_true),
-                nis=r.nis_mean,
-                step_ms=r.step_s * 1e3,
-            )
-        logger.close()
-    except BaseException:
-        if isinstance(logger, RerunLogger):
-            logger.abort()
-        raise
-    finally:
-        bar.close()
-    if rerun:
-        files["run.rrd"] = out / "run.rrd"
-
-    ordered = [BASELINE] + [n for n in names if n != BASELINE]
-    summary, table, written = write_run_folder(
-        out, sc, seed, run, runs, ordered, estimator=estimator, rerun=rerun, timing=timing
-    )
-    files.update(written)
-    return RunResult(
-        scenario=sc.name,
-        seed=seed,
-        out_dir=out,
-        poses_true=poses_true,
-        estimators=runs,
-        summary=summary,
-        table=table,
-        files=files,
-    )
+    ordered = {n: locs[n] for n in [BASELINE] + [n for n in names if n != BASELINE]}
+    _record_run(logger, sim, estimator, ordered)
+    summary = summarize_run(sim, ordered, list(ordered), primary=estimator)
+    return RunResult(sim, estimator, ordered, summary, logger.close())

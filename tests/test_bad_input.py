@@ -20,7 +20,7 @@ import pytest
 
 from graphloc import cli
 from graphloc.cli import main
-from graphloc.runner import run_scenario
+from graphloc.runner import run
 from graphloc.world.scenario import bundled_datasets_dir
 
 # A 12 m x 3 m room with a partition wall from the floor up to y = 1.5 at x = 6.
@@ -280,10 +280,8 @@ CASES = [
 @pytest.fixture(scope="module")
 def recording_bytes(tmp_path_factory) -> bytes:
     """A real recording of a short run, to cut short."""
-    out = tmp_path_factory.mktemp("rec")
     short = bundled_datasets_dir() / "scenarios" / "corridor_short.toml"
-    run_scenario(short, "ekf", out_dir=out, progress=False)
-    return (out / "run.rrd").read_bytes()
+    return run(short, "ekf").recording
 
 
 def snapshot(root: Path) -> dict[str, bytes]:

@@ -15,7 +15,7 @@ from graphloc.cli import main
 from graphloc.comparison import compare_scenario
 from graphloc.outputs import entities
 from graphloc.outputs.trajectory_io import read_tum
-from graphloc.runner import run_scenario
+from graphloc.runner import run
 from graphloc.world.scenario import bundled_datasets_dir
 
 SHORT = bundled_datasets_dir() / "scenarios" / "corridor_short.toml"
@@ -35,8 +35,7 @@ def cli_run(tmp_path_factory):
 @pytest.fixture(scope="module")
 def lib_run(tmp_path_factory):
     """The same run through the library, with timings, no recording."""
-    out = tmp_path_factory.mktemp("lib") / "run"
-    return run_scenario(SHORT, seed=SEED, out_dir=out, rerun=False, progress=False)
+    return run(SHORT, seed=SEED, record=False)
 
 
 def test_run_writes_every_file(cli_run):
@@ -48,7 +47,10 @@ def test_run_writes_every_file(cli_run):
 
 def test_summary_keys(cli_run, lib_run):
     summary = json.loads((cli_run / "summary.json").read_text())
-    assert list(summary)[:5] == ["scenario", "seed", "steps", "distance_m", "estimators"]
+    assert list(summary)[:6] == [
+        "schema_version", "scenario", "seed", "steps", "distance_m", "estimators"
+    ]  # fmt: skip
+    assert summary["schema_version"] == 1
     assert summary["scenario"] == "corridor_short" and summary["seed"] == SEED
     assert summary["steps"] == len(lib_run.poses_true)
     assert summary["distance_m"] == pytest.approx(29.0, abs=1.0)
@@ -57,7 +59,7 @@ def test_summary_keys(cli_run, lib_run):
         assert set(est["end_error"]) == {"x_m", "y_m", "theta_rad"}
         assert {"ate_rmse_m", "nees_mean"} <= set(est)
         assert "step_ms" not in est  # --no-timing
-        assert set(lib_run.summary["estimators"][name]["step_ms"]) == {"median", "p99"}
+        assert set(lib_run.summary.to_dict()["estimators"][name]["step_ms"]) == {"median", "p99"}
     f = summary["features"]
     assert {"extracted", "associated", "gated_out", "classification"} <= set(f)
     assert f["associated"] + f["gated_out"] + f["ambiguous"] == f["extracted"]
@@ -70,7 +72,7 @@ def test_tum_files_hold_the_runs_poses(cli_run, lib_run):
     for name in ("isam2", "odometry"):
         t, poses = read_tum(cli_run / f"{name}.tum")
         np.testing.assert_array_equal(t, np.arange(len(truth)))
-        est = lib_run.estimators[name].poses
+        est = lib_run.localizations[name].poses
         np.testing.assert_allclose(poses[:, :2], est[:, :2], atol=2e-9)
         dtheta = np.angle(np.exp(1j * (poses[:, 2] - est[:, 2])))
         np.testing.assert_allclose(dtheta, 0.0, atol=1e-8)
@@ -94,7 +96,7 @@ def test_same_seed_gives_identical_files(cli_run, lib_run, tmp_path):
     for name in ("summary.json", "summary.md", "truth.tum", "isam2.tum", "odometry.tum"):
         assert (again / name).read_bytes() == (cli_run / name).read_bytes(), name
     # With timings, summary.json differs from the reproducible one only in step_ms.
-    timed = json.loads(lib_run.files["summary.json"].read_text())
+    timed = json.loads((lib_run.write(tmp_path / "lib"))["summary.json"].read_text())
     for est in timed["estimators"].values():
         del est["step_ms"], est["finish_ms"]
     assert timed == json.loads((cli_run / "summary.json").read_text())

@@ -16,7 +16,7 @@ import pytest
 from graphloc.estimators.batch import cramer_rao_bound
 from graphloc.evaluation import metrics
 from graphloc.outputs.report import PAPER_TABLE1
-from graphloc.runner import localize, simulate
+from graphloc.runner import localize_many, simulate
 from graphloc.world.scenario import default_scenario_path, load_scenario
 
 SEEDS = range(2007, 2015)
@@ -28,7 +28,7 @@ def runs():
     out = []
     for seed in SEEDS:
         run = simulate(sc, seed)
-        res = localize(sc, run, ["odometry", "ekf", "isam2", "batch"])
+        res = localize_many(run, ["odometry", "ekf", "isam2", "batch"])
         P = cramer_rao_bound(
             sc.world_map,
             sc.estimators,

@@ -18,14 +18,15 @@ import gtsam
 import numpy as np
 import pytest
 
-from graphloc import estimators
+from graphloc import estimators, runner
 from graphloc.comparison import aggregate, run_trial
 from graphloc.config import FaultsConfig
 from graphloc.config_loader import section_from_table
 from graphloc.errors import GraphlocError
+from graphloc.evaluation.run_summary import RunSummary
 from graphloc.measurements import Feature, FeatureKind, StepData
 from graphloc.outputs.report import format_run_table, markdown_report
-from graphloc.runner import run_scenario, simulate
+from graphloc.runner import simulate
 from graphloc.sensing.faults import apply_faults
 from graphloc.world.scenario import bundled_datasets_dir, load_scenario
 
@@ -163,14 +164,15 @@ def test_kidnapping_is_declared_after_the_configured_run_of_suspicious_steps(nam
 @pytest.mark.parametrize("fault", [*RECOVERING, "kidnap"])
 def test_summary_and_table_say_what_happened(fault, tmp_path):
     sc = load_scenario(SCENARIOS / f"faults_{fault}.toml")
-    res = run_scenario(sc, "ekf", out_dir=tmp_path, rerun=False, progress=False, timing=False)
+    res = runner.run(sc, "ekf", record=False)
+    res.write(tmp_path, timing=False)
     summary = json.loads((tmp_path / "summary.json").read_text())
     (ev,) = summary["faults"]
     o = outcome(fault)
     want = _event(o, fault)
     assert (ev["kind"], ev["step"], ev["end_step"]) == (fault, want.step, want.end_step)
     assert ev["detail"] == want.detail
-    table = format_run_table(summary)
+    table = format_run_table(RunSummary.from_dict(summary))
     assert f"{fault}: {want.detail}" in table and table == res.table
     kidnaps = summary["estimators"]["ekf"].get("kidnap_steps", [])
     if fault == "kidnap":
@@ -259,7 +261,7 @@ def test_the_recording_logs_the_fault_and_the_detection_at_their_steps(tmp_path)
     from graphloc.outputs import entities
 
     sc = load_scenario(SCENARIOS / "faults_kidnap.toml")
-    run_scenario(sc, "ekf", out_dir=tmp_path, progress=False, timing=False)
+    runner.run(sc, "ekf").write(tmp_path, timing=False)
     events = []
     for chunk in RrdReader(tmp_path / "run.rrd").stream().to_chunks():
         if chunk.entity_path == "/" + entities.EVENTS:

@@ -144,7 +144,7 @@ def test_simulated_run_applies_faults_without_disturbing_the_clean_draws() -> No
         ),
         sense=sense,
     )
-    assert [e.kind for e in faulty.fault_events] == ["kidnap", "slip"]
+    assert [e.kind for e in faulty.faults] == ["kidnap", "slip"]
     assert len(faulty.steps) == len(clean.steps) - 2
     np.testing.assert_array_equal(faulty.poses_true, np.delete(clean.poses_true, [5, 6], axis=0))
     for a, b in zip(clean.steps[:5], faulty.steps[:5], strict=True):

@@ -36,7 +36,7 @@ def _fake_run(path, n_steps=12, names=("odometry", "isam2")):
         ends=np.array([[20.0, -1.0], [20.0, 1.0]]),
         corner_points=np.array([[20.0, 1.0]]),
     )
-    logger = rec.RerunLogger(path, world, recording_name="fake")
+    logger = rec.RerunLogger(world, recording_name="fake")
     logger.log_map(world)
     b = np.linspace(-math.pi, math.pi, 200, endpoint=False)
     for k in range(n_steps):
@@ -65,7 +65,7 @@ def _fake_run(path, n_steps=12, names=("odometry", "isam2")):
     for n in names:
         logger.log_series(n, steps, **{s: np.linspace(0, 1, n_steps) for s in ent.SERIES})
         logger.log_path(n, np.column_stack([1.5 * steps, 0 * steps, 0 * steps]))
-    logger.close()
+    path.write_bytes(logger.close())
     return names
 
 
@@ -127,5 +127,5 @@ def test_ellipse_rotates_body_covariance_to_world():
 
 
 def test_null_logger_has_the_same_methods():
-    public = {m for m in dir(rec.RerunLogger) if not m.startswith("_")} - {"abort"}
+    public = {m for m in dir(rec.RerunLogger) if not m.startswith("_")}
     assert public <= set(dir(rec.NullLogger))

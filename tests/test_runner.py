@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from graphloc.evaluation import metrics
-from graphloc.outputs.run_folder import estimator_metrics
-from graphloc.runner import initial_estimate
+from graphloc.evaluation.run_summary import TrajectoryAccuracy
+from graphloc.sensing.simulation import initial_estimate
 
 
 def test_initial_estimate_is_distributed_as_the_prior():
@@ -41,7 +41,7 @@ def test_metric_block():
     truth = np.zeros((2, 3))
     est = np.array([[0.0, 0.0, 0.0], [0.3, -0.4, 0.1]])
     cov = np.stack([np.eye(3) * 0.01] * 2)
-    block = estimator_metrics(est, cov, truth)
+    block = TrajectoryAccuracy.of(est, cov, truth).to_dict()
     assert block["end_error"] == {"x_m": 0.3, "y_m": 0.4, "theta_rad": pytest.approx(0.1)}
     assert block["ate_rmse_m"] == pytest.approx(math.sqrt(0.25 / 2))
     # NEES: step 0 is 0; step 1 is the body-tangent error e = x̂.localCoordinates(x) over 0.01.

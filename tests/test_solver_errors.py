@@ -14,7 +14,7 @@ from graphloc import estimators
 from graphloc.config import EstimatorsConfig
 from graphloc.errors import GraphlocError
 from graphloc.measurements import OdometryIncrement
-from graphloc.runner import localize
+from graphloc.runner import localize_many
 from graphloc.sensing.simulation import simulate_run
 from graphloc.world.scenario import default_scenario_path, load_scenario
 
@@ -54,7 +54,7 @@ def test_a_run_names_the_scenario_file_and_the_estimator():
     steps = (run.steps[0], dataclasses.replace(run.steps[1], odometry=far))
     short = dataclasses.replace(run, steps=steps, poses_true=run.poses_true[:2])
     with pytest.raises(GraphlocError, match="non-finite at step 1") as err:
-        localize(scenario, short, ["ekf"])
+        localize_many(short, ["ekf"])
     assert err.value.field == "estimators.ekf"
     assert err.value.path == scenario.file
     assert str(err.value).startswith(f"{scenario.file}: estimators.ekf: ")

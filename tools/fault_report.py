@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from graphloc.errors import GraphlocError
-from graphloc.runner import localize, simulate
+from graphloc.runner import localize_many, simulate
 from graphloc.world.scenario import bundled_datasets_dir, load_scenario
 
 __all__ = ["main", "recovery_steps"]
@@ -77,7 +77,7 @@ def _summary(path: Path, first: int | None, n: int, kernel: str | None, sets) ->
     rows: dict[str, list[tuple]] = {name: [] for name in NAMES}
     for seed in range(first, first + n):
         run = simulate(sc, seed)
-        runs = localize(sc, run, list(NAMES))
+        runs = localize_many(run, list(NAMES))
         kidnap = next((e for e in run.faults if e.kind == "kidnap"), None)
         ev = kidnap or (run.faults[0] if run.faults else None)
         for name in NAMES:
@@ -124,7 +124,7 @@ def _report(path: Path, seed: int | None, kernel: str | None, sets: dict[str, di
     seed = sc.seed if seed is None else seed
     run = simulate(sc, seed)
     truth = run.poses_true
-    runs = localize(sc, run, list(NAMES))
+    runs = localize_many(run, list(NAMES))
     events = run.faults
     head = "; ".join(f"{e.kind} {e.step}–{e.end_step} ({e.detail})" for e in events) or "none"
     print(f"{sc.name} seed {seed} kernel {sc.estimators.robust_kernel}: {head}")

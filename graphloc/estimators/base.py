@@ -189,6 +189,8 @@ class Estimator(abc.ABC):
     def initialize(self, pose0: gtsam.Pose2, cov0: np.ndarray) -> None:
         """Set the first pose (world frame) and its covariance (body tangent)."""
         cov0 = np.asarray(cov0, dtype=float).reshape(3, 3)
+        if not isinstance(pose0, gtsam.Pose2):
+            pose0 = gtsam.Pose2(*(float(v) for v in np.asarray(pose0).reshape(3)))
         check_state(pose0, cov0, 0, self.name)
         self.pose0 = gtsam.Pose2(pose0.x(), pose0.y(), pose0.theta())
         self.cov0 = 0.5 * (cov0 + cov0.T)

@@ -17,7 +17,6 @@ from __future__ import annotations
 import math
 import uuid
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -244,39 +243,37 @@ class NullLogger:
     def log_path(self, name: str, poses_world: np.ndarray) -> None:
         """Log a whole trajectory (static)."""
 
-    def close(self) -> None:
-        """Flush and close the recording."""
+    def close(self) -> bytes | None:
+        """Flush and close the recording; its bytes (``None``: nothing was recorded)."""
+        return None
 
 
 class RerunLogger(NullLogger):
-    """Log a run to a Rerun recording saved to ``path``.
+    """Log a run into a Rerun recording held in memory; :meth:`close` returns its bytes.
 
-    The file is written under a temporary name in the same folder and renamed onto
-    ``path`` by :meth:`close`, so a crashed run leaves no truncated ``.rrd``.
+    Computing a run writes no file: the caller decides where the recording goes (the run
+    folder writes it as ``run.rrd``, whole or not at all).
 
     Parameters
     ----------
-    path
-        The ``.rrd`` file to write.
     world_map
         The map, if known now: the map view opens on its extent.
     recording_name
         Shown in the viewer.
     """
 
-    def __init__(self, path: str | Path, world_map: Any = None, recording_name: str = ""):
+    def __init__(self, world_map: Any = None, recording_name: str = ""):
         import rerun as rr
 
         self._rr = rr
-        self.path = Path(path)
-        self._tmp = self.path.with_name(f".{self.path.name}.{uuid.uuid4().hex[:8]}.part")
         self._rec = rr.RecordingStream("graphloc", recording_id=uuid.uuid4())
         self._rec.set_log_time_enabled(False)
+        self._stream = self._rec.binary_stream()
         bounds = None if world_map is None else map_bounds(world_map)
-        self._rec.save(self._tmp, default_blueprint=default_blueprint(bounds))
+        self._rec.send_blueprint(default_blueprint(bounds), make_active=True, make_default=True)
         if recording_name:
             self._rec.send_recording_name(recording_name)
-        self._closed = False
+        self._data: bytes | None = None
 
     # -- static ---------------------------------------------------------------------------
     def log_map(self, world_map: Any) -> None:
@@ -408,22 +405,10 @@ class RerunLogger(NullLogger):
                 columns=rr.Scalars.columns(scalars=v),
             )
 
-    def close(self) -> None:
-        """Flush, close the file and move it onto :attr:`path`."""
-        if self._closed:
-            return
-        self._closed = True
-        import os
-
-        self._rec.flush()
-        self._rec.disconnect()
-        os.chmod(self._tmp, 0o644)
-        os.replace(self._tmp, self.path)
-
-    def abort(self) -> None:
-        """Close the recording and remove the temporary file (the run failed)."""
-        if self._closed:
-            return
-        self._closed = True
-        self._rec.disconnect()
-        self._tmp.unlink(missing_ok=True)
+    def close(self) -> bytes:
+        """Flush and close the recording; its bytes (an ``.rrd`` file's content)."""
+        if self._data is None:
+            self._rec.flush()
+            self._data = bytes(self._stream.read(flush=True) or b"")
+            self._rec.disconnect()
+        return self._data

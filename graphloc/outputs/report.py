@@ -12,6 +12,8 @@ import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+from graphloc.evaluation.run_summary import RunSummary
+
 __all__ = ["PAPER_TABLE1", "format_run_table", "markdown_report"]
 
 #: The source paper's Table 1 (end-point error of the corridor run), metres.
@@ -55,34 +57,37 @@ def _deg(value: Any) -> Any:
     return None if value is None else math.degrees(value)
 
 
-def format_run_table(summary: Mapping[str, Any]) -> str:
+def format_run_table(summary: RunSummary) -> str:
     """The paper's Table 1 for one run, as fixed-width text for the terminal.
 
     Parameters
     ----------
     summary
-        A run summary (the content of ``summary.json``).
+        The run's figures (what ``summary.json`` holds).
     """
     head = (
-        f"{summary['scenario']}  seed {summary['seed']}  {summary['steps']} steps  "
-        f"{summary['distance_m']:.1f} m"
+        f"{summary.scenario}  seed {summary.seed}  {summary.steps} steps  "
+        f"{summary.distance_m:.1f} m"
     )
     cols = ("", "εx [m]", "εy [m]", "εθ [deg]", "ATE [m]", "NEES")
-    rows = []
-    for name, est in summary["estimators"].items():
-        e = est["end_error"]
-        rows.append(
-            (
-                _label(name),
-                _num(e["x_m"]),
-                _num(e["y_m"]),
-                _num(_deg(e["theta_rad"]), 2),
-                _num(est["ate_rmse_m"]),
-                _num(est["nees_mean"], 2),
-            )
+    rows = [
+        (
+            _label(name),
+            _num(est.end_error.x_m),
+            _num(est.end_error.y_m),
+            _num(_deg(est.end_error.theta_rad), 2),
+            _num(est.ate_rmse_m),
+            _num(est.nees_mean, 2),
         )
+        for name, est in summary.estimators.items()
+    ]
     for name, paper in PAPER_TABLE1.items():
         rows.append((f"paper: {_label(name)}", _num(paper["x_m"]), "—", "—", "—", "—"))
+    return "\n".join([head, *_fixed_width(cols, rows), *_run_notes(summary)])
+
+
+def _fixed_width(cols: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
+    """A header, a rule and the rows: the first column left-aligned, the others right."""
     widths = [max(len(r[i]) for r in [cols, *rows]) for i in range(len(cols))]
 
     def line(r: Sequence[str]) -> str:
@@ -90,17 +95,20 @@ def format_run_table(summary: Mapping[str, Any]) -> str:
             r[i].ljust(widths[i]) if i == 0 else r[i].rjust(widths[i]) for i in range(len(r))
         )
 
-    out = [head, line(cols), "  ".join("-" * w for w in widths)]
-    out += [line(r) for r in rows]
-    # What went wrong during the run, so that the table is never read without it.
-    for f in summary.get("faults", ()):
-        span = f"{f['step']}" if f["end_step"] == f["step"] else f"{f['step']}–{f['end_step']}"
-        out.append(f"fault at step {span}: {f['kind']}: {f['detail']}")
-    for name, est in summary["estimators"].items():
-        if est.get("kidnap_steps"):
-            steps = ", ".join(str(k) for k in est["kidnap_steps"])
-            out.append(f"{_label(name)} declared a kidnapping at step {steps}")
-    return "\n".join(out)
+    return [line(cols), "  ".join("-" * w for w in widths), *(line(r) for r in rows)]
+
+
+def _run_notes(summary: RunSummary) -> list[str]:
+    """What went wrong during the run, so that the table is never read without it."""
+    notes = []
+    for f in summary.faults:
+        span = f"{f.step}" if f.end_step == f.step else f"{f.step}–{f.end_step}"
+        notes.append(f"fault at step {span}: {f.kind}: {f.detail}")
+    for name, est in summary.estimators.items():
+        if est.kidnap_steps:
+            steps = ", ".join(str(k) for k in est.kidnap_steps)
+            notes.append(f"{_label(name)} declared a kidnapping at step {steps}")
+    return notes
 
 
 def _md_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:

@@ -32,7 +32,7 @@ def fingerprint(config: dict[str, Any]) -> str:
     str
         16 hexadecimal digits of the SHA-256 of ``config`` and the graphloc version.
     """
-    from graphloc import __version__
+    from graphloc._version import __version__
 
     text = json.dumps({"config": config, "version": __version__}, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:16]

@@ -6,7 +6,10 @@
 1. the odometry stream: ``simulate_odometry`` draws all steps' wheel and skid errors in
    one call (``(n − 1, 8)`` standard normals, step-major);
 2. the sonar stream: one ``sense`` call per stop, in stop order, from stop 0;
-3. the fault stream: :func:`graphloc.sensing.faults.apply_faults` on the clean run.
+3. the fault stream: :func:`graphloc.sensing.faults.apply_faults` on the clean run;
+
+and the start pose the estimators are told comes from a fourth,
+``SeedSequence(seed, spawn_key=(3,))`` (:func:`initial_estimate`).
 
 The streams are independent, so changing the sonar's settings leaves the odometry of a
 seed unchanged, and switching a fault on leaves the clean run's draws untouched. Same
@@ -19,6 +22,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+import gtsam
 import numpy as np
 
 from graphloc.config import SonarConfig
@@ -28,7 +32,13 @@ from graphloc.world.linemap import LineMap
 from graphloc.world.motion import plan_stops, simulate_odometry
 from graphloc.world.scenario import Scenario
 
-__all__ = ["SenseFn", "SimulatedRun", "sense_with_sonar", "simulate_run"]
+__all__ = [
+    "SenseFn",
+    "SimulatedRun",
+    "initial_estimate",
+    "sense_with_sonar",
+    "simulate_run",
+]
 
 SenseFn = Callable[
     [LineMap, np.ndarray, SonarConfig, np.random.Generator], tuple[Any, tuple[Feature, ...]]
@@ -59,14 +69,52 @@ class SimulatedRun:
         One ``StepData`` per stop; step 0 has no odometry.
     poses_true
         Ground truth ``[x_m, y_m, θ_rad]`` per stop, world frame, shape (n, 3).
-    fault_events
+    initial_pose
+        ``(3,)`` ``[x_m, y_m, θ_rad]``, the start pose the estimators are given: the true
+        first pose perturbed by a draw from their prior (:func:`initial_estimate`).
+    faults
         The faults injected by the scenario's ``[faults]`` table, in step order.
     """
 
     scenario: Scenario
     steps: tuple[StepData, ...]
     poses_true: np.ndarray
-    fault_events: tuple[FaultEvent, ...] = ()
+    initial_pose: np.ndarray
+    faults: tuple[FaultEvent, ...] = ()
+
+    @property
+    def initial_covariance(self) -> np.ndarray:
+        """``(3, 3)`` the body-tangent covariance of :attr:`initial_pose`."""
+        return np.asarray(self.scenario.estimators.initial_covariance, dtype=float)
+
+    @property
+    def distance_m(self) -> float:
+        """Distance driven: the odometry's, or the true path's length without odometry."""
+        d = sum(float(s.odometry.distance_m or 0.0) for s in self.steps if s.odometry is not None)
+        if d == 0.0:
+            p = np.asarray(self.poses_true)[:, :2]
+            d = float(np.sum(np.hypot(*np.diff(p, axis=0).T)))
+        return d
+
+
+def initial_estimate(pose_true: np.ndarray, cov0: np.ndarray, seed: int) -> np.ndarray:
+    """The start pose the estimators are given: the truth perturbed by the prior.
+
+    ``x̂₀ = x₀ · Exp(e)⁻¹`` with ``e ~ N(0, P₀)``, so ``x̂₀.localCoordinates(x₀) = e``:
+    the prior ``(x̂₀, P₀)`` is then exactly as uncertain as it claims, which a Monte Carlo
+    consistency test needs. The draw comes from its own stream,
+    ``SeedSequence(seed, spawn_key=(3,))``, beside the simulation's.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(3,)`` ``[x_m, y_m, θ_rad]``, world frame.
+    """
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(3,)))
+    e = rng.multivariate_normal(np.zeros(3), np.asarray(cov0, dtype=float))
+    x0 = gtsam.Pose2(float(pose_true[0]), float(pose_true[1]), float(pose_true[2]))
+    est = x0.compose(gtsam.Pose2.Expmap(e).inverse())
+    return np.array([est.x(), est.y(), est.theta()])
 
 
 def simulate_run(
@@ -118,4 +166,5 @@ def simulate_run(
     if events:
         poses = np.array([s.pose_true for s in faulty])
         poses.setflags(write=False)
-    return SimulatedRun(scenario=scenario, steps=faulty, poses_true=poses, fault_events=events)
+    x0 = initial_estimate(poses[0], scenario.estimators.initial_covariance, seed)
+    return SimulatedRun(scenario, faulty, poses, x0, events)

@@ -1,0 +1,62 @@
+"""One estimator's output over a whole run: what :func:`graphloc.localize` returns.
+
+Poses are ``(n, 3)`` arrays ``[x_m, y_m, θ_rad]`` in the world frame, one row per step;
+covariances are ``(n, 3, 3)`` in GTSAM's Pose2 body tangent ``[dx_body, dy_body, dθ]``
+(rotate by ``blockdiag(R(θ), 1)`` for a world-frame covariance). ``online_*`` are the
+causal estimates each ``step`` returned; ``poses`` / ``covariances`` the final
+trajectory (``finish``), which for the smoothers is smoothed and for the filters equals
+the online one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["Localization"]
+
+
+@dataclass(frozen=True, eq=False)
+class Localization:
+    """One estimator's output over one run.
+
+    Attributes
+    ----------
+    name
+        Estimator name.
+    online_poses, online_covariances
+        ``(n, 3)`` world poses and ``(n, 3, 3)`` body-tangent covariances returned by
+        ``step`` (the causal estimate of the newest pose at each step).
+    poses, covariances
+        The final trajectory from ``finish`` (smoothed for the smoothers).
+    step_s
+        ``(n,)`` wall time of each ``step`` call, seconds.
+    finish_s
+        Wall time of ``finish``, seconds.
+    n_accepted, n_gated, n_ambiguous
+        ``(n,)`` feature counts per step: matched, outside every gate, rejected as
+        ambiguous.
+    nis_mean
+        ``(n,)`` mean NIS of the step's matches (``nan`` without a match).
+    kidnap_steps
+        Steps at which a kidnapping was declared.
+    """
+
+    name: str
+    online_poses: np.ndarray
+    online_covariances: np.ndarray
+    poses: np.ndarray
+    covariances: np.ndarray
+    step_s: np.ndarray
+    finish_s: float
+    n_accepted: np.ndarray
+    n_gated: np.ndarray
+    n_ambiguous: np.ndarray
+    nis_mean: np.ndarray
+    kidnap_steps: tuple[int, ...] = ()
+
+    @property
+    def smoothed(self) -> bool:
+        """True when the final trajectory differs from the online estimates."""
+        return not np.array_equal(self.poses, self.online_poses)
