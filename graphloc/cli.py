@@ -23,7 +23,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import NoReturn
 
-from graphloc import __version__
+from graphloc._version import __version__
 from graphloc.errors import GraphlocError
 
 __all__ = ["build_parser", "main"]

@@ -16,6 +16,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from graphloc._version import __version__
+
 __all__ = ["append", "fingerprint", "load_finished"]
 
 
@@ -32,8 +34,6 @@ def fingerprint(config: dict[str, Any]) -> str:
     str
         16 hexadecimal digits of the SHA-256 of ``config`` and the graphloc version.
     """
-    from graphloc import __version__
-
     text = json.dumps({"config": config, "version": __version__}, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
