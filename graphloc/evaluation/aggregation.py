@@ -1,0 +1,262 @@
+r"""A comparison's figures over its Monte Carlo trials, from the trials' records.
+
+:func:`aggregate` turns the finished trials (one JSON-ready record per trial, the lines of
+``trials.jsonl``) into a :class:`~graphloc.evaluation.comparison_results.ComparisonSummary`.
+Over the ``N`` finished trials, per estimator:
+
+- end errors: median, mean and 95th percentile of the absolute end errors εx, εy (m),
+  εθ (rad) and of the end position error ``‖(εx, εy)‖`` (m); the same for the ATE, the
+  position RMSE over all poses without alignment (m);
+- pose NEES: at each step the mean over the trials, ``ANEES_k``; their mean over the steps;
+  the two-sided 95 % band of a mean of ``N`` χ²_3 values; the verdict of
+  :func:`graphloc.evaluation.consistency.nees_verdict`;
+- wall time: the median over trials of each trial's median step time, the largest of the
+  trials' 99th percentiles, and the median final-solve time (ms).
+
+Over all trials: the Cramér–Rao bound of batch smoothing (median, mean and 95th percentile
+of each trial's predicted position RMSE, over all poses and at the end, m); features per run
+on average, and classification rates pooled over the trials (correct / true count); the
+accuracy claims against the source paper's Table 1 (:data:`PAPER_TABLE1`) and its abstract
+(:func:`judge_claims`). Every figure keeps 8 significant digits (the per-step means 6).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from graphloc.evaluation import metrics
+from graphloc.evaluation.comparison_results import (
+    Checks,
+    ComparisonSummary,
+    CramerRaoStats,
+    EndErrorStats,
+    EstimatorStats,
+    FeatureStats,
+    NeesStats,
+    StepTimeStats,
+    TrialStats,
+)
+from graphloc.evaluation.consistency import nees_verdict
+from graphloc.sensing.faults import FaultEvent
+
+__all__ = ["EQUAL_WITHIN_M", "PAPER_TABLE1", "aggregate", "judge_claims", "per_step_values"]
+
+#: The source paper's Table 1 (end-point error of the corridor run), metres; εy and εθ are
+#: not printed in the paper.
+PAPER_TABLE1: dict[str, dict[str, float | None]] = {
+    "odometry": {"x_m": 0.631, "y_m": None, "theta_rad": None},
+    "ekf": {"x_m": 0.035, "y_m": None, "theta_rad": None},
+}
+
+#: Two median end errors closer than this (0.1 mm) count as equal in the claims.
+EQUAL_WITHIN_M = 1e-4
+
+
+def _r(x: float, digits: int = 8) -> float | None:
+    # The comparison's figures keep 8 significant digits (a run's outputs keep 10).
+    if not math.isfinite(x):
+        return None
+    return float(f"{x:.{digits}g}")
+
+
+def _trial_stats(values: Sequence[float | None]) -> TrialStats:
+    """Median, mean and 95th percentile of ``values``, the missing (``None``) ones left out."""
+    v = np.array([x for x in values if x is not None], dtype=float)
+    if v.size == 0:
+        return TrialStats(None, None, None)
+    return TrialStats(
+        _r(float(np.median(v))), _r(float(np.mean(v))), _r(float(np.percentile(v, 95)))
+    )
+
+
+def per_step_values(trials: Sequence[Mapping[str, Any]], name: str, key: str) -> np.ndarray:
+    """A per-step series of one estimator over the trials, ``(N trials, K steps)``.
+
+    Parameters
+    ----------
+    trials
+        The trials' records.
+    name
+        The estimator.
+    key
+        The series in the estimator's block of a record (``"nees"``, ``"position_error_m"``).
+
+    Returns
+    -------
+    numpy.ndarray
+        One row per trial that ran the estimator, cut to the shortest series; a missing
+        value is NaN.
+    """
+    rows = [t["estimators"][name][key] for t in trials if name in t["estimators"]]
+    n = min(len(r) for r in rows)
+    return np.array([[np.nan if v is None else v for v in r[:n]] for r in rows], dtype=float)
+
+
+def _nees_stats(
+    trials: Sequence[Mapping[str, Any]], name: str, band: tuple[float, float]
+) -> NeesStats:
+    nees_steps = per_step_values(trials, name, "nees")
+    anees = np.nanmean(nees_steps, axis=0)
+    verdict = nees_verdict(nees_steps, band)  # judged on the unrounded band
+    return NeesStats(
+        mean=_r(float(np.nanmean(anees))),
+        band_95=(_r(band[0]), _r(band[1])),
+        passed=verdict.passed,
+        steps_in_band=_r(verdict.in_band),
+        steps_in_band_min=_r(verdict.in_band_min),
+        mean_band=(_r(verdict.mean_band[0]), _r(verdict.mean_band[1])),
+        effective_steps=_r(verdict.effective_steps, 4),
+        per_step_mean=tuple(_r(v, 6) for v in anees),
+    )
+
+
+def _estimator_stats(
+    trials: Sequence[Mapping[str, Any]], name: str, band: tuple[float, float]
+) -> EstimatorStats:
+    blocks = [t["estimators"][name] for t in trials if name in t["estimators"]]
+    ends = [b["end_error"] for b in blocks]
+    end = EndErrorStats(
+        *(_trial_stats([e[k] for e in ends]) for k in ("x_m", "y_m", "theta_rad")),
+        position_m=_trial_stats([math.hypot(e["x_m"], e["y_m"]) for e in ends]),
+    )
+    return EstimatorStats(
+        end_error=end,
+        ate_rmse_m=_trial_stats([b["ate_rmse_m"] for b in blocks]),
+        nees=_nees_stats(trials, name, band),
+        step_ms=StepTimeStats(
+            median=_r(float(np.median([b["step_ms"]["median"] for b in blocks]))),
+            p99=_r(float(np.max([b["step_ms"]["p99"] for b in blocks]))),
+        ),
+        finish_ms_median=_r(float(np.median([b["finish_ms"] for b in blocks]))),
+        kidnap_trials=sum(1 for b in blocks if b.get("kidnap_steps")),
+    )
+
+
+def _cramer_rao_stats(trials: Sequence[Mapping[str, Any]]) -> CramerRaoStats | None:
+    bounds = [t["cramer_rao_batch"] for t in trials if "cramer_rao_batch" in t]
+    if not bounds:
+        return None
+    return CramerRaoStats(
+        ate_rmse_m=_trial_stats([b["ate_rmse_m"] for b in bounds]),
+        end_m=_trial_stats([b["end_m"] for b in bounds]),
+    )
+
+
+def _feature_stats(trials: Sequence[Mapping[str, Any]]) -> FeatureStats:
+    feats = [t["features"] for t in trials]
+    cls = [f["classification"] for f in feats]
+    true_walls = sum(c["true_walls"] for c in cls)
+    true_corners = sum(c["true_corners"] for c in cls)
+    ok_walls = sum((c["wall_rate"] or 0.0) * c["true_walls"] for c in cls)
+    ok_corners = sum((c["corner_rate"] or 0.0) * c["true_corners"] for c in cls)
+    return FeatureStats(
+        extracted_per_run=_r(float(np.mean([f["extracted"] for f in feats]))),
+        associated_per_run=_r(float(np.mean([f["associated"] for f in feats]))),
+        gated_out_per_run=_r(float(np.mean([f["gated_out"] for f in feats]))),
+        wall_rate=_r(ok_walls / true_walls) if true_walls else None,
+        corner_rate=_r(ok_corners / true_corners) if true_corners else None,
+    )
+
+
+def _first_faults(trials: Sequence[Mapping[str, Any]]) -> tuple[FaultEvent, ...]:
+    # The same table for every trial: the first trial's events stand for all.
+    for t in trials:
+        if t.get("faults"):
+            return tuple(FaultEvent(**ev) for ev in t["faults"])
+    return ()
+
+
+def judge_claims(
+    estimators: Mapping[str, EstimatorStats],
+    paper: Mapping[str, Mapping[str, float | None]] | None = None,
+) -> Checks:
+    """The accuracy claims, judged on the medians over the trials.
+
+    Parameters
+    ----------
+    estimators
+        The estimators' figures.
+    paper
+        The paper's Table 1 (default :data:`PAPER_TABLE1`), metres.
+
+    Returns
+    -------
+    Checks
+        Each claim true or false, ``None`` where an estimator it needs did not run.
+    """
+    paper = PAPER_TABLE1 if paper is None else paper
+
+    def median(name: str, figure: Callable[[EstimatorStats], TrialStats]) -> float | None:
+        e = estimators.get(name)
+        return None if e is None else figure(e).median
+
+    odo_x = median("odometry", lambda e: e.end_error.x_m)
+    ekf_x = median("ekf", lambda e: e.end_error.x_m)
+    ekf_pos = median("ekf", lambda e: e.end_error.position_m)
+    isam_pos = median("isam2_online", lambda e: e.end_error.position_m)
+    if isam_pos is None:  # no separate online variant (it equalled the final trajectory)
+        isam_pos = median("isam2", lambda e: e.end_error.position_m)
+    batch_ate = median("batch", lambda e: e.ate_rmse_m)
+    paper_odo, paper_ekf = paper["odometry"]["x_m"], paper["ekf"]["x_m"]
+    assert paper_odo is not None and paper_ekf is not None  # printed in the paper
+    return Checks(
+        odometry_end_x_within_2x_of_paper=None
+        if odo_x is None
+        else bool(paper_odo / 2 <= odo_x <= paper_odo * 2),
+        ekf_end_x_at_or_below_paper=None if ekf_x is None else bool(ekf_x <= paper_ekf),
+        # iSAM2 online is the EKF up to relinearization: their per-run end errors differ
+        # by tens of micrometres either way, so "no worse" allows that much.
+        isam2_online_no_worse_than_ekf=None
+        if isam_pos is None or ekf_pos is None
+        else bool(isam_pos <= ekf_pos + EQUAL_WITHIN_M),
+        batch_ate_below_1cm=None if batch_ate is None else bool(batch_ate < 0.01),
+    )
+
+
+def aggregate(
+    trials: Sequence[Mapping[str, Any]],
+    scenario_name: str,
+    trials_requested: int,
+    interrupted: bool = False,
+) -> ComparisonSummary:
+    """The summary of the finished trials (the content of ``results.json``).
+
+    Parameters
+    ----------
+    trials
+        The finished trials' records, in any order (sorted by trial index here).
+    scenario_name
+        The scenario's name.
+    trials_requested
+        How many trials the comparison asked for.
+    interrupted
+        Whether an interrupt stopped the trials.
+    """
+    trials = sorted(trials, key=lambda t: t["trial"])
+    n = len(trials)
+    head: dict[str, Any] = {
+        "scenario": scenario_name,
+        "trials_requested": trials_requested,
+        "trials_completed": n,
+        "seeds": tuple(t["seed"] for t in trials),
+        "interrupted": interrupted,
+    }
+    if not trials:
+        return ComparisonSummary(**head, steps=0, distance_m=0.0, estimators={})
+    band = metrics.chi2_band(3, n)
+    estimators = {name: _estimator_stats(trials, name, band) for name in trials[0]["estimators"]}
+    return ComparisonSummary(
+        **head,
+        steps=trials[0]["steps"],
+        distance_m=_r(float(np.mean([t["distance_m"] for t in trials]))),
+        estimators=estimators,
+        cramer_rao_batch=_cramer_rao_stats(trials),
+        features=_feature_stats(trials),
+        faults=_first_faults(trials),
+        paper={name: dict(row) for name, row in PAPER_TABLE1.items()},
+        checks=judge_claims(estimators),
+    )
