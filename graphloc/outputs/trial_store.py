@@ -4,7 +4,8 @@ Each finished trial is appended the moment it completes, one JSON object a line,
 and fsynced (:func:`append`), with the :func:`fingerprint` of the configuration that ran
 it. :func:`load_finished` reads back the trials of one configuration and one set of
 seeds: a crash while appending leaves a last line cut short, which is dropped (that trial
-runs again), and lines of another configuration are passed over.
+runs again), and lines of another configuration are passed over. :class:`TrialStore` holds
+one comparison's file and is what :func:`graphloc.comparison.compare` stores its trials in.
 """
 
 from __future__ import annotations
@@ -13,15 +14,17 @@ import hashlib
 import json
 import os
 import sys
+from collections.abc import Collection, Mapping
 from pathlib import Path
 from typing import Any
 
 from graphloc._version import __version__
+from graphloc.atomic import write_text
 
-__all__ = ["append", "fingerprint", "load_finished"]
+__all__ = ["TrialStore", "append", "fingerprint", "load_finished"]
 
 
-def fingerprint(config: dict[str, Any]) -> str:
+def fingerprint(config: Mapping[str, Any]) -> str:
     """The key that tells one configuration's trials from another's.
 
     Parameters
@@ -34,7 +37,7 @@ def fingerprint(config: dict[str, Any]) -> str:
     str
         16 hexadecimal digits of the SHA-256 of ``config`` and the graphloc version.
     """
-    text = json.dumps({"config": config, "version": __version__}, sort_keys=True)
+    text = json.dumps({"config": dict(config), "version": __version__}, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
@@ -148,3 +151,49 @@ def append(path: Path, record: dict[str, Any]) -> None:
         f.write(json.dumps(record, allow_nan=False) + "\n")
         f.flush()
         os.fsync(f.fileno())
+
+
+class TrialStore:
+    """One comparison's ``trials.jsonl``: the trials finished earlier, and each new one.
+
+    Parameters
+    ----------
+    path
+        The ``trials.jsonl`` file.
+    resume
+        Keep the trials already in the file that the same configuration ran for the same
+        seeds (:func:`load_finished`); without it the file is emptied at :meth:`start`.
+    """
+
+    def __init__(self, path: str | Path, resume: bool = False) -> None:
+        self.path = Path(path)
+        self.resume = resume
+        self._fingerprint: str | None = None
+
+    def start(self, config: Mapping[str, Any], seeds: Collection[int]) -> dict[int, dict]:
+        """Begin storing the trials of ``config`` over ``seeds``.
+
+        Parameters
+        ----------
+        config
+            The settings that decide a trial's outcome (JSON-ready), for the
+            :func:`fingerprint` each stored trial carries under ``config``.
+        seeds
+            The seeds of the comparison's trials.
+
+        Returns
+        -------
+        dict[int, dict]
+            The trials already finished, by trial index (none unless resuming).
+        """
+        self._fingerprint = fingerprint(config)
+        if self.resume:
+            return load_finished(self.path, self._fingerprint, set(seeds))
+        write_text(self.path, "")
+        return {}
+
+    def append(self, record: Mapping[str, Any]) -> None:
+        """Store one finished trial's record (see :func:`append`)."""
+        if self._fingerprint is None:
+            raise RuntimeError("TrialStore.append before start")
+        append(self.path, {**record, "config": self._fingerprint})
