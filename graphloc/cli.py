@@ -3,7 +3,8 @@
 Subcommands (each a thin wrapper over one library function):
 
 - ``graphloc run [SCENARIO]``: :func:`graphloc.runner.run_scenario`;
-- ``graphloc compare [SCENARIO]``: :func:`graphloc.comparison.compare_scenario`;
+- ``graphloc compare [SCENARIO]``: :func:`graphloc.comparison.compare_scenario`
+  (:func:`graphloc.comparison.compare`, then the files);
 - ``graphloc replay RUN.rrd``: :func:`graphloc.outputs.replay.replay`;
 - ``graphloc bench [--quick] [--out FILE]``: :func:`graphloc.bench.run_benchmark`.
 
@@ -94,6 +95,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 def _cmd_compare(args: argparse.Namespace) -> int:
     from graphloc.comparison import compare_scenario
+    from graphloc.outputs.report import format_comparison_summary
 
     result = compare_scenario(
         args.scenario,
@@ -105,20 +107,12 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         progress=not args.quiet,
         resume=args.resume,
     )
-    r = result.results
     if not args.quiet:
-        print(f"{r['trials_completed']} of {r['trials_requested']} trials: {result.out_dir}/")
-        for name, est in r["estimators"].items():
-            e, nees = est["end_error"], est["nees"]
-            print(
-                f"  {name:<17} εx median {e['x_m']['median']:.4f} m  "
-                f"ATE median {est['ate_rmse_m']['median']:.4f} m  "
-                f"NEES {nees['mean']:.2f} ({'pass' if nees['pass'] else 'fail'})"
-            )
+        print(format_comparison_summary(result.comparison, result.out_dir))
     if result.interrupted:
         print(
-            f"graphloc: interrupted; kept {r['trials_completed']} finished trial(s) "
-            f"in {result.out_dir}",
+            f"graphloc: interrupted; kept {result.comparison.trials_completed} finished "
+            f"trial(s) in {result.out_dir}",
             file=sys.stderr,
         )
         return EXIT_INTERRUPTED

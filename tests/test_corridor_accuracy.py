@@ -15,7 +15,7 @@ import pytest
 
 from graphloc.estimators.batch import cramer_rao_bound
 from graphloc.evaluation import metrics
-from graphloc.outputs.report import PAPER_TABLE1
+from graphloc.evaluation.aggregation import PAPER_TABLE1
 from graphloc.runner import localize, simulate
 from graphloc.world.scenario import default_scenario_path, load_scenario
 

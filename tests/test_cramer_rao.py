@@ -10,9 +10,10 @@ from synthetic_runs import room_map, synthetic_run
 
 from factors.corners import predict_corner
 from factors.lines import predict_line
-from graphloc.comparison import aggregate, run_trial
+from graphloc.comparison import run_trial
 from graphloc.config import EstimatorsConfig, SonarConfig
 from graphloc.estimators.batch import cramer_rao_bound
+from graphloc.evaluation.aggregation import aggregate
 from graphloc.measurements import FeatureKind
 from graphloc.outputs.report import markdown_report
 from graphloc.world.scenario import bundled_datasets_dir, load_scenario
@@ -88,9 +89,9 @@ def test_compare_reports_the_bound_beside_batch():
     sc = load_scenario(bundled_datasets_dir() / "scenarios" / "corridor_short.toml")
     trials = [run_trial(sc, i, sc.seed + i, names=("odometry", "batch")) for i in range(2)]
     results = aggregate(trials, sc.name, 2)
-    crb = results["cramer_rao_batch"]["ate_rmse_m"]
-    batch = results["estimators"]["batch"]["ate_rmse_m"]
+    crb = results.cramer_rao_batch.ate_rmse_m
+    batch = results.estimators["batch"].ate_rmse_m
     # The bound is of the RMS error; two runs scatter around it, not far from it.
-    assert 0.0 < crb["median"] < 0.05
-    assert 0.3 * crb["median"] < batch["median"] < 3.0 * crb["median"]
+    assert 0.0 < crb.median < 0.05
+    assert 0.3 * crb.median < batch.median < 3.0 * crb.median
     assert "| Cramér–Rao bound (batch) |" in markdown_report(results)

@@ -19,10 +19,11 @@ import numpy as np
 import pytest
 
 from graphloc import estimators
-from graphloc.comparison import aggregate, run_trial
+from graphloc.comparison import run_trial
 from graphloc.config import FaultsConfig
 from graphloc.config_loader import section_from_table
 from graphloc.errors import GraphlocError
+from graphloc.evaluation.aggregation import aggregate
 from graphloc.measurements import Feature, FeatureKind, StepData
 from graphloc.outputs.report import format_run_table, markdown_report
 from graphloc.runner import run_scenario, simulate
@@ -245,8 +246,8 @@ def test_comparison_results_and_report_count_the_kidnapping_alarms():
     ]
     assert "kidnap_steps" not in record["estimators"]["odometry"]
     results = aggregate([record], sc.name, 1)
-    assert results["estimators"]["ekf"]["kidnap_trials"] == 1
-    assert results["estimators"]["odometry"]["kidnap_trials"] == 0
+    assert results.estimators["ekf"].kidnap_trials == 1
+    assert results.estimators["odometry"].kidnap_trials == 0
     report = markdown_report(results)
     assert "## Injected faults" in report and "kidnap: robot carried 5 stops" in report
     assert "EKF (lines): declared a kidnapping in 1 of 1 trial(s)" in report

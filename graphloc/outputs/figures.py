@@ -9,6 +9,8 @@
 
 Ellipses come from body-tangent covariances rotated into the world
 (:func:`graphloc.outputs.recording.covariance_ellipse_world`). Files are written atomically.
+:func:`comparison_figures` draws all four from a comparison's summary and its trials'
+records (the path figures from the first trial that kept its trajectories).
 """
 
 from __future__ import annotations
@@ -20,9 +22,11 @@ from typing import Any
 import numpy as np
 
 from graphloc.atomic import atomic_path
+from graphloc.evaluation.aggregation import per_step_values
+from graphloc.evaluation.comparison_results import ComparisonSummary
 from graphloc.outputs.recording import covariance_ellipse_world
 
-__all__ = ["plot_errors", "plot_nees", "plot_paths"]
+__all__ = ["comparison_figures", "plot_errors", "plot_nees", "plot_paths"]
 
 _COLORS = {
     "truth": "#28aa3c",
@@ -148,3 +152,79 @@ def plot_nees(
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3, which="both")
     return _save(fig, Path(path))
+
+
+def _path_figures(
+    out_dir: Path, world_map: Any, scenario_name: str, trial: Mapping[str, Any]
+) -> dict[str, Path]:
+    """The paper's figures 2 and 3 from one trial's kept trajectories."""
+    p = trial["paths"]
+    truth = np.asarray(p["truth"], float)
+
+    def est(name: str) -> tuple[np.ndarray, np.ndarray]:
+        return np.asarray(p[name]["poses"], float), np.asarray(p[name]["covariances"], float)
+
+    files: dict[str, Path] = {}
+    seed = trial["seed"]
+    if "odometry" in p:
+        files["paths_odometry.png"] = plot_paths(
+            out_dir / "paths_odometry.png",
+            world_map,
+            truth,
+            {"odometry": est("odometry")},
+            f"{scenario_name}: odometry only (seed {seed})",
+        )
+    line_based = {n: est(n) for n in ("ekf", "isam2") if n in p}
+    if line_based:
+        files["paths_estimated.png"] = plot_paths(
+            out_dir / "paths_estimated.png",
+            world_map,
+            truth,
+            line_based,
+            f"{scenario_name}: line-based localization (seed {seed})",
+        )
+    return files
+
+
+def comparison_figures(
+    out_dir: str | Path,
+    world_map: Any,
+    summary: ComparisonSummary,
+    trials: Sequence[Mapping[str, Any]],
+) -> dict[str, Path]:
+    """Write a comparison's figures into ``out_dir``; none without a finished trial.
+
+    Parameters
+    ----------
+    out_dir
+        The comparison's folder.
+    world_map
+        The scenario's map (world frame, metres).
+    summary
+        The comparison's figures over its trials.
+    trials
+        The finished trials' records, in trial order.
+
+    Returns
+    -------
+    dict[str, Path]
+        File name -> path, in the order the report embeds them.
+    """
+    out = Path(out_dir)
+    if not trials or not summary.estimators:
+        return {}
+    with_paths = [t for t in trials if "paths" in t]
+    files = _path_figures(out, world_map, summary.scenario, with_paths[0]) if with_paths else {}
+    names = list(summary.estimators)
+    files["error_vs_step.png"] = plot_errors(
+        out / "error_vs_step.png",
+        {n: per_step_values(trials, n, "position_error_m") for n in names},
+        f"Position error, {len(trials)} trial(s)",
+    )
+    files["nees_vs_step.png"] = plot_nees(
+        out / "nees_vs_step.png",
+        {n: np.asarray(summary.estimators[n].nees.per_step_mean, float) for n in names},
+        summary.estimators[names[0]].nees.band_95,
+        len(trials),
+    )
+    return files

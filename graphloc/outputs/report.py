@@ -1,24 +1,25 @@
 """Human-readable output: the terminal table of a run and the Markdown report of a comparison.
 
 The source paper's Table 1 gives the end-point error of its corridor run: odometry only
-εx = 0.631 m, line-based EKF εx = 0.035 m (εy and εθ are not printed in the paper). Both
-renderings put graphloc's figures beside those. Formatting only; no computation beyond
-unit conversion (headings are shown in degrees, at the edge).
+εx = 0.631 m, line-based EKF εx = 0.035 m (εy and εθ are not printed in the paper;
+:data:`graphloc.evaluation.aggregation.PAPER_TABLE1`). Every rendering puts
+graphloc's figures beside those. Formatting only; no computation beyond unit conversion
+(headings are shown in degrees, at the edge). A comparison is rendered from its
+:class:`~graphloc.evaluation.comparison_results.ComparisonSummary`, the object
+``results.json`` is written from.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
-__all__ = ["PAPER_TABLE1", "format_run_table", "markdown_report"]
+from graphloc.evaluation.aggregation import PAPER_TABLE1
+from graphloc.evaluation.comparison_results import ComparisonSummary, TrialStats
 
-#: The source paper's Table 1 (end-point error of the corridor run), metres.
-PAPER_TABLE1: dict[str, dict[str, float | None]] = {
-    "odometry": {"x_m": 0.631, "y_m": None, "theta_rad": None},
-    "ekf": {"x_m": 0.035, "y_m": None, "theta_rad": None},
-}
+__all__ = ["format_comparison_summary", "format_run_table", "markdown_report"]
 
 _LABELS = {
     "odometry": "odometry only",
@@ -109,54 +110,57 @@ def _md_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]
     return lines
 
 
-def markdown_report(results: Mapping[str, Any], figures: Sequence[str] = ()) -> str:
-    """The comparison report (``report.md``) from ``results.json``'s content.
+def _stats_cells(s: TrialStats, digits: int) -> list[str]:
+    return [_num(s.median, digits), _num(s.mean, digits), _num(s.p95, digits)]
 
-    Parameters
-    ----------
-    results
-        The aggregated comparison results.
-    figures
-        File names of figures beside the report, embedded in order.
-    """
-    n = results["trials_completed"]
+
+def _pct(fraction: float | None, digits: int) -> str:
+    return _num(None if fraction is None else 100.0 * fraction, digits)
+
+
+def _report_head(s: ComparisonSummary) -> list[str]:
+    n = s.trials_completed
     lines = [
-        f"# graphloc comparison: {results['scenario']}",
+        f"# graphloc comparison: {s.scenario}",
         "",
-        f"{n} Monte Carlo trial(s) of {results['trials_requested']} requested "
-        f"(seeds {results['seeds'][0] if results['seeds'] else '—'}…), "
-        f"{results['steps']} steps, about {results['distance_m']:.1f} m per run. "
+        f"{n} Monte Carlo trial(s) of {s.trials_requested} requested "
+        f"(seeds {s.seeds[0] if s.seeds else '—'}…), "
+        f"{s.steps} steps, about {s.distance_m:.1f} m per run. "
         "Every estimator sees the same simulated runs.",
         "",
     ]
-    if n < results["trials_requested"]:
+    if n < s.trials_requested:
         lines += [
-            f"**Interrupted:** {n} of {results['trials_requested']} trials finished; "
+            f"**Interrupted:** {n} of {s.trials_requested} trials finished; "
             "the figures below use those.",
             "",
         ]
-    est = results["estimators"]
-    lines += [
+    return lines
+
+
+def _end_error_section(s: ComparisonSummary) -> list[str]:
+    lines = [
         "## End-point error (the paper's Table 1)",
         "",
         "Median over trials of the absolute end-point error; the paper's single run beside it.",
         "",
     ]
-    rows = []
-    for name, r in est.items():
-        e = r["end_error"]
-        paper = PAPER_TABLE1.get(name, {})
-        rows.append(
-            [
-                _label(name),
-                _num(e["x_m"]["median"]),
-                _num(paper.get("x_m")),
-                _num(e["y_m"]["median"]),
-                _num(_deg(e["theta_rad"]["median"]), 2),
-            ]
-        )
-    lines += _md_table(["estimator", "εx [m]", "paper εx [m]", "εy [m]", "εθ [deg]"], rows)
-    lines += [
+    paper = s.paper or {}
+    rows = [
+        [
+            _label(name),
+            _num(e.end_error.x_m.median),
+            _num(paper.get(name, {}).get("x_m")),
+            _num(e.end_error.y_m.median),
+            _num(_deg(e.end_error.theta_rad.median), 2),
+        ]
+        for name, e in s.estimators.items()
+    ]
+    return lines + _md_table(["estimator", "εx [m]", "paper εx [m]", "εy [m]", "εθ [deg]"], rows)
+
+
+def _accuracy_section(s: ComparisonSummary) -> list[str]:
+    lines = [
         "",
         "## Accuracy over the trials",
         "",
@@ -164,34 +168,31 @@ def markdown_report(results: Mapping[str, Any], figures: Sequence[str] = ()) -> 
         "no alignment), in metres.",
         "",
     ]
-    rows = []
-    for name, r in est.items():
-        p, a = r["end_error"]["position_m"], r["ate_rmse_m"]
-        rows.append(
-            [_label(name)]
-            + [_num(p[k]) for k in ("median", "mean", "p95")]
-            + [_num(a[k], 4) for k in ("median", "mean", "p95")]
-        )
-    crb = results.get("cramer_rao_batch")
-    if crb:
-        e, a = crb["end_m"], crb["ate_rmse_m"]
-        rows.append(
-            ["Cramér–Rao bound (batch)"]
-            + [_num(e[k]) for k in ("median", "mean", "p95")]
-            + [_num(a[k], 4) for k in ("median", "mean", "p95")]
-        )
+    rows = [
+        [_label(name), *_stats_cells(e.end_error.position_m, 3), *_stats_cells(e.ate_rmse_m, 4)]
+        for name, e in s.estimators.items()
+    ]
+    crb = s.cramer_rao_batch
+    if crb is not None:
+        cells = [*_stats_cells(crb.end_m, 3), *_stats_cells(crb.ate_rmse_m, 4)]
+        rows.append(["Cramér–Rao bound (batch)", *cells])
     lines += _md_table(
         ["estimator", "end median", "end mean", "end p95", "ATE median", "ATE mean", "ATE p95"],
         rows,
     )
-    if crb:
+    if crb is not None:
         lines += [
             "",
             "The Cramér–Rao bound row is the RMS position error no estimator beats on average, "
             "from batch smoothing's information matrix at the true poses (per run, then over "
             "runs).",
         ]
-    lines += [
+    return lines
+
+
+def _consistency_section(s: ComparisonSummary) -> list[str]:
+    n = s.trials_completed
+    lines = [
         "",
         "## Consistency",
         "",
@@ -206,76 +207,134 @@ def markdown_report(results: Mapping[str, Any], figures: Sequence[str] = ()) -> 
         "",
     ]
     rows = []
-    for name, r in est.items():
-        nees = r["nees"]
-        band, mband = nees["band_95"], nees["mean_band"]
+    for name, e in s.estimators.items():
+        nees = e.nees
+        band, mband = nees.band_95, nees.mean_band
         rows.append(
             [
                 _label(name),
-                _num(nees["mean"], 2),
+                _num(nees.mean, 2),
                 f"[{_num(mband[0], 2)}, {_num(mband[1], 2)}]",
                 f"[{_num(band[0], 2)}, {_num(band[1], 2)}]",
-                _num(100.0 * nees["steps_in_band"], 0) + " %",
-                _num(100.0 * nees["steps_in_band_min"], 0) + " %",
-                _num(nees["effective_steps"], 1),
-                "pass" if nees["pass"] else "fail",
+                _pct(nees.steps_in_band, 0) + " %",
+                _pct(nees.steps_in_band_min, 0) + " %",
+                _num(nees.effective_steps, 1),
+                "pass" if nees.passed else "fail",
             ]
         )
-    lines += _md_table(
+    header = ["estimator", "mean NEES", "99 % band of the mean", "per-step band"]
+    header += ["steps in band", "needed", "K_eff", "result"]
+    return lines + _md_table(header, rows)
+
+
+def _time_section(s: ComparisonSummary) -> list[str]:
+    lines = ["", "## Time", "", "Wall time per online step and for the final solve, ms.", ""]
+    rows = [
         [
-            "estimator",
-            "mean NEES",
-            "99 % band of the mean",
-            "per-step band",
-            "steps in band",
-            "needed",
-            "K_eff",
-            "result",
-        ],
-        rows,
-    )
-    lines += ["", "## Time", "", "Wall time per online step and for the final solve, ms.", ""]
-    rows = []
-    for name, r in est.items():
-        t = r["step_ms"]
-        rows.append(
-            [
-                _label(name),
-                _num(t["median"], 3),
-                _num(t["p99"], 3),
-                _num(r["finish_ms"]["median"], 1),
-            ]
+            _label(name),
+            _num(e.step_ms.median, 3),
+            _num(e.step_ms.p99, 3),
+            _num(e.finish_ms_median, 1),
+        ]
+        for name, e in s.estimators.items()
+    ]
+    return lines + _md_table(["estimator", "step median", "step p99", "finish median"], rows)
+
+
+def _features_section(s: ComparisonSummary) -> list[str]:
+    f = s.features
+    if f is None:
+        return []
+    return [
+        "",
+        "## Features",
+        "",
+        f"Per run on average: {_num(f.extracted_per_run, 1)} extracted, "
+        f"{_num(f.associated_per_run, 1)} associated, "
+        f"{_num(f.gated_out_per_run, 1)} gated out (by the primary line estimator). "
+        f"Walls classified as walls: {_pct(f.wall_rate, 1)} %; corners as corners: "
+        f"{_pct(f.corner_rate, 1)} % (the paper: 80–90 % and about 80 %).",
+    ]
+
+
+def _faults_section(s: ComparisonSummary) -> list[str]:
+    if not s.faults:
+        return []
+    lines = ["", "## Injected faults", "", "As injected in the first trial:", ""]
+    return lines + [f"- step {ev.step}: {ev.kind}: {ev.detail}" for ev in s.faults]
+
+
+def _alarms_section(s: ComparisonSummary) -> list[str]:
+    alarms = {name: e.kidnap_trials for name, e in s.estimators.items() if e.kidnap_trials}
+    if not alarms:
+        return []
+    lines = ["", "## Kidnapping alarms", ""]
+    return lines + [
+        f"- {_label(name)}: declared a kidnapping in {k} of {s.trials_completed} trial(s)"
+        for name, k in alarms.items()
+    ]
+
+
+def _claims_section(s: ComparisonSummary) -> list[str]:
+    if s.checks is None:
+        return []
+    lines = ["", "## Claims", ""]
+    for key, ok in s.checks.to_dict().items():
+        mark = "—" if ok is None else ("yes" if ok else "**no**")
+        lines.append(f"- {_CHECKS.get(key, key)}: {mark}")
+    return lines
+
+
+_SECTIONS: tuple[Callable[[ComparisonSummary], list[str]], ...] = (
+    _report_head,
+    _end_error_section,
+    _accuracy_section,
+    _consistency_section,
+    _time_section,
+    _features_section,
+    _faults_section,
+    _alarms_section,
+    _claims_section,
+)
+
+
+def markdown_report(summary: ComparisonSummary, figures: Sequence[str] = ()) -> str:
+    """The comparison report (``report.md``).
+
+    Parameters
+    ----------
+    summary
+        The comparison's figures over its finished trials.
+    figures
+        File names of figures beside the report, embedded in order.
+    """
+    if summary.trials_completed == 0:
+        return (
+            f"# graphloc comparison: {summary.scenario}\n\nNo trial finished "
+            f"(0 of {summary.trials_requested}); nothing to report yet.\n"
         )
-    lines += _md_table(["estimator", "step median", "step p99", "finish median"], rows)
-    f = results.get("features", {})
-    if f:
-        lines += [
-            "",
-            "## Features",
-            "",
-            f"Per run on average: {_num(f['extracted_per_run'], 1)} extracted, "
-            f"{_num(f['associated_per_run'], 1)} associated, "
-            f"{_num(f['gated_out_per_run'], 1)} gated out (by the primary line estimator). "
-            f"Walls classified as walls: {_num(100 * f['wall_rate'], 1)} %; corners as corners: "
-            f"{_num(100 * f['corner_rate'], 1)} % (the paper: 80–90 % and about 80 %).",
-        ]
-    if results.get("faults"):
-        lines += ["", "## Injected faults", "", "As injected in the first trial:", ""]
-        lines += [f"- step {f['step']}: {f['kind']}: {f['detail']}" for f in results["faults"]]
-    alarms = {name: r["kidnap_trials"] for name, r in est.items() if r.get("kidnap_trials")}
-    if alarms:
-        lines += ["", "## Kidnapping alarms", ""]
-        lines += [
-            f"- {_label(name)}: declared a kidnapping in {k} of {n} trial(s)"
-            for name, k in alarms.items()
-        ]
-    checks = results.get("checks", {})
-    if checks:
-        lines += ["", "## Claims", ""]
-        for key, ok in checks.items():
-            mark = "—" if ok is None else ("yes" if ok else "**no**")
-            lines.append(f"- {_CHECKS.get(key, key)}: {mark}")
+    lines = [line for section in _SECTIONS for line in section(summary)]
     if figures:
         lines += ["", "## Figures", ""]
         lines += [f"![{name}]({name})" for name in figures]
     return "\n".join(lines) + "\n"
+
+
+def format_comparison_summary(summary: ComparisonSummary, out_dir: str | Path) -> str:
+    """The terminal summary of a comparison: one line per estimator.
+
+    Parameters
+    ----------
+    summary
+        The comparison's figures over its finished trials.
+    out_dir
+        The folder its files went to.
+    """
+    lines = [f"{summary.trials_completed} of {summary.trials_requested} trials: {out_dir}/"]
+    for name, e in summary.estimators.items():
+        lines.append(
+            f"  {name:<17} εx median {_num(e.end_error.x_m.median, 4)} m  "
+            f"ATE median {_num(e.ate_rmse_m.median, 4)} m  "
+            f"NEES {_num(e.nees.mean, 2)} ({'pass' if e.nees.passed else 'fail'})"
+        )
+    return "\n".join(lines)
