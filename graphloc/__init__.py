@@ -9,6 +9,8 @@ The library in a few calls; poses in and out are numpy arrays ``[x_m, y_m, θ_ra
     graphloc.metrics.ate_rmse(loc.poses, run.poses_true)
     result = graphloc.run("corridor", estimator="batch", seed=3)   # computes, writes nothing
     result.write("runs/x")                                          # the run folder
+    cmp = graphloc.compare("corridor", trials=10, jobs=2)           # typed results
+    cmp.write("runs/cmp")
 
 Step by step, for online use::
 
@@ -18,6 +20,8 @@ Step by step, for online use::
 """
 
 from graphloc._version import __version__ as __version__
+from graphloc.comparison import ComparisonResult as ComparisonResult
+from graphloc.comparison import compare as compare
 from graphloc.config import EstimatorsConfig as EstimatorsConfig
 from graphloc.config import SonarConfig as SonarConfig
 from graphloc.errors import GraphlocError as GraphlocError
@@ -39,6 +43,7 @@ from graphloc.world.scenario import load_scenario as load_scenario
 
 __all__ = [
     "ESTIMATOR_NAMES",
+    "ComparisonResult",
     "EstimatorsConfig",
     "GraphlocError",
     "Localization",
@@ -50,6 +55,7 @@ __all__ = [
     "StepData",
     "__version__",
     "bundled_scenarios",
+    "compare",
     "estimator",
     "load_map",
     "load_scenario",

@@ -1,3 +1,3 @@
-"""The package version (read by the build from this file)."""
+"""The graphloc version, kept apart so that any layer can read it without the package API."""
 
 __version__ = "0.1.0"
