@@ -12,7 +12,7 @@ from factors.corners import corner_covariance_from_polar as corner_covariance_fr
 from factors.corners import corner_covariances_from_polar as corner_covariances_from_polar
 from factors.corners import predict_corner as predict_corner
 from factors.corners import predict_corners as predict_corners
-from factors.line_factors import KERNELS as KERNELS
+from factors.line_factors import ROBUST_KERNEL_THRESHOLDS as ROBUST_KERNEL_THRESHOLDS
 from factors.line_factors import kernel_weights as kernel_weights
 from factors.line_factors import line_factor as line_factor
 from factors.line_factors import pose_line_factor as pose_line_factor
@@ -33,7 +33,7 @@ from factors.lines import tangent_rotation as tangent_rotation
 from factors.lines import wrap_angle as wrap_angle
 
 __all__ = [
-    "KERNELS",
+    "ROBUST_KERNEL_THRESHOLDS",
     "corner_covariance_from_polar",
     "corner_covariances_from_polar",
     "corner_factor",

@@ -41,7 +41,7 @@ from factors.corners import predict_corners
 from factors.lines import line_residual, predict_line, predict_lines
 
 __all__ = [
-    "KERNELS",
+    "ROBUST_KERNEL_THRESHOLDS",
     "kernel_weights",
     "line_factor",
     "pose_line_factor",
@@ -51,7 +51,7 @@ __all__ = [
 ]
 
 #: Kernel names and their default thresholds (95 % efficiency under Gaussian noise).
-KERNELS: dict[str, float] = {"none": 0.0, "huber": 1.345, "cauchy": 2.3849}
+ROBUST_KERNEL_THRESHOLDS: dict[str, float] = {"none": 0.0, "huber": 1.345, "cauchy": 2.3849}
 
 
 def kernel_weights(norms: np.ndarray, kernel: str, param: float | None = None) -> np.ndarray:
@@ -64,7 +64,7 @@ def kernel_weights(norms: np.ndarray, kernel: str, param: float | None = None) -
     kernel
         ``"none"``, ``"huber"`` or ``"cauchy"``.
     param
-        Kernel threshold ``k``; ``None`` takes the default of :data:`KERNELS`.
+        Kernel threshold ``k``; ``None`` takes the default of :data:`ROBUST_KERNEL_THRESHOLDS`.
 
     Returns
     -------
@@ -80,13 +80,15 @@ def _weights_from_squared(sq_norms: np.ndarray, kernel: str, param: float | None
     # From squared norms: the stacked factor then needs no square root for Cauchy.
     if kernel == "none":
         return np.ones_like(sq_norms)
-    k = KERNELS[kernel] if param is None else float(param)
+    k = ROBUST_KERNEL_THRESHOLDS[kernel] if param is None else float(param)
     if kernel == "huber":
         # min(1, k/n) written as k / max(n, k): one branch-free expression, no 0/0.
         return k / np.maximum(np.sqrt(sq_norms), k)
     if kernel == "cauchy":
         return 1.0 / (1.0 + sq_norms * (1.0 / (k * k)))
-    raise ValueError(f"unknown robust kernel {kernel!r}; expected one of {sorted(KERNELS)}")
+    raise ValueError(
+        f"unknown robust kernel {kernel!r}; expected one of {sorted(ROBUST_KERNEL_THRESHOLDS)}"
+    )
 
 
 def sqrt_information(covariances: np.ndarray) -> np.ndarray:
@@ -221,7 +223,7 @@ def stacked_line_factor(
         ``(m, 2, 2)`` covariances; ``None`` for no corners.
     kernel, kernel_param
         ``"none"``, ``"huber"`` or ``"cauchy"``, applied per measurement by IRLS weights;
-        ``kernel_param`` ``None`` takes the default of :data:`KERNELS`.
+        ``kernel_param`` ``None`` takes the default of :data:`ROBUST_KERNEL_THRESHOLDS`.
 
     Returns
     -------
@@ -234,8 +236,10 @@ def stacked_line_factor(
         On no measurements, mismatched shapes, a non-positive-definite covariance or an
         unknown kernel.
     """
-    if kernel not in KERNELS:
-        raise ValueError(f"unknown robust kernel {kernel!r}; expected one of {sorted(KERNELS)}")
+    if kernel not in ROBUST_KERNEL_THRESHOLDS:
+        raise ValueError(
+            f"unknown robust kernel {kernel!r}; expected one of {sorted(ROBUST_KERNEL_THRESHOLDS)}"
+        )
     lines = z = S = None
     k = m = 0
     if lines_world is not None and len(lines_world):

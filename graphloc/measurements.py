@@ -15,7 +15,7 @@ from functools import cached_property
 import gtsam
 import numpy as np
 
-from graphloc.native import KERNELS
+from graphloc.native import COMPILED
 
 __all__ = [
     "Feature",
@@ -204,9 +204,9 @@ def stack_features(features: Sequence[Feature]) -> FeatureStack:
     walls = [i for i, f in enumerate(features) if f.kind is FeatureKind.WALL]
     rows = walls + [i for i, f in enumerate(features) if f.kind is not FeatureKind.WALL]
     z, R, shape_ok = _feature_arrays(features, rows)
-    if KERNELS is not None and shape_ok is True:
+    if COMPILED is not None and shape_ok is True:
         invalid = np.empty(len(rows), dtype=bool)
-        KERNELS.check_features(z, R, invalid)
+        COMPILED.check_features(z, R, invalid)
     else:
         invalid = invalid_features(z, R) | ~np.asarray(shape_ok)
     if invalid.any():

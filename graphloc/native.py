@@ -8,7 +8,7 @@ its functions mirrors a Python/NumPy reference in the module that owns the step:
 - ``collapse_lines``: :func:`factors.line_priors.collapse_line_measurements`;
 - ``associate``: :func:`graphloc.association.gate.associate`.
 
-Callers take ``KERNELS`` when it is not ``None`` and the reference otherwise; the tests
+Callers take ``COMPILED`` when it is not ``None`` and the reference otherwise; the tests
 hold each pair to the same results. ``GRAPHLOC_PURE_PYTHON=1`` in the environment, read at
 import, runs the references even where the build exists.
 """
@@ -19,7 +19,7 @@ import os
 import warnings
 from types import ModuleType
 
-__all__ = ["API_VERSION", "KERNELS", "available"]
+__all__ = ["API_VERSION", "COMPILED", "available"]
 
 #: The interface the Python side calls; a build reporting another is stale and not used.
 API_VERSION = 1
@@ -43,10 +43,10 @@ def _load() -> ModuleType | None:
     return _kernels
 
 
-#: The compiled module, or ``None``.
-KERNELS: ModuleType | None = _load()
+#: The compiled extension module ``graphloc._kernels``, or ``None`` (the references run).
+COMPILED: ModuleType | None = _load()
 
 
 def available() -> bool:
     """Whether the compiled fast paths are in use."""
-    return KERNELS is not None
+    return COMPILED is not None

@@ -132,9 +132,9 @@ def test_associate_backend_argument_is_checked():
 def test_kernel_refuses_buffers_of_the_wrong_size():
     stack = stack_features([Feature(FeatureKind.WALL, np.array([0.1, 2.0]), WALL_R)])
     with pytest.raises(ValueError, match="R has"):
-        native.KERNELS.check_features(stack.z, np.zeros(3), np.empty(1, dtype=bool))
+        native.COMPILED.check_features(stack.z, np.zeros(3), np.empty(1, dtype=bool))
     with pytest.raises(ValueError, match=r"(lines|z) has"):
-        native.KERNELS.collapse_lines(0.0, 0.0, np.zeros(4), np.zeros(2), np.zeros(4))
+        native.COMPILED.collapse_lines(0.0, 0.0, np.zeros(4), np.zeros(2), np.zeros(4))
 
 
 def test_check_features_kernel_equals_reference():
@@ -154,7 +154,7 @@ def test_check_features_kernel_equals_reference():
     R[13::47, 1, 1] = np.nan
     expected = invalid_features(z, R)
     got = np.empty(n, dtype=bool)
-    native.KERNELS.check_features(np.ascontiguousarray(z), np.ascontiguousarray(R), got)
+    native.COMPILED.check_features(np.ascontiguousarray(z), np.ascontiguousarray(R), got)
     np.testing.assert_array_equal(got, expected)
     assert 0 < expected.sum() < n
 
@@ -174,7 +174,7 @@ def test_multipath_kernel_equals_reference(monkeypatch):
             feats.append(Feature(kind, np.array([phi, rng.uniform(0.5, 4.0)]), cov))
         stack = stack_features(feats)
         fast = multipath_candidates(stack)
-        monkeypatch.setattr(kidnap, "KERNELS", None)
+        monkeypatch.setattr(kidnap, "COMPILED", None)
         ref = multipath_candidates(stack)
         monkeypatch.undo()
         np.testing.assert_array_equal(fast, ref, err_msg=f"trial {trial}")
@@ -201,7 +201,7 @@ def _line_cases():
 def test_collapse_lines_kernel_equals_reference():
     for lines, z, cov, pose in _line_cases():
         ref = collapse_line_measurements(lines, z, cov, pose)
-        fast = native.KERNELS.collapse_lines(pose.x(), pose.y(), lines, z, cov)
+        fast = native.COMPILED.collapse_lines(pose.x(), pose.y(), lines, z, cov)
         np.testing.assert_allclose(fast[:5], ref[:5], rtol=1e-12, atol=1e-9)
         # The mean heading may sit on either side of ±π; compare it wrapped.
         d = (fast[5] - ref.theta_rad + math.pi) % (2 * math.pi) - math.pi
@@ -215,7 +215,7 @@ def test_collapse_lines_kernel_refuses_what_the_reference_refuses():
         with pytest.raises(ValueError, match="diagonal covariances with positive variances"):
             line_prior_factors(1, lines, z, cov, np.zeros(3))
         with pytest.raises(ValueError, match="diagonal covariances with positive variances"):
-            native.KERNELS.collapse_lines(0.0, 0.0, lines, z, cov)
+            native.COMPILED.collapse_lines(0.0, 0.0, lines, z, cov)
 
 
 def _run_corridor(tmp_path: Path, estimator: str, pure: bool) -> tuple[np.ndarray, dict]:
@@ -241,7 +241,7 @@ def test_a_whole_run_is_the_same_with_the_python_references(tmp_path, estimator)
 
 
 def test_a_stale_build_is_not_used(monkeypatch):
-    monkeypatch.setattr(native.KERNELS, "API_VERSION", native.API_VERSION + 1)
+    monkeypatch.setattr(native.COMPILED, "API_VERSION", native.API_VERSION + 1)
     with pytest.warns(RuntimeWarning, match="stale"):
         assert native._load() is None
     monkeypatch.setenv("GRAPHLOC_PURE_PYTHON", "1")

@@ -44,7 +44,7 @@ from factors.corners import predict_corners
 from factors.lines import predict_lines, wrap_angle
 from graphloc.association.candidates import candidate_corners, candidate_walls, line_representatives
 from graphloc.measurements import Feature, FeatureKind, FeatureStack, as_stack
-from graphloc.native import KERNELS
+from graphloc.native import COMPILED
 from graphloc.world.linemap import LineMap
 
 __all__ = [
@@ -387,7 +387,7 @@ def _associate_kernel(
     n = len(stack)
     status, nearest = np.empty(n, dtype=np.int8), np.empty(n)
     rows, map_index, d2 = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64), np.empty(n)
-    k = KERNELS.associate(
+    k = COMPILED.associate(
         pose.x(),
         pose.y(),
         pose.theta(),
@@ -453,9 +453,9 @@ def associate(
     stack = as_stack(features)
     if backend not in ("auto", "c", "numpy"):
         raise ValueError(f"backend must be 'auto', 'c' or 'numpy', got {backend!r}")
-    if backend == "c" and KERNELS is None:
+    if backend == "c" and COMPILED is None:
         raise ValueError("the compiled association kernel is not built in this install")
-    if backend != "numpy" and KERNELS is not None:
+    if backend != "numpy" and COMPILED is not None:
         reach = max_range_m + visibility_margin_m
         return _associate_kernel(
             stack,

@@ -43,7 +43,7 @@ from graphloc.config import EstimatorsConfig
 from graphloc.estimators.matched import measurement_arrays
 from graphloc.estimators.prediction import odometry_covariance
 from graphloc.measurements import StepData
-from graphloc.native import KERNELS
+from graphloc.native import COMPILED
 
 __all__ = ["LINE_KEY_STRIDE", "L", "StepFactors", "StepGraphBuilder", "X"]
 
@@ -85,9 +85,9 @@ class StepFactors:
 
 def _collapse(lines: np.ndarray, z: np.ndarray, cov: np.ndarray, pose: gtsam.Pose2) -> LineCollapse:
     """``factors.line_priors.collapse_line_measurements``, compiled where built."""
-    if KERNELS is None:
+    if COMPILED is None:
         return collapse_line_measurements(lines, z, cov, pose)
-    return LineCollapse(*KERNELS.collapse_lines(pose.x(), pose.y(), lines, z, cov))
+    return LineCollapse(*COMPILED.collapse_lines(pose.x(), pose.y(), lines, z, cov))
 
 
 class StepGraphBuilder:

@@ -23,7 +23,7 @@ import numpy as np
 
 from graphloc.association.gate import Association
 from graphloc.measurements import Feature, FeatureStack, as_stack
-from graphloc.native import KERNELS
+from graphloc.native import COMPILED
 
 __all__ = ["MULTIPATH_MIN_EXTRA_M", "KidnapMonitor", "multipath_candidates"]
 
@@ -49,9 +49,11 @@ def multipath_candidates(features: Sequence[Feature] | FeatureStack) -> np.ndarr
     nw = stack.n_walls
     if nw < 2:
         return out
-    if KERNELS is not None:
+    if COMPILED is not None:
         rows = np.empty(len(stack), dtype=bool)
-        KERNELS.multipath(stack.z, stack.covariance, stack.invalid, nw, MULTIPATH_MIN_EXTRA_M, rows)
+        COMPILED.multipath(
+            stack.z, stack.covariance, stack.invalid, nw, MULTIPATH_MIN_EXTRA_M, rows
+        )
         out[stack.order] = rows
         return out
     z = stack.z[:nw]
