@@ -8,7 +8,6 @@ import gtsam
 import numpy as np
 import pytest
 from scipy.stats import chi2
-from synthetic_runs import MAX_RANGE, SIGMA_PHI, SIGMA_R, features_at, room_map
 
 from factors.lines import line_residual, predict_line
 from graphloc.association.candidates import candidate_walls
@@ -18,10 +17,13 @@ from graphloc.association.gate import (
     associate_candidates,
     gate_threshold,
 )
+from graphloc.config import SonarConfig
 from graphloc.measurements import Feature, FeatureKind
+from graphloc.sensing.synthetic import model_features, room_map
 from graphloc.world.linemap import LineMap
 
-R = np.diag([SIGMA_PHI**2, SIGMA_R**2])
+MAX_RANGE = SonarConfig().max_range_m
+R = SonarConfig().noise_covariance
 P = np.diag([0.05**2, 0.05**2, math.radians(2.0) ** 2])
 
 
@@ -170,7 +172,7 @@ def test_near_miss_wall_within_margin_is_a_candidate():
 def test_walls_match_lines_and_corners_match_corners():
     world = room_map()
     pose_xyt = np.array([6.0, 4.0, 0.7])
-    feats = features_at(world, pose_xyt, None, corners=True)
+    feats = model_features(world, pose_xyt, None, corners=True)
     kinds = [f.kind for f in feats]
     assert FeatureKind.WALL in kinds and FeatureKind.CORNER in kinds
     assoc = run(feats, gtsam.Pose2(*pose_xyt), world)
@@ -216,7 +218,7 @@ def test_true_association_survives_noise_and_pose_error_near_theta_pi():
     for _ in range(200):
         true = np.array([rng.uniform(2.5, 11.5), rng.uniform(2.5, 7.5), rng.uniform(-1, 1)])
         true[2] = math.pi - 1e-3 if rng.random() < 0.5 else true[2]
-        feats = features_at(world, true, rng)
+        feats = model_features(world, true, rng)
         e = rng.multivariate_normal(np.zeros(3), P)
         pred = gtsam.Pose2(*true).compose(gtsam.Pose2(*e))
         assoc = run(feats, pred, world)

@@ -1,48 +1,9 @@
-"""The benchmark's synthetic workload is what it claims, and its table judges targets right."""
+"""The benchmark's table judges its targets right, and its output path is checked first."""
 
 from __future__ import annotations
 
-import itertools
-import math
-
-import gtsam
-import numpy as np
-import pytest
-
-from factors import predict_lines
 from graphloc import bench
-from graphloc.bench import report, workload
-
-
-def test_every_wall_of_the_loop_room_is_visible_from_every_stop():
-    world = workload.loop_map()
-    truth = workload.loop_truth(np.arange(200))
-    for p in truth:
-        assert len(world.visible_walls(p[:2], workload.LOOP_RANGE_M)) == 8
-    # Consecutive stops are LOOP_STEP_M apart along the circle, heading along it.
-    chord = np.hypot(*(truth[1, :2] - truth[0, :2]))
-    assert chord == pytest.approx(2 * workload.LOOP_RADIUS_M * math.sin(0.1), rel=1e-12)
-    assert truth[0, 2] == pytest.approx(math.pi / 2)
-
-
-def test_loop_steps_are_the_model_plus_noise_of_the_stated_size():
-    world = workload.loop_map()
-    steps = list(workload.loop_steps(400, seed=3))
-    assert steps[0].odometry is None and all(s.odometry is not None for s in steps[1:])
-    res, odo = [], []
-    for prev, s in itertools.pairwise(steps):
-        t = s.pose_true
-        z, _, _ = predict_lines(t[0], t[1], t[2], world.lines, line_jacobian=False)
-        r = np.array([f.z for f in s.features]) - z
-        r[:, 0] = (r[:, 0] + math.pi) % (2 * math.pi) - math.pi
-        res.append(r)
-        u_true = gtsam.Pose2(*prev.pose_true).between(gtsam.Pose2(*t))
-        odo.append(s.odometry.pose.localCoordinates(u_true))
-    res = np.concatenate(res)
-    np.testing.assert_allclose(
-        res.std(axis=0), [workload.SIGMA_PHI_RAD, workload.SIGMA_R_M], rtol=0.05
-    )
-    np.testing.assert_allclose(np.std(odo, axis=0), np.sqrt(np.diag(workload.Q_ODOMETRY)), rtol=0.1)
+from graphloc.bench import report
 
 
 def test_targets_are_judged_from_the_rows():

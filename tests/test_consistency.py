@@ -1,7 +1,7 @@
 """Pose NEES over Monte Carlo trials lies inside the two-sided 95 % χ² band.
 
-Data from the estimators' own noise model (``synthetic_runs``): every trial draws the
-initial pose error, the odometry errors and the sonar errors afresh. The error of a pose
+Data from the estimators' own noise model (``graphloc.sensing.synthetic``): every trial
+draws the initial pose error, the odometry errors and the sonar errors afresh. The error of a pose
 is ``x_est.localCoordinates(x_true)`` (body tangent at the estimate, the frame of the
 covariances), its NEES ``eᵀ P⁻¹ e``; averaged over ``N`` trials, ``N · NEES ~ χ²₍₃N₎``.
 """
@@ -10,11 +10,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from synthetic_runs import room_map, synthetic_run
 
 from graphloc import estimators
 from graphloc.config import EstimatorsConfig
 from graphloc.evaluation import metrics
+from graphloc.sensing.synthetic import room_map, synthetic_run
 
 N_TRIALS = 60
 N_STEPS = 15

@@ -6,7 +6,6 @@ import math
 
 import gtsam
 import numpy as np
-from synthetic_runs import room_map, synthetic_run
 
 from factors.corners import predict_corner
 from factors.lines import predict_line
@@ -15,6 +14,7 @@ from graphloc.config import EstimatorsConfig, SonarConfig
 from graphloc.estimators.batch import cramer_rao_bound
 from graphloc.measurements import FeatureKind
 from graphloc.outputs.report import markdown_report
+from graphloc.sensing.synthetic import room_map, synthetic_run
 from graphloc.world.scenario import bundled_datasets_dir, load_scenario
 
 

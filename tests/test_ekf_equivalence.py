@@ -5,13 +5,13 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 import pytest
-from synthetic_runs import room_map, synthetic_run
 
 from factors.line_factors import stacked_line_factor
 from graphloc.config import EstimatorsConfig
 from graphloc.estimators.ekf import EkfEstimator, ekf_predict, ekf_update_stacked
 from graphloc.estimators.matched import measurement_arrays
 from graphloc.estimators.prediction import odometry_covariance
+from graphloc.sensing.synthetic import room_map, synthetic_run
 
 X0, X1 = gtsam.symbol("x", 0), gtsam.symbol("x", 1)
 

@@ -9,18 +9,19 @@ import math
 import gtsam
 import numpy as np
 import pytest
-from synthetic_runs import R_WALL, features_at, room_map, synthetic_run
 
 from graphloc import estimators
 from graphloc.association.gate import Association, MatchStatus
-from graphloc.config import EstimatorsConfig
+from graphloc.config import EstimatorsConfig, SonarConfig
 from graphloc.config_loader import section_from_table
 from graphloc.errors import GraphlocError
 from graphloc.estimators.kidnap import KidnapMonitor
 from graphloc.estimators.prediction import predict_pose
 from graphloc.measurements import Feature, FeatureKind, OdometryIncrement, StepData
+from graphloc.sensing.synthetic import model_features, room_map, synthetic_run
 
 NAMES = estimators.ESTIMATOR_NAMES
+R_WALL = SonarConfig().noise_covariance
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -120,7 +121,7 @@ def kidnapped_run(k_kidnap, n_steps, rng, spurious=False):
         feats = s.features
         if k >= k_kidnap:  # the robot was carried away; odometry never knew
             moved = gtsam.Pose2(*truth[k]).compose(jump)
-            feats = features_at(world, np.array([moved.x(), moved.y(), moved.theta()]), rng)
+            feats = model_features(world, np.array([moved.x(), moved.y(), moved.theta()]), rng)
         if spurious:
             ghost = rng.uniform([-math.pi, 0.5], [math.pi, 6.0])
             feats = (*feats, Feature(FeatureKind.WALL, ghost, R_WALL.copy()))

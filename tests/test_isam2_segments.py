@@ -15,16 +15,22 @@ from pathlib import Path
 import gtsam
 import numpy as np
 import pytest
-from synthetic_runs import room_map, synthetic_run
 
 from factors.lines import wrap_angle
 from graphloc import estimators
-from graphloc.bench.workload import loop_map, loop_steps, loop_truth
 from graphloc.cli import main
-from graphloc.config import EstimatorsConfig, SonarConfig
+from graphloc.config import EstimatorsConfig
 from graphloc.config_loader import section_from_table
 from graphloc.errors import FieldError, GraphlocError
 from graphloc.runner import simulate
+from graphloc.sensing.synthetic import (
+    OCTAGON_SONAR,
+    octagon_loop_poses,
+    octagon_loop_steps,
+    octagon_map,
+    room_map,
+    synthetic_run,
+)
 from graphloc.world.scenario import default_scenario_path, load_scenario
 
 FIELD = "estimators.isam2_segment_steps"
@@ -55,10 +61,10 @@ def corridor() -> Workload:
 @functools.cache
 def loop(n_steps: int) -> Workload:
     """The benchmark's loop room: 8 walls, all within the sonar's reach from every stop."""
-    config, sonar = EstimatorsConfig(), SonarConfig(max_range_m=12.0)
-    steps = tuple(loop_steps(n_steps))
-    pose0 = gtsam.Pose2(*loop_truth(0))
-    return Workload(loop_map(), config, sonar, steps, pose0, config.initial_covariance)
+    config, sonar = EstimatorsConfig(), OCTAGON_SONAR
+    steps = tuple(octagon_loop_steps(n_steps))
+    pose0 = gtsam.Pose2(*octagon_loop_poses(0))
+    return Workload(octagon_map(), config, sonar, steps, pose0, config.initial_covariance)
 
 
 @functools.cache

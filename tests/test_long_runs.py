@@ -18,11 +18,12 @@ SCRIPT = textwrap.dedent(
     """
     import sys, gtsam
     from graphloc import estimators
-    from graphloc.bench.workload import loop_config, loop_map, loop_steps, loop_truth
-    config, sonar = loop_config()
-    est = estimators.create(sys.argv[1], loop_map(), config, sonar=sonar)
-    est.initialize(gtsam.Pose2(*loop_truth(0)), config.initial_covariance)
-    for d in loop_steps(6000):
+    from graphloc.config import EstimatorsConfig
+    from graphloc.sensing import synthetic as syn
+    config = EstimatorsConfig()
+    est = estimators.create(sys.argv[1], syn.octagon_map(), config, sonar=syn.OCTAGON_SONAR)
+    est.initialize(gtsam.Pose2(*syn.octagon_loop_poses(0)), config.initial_covariance)
+    for d in syn.octagon_loop_steps(6000):
         est.step(d)
     print(est.finish().poses.shape)
     """

@@ -23,10 +23,10 @@ from factors.line_priors import collapse_line_measurements, line_prior_factors
 from factors.lines import predict_lines
 from graphloc import native
 from graphloc.association.gate import MatchStatus, associate
-from graphloc.bench.workload import loop_map
 from graphloc.estimators import kidnap
 from graphloc.estimators.kidnap import multipath_candidates
 from graphloc.measurements import Feature, FeatureKind, invalid_features, stack_features
+from graphloc.sensing.synthetic import octagon_map
 from graphloc.world.map_io import load_map
 
 pytestmark = pytest.mark.skipif(not native.available(), reason="the C fast path is not built")
@@ -36,7 +36,7 @@ WALL_R = np.diag([math.radians(3.0) ** 2, 0.03**2])
 
 
 def _maps():
-    return [load_map(MAPS / "corridor.toml"), load_map(MAPS / "office.toml"), loop_map()]
+    return [load_map(MAPS / "corridor.toml"), load_map(MAPS / "office.toml"), octagon_map()]
 
 
 def _random_features(world, rng, xy, th, *, with_bad: bool) -> list[Feature]:
@@ -111,7 +111,7 @@ def test_associate_kernel_equals_numpy_reference():
 
 
 def test_associate_kernel_without_candidates_or_features():
-    world = loop_map()
+    world = octagon_map()
     far = gtsam.Pose2(100.0, 100.0, 0.3)  # outside the room: nothing in reach
     feats = [Feature(FeatureKind.WALL, np.array([0.1, 2.0]), WALL_R)]
     kw = {"gate_d2": 9.21, "ambiguity_margin": 1.0, "max_range_m": 6.0, "visibility_margin_m": 0.5}
@@ -123,7 +123,7 @@ def test_associate_kernel_without_candidates_or_features():
 
 
 def test_associate_backend_argument_is_checked():
-    world = loop_map()
+    world = octagon_map()
     with pytest.raises(ValueError, match="backend must be"):
         associate([], gtsam.Pose2(), np.eye(3), world, gate_d2=9.21, ambiguity_margin=1.0,
                   max_range_m=6.0, visibility_margin_m=0.5, backend="fortran")  # fmt: skip

@@ -5,12 +5,12 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 import pytest
-from synthetic_runs import room_map, synthetic_run
 
 from factors.lines import wrap_angle
 from graphloc import estimators
 from graphloc.config import EstimatorsConfig
 from graphloc.estimators.graph import StepGraphBuilder
+from graphloc.sensing.synthetic import room_map, synthetic_run
 
 
 def run(name, steps, pose0, cov0, cfg, world=None):
@@ -35,25 +35,28 @@ def same_matches(a, b):
 
 
 @pytest.mark.parametrize(
-    ("cfg", "cov_atol"),
+    ("cfg", "pose_atol", "cov_atol"),
     [
-        (EstimatorsConfig(), 1e-7),
+        (EstimatorsConfig(), 1e-6, 1e-7),
         (
             EstimatorsConfig(
                 robust_kernel="cauchy", relinearize_threshold=0.1, relinearize_skip=10
             ),
+            1e-5,
             1e-4,
         ),
-        (EstimatorsConfig(map_sigma_alpha_deg=1.0, map_sigma_rho_m=0.05), 1e-7),
+        (EstimatorsConfig(map_sigma_alpha_deg=1.0, map_sigma_rho_m=0.05), 1e-6, 1e-7),
     ],
     ids=["default", "cauchy-loose-relinearization", "map-lines-as-variables"],
 )
-def test_isam2_final_trajectory_equals_batch(cfg, cov_atol):
+def test_isam2_final_trajectory_equals_batch(cfg, pose_atol, cov_atol):
     steps, _, pose0, cov0 = synthetic_run(60, np.random.default_rng(21), corners=True)
     _, on_i, tr_i = run("isam2", steps, pose0, cov0, cfg)
     _, on_b, tr_b = run("batch", steps, pose0, cov0, cfg)
     assert same_matches(on_i, on_b)  # same factors: batch reuses the causal associations
-    assert pose_diff(tr_i.poses, tr_b.poses) < 1e-6
+    # With Cauchy both iterate reweighted least squares (the weights move with the point),
+    # which converges linearly: the two stop some 1e-6 apart (2e-6 measured).
+    assert pose_diff(tr_i.poses, tr_b.poses) < pose_atol
     # Covariances: both at the optimum; iSAM2's come from its last linearization point
     # (within 1e-6 of batch's): a few 1e-8 of the largest entry apart without a robust
     # kernel (2e-8 measured), 1e-5 with Cauchy, whose weights move with that point.
@@ -122,8 +125,10 @@ def test_built_in_line_priors_give_the_stacked_factor_solution(name):
     assert same_matches(on_a, on_s)
     assert pose_diff(np.array([o.pose for o in on_a]), np.array([o.pose for o in on_s])) < 1e-9
     # fixed_lag's trajectory is not re-converged at the end: rounding may flip a
-    # relinearization decision, which moves it by far less than its threshold.
-    assert pose_diff(tr_a.poses, tr_s.poses) < (1e-7 if name == "fixed_lag" else 1e-9)
+    # relinearization decision, which moves it by far less than its threshold. Batch stops
+    # once its update is rounding (below 1e-6, the error no longer decreasing), a few 1e-9
+    # from the optimum, and the two forms round differently on the way.
+    assert pose_diff(tr_a.poses, tr_s.poses) < (1e-9 if name == "isam2" else 1e-7)
     scale = np.max(np.abs(tr_s.covariances))
     np.testing.assert_allclose(tr_a.covariances, tr_s.covariances, rtol=0, atol=1e-6 * scale)
 

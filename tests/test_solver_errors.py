@@ -8,7 +8,6 @@ import dataclasses
 import gtsam
 import numpy as np
 import pytest
-from synthetic_runs import room_map, synthetic_run
 
 from graphloc import estimators
 from graphloc.config import EstimatorsConfig
@@ -16,6 +15,7 @@ from graphloc.errors import GraphlocError
 from graphloc.measurements import OdometryIncrement
 from graphloc.runner import localize
 from graphloc.sensing.simulation import simulate_run
+from graphloc.sensing.synthetic import room_map, synthetic_run
 from graphloc.world.scenario import default_scenario_path, load_scenario
 
 

@@ -5,9 +5,9 @@ Every row is measured in its own Python process (:func:`measure_row` there, laun
 process's import of numpy + gtsam (about 80 MB) is part of every figure.
 
 Rows (:data:`ROWS`): ours (:mod:`graphloc.bench.rows`) on the bundled corridor and the
-synthetic loop (:mod:`graphloc.bench.workload`), and GTSAM's floor beside them
-(:mod:`graphloc.bench.floor`); :mod:`graphloc.bench.report` lays them out and judges the
-targets. ``python -m graphloc.bench <row> <size> <repeats>`` measures one row in the
+synthetic octagon loop (:func:`graphloc.sensing.synthetic.octagon_loop_steps`), and GTSAM's
+floor beside them (:mod:`graphloc.bench.floor`); :mod:`graphloc.bench.report` lays them out
+and judges the targets. ``python -m graphloc.bench <row> <size> <repeats>`` measures one row in the
 calling process and prints its figures as JSON (:mod:`graphloc.bench.__main__`).
 """
 

@@ -17,9 +17,9 @@ from typing import Any
 import gtsam
 import numpy as np
 
-from graphloc.bench.measure import pose_key, step_stats
-from graphloc.bench.workload import loop_config, loop_map, loop_steps, loop_truth
+from graphloc.bench.measure import loop_config, pose_key, step_stats
 from graphloc.measurements import StepData
+from graphloc.sensing.synthetic import octagon_loop_poses, octagon_loop_steps, octagon_map
 
 __all__ = ["row_floor_batch", "row_floor_ekf", "row_floor_online"]
 
@@ -63,19 +63,19 @@ def row_floor_online(kind: str, n_steps: int, segment_steps: int | None = None) 
     config, _ = loop_config()
     params = isam2_params(config)
     seg = config.isam2_segment_steps if segment_steps is None else segment_steps
-    lines = np.asarray(loop_map().lines, dtype=float)
+    lines = np.asarray(octagon_map().lines, dtype=float)
     if kind == "isam2":
         solver = gtsam.ISAM2(params)
     elif kind == "fixed_lag":
         solver = gtsam.IncrementalFixedLagSmoother(float(config.fixed_lag_steps), params)
     else:
         raise ValueError(f"no floor for {kind!r}")
-    pose = gtsam.Pose2(*loop_truth(0))
+    pose = gtsam.Pose2(*octagon_loop_poses(0))
     P = config.initial_covariance
     cov0 = gtsam.noiseModel.Gaussian.Covariance(P)
     clock = time.perf_counter
     times = np.empty(n_steps)
-    for n, data in enumerate(loop_steps(n_steps)):
+    for n, data in enumerate(octagon_loop_steps(n_steps)):
         guess = pose if n == 0 else pose.compose(data.odometry.pose)
         g = _collapsed_step_graph(n, data, lines, np.array([guess.x(), guess.y()]), pose_key)
         if n == 0:
@@ -102,14 +102,14 @@ def row_floor_online(kind: str, n_steps: int, segment_steps: int | None = None) 
 def row_floor_ekf(n_steps: int) -> dict[str, Any]:
     """``gtsam.ExtendedKalmanFilterPose2`` on the loop: predict, update with the two priors."""
     config, _ = loop_config()
-    lines = np.asarray(loop_map().lines, dtype=float)
-    pose = gtsam.Pose2(*loop_truth(0))
+    lines = np.asarray(octagon_map().lines, dtype=float)
+    pose = gtsam.Pose2(*octagon_loop_poses(0))
     ekf = gtsam.ExtendedKalmanFilterPose2(
         pose_key(0), pose, gtsam.noiseModel.Gaussian.Covariance(config.initial_covariance)
     )
     clock = time.perf_counter
     times = np.empty(n_steps)
-    for n, data in enumerate(loop_steps(n_steps)):
+    for n, data in enumerate(octagon_loop_steps(n_steps)):
         g = _collapsed_step_graph(n, data, lines, np.array([pose.x(), pose.y()]), pose_key)
         factors = [g.at(i) for i in range(g.size())]
         t0 = clock()
@@ -125,16 +125,16 @@ def row_floor_ekf(n_steps: int) -> dict[str, Any]:
 def row_floor_batch(n_steps: int) -> dict[str, Any]:
     """The loop graph solved by GTSAM's C++ Gauss–Newton, then every pose's marginal."""
     config, _ = loop_config()
-    lines = np.asarray(loop_map().lines, dtype=float)
+    lines = np.asarray(octagon_map().lines, dtype=float)
     graph = gtsam.NonlinearFactorGraph()
     values = gtsam.Values()
-    for n, data in enumerate(loop_steps(n_steps)):
+    for n, data in enumerate(octagon_loop_steps(n_steps)):
         graph.push_back(_collapsed_step_graph(n, data, lines, data.pose_true, pose_key))
         values.insert(pose_key(n), gtsam.Pose2(*data.pose_true))
     graph.add(
         gtsam.PriorFactorPose2(
             pose_key(0),
-            gtsam.Pose2(*loop_truth(0)),
+            gtsam.Pose2(*octagon_loop_poses(0)),
             gtsam.noiseModel.Gaussian.Covariance(config.initial_covariance),
         )
     )

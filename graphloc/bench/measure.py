@@ -1,7 +1,8 @@
-"""How a benchmark row is measured: the per-step figures of a timed loop, and graph keys.
+"""How a benchmark row is measured: the loop's settings, per-step figures, graph keys.
 
 Shared by our rows (:mod:`graphloc.bench.rows`) and GTSAM's floor
-(:mod:`graphloc.bench.floor`), so that both are summarized the same way.
+(:mod:`graphloc.bench.floor`), so that both run the same settings and are summarized the
+same way. The loop workload is :func:`graphloc.sensing.synthetic.octagon_loop_steps`.
 """
 
 from __future__ import annotations
@@ -9,7 +10,21 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
-__all__ = ["pose_key", "step_stats"]
+from graphloc.config import EstimatorsConfig, SonarConfig
+from graphloc.sensing.synthetic import OCTAGON_SONAR
+
+__all__ = ["loop_config", "pose_key", "step_stats"]
+
+
+def loop_config(line_factor_form: str = "auto") -> tuple[EstimatorsConfig, SonarConfig]:
+    """Estimator and sonar settings of the loop rows: the defaults, the octagon's sonar range.
+
+    Parameters
+    ----------
+    line_factor_form
+        ``estimators.line_factor_form`` (``"auto"``, ``"stacked"``).
+    """
+    return EstimatorsConfig(line_factor_form=line_factor_form), OCTAGON_SONAR
 
 
 def step_stats(t_s: np.ndarray) -> dict[str, float]:

@@ -2,7 +2,7 @@ r"""Our benchmark rows: each stage timed as ``graphloc`` runs it, and how a row 
 
 Workloads: ``corridor``, the bundled paper corridor through the full pipeline (sonar
 simulation, feature extraction, association, estimator); ``loop``, long synthetic runs for
-scale (:mod:`graphloc.bench.workload`).
+scale (the octagon loop of :mod:`graphloc.sensing.synthetic`).
 
 Rows: the sonar sweep and extraction; the linearization of one step's line measurements
 (stacked custom factor, built-in priors, and built-in ``PriorFactorPose2`` per measurement
@@ -26,9 +26,9 @@ from typing import Any
 import gtsam
 import numpy as np
 
-from graphloc.bench.measure import pose_key, step_stats
-from graphloc.bench.workload import SIGMA_PHI_RAD, loop_config, loop_map, loop_steps, loop_truth
+from graphloc.bench.measure import loop_config, pose_key, step_stats
 from graphloc.config import EstimatorsConfig, SonarConfig
+from graphloc.sensing.synthetic import octagon_loop_poses, octagon_loop_steps, octagon_map
 
 __all__ = [
     "row_batch",
@@ -70,7 +70,9 @@ def row_online(
     config, sonar = loop_config(line_factor_form)
     if segment_steps is not None:
         config = dataclasses.replace(config, isam2_segment_steps=segment_steps)
-    t, _ = _time_estimator(estimator, loop_map(), loop_steps(n_steps), config, sonar, loop_truth(0))
+    t, _ = _time_estimator(
+        estimator, octagon_map(), octagon_loop_steps(n_steps), config, sonar, octagon_loop_poses(0)
+    )
     return step_stats(t)
 
 
@@ -106,8 +108,8 @@ def row_breakdown(estimator: str, n_steps: int) -> dict[str, Any]:
     from graphloc import estimators
 
     config, sonar = loop_config()
-    est = estimators.create(estimator, loop_map(), config, sonar=sonar)
-    est.initialize(gtsam.Pose2(*loop_truth(0)), config.initial_covariance)
+    est = estimators.create(estimator, octagon_map(), config, sonar=sonar)
+    est.initialize(gtsam.Pose2(*octagon_loop_poses(0)), config.initial_covariance)
     acc = {"associate": [0.0], "build": [0.0], "gtsam": [0.0]}
 
     def wrap(fn: Callable[..., Any], clock: list[float]) -> Callable[..., Any]:
@@ -133,7 +135,7 @@ def row_breakdown(estimator: str, n_steps: int) -> dict[str, Any]:
 
         est._new_isam = new_timed_isam
     parts: dict[str, list[float]] = {k: [] for k in (*acc, "rest", "total")}
-    for data in loop_steps(n_steps):
+    for data in octagon_loop_steps(n_steps):
         for clock in acc.values():
             clock[0] = 0.0
         t0 = time.perf_counter()
@@ -149,7 +151,9 @@ def row_breakdown(estimator: str, n_steps: int) -> dict[str, Any]:
 def row_batch(n_steps: int, line_factor_form: str = "auto") -> dict[str, Any]:
     """Batch smoothing of ``n_steps`` loop poses: the causal pass, then the final solve."""
     config, sonar = loop_config(line_factor_form)
-    t, est = _time_estimator("batch", loop_map(), loop_steps(n_steps), config, sonar, loop_truth(0))
+    t, est = _time_estimator(
+        "batch", octagon_map(), octagon_loop_steps(n_steps), config, sonar, octagon_loop_poses(0)
+    )
     t0 = time.perf_counter()
     est.finish()
     solve = time.perf_counter() - t0
@@ -177,8 +181,8 @@ def row_linearize(n_calls: int, k: int = 8) -> dict[str, Any]:
     """
     from factors import line_prior_factors, stacked_line_factor
 
-    world = loop_map()
-    data = next(iter(loop_steps(1)))
+    world = octagon_map()
+    data = next(iter(octagon_loop_steps(1)))
     lines = np.asarray(world.lines, dtype=float)[:k]
     z = np.array([f.z for f in data.features])[:k]
     cov = np.array([f.covariance for f in data.features])[:k]
@@ -189,7 +193,9 @@ def row_linearize(n_calls: int, k: int = 8) -> dict[str, Any]:
     graphs["stacked"].add(stacked_line_factor(pose_key(0), lines, z, cov))
     for f in line_prior_factors(pose_key(0), lines, z, cov, pose):
         graphs["priors"].add(f)
-    noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([0.03, 0.03, SIGMA_PHI_RAD]))
+    _, sonar = loop_config()
+    sigmas = np.array([sonar.sigma_range_m, sonar.sigma_range_m, sonar.sigma_bearing_rad])
+    noise = gtsam.noiseModel.Diagonal.Sigmas(sigmas)
     for _ in range(k):
         graphs["floor"].add(gtsam.PriorFactorPose2(pose_key(0), pose, noise))
     inner = 200
