@@ -138,19 +138,19 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     import json
 
     from graphloc.atomic import ensure_writable_dir, write_text
-    from graphloc.bench import format_table, run_benchmark
+    from graphloc.bench import RowMeasurement, format_table, run_benchmark
 
     if args.out.is_dir():
         raise GraphlocError("the output path is a folder, not a file", path=args.out, field="--out")
     ensure_writable_dir(args.out.parent if str(args.out.parent) else Path("."), field="--out")
 
-    def progress(row: str, size: int, figures: dict) -> None:
+    def progress(row: RowMeasurement) -> None:
         if not args.quiet:
-            status = figures.get("error") or f"{figures.get('elapsed_s', 0.0):.1f} s"
-            print(f"  {row} {size:,}: {status}", file=sys.stderr, flush=True)
+            status = row.error or f"{row.figures.get('elapsed_s', 0.0):.1f} s"
+            print(f"  {row.row} {row.size:,}: {status}", file=sys.stderr, flush=True)
 
     result = run_benchmark(quick=args.quick, progress=progress)
-    write_text(args.out, json.dumps(result, indent=2) + "\n")
+    write_text(args.out, json.dumps(result.to_dict(), indent=2) + "\n")
     print(format_table(result))
     if not args.quiet:
         print(f"\nwrote {args.out}")

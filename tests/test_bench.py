@@ -1,75 +1,135 @@
-"""The benchmark's table judges its targets right, and its output path is checked first."""
+"""The benchmark judges ratios of figures from one run, and writes what it prints."""
 
 from __future__ import annotations
 
+import dataclasses
+import json
+import re
+
+import pytest
+
 from graphloc import bench
-from graphloc.bench import report
+from graphloc.bench import report, targets
+from graphloc.bench.result import SCHEMA_VERSION, LoadAverage, MachineInfo, RowMeasurement
+
+MACHINE = MachineInfo("test CPU", 2, "3.11", "4.3.0", "2.0", "compiled")
 
 
-def test_targets_are_judged_from_the_rows():
-    raw = [
-        {"row": "run", "size": 0, "wall_s": 1.2, "rss_mb": 70},
-        {"row": "sonar", "size": 10, "median_ms": 0.4, "p99_ms": 0.6, "rss_mb": 80},
-        {
-            "row": "linearize",
-            "size": 10,
-            "priors_us": 0.1,
-            "stacked_us": 3.0,
-            "floor_us": 0.4,
-            "k": 8,
-            "rss_mb": 80,
-        },
-        {
-            "row": "ekf",
-            "size": 1000,
-            "median_ms": 0.1,
-            "p99_ms": 0.2,
-            "first10_ms": 0.1,
-            "last10_ms": 0.1,
-            "growth": 1.0,
-            "total_s": 0.1,
-            "rss_mb": 80,
-        },
-        {
-            "row": "fixed_lag",
-            "size": 100_000,
-            "median_ms": 0.2,
-            "p99_ms": 0.5,
-            "first10_ms": 0.2,
-            "last10_ms": 0.4,
-            "growth": 2.0,
-            "total_s": 20.0,
-            "rss_mb": 600,
-        },
-        {
-            "row": "batch",
-            "size": 10_000,
-            "solve_s": 6.0,
-            "pass_s": 3.0,
-            "total_s": 9.0,
-            "rss_mb": 90,
-        },
+def _online(median_ms: float, p99_ms: float, first_ms: float, last_ms: float) -> dict:
+    return {
+        "median_ms": median_ms,
+        "p99_ms": p99_ms,
+        "first10_ms": first_ms,
+        "last10_ms": last_ms,
+        "growth": last_ms / first_ms,
+        "total_s": 1.0,
+        "rss_mb": 80.0,
+    }
+
+
+def _raw() -> tuple[RowMeasurement, ...]:
+    """One run's rows: the figures of another 2-core machine, some targets missed."""
+    breakdown = {f"{k}_ms": 0.1 for k in ("associate", "build", "gtsam", "rest")}
+    rows = [
+        ("run", 0, {"wall_s": 1.9}),
+        ("sonar", 300, {"median_ms": 0.8, "p99_ms": 1.5}),
+        ("linearize", 2000, {"priors_us": 0.2, "stacked_us": 6.0, "floor_us": 0.6, "k": 8}),
+        ("ekf", 1000, _online(0.3, 0.5, 0.3, 0.3)),
+        ("floor_ekf", 1000, _online(0.05, 0.08, 0.05, 0.05)),
+        # Slower than the old absolute 0.25 ms, yet 4.2x its floor: met.
+        ("isam2", 1000, _online(0.356, 0.9, 0.35, 0.36)),
+        ("floor_isam2", 1000, _online(0.084, 0.2, 0.08, 0.085)),
+        # p99 30x its floor's median, the last 10 % twice the first, 600 MB.
+        ("fixed_lag", 100_000, {**_online(0.4, 3.0, 0.3, 0.6), "rss_mb": 600.0}),
+        ("floor_fixed_lag", 100_000, _online(0.1, 0.2, 0.1, 0.1)),
+        ("batch", 10_000, {"solve_s": 9.0, "pass_s": 6.0, "total_s": 15.0}),  # 9x its floor
+        ("floor_batch", 10_000, {"solve_s": 1.0}),
+        ("breakdown_isam2", 1000, {**breakdown, "total_ms": 0.4}),
     ]
-    got = {t["target"]: t["ok"] for t in report.check_targets(raw)}
-    names = [name for name, _ in report.TARGETS]
-    assert list(got) == names
-    assert got[names[0]] and got[names[1]] and got[names[2]]
-    assert got[names[3]] is True  # the fixed_lag step is under 0.25 ms / 1 ms
-    assert got[names[4]] is True  # 0.2 ms vs the EKF's 0.1 ms (the closest EKF row stands in)
-    assert got[names[5]] is False and got[names[7]] is False and got[names[6]] is False
-    table = bench.format_table(
-        {
-            "machine": bench.machine_info(),
-            "notes": [],
-            "table": report.table(raw),
-            "targets": report.check_targets(raw),
-        }
+    measured = tuple(RowMeasurement(r, n, 1, {"rss_mb": 90.0, **f}) for r, n, f in rows)
+    return (*measured, RowMeasurement("corridor_ekf", 0, 3, error="MemoryError"))
+
+
+def _slower(raw: tuple[RowMeasurement, ...], factor: float) -> tuple[RowMeasurement, ...]:
+    """The same run on a machine ``factor`` times slower: every time scales, memory not."""
+    units = ("_ms", "_s", "_us")
+    return tuple(
+        dataclasses.replace(
+            r, figures={k: v * factor if k.endswith(units) else v for k, v in r.figures.items()}
+        )
+        for r in raw
     )
-    assert "MISSED" in table and "fixed_lag" in table
-    # A run that measured the load says so beside the machine, for reading the figures.
-    machine = {**bench.machine_info(), "load_average": {"start": 0.25, "max_during": 1.75}}
-    loaded = bench.format_markdown({"machine": machine, "table": [], "targets": []})
-    assert "load average 0.25 at the start, at most 1.75 during the run" in loaded
+
+
+def test_targets_are_judged_from_ratios_of_the_rows():
+    got = {t.target: t.ok for t in targets.check_targets(_raw())}
+    names = [name for name, _ in targets.TARGETS]
+    assert list(got) == names
+    yardstick_ms = 0.084
+    # run: 1.9 s is 22,600 yardstick steps; sonar: 0.8 ms is 9.5.
+    assert 1.9e3 / yardstick_ms < targets.RUN_MAX_YARDSTICKS and got[names[0]] is True
+    assert 0.8 / yardstick_ms < targets.SONAR_MAX_YARDSTICKS and got[names[1]] is True
+    assert got[names[2]] is True  # 0.2 / 0.6 us
+    assert got[names[3]] is False  # isam2 meets, but fixed_lag's p99 is 30x its floor
+    assert got[names[4]] is True  # 0.356 and 0.4 ms against the EKF's 0.3 (closest row)
+    assert got[names[5]] is False  # fixed_lag's last 10 % is twice its first
+    assert got[names[6]] is False  # batch solve 9x its floor's
+    assert got[names[7]] is False  # 600 MB
+    # Without the fixed_lag row the online target is judged on isam2 alone: 4.2x, 10.7x.
+    only_isam2 = tuple(r for r in _raw() if r.row != "fixed_lag")
+    assert targets.check_targets(only_isam2)[3].ok is True
+    # Without its floor (or without the yardstick) a row cannot be judged: n/a, not met.
+    no_floors = tuple(r for r in only_isam2 if not r.row.startswith("floor_"))
+    checks = targets.check_targets(no_floors)
+    assert [checks[i].ok for i in (0, 1, 3, 6)] == [None, None, None, None]
+
+
+@pytest.mark.parametrize("factor", [0.25, 3.0])
+def test_the_verdicts_do_not_depend_on_the_machines_speed(factor):
+    base = targets.check_targets(_raw())
+    scaled = targets.check_targets(_slower(_raw(), factor))
+    assert [t.ok for t in scaled] == [t.ok for t in base]
+
+    # The ratios read the same; only the absolute figures beside them (in brackets) move.
+    def ratios(check):
+        return re.sub(r" \([^)]*\)", "", check.value)
+
+    assert [ratios(t) for t in scaled] == [ratios(t) for t in base]
+    assert [t.value for t in scaled] != [t.value for t in base]
+
+
+def test_bench_json_and_both_tables_come_from_one_result(tmp_path, monkeypatch, capsys):
+    machine = dataclasses.replace(MACHINE, load_average=LoadAverage(0.25, 1.75))
+    result = report.assemble_result(machine, _raw(), quick=True, notes=("a note",))
+    data = result.to_dict()
+    assert list(data) == ["schema_version", "machine", "quick", "notes", "raw", "table", "targets"]
+    assert data["schema_version"] == SCHEMA_VERSION == 1
+    assert data["raw"][5] == {"row": "isam2", "size": 1000, "repeats": 1, **_raw()[5].figures}
+    assert data["raw"][-1] == {
+        "row": "corridor_ekf",
+        "size": 0,
+        "repeats": 3,
+        "error": "MemoryError",
+    }
+    isam2 = next(t for t in data["table"] if t["what"] == "isam2")
+    assert isam2["floor"] == 0.084 and isam2["ratio"] == pytest.approx(0.356 / 0.084)
+    assert [t["ok"] for t in data["targets"]] == [t.ok for t in result.targets]
+    text, markdown = bench.format_table(result), bench.format_markdown(result)
+    for rendered in (text, markdown):
+        assert "iSAM2 1,000 loop steps: 0.084 ms/step" in rendered  # the yardstick
+        assert "load average 0.25 at the start, at most 1.75 during the run" in rendered
+        assert "4.24" in rendered and "MemoryError" in rendered
+        for t in result.targets:
+            assert t.value in rendered
+    assert "MISSED" in text and "note: a note" in text
+    # The command computes, then writes that result's dict and prints that result's table.
+    from graphloc import cli
+
+    monkeypatch.setattr(bench, "run_benchmark", lambda quick, progress: result)
+    out = tmp_path / "bench.json"
+    assert cli.main(["bench", "--quick", "--quiet", "--out", str(out)]) == 0
+    assert json.loads(out.read_text()) == json.loads(json.dumps(data))
+    assert capsys.readouterr().out.strip() == text
 
 
 def test_graphloc_bench_refuses_a_bad_output_path_before_measuring(tmp_path, capsys):

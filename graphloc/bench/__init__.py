@@ -6,9 +6,13 @@ process's import of numpy + gtsam (about 80 MB) is part of every figure.
 
 Rows (:data:`ROWS`): ours (:mod:`graphloc.bench.rows`) on the bundled corridor and the
 synthetic octagon loop (:func:`graphloc.sensing.synthetic.octagon_loop_steps`), and GTSAM's
-floor beside them (:mod:`graphloc.bench.floor`); :mod:`graphloc.bench.report` lays them out
-and judges the targets. ``python -m graphloc.bench <row> <size> <repeats>`` measures one row in the
-calling process and prints its figures as JSON (:mod:`graphloc.bench.__main__`).
+floor beside them (:mod:`graphloc.bench.floor`). :func:`run_benchmark` computes and
+returns a :class:`BenchResult` (:mod:`graphloc.bench.result`) and writes nothing: the
+caller writes its ``to_dict()`` as ``bench.json`` and prints :func:`format_table` of the
+same object. The targets (:mod:`graphloc.bench.targets`) are ratios of figures measured in
+the same run, so that they mean the same on any machine.
+``python -m graphloc.bench <row> <size> <repeats>`` measures one row in the calling process
+and prints its figures as JSON (:mod:`graphloc.bench.__main__`).
 """
 
 from __future__ import annotations
@@ -27,7 +31,8 @@ from typing import Any
 import numpy as np
 
 from graphloc.bench.floor import row_floor_batch, row_floor_ekf, row_floor_online
-from graphloc.bench.report import check_targets, format_markdown, format_table, table
+from graphloc.bench.report import assemble_result, format_markdown, format_table
+from graphloc.bench.result import BenchResult, LoadAverage, MachineInfo, RowMeasurement
 from graphloc.bench.rows import (
     row_batch,
     row_breakdown,
@@ -41,6 +46,9 @@ from graphloc.bench.rows import (
 __all__ = [
     "ROWS",
     "BenchPlan",
+    "BenchResult",
+    "MachineInfo",
+    "RowMeasurement",
     "benchmark_plan",
     "format_markdown",
     "format_table",
@@ -103,7 +111,7 @@ def measure_row(row: str, size: int, repeats: int = 1) -> dict[str, Any]:
     return out
 
 
-def _measure_in_subprocess(row: str, size: int, repeats: int) -> dict[str, Any]:
+def _measure_in_subprocess(row: str, size: int, repeats: int) -> RowMeasurement:
     # A fresh process per row: its ru_maxrss is that row's peak, nothing carried over.
     proc = subprocess.run(
         [sys.executable, "-m", "graphloc.bench", row, str(size), str(repeats)],
@@ -113,8 +121,9 @@ def _measure_in_subprocess(row: str, size: int, repeats: int) -> dict[str, Any]:
     )
     if proc.returncode != 0:
         tail = proc.stderr.strip().splitlines()[-1:] or ["(no output)"]
-        return {"error": tail[0]}
-    return json.loads(proc.stdout.strip().splitlines()[-1])
+        return RowMeasurement(row, size, repeats, error=tail[0])
+    figures = json.loads(proc.stdout.strip().splitlines()[-1])
+    return RowMeasurement(row, size, repeats, figures)
 
 
 @dataclass(frozen=True)
@@ -181,14 +190,13 @@ def _load_average() -> float | None:
         return None
 
 
-def machine_info() -> dict[str, Any]:
+def machine_info(load_average: LoadAverage | None = None) -> MachineInfo:
     """The machine and versions a benchmark ran on, and which per-step path it used.
 
-    Returns
-    -------
-    dict
-        ``cpu``, ``cores``, ``python``, ``gtsam``, ``numpy`` and ``per_step_path``
-        (``"compiled"`` or ``"python references"``).
+    Parameters
+    ----------
+    load_average
+        The load measured over the run, if any.
     """
     from importlib.metadata import version
 
@@ -203,50 +211,47 @@ def machine_info() -> dict[str, Any]:
         pass
     from graphloc import native
 
-    return {
-        "cpu": cpu,
-        "cores": os.cpu_count(),
-        "python": sys.version.split()[0],
-        "gtsam": version("gtsam"),
-        "numpy": np.__version__,
+    return MachineInfo(
+        cpu=cpu,
+        cores=os.cpu_count(),
+        python=sys.version.split()[0],
+        gtsam=version("gtsam"),
+        numpy=np.__version__,
         # Which per-step path the rows ran (their processes inherit this install and env).
-        "per_step_path": "compiled" if native.available() else "python references",
-    }
+        per_step_path="compiled" if native.available() else "python references",
+        load_average=load_average,
+    )
 
 
 def run_benchmark(
-    quick: bool = False, progress: Callable[[str, int, dict[str, Any]], None] | None = None
-) -> dict[str, Any]:
-    """Measure every row of the plan, each in a fresh process, and assemble the table.
+    quick: bool = False, progress: Callable[[RowMeasurement], None] | None = None
+) -> BenchResult:
+    """Measure every row of the plan, each in a fresh process, and judge the targets.
 
     Parameters
     ----------
     quick
         The reduced plan (under a minute) instead of the full one (a few minutes).
     progress
-        Called as ``progress(row, size, figures)`` after each row (the edge prints).
+        Called with each row's measurement as it is taken (the edge prints).
 
     Returns
     -------
-    dict
-        ``machine``, ``plan`` notes, ``raw`` (every measured row), ``table`` (ours beside
-        the floor with the ratio) and ``targets`` (:func:`check_targets`).
+    BenchResult
+        The machine, the plan's notes, every measured row, the table (ours beside the
+        floor with the ratio) and the targets; nothing is written.
     """
     plan = benchmark_plan(quick)
-    raw: list[dict[str, Any]] = []
+    raw: list[RowMeasurement] = []
     # The machine's load tells how far to trust the figures on a shared machine.
     loads = [_load_average()]
     for row, size, repeats in plan.entries:
-        figures = _measure_in_subprocess(row, size, repeats)
-        raw.append({"row": row, "size": size, "repeats": repeats, **figures})
+        measured = _measure_in_subprocess(row, size, repeats)
+        raw.append(measured)
         loads.append(_load_average())
         if progress is not None:
-            progress(row, size, figures)
-    notes = list(plan.notes)
-    machine = machine_info()
+            progress(measured)
+    load = None
     if None not in loads:
-        machine["load_average"] = {"start": loads[0], "max_during": max(loads[1:], default=0.0)}
-    result = {"machine": machine, "quick": quick, "notes": notes, "raw": raw}
-    result["table"] = table(raw)
-    result["targets"] = check_targets(raw)
-    return result
+        load = LoadAverage(loads[0], max(loads[1:], default=0.0))
+    return assemble_result(machine_info(load), tuple(raw), quick, plan.notes)

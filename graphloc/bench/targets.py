@@ -1,0 +1,264 @@
+r"""The benchmark's targets, each a ratio of figures measured in the same run.
+
+An absolute time passes or fails with the machine; the ratio of two figures measured in
+the same run (same machine, same load) means the same everywhere. Each speed target
+compares ours with one of:
+
+- its **floor**, the same graphs in GTSAM alone: ours / floor is what the Python layer adds;
+- the **EKF step** on the same workload;
+- the run's **own first 10 %** of steps (growth with the run's length);
+- the **yardstick** (:data:`YARDSTICK`: GTSAM's floor over 1,000 iSAM2 loop steps, per
+  step), for the stages with no floor of their own (the sonar sweep, ``graphloc run`` end
+  to end): their time in yardstick steps takes the machine's single-core speed out.
+
+Peak memory is not a speed and stays in MB. The absolute figures are printed beside each
+ratio, as information.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+from graphloc.bench.result import RowMeasurement, TargetCheck, find_row
+
+__all__ = [
+    "BATCH_MAX_VS_FLOOR",
+    "FIXED_LAG_MAX_GROWTH",
+    "FIXED_LAG_MAX_RSS_MB",
+    "ISAM2_MAX_STEPS",
+    "LINEARIZE_MAX_VS_FLOOR",
+    "ONLINE_MAX_VS_EKF",
+    "ONLINE_MEDIAN_MAX_VS_FLOOR",
+    "ONLINE_P99_MAX_VS_FLOOR",
+    "RUN_MAX_YARDSTICKS",
+    "SONAR_MAX_YARDSTICKS",
+    "TARGETS",
+    "YARDSTICK",
+    "check_targets",
+    "floor_of",
+    "yardstick",
+]
+
+Raw = tuple[RowMeasurement, ...]
+
+#: ``(row, size)`` of the yardstick: GTSAM's own iSAM2 on 1,000 loop steps.
+YARDSTICK = ("floor_isam2", 1000)
+#: The online-step target covers iSAM2 runs up to this many steps (fixed_lag: any length).
+ISAM2_MAX_STEPS = 10_000
+
+#: ``graphloc run`` on the corridor, wall time in yardstick steps.
+RUN_MAX_YARDSTICKS = 75_000
+#: One sonar sweep and its extraction, median, in yardstick steps.
+SONAR_MAX_YARDSTICKS = 25.0
+#: Line linearization per measurement, against one built-in ``PriorFactorPose2``.
+LINEARIZE_MAX_VS_FLOOR = 2.0
+#: Online step median, and its 99th percentile, against the floor's median step.
+ONLINE_MEDIAN_MAX_VS_FLOOR = 6.5
+ONLINE_P99_MAX_VS_FLOOR = 25.0
+#: Online step median against the EKF's.
+ONLINE_MAX_VS_EKF = 3.0
+#: fixed_lag's last 10 % of steps against its first 10 %.
+FIXED_LAG_MAX_GROWTH = 1.5
+#: Batch's final solve of 10,000 poses against GTSAM's Gauss–Newton and marginals.
+BATCH_MAX_VS_FLOOR = 8.0
+#: fixed_lag's peak resident memory at 100,000 steps.
+FIXED_LAG_MAX_RSS_MB = 500.0
+
+#: The targets, as (name, limit) pairs; :func:`check_targets` evaluates them in this order.
+TARGETS: tuple[tuple[str, str], ...] = (
+    ("graphloc run, corridor, end to end", f"wall < {RUN_MAX_YARDSTICKS:,} yardstick steps"),
+    ("sonar scan + extraction", f"median < {SONAR_MAX_YARDSTICKS:g} yardstick steps"),
+    (
+        "line linearization per measurement",
+        f"<= {LINEARIZE_MAX_VS_FLOOR:g}x built-in PriorFactorPose2",
+    ),
+    (
+        "online step (isam2 <= 10,000, fixed_lag any)",
+        f"median < {ONLINE_MEDIAN_MAX_VS_FLOOR:g}x its floor, "
+        f"p99 < {ONLINE_P99_MAX_VS_FLOOR:g}x its floor's median",
+    ),
+    ("online step vs EKF step, same run", f"median < {ONLINE_MAX_VS_EKF:g}x"),
+    ("fixed_lag flat to 100,000 steps", f"last 10 % / first 10 % < {FIXED_LAG_MAX_GROWTH:g}"),
+    ("batch, 10,000 poses, to convergence", f"solve < {BATCH_MAX_VS_FLOOR:g}x the floor's"),
+    ("fixed_lag at 100,000 steps, peak RSS", f"< {FIXED_LAG_MAX_RSS_MB:g} MB"),
+)
+_LIMITS = dict(TARGETS)
+
+#: Row of ours → its floor row (``isam2_stacked`` runs the same graphs as ``isam2``).
+_FLOOR_OF = {
+    "ekf": "floor_ekf",
+    "isam2": "floor_isam2",
+    "isam2_stacked": "floor_isam2",
+    "isam2_one_tree": "floor_isam2_one_tree",
+    "fixed_lag": "floor_fixed_lag",
+    "batch": "floor_batch",
+}
+
+
+def floor_of(raw: Raw, r: RowMeasurement) -> RowMeasurement | None:
+    """The floor measured beside row ``r`` (same size), or ``None``."""
+    name = _FLOOR_OF.get(r.row)
+    return find_row(raw, name, r.size) if name else None
+
+
+def yardstick(raw: Raw) -> float | None:
+    """The yardstick's median step, ms (``None`` where it was not measured)."""
+    r = find_row(raw, *YARDSTICK)
+    return r["median_ms"] if r else None
+
+
+def _check(name: str, value: str, ok: bool | None) -> TargetCheck:
+    return TargetCheck(name, _LIMITS[name], value, ok)
+
+
+def _all(oks: list[bool | None]) -> bool | None:
+    """Missed if any row misses; not judged if none was, or one could not be."""
+    if False in oks:
+        return False
+    return None if not oks or None in oks else True
+
+
+def _run(raw: Raw) -> TargetCheck:
+    name, r, ys = TARGETS[0][0], find_row(raw, "run"), yardstick(raw)
+    if r is None:
+        return _check(name, "-", None)
+    if ys is None:
+        return _check(name, f"no yardstick ({r['wall_s']:.2f} s)", None)
+    steps = r["wall_s"] * 1e3 / ys
+    value = f"{steps:,.0f} yardstick steps ({r['wall_s']:.2f} s)"
+    return _check(name, value, steps < RUN_MAX_YARDSTICKS)
+
+
+def _sonar(raw: Raw) -> TargetCheck:
+    name, r, ys = TARGETS[1][0], find_row(raw, "sonar"), yardstick(raw)
+    if r is None:
+        return _check(name, "-", None)
+    if ys is None:
+        return _check(name, f"no yardstick ({r['median_ms']:.3f} ms)", None)
+    steps = r["median_ms"] / ys
+    value = f"{steps:.1f} yardstick steps ({r['median_ms']:.3f} ms)"
+    return _check(name, value, steps < SONAR_MAX_YARDSTICKS)
+
+
+def _linearize(raw: Raw) -> TargetCheck:
+    name, r = TARGETS[2][0], find_row(raw, "linearize")
+    if r is None:
+        return _check(name, "-", None)
+    ratio = r["priors_us"] / r["floor_us"]
+    value = (
+        f"{ratio:.2f}x (stacked {r['stacked_us'] / r['floor_us']:.1f}x; "
+        f"{r['priors_us']:.3f} us, floor {r['floor_us']:.3f} us)"
+    )
+    return _check(name, value, ratio <= LINEARIZE_MAX_VS_FLOOR)
+
+
+def _online_rows(raw: Raw) -> list[RowMeasurement]:
+    return [
+        x
+        for x in raw
+        if x.error is None
+        and ((x.row == "isam2" and x.size <= ISAM2_MAX_STEPS) or x.row == "fixed_lag")
+    ]
+
+
+def _online(raw: Raw) -> TargetCheck:
+    vals: list[str] = []
+    oks: list[bool | None] = []
+    for x in _online_rows(raw):
+        fl = floor_of(raw, x)
+        label = f"{x.row} {x.size:,}"
+        if fl is None:
+            vals.append(f"{label}: no floor ({x['median_ms']:.3f}/{x['p99_ms']:.3f} ms)")
+            oks.append(None)
+            continue
+        med, p99 = x["median_ms"] / fl["median_ms"], x["p99_ms"] / fl["median_ms"]
+        vals.append(
+            f"{label}: {med:.2f}x/{p99:.1f}x ({x['median_ms']:.3f}/{x['p99_ms']:.3f} ms, "
+            f"floor {fl['median_ms']:.3f})"
+        )
+        oks.append(med < ONLINE_MEDIAN_MAX_VS_FLOOR and p99 < ONLINE_P99_MAX_VS_FLOOR)
+    return _check(TARGETS[3][0], "; ".join(vals) or "-", _all(oks))
+
+
+def _versus_ekf(raw: Raw) -> TargetCheck:
+    ekfs = [e for e in raw if e.row == "ekf" and e.error is None]
+    vals: list[str] = []
+    oks: list[bool | None] = []
+    for x in _online_rows(raw):
+        # The EKF step is flat in the run length: without a row of the same length, the
+        # closest one stands in (and the value says which).
+        ekf = min(ekfs, key=lambda e: abs(math.log(e.size / x.size)), default=None)
+        if ekf is None:
+            continue
+        ratio = x["median_ms"] / ekf["median_ms"]
+        vs = "" if ekf.size == x.size else f", EKF at {ekf.size:,}"
+        vals.append(
+            f"{x.row} {x.size:,}: {ratio:.2f}x "
+            f"({x['median_ms']:.3f} vs {ekf['median_ms']:.3f} ms{vs})"
+        )
+        oks.append(ratio < ONLINE_MAX_VS_EKF)
+    return _check(TARGETS[4][0], "; ".join(vals) or "-", _all(oks))
+
+
+def _longest_fixed_lag(raw: Raw) -> RowMeasurement | None:
+    rows = [x for x in raw if x.row == "fixed_lag" and x.error is None]
+    return max(rows, key=lambda x: x.size, default=None)
+
+
+def _growth(raw: Raw) -> TargetCheck:
+    name, r = TARGETS[5][0], _longest_fixed_lag(raw)
+    if r is None:
+        return _check(name, "-", None)
+    value = f"{r['growth']:.2f} at {r.size:,} ({r['first10_ms']:.3f} then {r['last10_ms']:.3f} ms)"
+    return _check(name, value, r["growth"] < FIXED_LAG_MAX_GROWTH if r.size >= 100_000 else None)
+
+
+def _batch(raw: Raw) -> TargetCheck:
+    name, r = TARGETS[6][0], find_row(raw, "batch", 10_000)
+    if r is None:
+        return _check(name, "-", None)
+    fl = floor_of(raw, r)
+    after = f"after a {r['pass_s']:.2f} s causal pass"
+    if fl is None:
+        return _check(name, f"no floor (solve {r['solve_s']:.2f} s, {after})", None)
+    ratio = r["solve_s"] / fl["solve_s"]
+    value = f"{ratio:.2f}x (solve {r['solve_s']:.2f} s, floor {fl['solve_s']:.2f} s; {after})"
+    return _check(name, value, ratio < BATCH_MAX_VS_FLOOR)
+
+
+def _rss(raw: Raw) -> TargetCheck:
+    name, r = TARGETS[7][0], _longest_fixed_lag(raw)
+    if r is None:
+        return _check(name, "-", None)
+    ok = r["rss_mb"] < FIXED_LAG_MAX_RSS_MB if r.size >= 100_000 else None
+    return _check(name, f"{r['rss_mb']:.0f} MB at {r.size:,}", ok)
+
+
+#: One function per target, in the order of :data:`TARGETS`.
+_CHECKS: tuple[Callable[[Raw], TargetCheck], ...] = (
+    _run,
+    _sonar,
+    _linearize,
+    _online,
+    _versus_ekf,
+    _growth,
+    _batch,
+    _rss,
+)
+
+
+def check_targets(raw: Raw) -> tuple[TargetCheck, ...]:
+    """Each target's measured value(s) and whether it is met (``None``: not measured).
+
+    Parameters
+    ----------
+    raw
+        Every measured row of the run, the floor rows among them.
+
+    Returns
+    -------
+    tuple of TargetCheck
+        In the order of :data:`TARGETS`.
+    """
+    return tuple(check(raw) for check in _CHECKS)
