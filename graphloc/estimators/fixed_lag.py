@@ -13,8 +13,8 @@ window's estimates at the end. Departing poses are read in blocks of
 leave, poses ``k₀ … k₀ + b − 1`` are read from that update, so pose ``k`` carries
 ``lag − (k − k₀)`` later steps of smoothing, between ``lag − b + 1`` and ``lag``. Why: a
 marginal deep in the window costs a pass over the whole window's Bayes tree after each
-update (about 0.1 ms at a lag of 20), and the first of a block's marginals pays it for
-all of them (the cached shortcuts serve the rest). With an
+update, and the first of a block's marginals pays it for all of them (the cached
+shortcuts serve the rest). With an
 uncertain map each line variable carries the timestamp of its latest sighting; a line
 that leaves the window is marginalized with its information, and a later sighting
 starts a fresh variable from the map's prior (conservative: that sighting ignores the

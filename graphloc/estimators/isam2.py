@@ -12,8 +12,8 @@ stacked custom factor, see :mod:`graphloc.estimators.graph`) and only the new va
 Cost. GTSAM 4.3's ``ISAM2.update`` is O(N) in the number of poses even on a chain: the
 freshly eliminated top of the tree is a temporary ``BayesTree`` whose roots adopt every
 orphan subtree, and its destructor walks every clique reachable from them — the whole
-tree — on every update (about 40 % of an update at 6,000 poses; an update takes 0.03 ms at
-100 poses, 0.5–0.7 ms at 10,000).
+tree — on every update, so an update's cost grows linearly with the poses in the tree (the
+figures are in the README's Performance section).
 
 Segments. So with a known map the live tree is bounded: every ``isam2_segment_steps = S``
 steps (at step ``n > 0`` with ``n mod S = 0``) the current ISAM2 is archived (its estimate
@@ -28,8 +28,8 @@ single tree would, and the online estimates and marginals are the one tree's: ex
 a linear model; here to the level at which one tree itself reacts to rounding (a 1e-14
 nudge of one pose moves a later estimate by up to 4e-8 m), measured 1e-9 on the corridor
 and 3e-8 m on the 300-step loop. They part only where the one tree would relinearize an
-older pose, which the archived part no longer is. A handoff step costs about 1.2 ms at
-the default ``S = 250`` (mostly freeing the old tree), work in ``S``, never in ``N``.
+older pose, which the archived part no longer is. A handoff step's extra work (mostly
+freeing the old tree) is in ``S``, never in ``N``.
 Every step's factors (never the handoff priors) are kept, and
 :meth:`Isam2Estimator.finish` solves them in one fresh ISAM2 started from each pose's
 latest estimate: the final trajectory is the full-smoothing optimum, as with one tree.
