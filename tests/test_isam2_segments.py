@@ -130,8 +130,13 @@ def test_the_default_segment_length_on_a_run_longer_than_it():
     assert pose_diff(tr_seg.poses, tr_one.poses) < 1e-5
 
 
-def test_one_tree_itself_moves_this_much_under_rounding():
-    """The tolerances above: a 1e-14 nudge of one pose in one tree moves later estimates."""
+def test_a_rounding_nudge_moves_one_tree_by_less_than_the_loop_tolerance():
+    """The loop tolerance above covers rounding: a 1e-14 nudge of one pose in one tree
+    moves the later estimates by less than it.
+
+    How far a nudge moves them is the machine's rounding (4e-8 m on one machine, 2e-13 m on
+    another), so only the upper bound is a property of the estimator.
+    """
     w = loop(40)
     cfg = dataclasses.replace(w.config, isam2_segment_steps=0)
     out = []
@@ -145,7 +150,7 @@ def test_one_tree_itself_moves_this_much_under_rounding():
             poses.append(est.step(data).pose)
         out.append(np.array(poses))
     moved = max(pose_diff(a, b) for a, b in zip(*out, strict=True))
-    assert 1e-10 < moved < ONLINE["loop"][0]  # measured 3.7e-8
+    assert moved < ONLINE["loop"][0]
 
 
 @pytest.mark.parametrize("S", [1, 3, 7])
