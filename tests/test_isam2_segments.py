@@ -15,16 +15,22 @@ from pathlib import Path
 import gtsam
 import numpy as np
 import pytest
-from synthetic_runs import room_map, synthetic_run
 
 from factors.lines import wrap_angle
 from graphloc import estimators
-from graphloc.bench.workload import loop_map, loop_steps, loop_truth
 from graphloc.cli import main
-from graphloc.config import EstimatorsConfig, SonarConfig
+from graphloc.config import EstimatorsConfig
 from graphloc.config_loader import section_from_table
 from graphloc.errors import FieldError, GraphlocError
 from graphloc.runner import simulate
+from graphloc.sensing.synthetic import (
+    OCTAGON_SONAR,
+    octagon_loop_poses,
+    octagon_loop_steps,
+    octagon_map,
+    room_map,
+    synthetic_run,
+)
 from graphloc.world.scenario import default_scenario_path, load_scenario
 
 FIELD = "estimators.isam2_segment_steps"
@@ -55,10 +61,10 @@ def corridor() -> Workload:
 @functools.cache
 def loop(n_steps: int) -> Workload:
     """The benchmark's loop room: 8 walls, all within the sonar's reach from every stop."""
-    config, sonar = EstimatorsConfig(), SonarConfig(max_range_m=12.0)
-    steps = tuple(loop_steps(n_steps))
-    pose0 = gtsam.Pose2(*loop_truth(0))
-    return Workload(loop_map(), config, sonar, steps, pose0, config.initial_covariance)
+    config, sonar = EstimatorsConfig(), OCTAGON_SONAR
+    steps = tuple(octagon_loop_steps(n_steps))
+    pose0 = gtsam.Pose2(*octagon_loop_poses(0))
+    return Workload(octagon_map(), config, sonar, steps, pose0, config.initial_covariance)
 
 
 @functools.cache
@@ -124,8 +130,13 @@ def test_the_default_segment_length_on_a_run_longer_than_it():
     assert pose_diff(tr_seg.poses, tr_one.poses) < 1e-5
 
 
-def test_one_tree_itself_moves_this_much_under_rounding():
-    """The tolerances above: a 1e-14 nudge of one pose in one tree moves later estimates."""
+def test_a_rounding_nudge_moves_one_tree_by_less_than_the_loop_tolerance():
+    """The loop tolerance above covers rounding: a 1e-14 nudge of one pose in one tree
+    moves the later estimates by less than it.
+
+    How far a nudge moves them is the machine's rounding (4e-8 m on one machine, 2e-13 m on
+    another), so only the upper bound is a property of the estimator.
+    """
     w = loop(40)
     cfg = dataclasses.replace(w.config, isam2_segment_steps=0)
     out = []
@@ -139,7 +150,7 @@ def test_one_tree_itself_moves_this_much_under_rounding():
             poses.append(est.step(data).pose)
         out.append(np.array(poses))
     moved = max(pose_diff(a, b) for a, b in zip(*out, strict=True))
-    assert 1e-10 < moved < ONLINE["loop"][0]  # measured 3.7e-8
+    assert moved < ONLINE["loop"][0]
 
 
 @pytest.mark.parametrize("S", [1, 3, 7])
