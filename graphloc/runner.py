@@ -116,7 +116,7 @@ def resolve_scenario(scenario: Any) -> Any:
 def _make_estimator(name: str, scenario: Any) -> Any:
     from graphloc import estimators
 
-    return estimators.create(name, scenario)
+    return estimators.create(name, scenario.world_map, scenario.estimators, sonar=scenario.sonar)
 
 
 @dataclass(frozen=True)

@@ -13,12 +13,13 @@ from synthetic_runs import R_WALL, features_at, room_map, synthetic_run
 
 from graphloc import estimators
 from graphloc.association.gate import Association, MatchStatus
-from graphloc.config import EstimatorsConfig
+from graphloc.config import EstimatorsConfig, SonarConfig
 from graphloc.config_loader import section_from_table
 from graphloc.errors import GraphlocError
 from graphloc.estimators.kidnap import KidnapMonitor
 from graphloc.estimators.prediction import predict_pose
 from graphloc.measurements import Feature, FeatureKind, OdometryIncrement, StepData
+from graphloc.world.scenario import default_scenario_path, load_scenario
 
 NAMES = estimators.ESTIMATOR_NAMES
 
@@ -169,14 +170,34 @@ def test_unknown_estimator_name_is_a_field_error():
     assert "ekf" in str(info.value)
 
 
-def test_create_accepts_either_argument_order_and_defaults():
+def test_create_takes_map_config_and_sonar_in_that_order_with_defaults():
     world = room_map()
-    cfg = EstimatorsConfig(fixed_lag_steps=7)
-    a = estimators.create("fixed_lag", world, cfg)
-    b = estimators.create("fixed_lag", cfg, world)
-    assert a.lag == b.lag == 7.0
-    assert estimators.create("ekf", world).config == EstimatorsConfig()
+    sonar = SonarConfig(max_range_m=5.0)
+    est = estimators.create("fixed_lag", world, EstimatorsConfig(fixed_lag_steps=7), sonar)
+    assert (est.lag, est.sonar, est.world_map) == (7.0, sonar, world)
+    default = estimators.create("ekf", world)
+    assert (default.config, default.sonar) == (EstimatorsConfig(), SonarConfig())
     assert set(NAMES) == {"odometry", "ekf", "isam2", "batch", "fixed_lag"}
+
+
+def test_create_refuses_arguments_of_the_wrong_type_naming_them():
+    world, cfg = room_map(), EstimatorsConfig()
+    with pytest.raises(
+        GraphlocError, match="world_map must be LineMap, got EstimatorsConfig"
+    ) as info:
+        estimators.create("ekf", cfg, world)  # swapped
+    assert info.value.field == "map"
+    with pytest.raises(
+        GraphlocError, match="config must be EstimatorsConfig, got SonarConfig"
+    ) as info:
+        estimators.create("ekf", world, SonarConfig())
+    assert info.value.field == "estimators"
+    with pytest.raises(GraphlocError, match="sonar must be SonarConfig") as info:
+        estimators.create("ekf", world, cfg, cfg)
+    assert info.value.field == "sonar"
+    scenario = load_scenario(default_scenario_path())
+    with pytest.raises(GraphlocError, match=r"scenario: create\(name, sc.world_map"):
+        estimators.create("ekf", scenario)
 
 
 @pytest.mark.parametrize(

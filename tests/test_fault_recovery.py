@@ -55,7 +55,7 @@ def outcome(fault: str) -> Outcome:
     run = simulate(sc, sc.seed)
     steps, final = {}, {}
     for name in NAMES:
-        est = estimators.create(name, sc)
+        est = estimators.create(name, sc.world_map, sc.estimators, sonar=sc.sonar)
         est.initialize(gtsam.Pose2(*run.initial_pose), sc.estimators.initial_covariance)
         steps[name] = [est.step(s) for s in run.steps]
         final[name] = est.finish()
@@ -139,7 +139,7 @@ def test_wheel_slip_is_recovered_at_its_step_and_needs_the_recovery():
     sc = o.scenario.with_overrides(
         estimators={"recovery_sigma_xy_m": 0.0, "recovery_sigma_theta_deg": 0.0}
     )
-    ekf = estimators.create("ekf", sc)
+    ekf = estimators.create("ekf", sc.world_map, sc.estimators, sonar=sc.sonar)
     ekf.initialize(gtsam.Pose2(*o.run.initial_pose), sc.estimators.initial_covariance)
     poses = np.array([ekf.step(s).pose for s in o.run.steps])
     err = np.hypot(*(poses[:, :2] - o.run.poses_true[:, :2]).T)
@@ -298,7 +298,7 @@ def test_multipath_echoes_raise_no_kidnapping_alarm():
     (ev,) = run.faults
     assert ev.kind == "ghost" and "ghost walls added" in ev.detail
     for name in ("ekf", "isam2"):
-        est = estimators.create(name, sc)
+        est = estimators.create(name, sc.world_map, sc.estimators, sonar=sc.sonar)
         est.initialize(gtsam.Pose2(*run.initial_pose), sc.estimators.initial_covariance)
         outs = [est.step(s) for s in run.steps]
         assert not any(o.kidnap_detected for o in outs), name
@@ -312,7 +312,7 @@ def test_a_slip_beyond_the_recoverys_reach_is_declared_a_kidnapping(recwarn):
     )
     run = simulate(sc, sc.seed)
     (ev,) = run.faults
-    est = estimators.create("ekf", sc)
+    est = estimators.create("ekf", sc.world_map, sc.estimators, sonar=sc.sonar)
     est.initialize(gtsam.Pose2(*run.initial_pose), sc.estimators.initial_covariance)
     outs = [est.step(s) for s in run.steps]
     assert all(np.isfinite(o.pose).all() for o in outs)

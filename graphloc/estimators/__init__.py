@@ -1,9 +1,7 @@
 """Localizers over one measurement model: dead reckoning, the paper's EKF, iSAM2, batch
 smoothing and fixed-lag smoothing, behind one interface (:class:`Estimator`).
 
-``create(name, world_map, scenario_or_config)`` builds one by name; the arguments after
-the name may come in either order, and a ``Scenario`` supplies its map, its estimator
-settings and its sonar settings at once.
+``create(name, world_map, config, sonar)`` builds one by name.
 """
 
 from __future__ import annotations
@@ -18,6 +16,7 @@ from graphloc.estimators.ekf import EkfEstimator as EkfEstimator
 from graphloc.estimators.fixed_lag import FixedLagEstimator as FixedLagEstimator
 from graphloc.estimators.isam2 import Isam2Estimator as Isam2Estimator
 from graphloc.estimators.odometry import OdometryEstimator as OdometryEstimator
+from graphloc.world.linemap import LineMap
 
 __all__ = [
     "ESTIMATOR_NAMES",
@@ -70,9 +69,8 @@ def check_name(name: str, field: str = "estimators.name") -> str:
 
 def create(
     name: str,
-    world_map=None,
-    scenario_or_config=None,
-    *,
+    world_map: LineMap,
+    config: EstimatorsConfig | None = None,
     sonar: SonarConfig | None = None,
 ) -> Estimator:
     """Build an estimator by name.
@@ -81,30 +79,37 @@ def create(
     ----------
     name
         One of :data:`ESTIMATOR_NAMES`.
-    world_map, scenario_or_config
-        The ``LineMap`` and a ``Scenario`` or an ``EstimatorsConfig`` (either order; a
-        ``Scenario`` alone also supplies the map; ``None`` config: the defaults).
+    world_map
+        The known map (a scenario's is ``scenario.world_map``).
+    config
+        Estimator settings (``scenario.estimators``); ``None``: the defaults.
     sonar
-        Sonar settings when a bare config is given (default ``SonarConfig()``).
+        Sonar settings, whose range bounds the walls an estimator expects to see
+        (``scenario.sonar``); ``None``: the defaults.
 
     Raises
     ------
     GraphlocError
-        On an unknown name (field ``estimators.name``) or no map.
+        On an unknown name (field ``estimators.name``), or an argument of another type
+        (field ``map``, ``estimators`` or ``sonar``).
     """
     check_name(name)
-    args = [a for a in (world_map, scenario_or_config) if a is not None]
-    config: EstimatorsConfig | None = None
-    the_map = None
-    for a in args:
-        if isinstance(a, EstimatorsConfig):
-            config = a
-        elif hasattr(a, "estimators") and hasattr(a, "world_map"):  # a Scenario
-            config = a.estimators
-            sonar = a.sonar if sonar is None else sonar
-            the_map = a.world_map if the_map is None else the_map
-        else:
-            the_map = a
-    if the_map is None:
-        raise GraphlocError("an estimator needs a map", field="map")
-    return _REGISTRY[name](the_map, config or EstimatorsConfig(), sonar)
+    _check_argument(world_map, LineMap, "world_map", "map")
+    if config is not None:
+        _check_argument(config, EstimatorsConfig, "config", "estimators")
+    if sonar is not None:
+        _check_argument(sonar, SonarConfig, "sonar", "sonar")
+    return _REGISTRY[name](world_map, EstimatorsConfig() if config is None else config, sonar)
+
+
+def _check_argument(value: object, expected: type, argument: str, field: str) -> None:
+    """Refuse an argument of :func:`create` that is not an ``expected``, naming it."""
+    if isinstance(value, expected):
+        return
+    hint = ""
+    if hasattr(value, "world_map") and hasattr(value, "estimators"):  # a Scenario
+        hint = "; from a scenario: create(name, sc.world_map, sc.estimators, sonar=sc.sonar)"
+    raise GraphlocError(
+        f"create(): {argument} must be {expected.__name__}, got {type(value).__name__}{hint}",
+        field=field,
+    )
