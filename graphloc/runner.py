@@ -217,10 +217,9 @@ def localize(
     primary = primary or names[0]
     cov0 = np.asarray(scenario.estimators.initial_covariance, dtype=float)
     x0 = _initial_pose(run)
-    pose0 = gtsam.Pose2(float(x0[0]), float(x0[1]), float(x0[2]))
     ests = {n: _make_estimator(n, scenario) for n in names}
     for name, e in ests.items():
-        _solver_guard(e.initialize, pose0, cov0, name=name, scenario=scenario, step=0)
+        _solver_guard(e.initialize, x0, cov0, name=name, scenario=scenario, step=0)
     steps: Sequence[StepData] = run.steps
     n = len(steps)
     out: dict[str, dict[str, list]] = {

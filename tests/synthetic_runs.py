@@ -82,8 +82,8 @@ def synthetic_run(
     Q: np.ndarray = Q_DEFAULT,
     cov0: np.ndarray | None = None,
     corners: bool = False,
-) -> tuple[list[StepData], np.ndarray, gtsam.Pose2, np.ndarray]:
-    """Steps, true poses ``(n, 3)``, the initial estimate and its covariance.
+) -> tuple[list[StepData], np.ndarray, np.ndarray, np.ndarray]:
+    """Steps, true poses ``(n, 3)``, the initial estimate ``[x, y, θ]`` and its covariance.
 
     With ``rng`` ``None`` everything is noiseless and the initial estimate is the truth.
     """
@@ -107,4 +107,4 @@ def synthetic_run(
                 u = u_true.compose(gtsam.Pose2(*e).inverse())  # Local(u, u_true) = e
             odo = OdometryIncrement(np.array([u.x(), u.y(), u.theta()]), Q.copy(), 0.0)
         steps.append(StepData(k, odo, features_at(world_map, truth[k], rng, corners), truth[k]))
-    return steps, truth, pose0, cov0
+    return steps, truth, np.array([pose0.x(), pose0.y(), pose0.theta()]), cov0

@@ -53,7 +53,7 @@ def test_ekf_update_equals_one_gauss_newton_step_marginalized(kernel, corners):
     for data in steps[1:]:
         pose_prev, P_prev = ekf.pose, ekf.P
         pose_pred, P_pred = ekf_predict(pose_prev, P_prev, data.odometry)
-        assoc = ekf.associate(data, pose_pred, P_pred)
+        assoc = ekf._associate(data, pose_pred, P_pred)
         assert assoc.n_accepted >= 3
         arrays = measurement_arrays(assoc, data.features, world)
         pose_e, P_e = ekf_update_stacked(
@@ -71,7 +71,8 @@ def test_ekf_update_equals_one_gauss_newton_step_marginalized(kernel, corners):
 
 def test_ekf_prediction_is_the_marginal_of_prior_and_odometry():
     world = room_map()
-    steps, _, pose0, cov0 = synthetic_run(3, np.random.default_rng(3), world)
+    steps, _, xyt0, cov0 = synthetic_run(3, np.random.default_rng(3), world)
+    pose0 = gtsam.Pose2(*xyt0)
     odo = steps[1].odometry
     pose_pred, P_pred = ekf_predict(pose0, cov0, odo)
     g = gtsam.NonlinearFactorGraph()

@@ -14,7 +14,6 @@ import functools
 import json
 import math
 
-import gtsam
 import numpy as np
 import pytest
 
@@ -56,7 +55,7 @@ def outcome(fault: str) -> Outcome:
     steps, final = {}, {}
     for name in NAMES:
         est = estimators.create(name, sc.world_map, sc.estimators, sonar=sc.sonar)
-        est.initialize(gtsam.Pose2(*run.initial_pose), sc.estimators.initial_covariance)
+        est.initialize(run.initial_pose, sc.estimators.initial_covariance)
         steps[name] = [est.step(s) for s in run.steps]
         final[name] = est.finish()
     return Outcome(sc, run, steps, final)
@@ -140,7 +139,7 @@ def test_wheel_slip_is_recovered_at_its_step_and_needs_the_recovery():
         estimators={"recovery_sigma_xy_m": 0.0, "recovery_sigma_theta_deg": 0.0}
     )
     ekf = estimators.create("ekf", sc.world_map, sc.estimators, sonar=sc.sonar)
-    ekf.initialize(gtsam.Pose2(*o.run.initial_pose), sc.estimators.initial_covariance)
+    ekf.initialize(o.run.initial_pose, sc.estimators.initial_covariance)
     poses = np.array([ekf.step(s).pose for s in o.run.steps])
     err = np.hypot(*(poses[:, :2] - o.run.poses_true[:, :2]).T)
     assert err[ev.end_step + 1 : ev.end_step + 1 + TARGET_STEPS].min() > 0.2
@@ -299,7 +298,7 @@ def test_multipath_echoes_raise_no_kidnapping_alarm():
     assert ev.kind == "ghost" and "ghost walls added" in ev.detail
     for name in ("ekf", "isam2"):
         est = estimators.create(name, sc.world_map, sc.estimators, sonar=sc.sonar)
-        est.initialize(gtsam.Pose2(*run.initial_pose), sc.estimators.initial_covariance)
+        est.initialize(run.initial_pose, sc.estimators.initial_covariance)
         outs = [est.step(s) for s in run.steps]
         assert not any(o.kidnap_detected for o in outs), name
         err = np.hypot(*(np.array([o.pose[:2] for o in outs]) - run.poses_true[:, :2]).T)
@@ -313,7 +312,7 @@ def test_a_slip_beyond_the_recoverys_reach_is_declared_a_kidnapping(recwarn):
     run = simulate(sc, sc.seed)
     (ev,) = run.faults
     est = estimators.create("ekf", sc.world_map, sc.estimators, sonar=sc.sonar)
-    est.initialize(gtsam.Pose2(*run.initial_pose), sc.estimators.initial_covariance)
+    est.initialize(run.initial_pose, sc.estimators.initial_covariance)
     outs = [est.step(s) for s in run.steps]
     assert all(np.isfinite(o.pose).all() for o in outs)
     declared = [o.index for o in outs if o.kidnap_detected]

@@ -38,7 +38,7 @@ class Workload:
     config: EstimatorsConfig
     sonar: object
     steps: tuple
-    pose0: gtsam.Pose2
+    pose0: np.ndarray
     cov0: np.ndarray
 
 
@@ -47,7 +47,7 @@ def corridor() -> Workload:
     """The paper's corridor (103 stops), the bundled scenario's settings."""
     sc = load_scenario(default_scenario_path())
     run = simulate(sc, 2007)
-    pose0 = gtsam.Pose2(*run.poses_true[0])
+    pose0 = np.asarray(run.poses_true[0], dtype=float)
     cov0 = sc.estimators.initial_covariance
     return Workload(sc.world_map, sc.estimators, sc.sonar, tuple(run.steps), pose0, cov0)
 
@@ -57,7 +57,7 @@ def loop(n_steps: int) -> Workload:
     """The benchmark's loop room: 8 walls, all within the sonar's reach from every stop."""
     config, sonar = EstimatorsConfig(), SonarConfig(max_range_m=12.0)
     steps = tuple(loop_steps(n_steps))
-    pose0 = gtsam.Pose2(*loop_truth(0))
+    pose0 = loop_truth(0)
     return Workload(loop_map(), config, sonar, steps, pose0, config.initial_covariance)
 
 

@@ -16,12 +16,12 @@ import pytest
 
 SCRIPT = textwrap.dedent(
     """
-    import sys, gtsam
+    import sys
     from graphloc import estimators
     from graphloc.bench.workload import loop_config, loop_map, loop_steps, loop_truth
     config, sonar = loop_config()
     est = estimators.create(sys.argv[1], loop_map(), config, sonar=sonar)
-    est.initialize(gtsam.Pose2(*loop_truth(0)), config.initial_covariance)
+    est.initialize(loop_truth(0), config.initial_covariance)
     for d in loop_steps(6000):
         est.step(d)
     print(est.finish().poses.shape)

@@ -94,7 +94,8 @@ def test_every_factor_is_zero_at_the_true_poses_with_noiseless_data(known_map):
     graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
     for n, data in enumerate(steps):
         est = ekf.step(data)
-        sf = builder.build(n, data, est.associations, gtsam.Pose2(*truth[n]), (pose0, cov0))
+        prior = (gtsam.Pose2(*pose0), cov0)
+        sf = builder.build(n, data, est.associations, gtsam.Pose2(*truth[n]), prior)
         assert est.n_accepted == len(data.features) > 0
         graph.push_back(sf.graph)
         values.insert(sf.values)

@@ -78,10 +78,10 @@ def octagon_steps(n_steps: int, world: LineMap, seed: int = 0) -> Iterator[StepD
         prev = pose
 
 
-def octagon_run(n_steps: int, seed: int = 0) -> tuple[LineMap, Iterator[StepData], gtsam.Pose2]:
+def octagon_run(n_steps: int, seed: int = 0) -> tuple[LineMap, Iterator[StepData], np.ndarray]:
     """The octagon map, its steps (a generator) and the start pose."""
     world = octagon_map()
-    return world, octagon_steps(n_steps, world, seed), gtsam.Pose2(10.0 + 1.0, 10.0, math.pi / 2)
+    return world, octagon_steps(n_steps, world, seed), np.array([10.0 + 1.0, 10.0, math.pi / 2])
 
 
 def corridor_run(seed: int = 0):
@@ -90,7 +90,7 @@ def corridor_run(seed: int = 0):
 
     sc = load_scenario(default_scenario_path())
     run = simulate_run(sc, seed=seed)
-    return sc, list(run.steps), gtsam.Pose2(*run.poses_true[0])
+    return sc, list(run.steps), np.asarray(run.poses_true[0], dtype=float)
 
 
 def rss_mb() -> float:
@@ -100,7 +100,7 @@ def rss_mb() -> float:
 def time_online(name, world, steps, pose0, cfg, sonar):
     est = estimators.create(name, world, cfg, sonar=sonar)
     assoc_times: list[float] = []
-    inner = est.associate
+    inner = est._associate
 
     def timed_associate(*args, **kwargs):
         t0 = time.perf_counter()
@@ -108,7 +108,7 @@ def time_online(name, world, steps, pose0, cfg, sonar):
         assoc_times.append(time.perf_counter() - t0)
         return out
 
-    est.associate = timed_associate
+    est._associate = timed_associate
     est.initialize(pose0, cfg.initial_covariance)
     el = np.fromiter((est.step(s).elapsed_s for s in steps), dtype=float) * 1e3
     t0 = time.perf_counter()

@@ -47,7 +47,7 @@ def _time_estimator(
     from graphloc import estimators
 
     est = estimators.create(name, world, config, sonar=sonar)
-    est.initialize(gtsam.Pose2(*pose0), config.initial_covariance)
+    est.initialize(pose0, config.initial_covariance)
     clock = time.perf_counter
     times = []
     for data in steps:
@@ -99,7 +99,7 @@ class _TimedProxy:
 def row_breakdown(estimator: str, n_steps: int) -> dict[str, Any]:
     """Where an online step's time goes: association, factor building, GTSAM calls, rest.
 
-    The estimator's ``associate`` and its graph builder's ``build`` are wrapped, and its
+    The estimator's ``_associate`` and its graph builder's ``build`` are wrapped, and its
     GTSAM solver (``isam`` / ``smoother``) is replaced by a forwarding proxy that times every
     call; "rest" is the step's total minus those (prediction, checks, bookkeeping).
     """
@@ -107,7 +107,7 @@ def row_breakdown(estimator: str, n_steps: int) -> dict[str, Any]:
 
     config, sonar = loop_config()
     est = estimators.create(estimator, loop_map(), config, sonar=sonar)
-    est.initialize(gtsam.Pose2(*loop_truth(0)), config.initial_covariance)
+    est.initialize(loop_truth(0), config.initial_covariance)
     acc = {"associate": [0.0], "build": [0.0], "gtsam": [0.0]}
 
     def wrap(fn: Callable[..., Any], clock: list[float]) -> Callable[..., Any]:
@@ -120,7 +120,7 @@ def row_breakdown(estimator: str, n_steps: int) -> dict[str, Any]:
 
         return timed
 
-    est.associate = wrap(est.associate, acc["associate"])
+    est._associate = wrap(est._associate, acc["associate"])
     est.builder.build = wrap(est.builder.build, acc["build"])
     attr = "isam" if hasattr(est, "isam") else "smoother"
     setattr(est, attr, _TimedProxy(getattr(est, attr), acc["gtsam"]))

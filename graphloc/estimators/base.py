@@ -3,9 +3,10 @@ r"""What every estimator shares: its interface, its per-step output, its final o
 An estimator is stateful: :meth:`Estimator.initialize` with the first pose and its
 covariance, then one :meth:`Estimator.step` per stop (``StepData``: the odometry increment
 from the previous stop and the sweep's features), then :meth:`Estimator.finish` for the
-trajectory. Covariances are always in GTSAM's Pose2 *body* tangent
+trajectory. Poses go in and come out as numpy ``[x_m, y_m, θ_rad]`` arrays (world frame);
+covariances are always ``(3, 3)`` arrays in GTSAM's Pose2 *body* tangent
 (``x ⊕ δ = x · Expmap(δ)``), the frame ``ISAM2.marginalCovariance`` and ``Marginals``
-use.
+use. GTSAM's own types stay inside the estimators.
 
 Prediction is in :mod:`graphloc.estimators.prediction`, the kidnap test in
 :mod:`graphloc.estimators.kidnap`.
@@ -28,6 +29,7 @@ from dataclasses import dataclass, field
 
 import gtsam
 import numpy as np
+from numpy.typing import ArrayLike
 
 from graphloc.association.gate import Association, associate, gate_threshold
 from graphloc.config import EstimatorsConfig, SonarConfig
@@ -128,6 +130,20 @@ class Trajectory:
     map_lines: np.ndarray | None = None
 
 
+def _pose_array(pose_world: ArrayLike, estimator: str) -> np.ndarray:
+    """``pose_world`` as a ``(3,)`` float array ``[x_m, y_m, θ_rad]``, or a ``TypeError``."""
+    try:
+        xyt = np.asarray(pose_world, dtype=float)
+    except (TypeError, ValueError):
+        xyt = None
+    if xyt is None or xyt.shape != (3,):
+        raise TypeError(
+            f"{estimator}: a pose is [x_m, y_m, θ_rad] (three numbers, world frame), "
+            f"not {type(pose_world).__name__}"
+        )
+    return xyt
+
+
 class RowBuffer:
     """A growable ``(n, width)`` float array: compact per-step records for long runs."""
 
@@ -186,11 +202,32 @@ class Estimator(abc.ABC):
         self._n = 0  # steps taken
         self._rows = RowBuffer(13)  # per step: index, pose (3), covariance (9)
 
-    def initialize(self, pose0: gtsam.Pose2, cov0: np.ndarray) -> None:
-        """Set the first pose (world frame) and its covariance (body tangent)."""
-        cov0 = np.asarray(cov0, dtype=float).reshape(3, 3)
-        check_state(pose0, cov0, 0, self.name)
-        self.pose0 = gtsam.Pose2(pose0.x(), pose0.y(), pose0.theta())
+    def initialize(self, pose_world: ArrayLike, covariance: ArrayLike) -> None:
+        """Start a run from the estimate of its first pose.
+
+        Parameters
+        ----------
+        pose_world
+            ``(3,)`` ``[x_m, y_m, θ_rad]``, world frame.
+        covariance
+            ``(3, 3)`` its covariance in the Pose2 body tangent.
+
+        Raises
+        ------
+        TypeError
+            On a pose that is not three numbers (a ``gtsam.Pose2`` among them).
+        ValueError
+            On a covariance that is not ``(3, 3)``.
+        GraphlocError
+            On a non-finite pose or covariance, or a covariance that is not positive
+            definite (field ``estimators.<name>``).
+        """
+        xyt = _pose_array(pose_world, self.name)
+        cov0 = np.asarray(covariance, dtype=float)
+        if cov0.shape != (3, 3):
+            raise ValueError(f"{self.name}: the first covariance is {cov0.shape}, not (3, 3)")
+        check_state(xyt, cov0, 0, self.name)
+        self.pose0 = gtsam.Pose2(*xyt.tolist())
         self.cov0 = 0.5 * (cov0 + cov0.T)
         self._initialized = True
         self._n = 0
@@ -260,7 +297,7 @@ class Estimator(abc.ABC):
         """``(n,)`` the indices of the steps taken."""
         return self._rows.array()[:, 0].astype(int)
 
-    def associate(self, data: StepData, pose: gtsam.Pose2, P: np.ndarray) -> Association:
+    def _associate(self, data: StepData, pose: gtsam.Pose2, P: np.ndarray) -> Association:
         """Associate the step's features from a predicted pose and covariance."""
         return associate(
             data.feature_stack,
@@ -292,15 +329,15 @@ class Estimator(abc.ABC):
             The odometry covariance used is left in ``self._Q`` for the graph's factor.
         """
         if data.odometry is None:
-            return pose, P, self.associate(data, pose, P)
+            return pose, P, self._associate(data, pose, P)
         Q = odometry_covariance(data.odometry)
         pose_pred, P_pred = predict_pose(pose, P, data.odometry, Q)
-        assoc = self.associate(data, pose_pred, P_pred)
+        assoc = self._associate(data, pose_pred, P_pred)
         self._Q = Q
         stack = data.feature_stack
         if self.recovery_boost is not None and self.kidnap.suspicious(assoc, stack):
             P_wide = P_pred + self.recovery_boost
-            wide = self.associate(data, pose_pred, P_wide)
+            wide = self._associate(data, pose_pred, P_wide)
             if wide.n_accepted and not self.kidnap.suspicious(wide, stack):
                 self._raw_association, self._recovered = assoc, True
                 self._Q = Q + self.recovery_boost

@@ -113,7 +113,7 @@ class BatchEstimator(Estimator):
         self.iterations = 0
 
     def _reset(self) -> None:
-        self.filter.initialize(self.pose0, self.cov0)
+        self.filter.initialize(pose_to_array(self.pose0), self.cov0)
         self.builder = StepGraphBuilder(self.world_map, self.config)
         self.graph = gtsam.NonlinearFactorGraph()
         self.values = gtsam.Values()
@@ -210,7 +210,7 @@ def cramer_rao_bound(
     graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
     for n, (data, xyt) in enumerate(zip(steps, truth, strict=True)):
         pose = gtsam.Pose2(*xyt)
-        assoc = probe.associate(data, pose, exact)
+        assoc = probe._associate(data, pose, exact)
         sf = builder.build(n, data, assoc, pose, prior=(pose, cov0))
         graph.push_back(sf.graph)
         values.insert(sf.values)

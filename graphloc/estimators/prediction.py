@@ -99,15 +99,14 @@ def predict_pose(
     return pose.compose(u), 0.5 * (P_pred + P_pred.T)
 
 
-def check_state(
-    pose: gtsam.Pose2 | np.ndarray, P: np.ndarray, index: int, estimator: str | None = None
-) -> None:
+def check_state(pose: np.ndarray, P: np.ndarray, index: int, estimator: str | None = None) -> None:
     """Refuse a state with a non-finite entry or a covariance that is not positive definite.
 
     Parameters
     ----------
     pose, P
-        The state: pose (world frame) and its body-tangent covariance.
+        The state: ``(3,)`` ``[x_m, y_m, θ_rad]`` (world frame) and its ``(3, 3)``
+        body-tangent covariance.
     index
         The step, for the message.
     estimator
@@ -120,7 +119,7 @@ def check_state(
         Naming the estimator and the step; the run stops rather than continue on a
         broken state.
     """
-    xyt = pose_to_array(pose) if isinstance(pose, gtsam.Pose2) else np.asarray(pose)
+    xyt = np.asarray(pose)
     P = np.asarray(P, dtype=float)
     field = "estimators" if estimator is None else f"estimators.{estimator}"
     if not (math.isfinite(float(xyt.sum())) and math.isfinite(float(P.sum()))):
