@@ -8,8 +8,14 @@ covariances are always ``(3, 3)`` arrays in GTSAM's Pose2 *body* tangent
 (``x ⊕ δ = x · Expmap(δ)``), the frame ``ISAM2.marginalCovariance`` and ``Marginals``
 use. GTSAM's own types stay inside the estimators.
 
-Prediction is in :mod:`graphloc.estimators.prediction`, the kidnap test in
-:mod:`graphloc.estimators.kidnap`.
+The step contract. :meth:`Estimator.step` checks the step, calls the subclass's
+``_step``, checks the new state and runs the kidnap test. A ``_step`` predicts and
+associates through :meth:`Estimator._predict_and_associate`, which returns one
+:class:`Prediction` (predicted pose and covariance, the odometry covariance the update
+must use, the association, and the recovery's outcome), updates its state from it, and
+returns one :class:`StepUpdate` (the new estimate and that prediction). Nothing passes
+between the phases but these two values. The prediction's maths is in
+:mod:`graphloc.estimators.prediction`, the kidnap test in :mod:`graphloc.estimators.kidnap`.
 
 Recovery. A suspicious step is re-associated once from the same predicted mean with the
 odometry covariance inflated, ``Q' = Q + diag(σ_xy², σ_xy², σ_θ²)`` (``recovery_sigma_*``):
@@ -26,6 +32,7 @@ import abc
 import math
 import time
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import gtsam
 import numpy as np
@@ -42,10 +49,15 @@ from graphloc.estimators.prediction import (
 )
 from graphloc.measurements import StepData
 
+if TYPE_CHECKING:
+    from graphloc.estimators.graph import StepFactors
+
 __all__ = [
     "Estimator",
+    "Prediction",
     "RowBuffer",
     "StepEstimate",
+    "StepUpdate",
     "Trajectory",
 ]
 
@@ -98,6 +110,67 @@ class StepEstimate:
     recovered: bool = False
     odometry_covariance: np.ndarray | None = field(default=None, repr=False)
     raw_association: Association | None = field(default=None, repr=False)
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """One step's prediction through its odometry and the association made from it.
+
+    Internal to the estimators (it holds a ``gtsam.Pose2``): what
+    :meth:`Estimator._predict_and_associate` hands a subclass's update.
+
+    Attributes
+    ----------
+    pose
+        The predicted pose ``x̂⁻``, world frame (at the first step: the first pose).
+    covariance
+        ``(3, 3)`` its covariance ``P⁻``, body tangent; widened by the recovery boost when
+        ``recovered`` (the EKF's predicted covariance).
+    odometry_covariance
+        ``(3, 3)`` the increment's covariance the update uses, ``Q`` or, when
+        ``recovered``, ``Q'`` (the graphs' ``BetweenFactorPose2``); ``None`` at the first
+        step.
+    association
+        The association the update fuses.
+    recovered
+        True when the step was re-associated with inflated odometry noise.
+    raw_association
+        The association of the un-inflated prediction, the one the kidnap test sees: the
+        same object as ``association`` unless ``recovered``.
+    """
+
+    pose: gtsam.Pose2
+    covariance: np.ndarray
+    odometry_covariance: np.ndarray | None
+    association: Association
+    recovered: bool
+    raw_association: Association
+
+
+@dataclass(frozen=True)
+class StepUpdate:
+    """What a subclass's ``_step`` returns: the new estimate and the prediction it used.
+
+    Internal to the estimators (it holds GTSAM types); :meth:`Estimator.step` turns it
+    into the public :class:`StepEstimate`.
+
+    Attributes
+    ----------
+    pose
+        The estimate of the newest pose, world frame.
+    covariance
+        ``(3, 3)`` its covariance, body tangent.
+    prediction
+        The step's :class:`Prediction` (``None`` for dead reckoning, which associates
+        nothing).
+    factors
+        The new factors and values the step gave a graph solver (``None`` for the filters).
+    """
+
+    pose: gtsam.Pose2
+    covariance: np.ndarray
+    prediction: Prediction | None
+    factors: StepFactors | None = None
 
 
 @dataclass(frozen=True)
@@ -195,9 +268,6 @@ class Estimator(abc.ABC):
         self.kidnap = KidnapMonitor(config.kidnap_nis_threshold, config.kidnap_steps)
         s_xy, s_th = config.recovery_sigma_xy_m, math.radians(config.recovery_sigma_theta_deg)
         self.recovery_boost = np.diag([s_xy**2, s_xy**2, s_th**2]) if s_xy > 0 else None
-        self._raw_association: Association | None = None
-        self._recovered = False
-        self._Q: np.ndarray | None = None
         self._initialized = False
         self._n = 0  # steps taken
         self._rows = RowBuffer(13)  # per step: index, pose (3), covariance (9)
@@ -244,17 +314,19 @@ class Estimator(abc.ABC):
                 f"{self.name}: step {data.index} odometry must be None exactly at the first step"
             )
         t0 = time.perf_counter()
-        self._raw_association, self._recovered, self._Q = None, False, None
-        pose, P, assoc = self._step(data)
-        xyt = pose_to_array(pose)
+        update = self._step(data)
+        xyt, P = pose_to_array(update.pose), update.covariance
         check_state(xyt, P, data.index, self.name)
-        raw = self._raw_association if self._raw_association is not None else assoc
-        stat, kidnapped = self.kidnap.observe(raw, data.index, data.feature_stack)
+        pred = update.prediction
+        if pred is not None:
+            raw = pred.raw_association
+            stat, kidnapped = self.kidnap.observe(raw, data.index, data.feature_stack)
         elapsed = time.perf_counter() - t0
         self._n += 1
         self._rows.append(np.concatenate(((data.index,), xyt, P), axis=None))
-        if assoc is None:
-            return StepEstimate(data.index, xyt, P, elapsed_s=elapsed, odometry_covariance=self._Q)
+        if pred is None:
+            return StepEstimate(data.index, xyt, P, elapsed_s=elapsed)
+        assoc = pred.association
         return StepEstimate(
             data.index,
             xyt,
@@ -267,8 +339,8 @@ class Estimator(abc.ABC):
             elapsed_s=elapsed,
             innovation_stat=stat,
             kidnap_detected=kidnapped,
-            recovered=self._recovered,
-            odometry_covariance=self._Q,
+            recovered=pred.recovered,
+            odometry_covariance=pred.odometry_covariance,
             raw_association=raw,
         )
 
@@ -311,9 +383,9 @@ class Estimator(abc.ABC):
             C_line=self.C_line,
         )
 
-    def predict_and_associate(
+    def _predict_and_associate(
         self, data: StepData, pose: gtsam.Pose2, P: np.ndarray
-    ) -> tuple[gtsam.Pose2, np.ndarray, Association]:
+    ) -> Prediction:
         """Predict through the step's odometry and associate, with recovery (see above).
 
         Parameters
@@ -322,32 +394,25 @@ class Estimator(abc.ABC):
             The step (its odometry ``None`` at the first step: no prediction).
         pose, P
             The previous estimate and its body-tangent covariance.
-
-        Returns
-        -------
-        pose_pred, P_pred, association
-            The odometry covariance used is left in ``self._Q`` for the graph's factor.
         """
         if data.odometry is None:
-            return pose, P, self._associate(data, pose, P)
+            assoc = self._associate(data, pose, P)
+            return Prediction(pose, P, None, assoc, False, assoc)
         Q = odometry_covariance(data.odometry)
         pose_pred, P_pred = predict_pose(pose, P, data.odometry, Q)
         assoc = self._associate(data, pose_pred, P_pred)
-        self._Q = Q
         stack = data.feature_stack
         if self.recovery_boost is not None and self.kidnap.suspicious(assoc, stack):
             P_wide = P_pred + self.recovery_boost
             wide = self._associate(data, pose_pred, P_wide)
             if wide.n_accepted and not self.kidnap.suspicious(wide, stack):
-                self._raw_association, self._recovered = assoc, True
-                self._Q = Q + self.recovery_boost
-                return pose_pred, P_wide, wide
-        return pose_pred, P_pred, assoc
+                return Prediction(pose_pred, P_wide, Q + self.recovery_boost, wide, True, assoc)
+        return Prediction(pose_pred, P_pred, Q, assoc, False, assoc)
 
     @abc.abstractmethod
     def _reset(self) -> None:
         """Start a new run from ``self.pose0``, ``self.cov0``."""
 
     @abc.abstractmethod
-    def _step(self, data: StepData) -> tuple[gtsam.Pose2, np.ndarray, Association | None]:
-        """One step: the new pose, its body-tangent covariance, the association used."""
+    def _step(self, data: StepData) -> StepUpdate:
+        """One step: predict and associate, update the state, return the new estimate."""

@@ -30,10 +30,9 @@ from collections.abc import Sequence
 import gtsam
 import numpy as np
 
-from graphloc.association.gate import Association
 from graphloc.config import EstimatorsConfig, SonarConfig
 from graphloc.errors import GraphlocError
-from graphloc.estimators.base import Estimator, Trajectory
+from graphloc.estimators.base import Estimator, Prediction, StepUpdate, Trajectory
 from graphloc.estimators.deep_stack import with_deep_stack
 from graphloc.estimators.graph import StepGraphBuilder, X
 from graphloc.estimators.isam2 import Isam2Estimator
@@ -118,7 +117,7 @@ class BatchEstimator(Estimator):
         self.graph = gtsam.NonlinearFactorGraph()
         self.values = gtsam.Values()
 
-    def _step(self, data: StepData) -> tuple[gtsam.Pose2, np.ndarray, Association]:
+    def _step(self, data: StepData) -> StepUpdate:
         est = self.filter.step(data)
         pose = gtsam.Pose2(*est.pose)
         sf = self.builder.build(
@@ -129,11 +128,18 @@ class BatchEstimator(Estimator):
             prior=(self.pose0, self.cov0),
             Q=est.odometry_covariance,
         )
-        self._raw_association = est.raw_association  # what iSAM2's kidnap test saw
-        self._recovered, self._Q = est.recovered, est.odometry_covariance
         self.graph.push_back(sf.graph)
         self.values.insert(sf.values)
-        return pose, est.covariance, est.associations
+        # What iSAM2's step used, its kidnap test's association among it.
+        pred = Prediction(
+            pose,
+            est.covariance,
+            est.odometry_covariance,
+            est.associations,
+            est.recovered,
+            est.raw_association,
+        )
+        return StepUpdate(pose, est.covariance, pred, sf)
 
     def finish(self) -> Trajectory:
         """Gauss–Newton to convergence over the whole graph, then marginal covariances."""

@@ -32,8 +32,7 @@ import gtsam
 import numpy as np
 
 from factors.line_factors import sqrt_information, stacked_error_and_jacobian
-from graphloc.association.gate import Association
-from graphloc.estimators.base import Estimator
+from graphloc.estimators.base import Estimator, StepUpdate
 from graphloc.estimators.matched import measurement_arrays
 from graphloc.estimators.prediction import predict_pose
 from graphloc.measurements import OdometryIncrement, StepData
@@ -142,15 +141,16 @@ class EkfEstimator(Estimator):
         self.pose = self.pose0
         self.P = self.cov0.copy()
 
-    def _step(self, data: StepData) -> tuple[gtsam.Pose2, np.ndarray, Association]:
-        self.pose, self.P, assoc = self.predict_and_associate(data, self.pose, self.P)
-        if assoc.n_accepted:
+    def _step(self, data: StepData) -> StepUpdate:
+        pred = self._predict_and_associate(data, self.pose, self.P)
+        self.pose, self.P = pred.pose, pred.covariance
+        if pred.association.n_accepted:
             _, lines, z, cov, pts, zc, covc = measurement_arrays(
-                assoc, data.feature_stack, self.world_map, self.C_line, self.pose
+                pred.association, data.feature_stack, self.world_map, self.C_line, pred.pose
             )
             self.pose, self.P = ekf_update_stacked(
-                self.pose,
-                self.P,
+                pred.pose,
+                pred.covariance,
                 lines,
                 z,
                 cov,
@@ -160,4 +160,4 @@ class EkfEstimator(Estimator):
                 self.config.robust_kernel,
                 self.config.robust_kernel_param,
             )
-        return self.pose, self.P, assoc
+        return StepUpdate(self.pose, self.P, pred)

@@ -26,9 +26,8 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
-from graphloc.association.gate import Association
 from graphloc.config import EstimatorsConfig, SonarConfig
-from graphloc.estimators.base import Estimator, RowBuffer, Trajectory
+from graphloc.estimators.base import Estimator, RowBuffer, StepUpdate, Trajectory
 from graphloc.estimators.graph import StepGraphBuilder, X
 from graphloc.estimators.isam2 import isam2_params
 from graphloc.estimators.prediction import pose_to_array
@@ -58,13 +57,20 @@ class FixedLagEstimator(Estimator):
         self.pose = self.pose0
         self.P = self.cov0.copy()
 
-    def _step(self, data: StepData) -> tuple[gtsam.Pose2, np.ndarray, Association]:
+    def _step(self, data: StepData) -> StepUpdate:
         n = self._n
         if not self.builder.known_map:
             self._forget_old_lines(n)
         prev = (self.pose0, self.cov0) if n == 0 else (self.pose, self.P)
-        pose_pred, _, assoc = self.predict_and_associate(data, *prev)
-        sf = self.builder.build(n, data, assoc, pose_pred, prior=(self.pose0, self.cov0), Q=self._Q)
+        pred = self._predict_and_associate(data, *prev)
+        sf = self.builder.build(
+            n,
+            data,
+            pred.association,
+            pred.pose,
+            prior=(self.pose0, self.cov0),
+            Q=pred.odometry_covariance,
+        )
         stamps = {X(n): float(n)}
         for lk in sf.line_keys:
             stamps[lk] = float(n)
@@ -77,7 +83,7 @@ class FixedLagEstimator(Estimator):
             # This pose and the next block − 1, all still in the window (block ≤ lag + 1).
             for k in range(leaving, leaving + self.block):
                 self._smoothed.append(np.concatenate(self._estimate(k), axis=None))
-        return self.pose, self.P, assoc
+        return StepUpdate(self.pose, self.P, pred, sf)
 
     def _estimate(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         pose = pose_to_array(self.smoother.calculateEstimatePose2(X(k)))

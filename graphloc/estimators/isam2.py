@@ -54,9 +54,8 @@ import gtsam
 import numpy as np
 
 from factors.lines import wrap_angle
-from graphloc.association.gate import Association
 from graphloc.config import EstimatorsConfig, SonarConfig
-from graphloc.estimators.base import Estimator, Trajectory
+from graphloc.estimators.base import Estimator, StepUpdate, Trajectory
 from graphloc.estimators.deep_stack import with_deep_stack
 from graphloc.estimators.graph import StepGraphBuilder, X
 from graphloc.estimators.prediction import pose_to_array
@@ -117,11 +116,18 @@ class Isam2Estimator(Estimator):
         # Held on purpose: see the module docstring (no Values copy per callback).
         self._lp = self.isam.getLinearizationPoint()
 
-    def _step(self, data: StepData) -> tuple[gtsam.Pose2, np.ndarray, Association]:
+    def _step(self, data: StepData) -> StepUpdate:
         n = self._n
         prev = (self.pose0, self.cov0) if n == 0 else (self.pose, self.P)
-        pose_pred, _, assoc = self.predict_and_associate(data, *prev)
-        sf = self.builder.build(n, data, assoc, pose_pred, prior=(self.pose0, self.cov0), Q=self._Q)
+        pred = self._predict_and_associate(data, *prev)
+        sf = self.builder.build(
+            n,
+            data,
+            pred.association,
+            pred.pose,
+            prior=(self.pose0, self.cov0),
+            Q=pred.odometry_covariance,
+        )
         S = self.segment_steps
         if S:
             self._graph.push_back(sf.graph)
@@ -131,7 +137,7 @@ class Isam2Estimator(Estimator):
             self.isam.update(sf.graph, sf.values)
         self.pose = self.isam.calculateEstimatePose2(X(n))
         self.P = np.asarray(self.isam.marginalCovariance(X(n)), dtype=float)
-        return self.pose, self.P, assoc
+        return StepUpdate(self.pose, self.P, pred, sf)
 
     def _start_segment(
         self, n: int, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values

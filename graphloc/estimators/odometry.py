@@ -7,10 +7,7 @@ other estimator is measured against.
 
 from __future__ import annotations
 
-import gtsam
-import numpy as np
-
-from graphloc.estimators.base import Estimator
+from graphloc.estimators.base import Estimator, StepUpdate
 from graphloc.estimators.prediction import predict_pose
 from graphloc.measurements import StepData
 
@@ -26,7 +23,7 @@ class OdometryEstimator(Estimator):
         self.pose = self.pose0
         self.P = self.cov0.copy()
 
-    def _step(self, data: StepData) -> tuple[gtsam.Pose2, np.ndarray, None]:
+    def _step(self, data: StepData) -> StepUpdate:
         if data.odometry is not None:
             self.pose, self.P = predict_pose(self.pose, self.P, data.odometry)
-        return self.pose, self.P, None
+        return StepUpdate(self.pose, self.P, None)
