@@ -1,13 +1,14 @@
 r"""Full batch smoothing: the whole pose graph solved at once, then its marginals.
 
-Associations come from a causal pass: the batch estimator runs iSAM2
-(:class:`~graphloc.estimators.isam2.Isam2Estimator`) step by step, which is its online
-output, and records each step's factors built from iSAM2's associations and odometry
-covariance (the same builder, :mod:`graphloc.estimators.graph`). So the batch graph is, factor
-for factor, the graph iSAM2 holds, and the two final trajectories agree to convergence on
-any run; an EKF pass would flip the odd gate decision near the threshold (its predictions
-differ from iSAM2's by the relinearization of earlier poses) and change the graph. iSAM2's
-online estimates are the initial values; its smoothed solution is not used.
+Associations come from a causal pass: during the run the batch estimator is iSAM2
+(:class:`~graphloc.estimators.isam2.Isam2Estimator`, segments and recovery included),
+whose online estimates are its online output, and it keeps every step's new factors, the
+very objects iSAM2 was given (:mod:`graphloc.estimators.graph`, built once). So the batch
+graph is, factor for factor, the graph iSAM2 holds, and the two final trajectories agree
+to convergence on any run; an EKF pass would flip the odd gate decision near the
+threshold (its predictions differ from iSAM2's by the relinearization of earlier poses)
+and change the graph. iSAM2's online estimates are the initial values; its smoothed
+solution is not used.
 
 :meth:`BatchEstimator.finish` runs Gauss–Newton on a Python-held ``Values``: linearize
 ``A δ = b`` at ``θ``, solve by sparse elimination (one COLAMD ordering computed once), set
@@ -32,7 +33,7 @@ import numpy as np
 
 from graphloc.config import EstimatorsConfig, SonarConfig
 from graphloc.errors import GraphlocError
-from graphloc.estimators.base import Estimator, Prediction, StepUpdate, Trajectory
+from graphloc.estimators.base import StepUpdate, Trajectory
 from graphloc.estimators.deep_stack import with_deep_stack
 from graphloc.estimators.graph import StepGraphBuilder, X
 from graphloc.estimators.isam2 import Isam2Estimator
@@ -101,53 +102,47 @@ def gauss_newton(
     return values, max_iterations
 
 
-class BatchEstimator(Estimator):
-    """Offline smoothing of the whole run (online output: iSAM2's)."""
+class BatchEstimator(Isam2Estimator):
+    """Offline smoothing of the whole run; online, it is iSAM2 (see the module docstring).
+
+    Attributes
+    ----------
+    graph
+        Every step's factors, the very objects iSAM2 was given (no segment handoff prior).
+    values
+        The initial values: each pose at iSAM2's online estimate, each line variable at
+        its map line.
+    iterations
+        Gauss–Newton iterations of the last :meth:`finish`.
+    """
 
     name = "batch"
 
     def __init__(self, world_map, config: EstimatorsConfig, sonar: SonarConfig | None = None):
         super().__init__(world_map, config, sonar)
-        self.filter = Isam2Estimator(world_map, config, sonar)
         self.iterations = 0
 
     def _reset(self) -> None:
-        self.filter.initialize(pose_to_array(self.pose0), self.cov0)
-        self.builder = StepGraphBuilder(self.world_map, self.config)
+        super()._reset()
         self.graph = gtsam.NonlinearFactorGraph()
         self.values = gtsam.Values()
 
     def _step(self, data: StepData) -> StepUpdate:
-        est = self.filter.step(data)
-        pose = gtsam.Pose2(*est.pose)
-        sf = self.builder.build(
-            self._n,
-            data,
-            est.associations,
-            pose,
-            prior=(self.pose0, self.cov0),
-            Q=est.odometry_covariance,
-        )
-        self.graph.push_back(sf.graph)
-        self.values.insert(sf.values)
-        # What iSAM2's step used, its kidnap test's association among it.
-        pred = Prediction(
-            pose,
-            est.covariance,
-            est.odometry_covariance,
-            est.associations,
-            est.recovered,
-            est.raw_association,
-        )
-        return StepUpdate(pose, est.covariance, pred, sf)
+        update = super()._step(data)
+        self.graph.push_back(update.factors.graph)
+        self.values.insert(update.factors.values)
+        # Gauss–Newton starts the pose at the online estimate as the step reports it
+        # ([x, y, θ]), not at the prediction iSAM2 was given.
+        self.values.update(X(self._n), gtsam.Pose2(*pose_to_array(update.pose).tolist()))
+        return update
 
     def finish(self) -> Trajectory:
         """Gauss–Newton to convergence over the whole graph, then marginal covariances."""
         if self._n == 0:
             return self._online_trajectory()
-        return with_deep_stack(self._finish)
+        return with_deep_stack(self._smooth)
 
-    def _finish(self) -> Trajectory:
+    def _smooth(self) -> Trajectory:
         self.values, self.iterations = gauss_newton(self.graph, self.values)
         try:
             marginals = gtsam.Marginals(self.graph, self.values)
