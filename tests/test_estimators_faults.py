@@ -253,6 +253,25 @@ def test_step_before_initialize_and_misplaced_first_step_are_refused():
         est.step(StepData(1, None, ()))
 
 
+@pytest.mark.parametrize("name", NAMES)
+def test_poses_go_in_and_come_out_as_arrays_and_a_pose2_is_refused(name):
+    steps, _, pose0, cov0 = synthetic_run(6, np.random.default_rng(5), corners=True)
+    est = estimators.create(name, room_map())
+    with pytest.raises(TypeError, match=r"\[x_m, y_m, θ_rad\].*not Pose2"):
+        est.initialize(gtsam.Pose2(*pose0), cov0)
+    with pytest.raises(TypeError, match="not list"):
+        est.initialize([1.0, 2.0], cov0)
+    with pytest.raises(ValueError, match=r"\(9,\), not \(3, 3\)"):
+        est.initialize(pose0, cov0.ravel())
+    est.initialize(pose0.tolist(), cov0)  # any array-like of three numbers
+    outs = [est.step(s) for s in steps]
+    final = est.finish()
+    assert all(o.pose.shape == (3,) and o.covariance.shape == (3, 3) for o in outs)
+    assert final.poses.shape == (6, 3) and final.covariances.shape == (6, 3, 3)
+    values = [v for o in outs for v in vars(o).values()] + list(vars(final).values())
+    assert not [v for v in values if type(v).__module__.startswith("gtsam")]
+
+
 SLIP = (0.25, 0.0, math.radians(8.0))
 
 
@@ -328,17 +347,21 @@ def test_bad_echoes_in_half_the_features_raise_no_kidnap_alarm(name):
     assert est.finish().kidnap_steps == ()
 
 
-@pytest.mark.parametrize("name", ["ekf", "batch"])
+@pytest.mark.parametrize("name", ["ekf", "isam2", "batch", "fixed_lag"])
 def test_a_recovered_step_reports_the_association_its_kidnap_test_saw(name):
     steps, _, pose0, cov0 = slipped_run(15, 20, np.random.default_rng(12))
     est = estimators.create(name, room_map(), EstimatorsConfig())
     est.initialize(pose0, cov0)
     outs = [est.step(s) for s in steps]
-    for o in outs[1:]:
+    boost = est.recovery_boost
+    for o, s in zip(outs[1:], steps[1:], strict=True):
         if o.recovered:  # the kidnap test saw the un-inflated prediction's association
             assert o.raw_association is not o.associations
             assert o.raw_association.n_accepted < o.associations.n_accepted
         else:
             assert o.raw_association is o.associations
+        # The step fused with the odometry covariance it reports: Q, or Q' = Q + boost.
+        Q = s.odometry.covariance
+        np.testing.assert_array_equal(o.odometry_covariance, Q + boost if o.recovered else Q)
         np.testing.assert_equal(o.innovation_stat, est.kidnap.statistic(o.raw_association))
     assert outs[15].recovered

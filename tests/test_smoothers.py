@@ -62,6 +62,23 @@ def test_isam2_final_trajectory_equals_batch(cfg, cov_atol):
     assert tr_i.poses.shape == (60, 3) and tr_i.indices.tolist() == list(range(60))
 
 
+@pytest.mark.parametrize(
+    "cfg",
+    [
+        EstimatorsConfig(isam2_segment_steps=0),
+        EstimatorsConfig(map_sigma_alpha_deg=1.0, map_sigma_rho_m=0.05),
+    ],
+    ids=["known-map", "map-lines-as-variables"],
+)
+def test_batch_solves_the_graph_isam2_holds_factor_for_factor(cfg):
+    steps, _, pose0, cov0 = synthetic_run(40, np.random.default_rng(5), corners=True)
+    isam2, _, _ = run("isam2", steps, pose0, cov0, cfg)
+    batch, _, _ = run("batch", steps, pose0, cov0, cfg)
+    held = isam2.isam.getFactorsUnsafe()  # one tree: every factor of the run
+    assert batch.graph.size() == held.size() > 3 * len(steps)
+    assert batch.graph.equals(held, 0.0)
+
+
 def test_fixed_lag_with_a_long_lag_is_isam2_and_a_short_lag_stays_close():
     steps, _, pose0, cov0 = synthetic_run(50, np.random.default_rng(4), corners=True)
     _, on_i, _ = run("isam2", steps, pose0, cov0, EstimatorsConfig())

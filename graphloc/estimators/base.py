@@ -318,9 +318,12 @@ class Estimator(abc.ABC):
         xyt, P = pose_to_array(update.pose), update.covariance
         check_state(xyt, P, data.index, self.name)
         pred = update.prediction
-        if pred is not None:
-            raw = pred.raw_association
-            stat, kidnapped = self.kidnap.observe(raw, data.index, data.feature_stack)
+        if pred is None:  # dead reckoning: no association, nothing for the kidnap test
+            stat, kidnapped = math.nan, False
+        else:
+            stat, kidnapped = self.kidnap.observe(
+                pred.raw_association, data.index, data.feature_stack
+            )
         elapsed = time.perf_counter() - t0
         self._n += 1
         self._rows.append(np.concatenate(((data.index,), xyt, P), axis=None))
@@ -341,7 +344,7 @@ class Estimator(abc.ABC):
             kidnap_detected=kidnapped,
             recovered=pred.recovered,
             odometry_covariance=pred.odometry_covariance,
-            raw_association=raw,
+            raw_association=pred.raw_association,
         )
 
     def finish(self) -> Trajectory:
