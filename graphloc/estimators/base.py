@@ -210,9 +210,9 @@ def _pose_array(pose_world: ArrayLike, estimator: str) -> np.ndarray:
     except (TypeError, ValueError):
         xyt = None
     if xyt is None or xyt.shape != (3,):
+        what = type(pose_world).__name__ + ("" if xyt is None else f" of shape {xyt.shape}")
         raise TypeError(
-            f"{estimator}: a pose is [x_m, y_m, θ_rad] (three numbers, world frame), "
-            f"not {type(pose_world).__name__}"
+            f"{estimator}: a pose is [x_m, y_m, θ_rad] (three numbers, world frame), not {what}"
         )
     return xyt
 
