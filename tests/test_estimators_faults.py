@@ -19,6 +19,7 @@ from graphloc.estimators.kidnap import KidnapMonitor
 from graphloc.estimators.prediction import predict_pose
 from graphloc.measurements import Feature, FeatureKind, OdometryIncrement, StepData
 from graphloc.sensing.synthetic import model_features, room_map, synthetic_run
+from graphloc.world.scenario import default_scenario_path, load_scenario
 
 NAMES = estimators.ESTIMATOR_NAMES
 R_WALL = SonarConfig().noise_covariance
@@ -170,14 +171,34 @@ def test_unknown_estimator_name_is_a_field_error():
     assert "ekf" in str(info.value)
 
 
-def test_create_accepts_either_argument_order_and_defaults():
+def test_create_takes_map_config_and_sonar_in_that_order_with_defaults():
     world = room_map()
-    cfg = EstimatorsConfig(fixed_lag_steps=7)
-    a = estimators.create("fixed_lag", world, cfg)
-    b = estimators.create("fixed_lag", cfg, world)
-    assert a.lag == b.lag == 7.0
-    assert estimators.create("ekf", world).config == EstimatorsConfig()
+    sonar = SonarConfig(max_range_m=5.0)
+    est = estimators.create("fixed_lag", world, EstimatorsConfig(fixed_lag_steps=7), sonar)
+    assert (est.lag, est.sonar, est.world_map) == (7.0, sonar, world)
+    default = estimators.create("ekf", world)
+    assert (default.config, default.sonar) == (EstimatorsConfig(), SonarConfig())
     assert set(NAMES) == {"odometry", "ekf", "isam2", "batch", "fixed_lag"}
+
+
+def test_create_refuses_arguments_of_the_wrong_type_naming_them():
+    world, cfg = room_map(), EstimatorsConfig()
+    with pytest.raises(
+        GraphlocError, match="world_map must be LineMap, got EstimatorsConfig"
+    ) as info:
+        estimators.create("ekf", cfg, world)  # swapped
+    assert info.value.field == "map"
+    with pytest.raises(
+        GraphlocError, match="config must be EstimatorsConfig, got SonarConfig"
+    ) as info:
+        estimators.create("ekf", world, SonarConfig())
+    assert info.value.field == "estimators"
+    with pytest.raises(GraphlocError, match="sonar must be SonarConfig") as info:
+        estimators.create("ekf", world, cfg, cfg)
+    assert info.value.field == "sonar"
+    scenario = load_scenario(default_scenario_path())
+    with pytest.raises(GraphlocError, match=r"scenario: create\(name, sc.world_map"):
+        estimators.create("ekf", scenario)
 
 
 @pytest.mark.parametrize(
@@ -231,6 +252,25 @@ def test_step_before_initialize_and_misplaced_first_step_are_refused():
     est.step(steps[0])
     with pytest.raises(ValueError):
         est.step(StepData(1, None, ()))
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_poses_go_in_and_come_out_as_arrays_and_a_pose2_is_refused(name):
+    steps, _, pose0, cov0 = synthetic_run(6, np.random.default_rng(5), corners=True)
+    est = estimators.create(name, room_map())
+    with pytest.raises(TypeError, match=r"\[x_m, y_m, θ_rad\].*not Pose2"):
+        est.initialize(gtsam.Pose2(*pose0), cov0)
+    with pytest.raises(TypeError, match="not list"):
+        est.initialize([1.0, 2.0], cov0)
+    with pytest.raises(ValueError, match=r"\(9,\), not \(3, 3\)"):
+        est.initialize(pose0, cov0.ravel())
+    est.initialize(pose0.tolist(), cov0)  # any array-like of three numbers
+    outs = [est.step(s) for s in steps]
+    final = est.finish()
+    assert all(o.pose.shape == (3,) and o.covariance.shape == (3, 3) for o in outs)
+    assert final.poses.shape == (6, 3) and final.covariances.shape == (6, 3, 3)
+    values = [v for o in outs for v in vars(o).values()] + list(vars(final).values())
+    assert not [v for v in values if type(v).__module__.startswith("gtsam")]
 
 
 SLIP = (0.25, 0.0, math.radians(8.0))
@@ -308,17 +348,21 @@ def test_bad_echoes_in_half_the_features_raise_no_kidnap_alarm(name):
     assert est.finish().kidnap_steps == ()
 
 
-@pytest.mark.parametrize("name", ["ekf", "batch"])
+@pytest.mark.parametrize("name", ["ekf", "isam2", "batch", "fixed_lag"])
 def test_a_recovered_step_reports_the_association_its_kidnap_test_saw(name):
     steps, _, pose0, cov0 = slipped_run(15, 20, np.random.default_rng(12))
     est = estimators.create(name, room_map(), EstimatorsConfig())
     est.initialize(pose0, cov0)
     outs = [est.step(s) for s in steps]
-    for o in outs[1:]:
+    boost = est.recovery_boost
+    for o, s in zip(outs[1:], steps[1:], strict=True):
         if o.recovered:  # the kidnap test saw the un-inflated prediction's association
             assert o.raw_association is not o.associations
             assert o.raw_association.n_accepted < o.associations.n_accepted
         else:
             assert o.raw_association is o.associations
+        # The step fused with the odometry covariance it reports: Q, or Q' = Q + boost.
+        Q = s.odometry.covariance
+        np.testing.assert_array_equal(o.odometry_covariance, Q + boost if o.recovered else Q)
         np.testing.assert_equal(o.innovation_stat, est.kidnap.statistic(o.raw_association))
     assert outs[15].recovered

@@ -16,13 +16,13 @@ import pytest
 
 SCRIPT = textwrap.dedent(
     """
-    import sys, gtsam
+    import sys
     from graphloc import estimators
     from graphloc.config import EstimatorsConfig
     from graphloc.sensing import synthetic as syn
     config = EstimatorsConfig()
     est = estimators.create(sys.argv[1], syn.octagon_map(), config, sonar=syn.OCTAGON_SONAR)
-    est.initialize(gtsam.Pose2(*syn.octagon_loop_poses(0)), config.initial_covariance)
+    est.initialize(syn.octagon_loop_poses(0), config.initial_covariance)
     for d in syn.octagon_loop_steps(6000):
         est.step(d)
     print(est.finish().poses.shape)

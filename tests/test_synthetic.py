@@ -86,7 +86,7 @@ def test_room_run_measures_the_visible_walls_and_corners_with_their_stated_noise
 
 def test_noiseless_runs_are_the_model_exactly_and_a_seed_repeats_a_run():
     exact = synthetic.synthetic_run(20, None, corners=True)
-    assert exact.pose0.equals(gtsam.Pose2(*exact.poses_true[0]), 0.0)
+    np.testing.assert_array_equal(exact.pose0, exact.poses_true[0])
     for prev, s in itertools.pairwise(exact.steps):
         u_true = gtsam.Pose2(*prev.pose_true).between(gtsam.Pose2(*s.pose_true))
         assert s.odometry.pose.equals(u_true, 1e-12)
@@ -99,6 +99,6 @@ def test_noiseless_runs_are_the_model_exactly_and_a_seed_repeats_a_run():
     np.testing.assert_array_equal(np.array(walls), z)
     a = synthetic.synthetic_run(20, np.random.default_rng(9), corners=True)
     b = synthetic.synthetic_run(20, np.random.default_rng(9), corners=True)
-    assert a.pose0.equals(b.pose0, 0.0)
+    np.testing.assert_array_equal(a.pose0, b.pose0)
     for sa, sb in zip(a.steps, b.steps, strict=True):
         assert [f.z.tolist() for f in sa.features] == [f.z.tolist() for f in sb.features]

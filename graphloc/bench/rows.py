@@ -47,7 +47,7 @@ def _time_estimator(
     from graphloc import estimators
 
     est = estimators.create(name, world, config, sonar=sonar)
-    est.initialize(gtsam.Pose2(*pose0), config.initial_covariance)
+    est.initialize(pose0, config.initial_covariance)
     clock = time.perf_counter
     times = []
     for data in steps:
@@ -101,7 +101,7 @@ class _TimedProxy:
 def row_breakdown(estimator: str, n_steps: int) -> dict[str, Any]:
     """Where an online step's time goes: association, factor building, GTSAM calls, rest.
 
-    The estimator's ``associate`` and its graph builder's ``build`` are wrapped, and its
+    The estimator's ``_associate`` and its graph builder's ``build`` are wrapped, and its
     GTSAM solver (``isam`` / ``smoother``) is replaced by a forwarding proxy that times every
     call; "rest" is the step's total minus those (prediction, checks, bookkeeping).
     """
@@ -109,7 +109,7 @@ def row_breakdown(estimator: str, n_steps: int) -> dict[str, Any]:
 
     config, sonar = loop_config()
     est = estimators.create(estimator, octagon_map(), config, sonar=sonar)
-    est.initialize(gtsam.Pose2(*octagon_loop_poses(0)), config.initial_covariance)
+    est.initialize(octagon_loop_poses(0), config.initial_covariance)
     acc = {"associate": [0.0], "build": [0.0], "gtsam": [0.0]}
 
     def wrap(fn: Callable[..., Any], clock: list[float]) -> Callable[..., Any]:
@@ -122,7 +122,7 @@ def row_breakdown(estimator: str, n_steps: int) -> dict[str, Any]:
 
         return timed
 
-    est.associate = wrap(est.associate, acc["associate"])
+    est._associate = wrap(est._associate, acc["associate"])
     est.builder.build = wrap(est.builder.build, acc["build"])
     attr = "isam" if hasattr(est, "isam") else "smoother"
     setattr(est, attr, _TimedProxy(getattr(est, attr), acc["gtsam"]))

@@ -244,8 +244,9 @@ class SyntheticRun(NamedTuple):
     steps: list[StepData]
     #: ``(n, 3)`` true poses, world frame.
     poses_true: np.ndarray
-    #: The initial estimate: the first true pose moved by ``N(0, P0)`` in its tangent.
-    pose0: gtsam.Pose2
+    #: ``(3,)`` the initial estimate ``[x_m, y_m, θ_rad]``: the first true pose moved by
+    #: ``N(0, P0)`` in its tangent.
+    pose0: np.ndarray
     #: ``P0``, 3x3, Pose2 body tangent.
     initial_covariance: np.ndarray
 
@@ -293,7 +294,8 @@ def synthetic_run(
         e0 = _draw(rng, initial_covariance, ())
         pose0 = pose0.compose(gtsam.Pose2(*e0).inverse())
     steps = list(model_steps(world_map, truth, rng, sonar, odometry_covariance, corners))
-    return SyntheticRun(steps, truth, pose0, initial_covariance)
+    x0 = np.array([pose0.x(), pose0.y(), pose0.theta()])
+    return SyntheticRun(steps, truth, x0, initial_covariance)
 
 
 def octagon_map() -> LineMap:
