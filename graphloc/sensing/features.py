@@ -100,117 +100,200 @@ def _rotate(a: np.ndarray, shift: int) -> np.ndarray:
     return np.concatenate((a[shift:], a[:shift]))
 
 
-def extract_features(scan: Scan, config: SonarConfig) -> Extraction:
-    """Extract wall and corner features from one sweep.
+def _usable_echoes(r_all: np.ndarray, a_all: np.ndarray) -> tuple[np.ndarray, int]:
+    """The bearings with a usable echo, and how many held a bad one (step 1).
 
     Parameters
     ----------
-    scan
-        The sweep (simulated, or real data through :meth:`Scan.from_arrays`, or raw).
-    config
-        Extraction settings and the sensor noise model (``graphloc.config.SonarConfig``).
+    r_all, a_all
+        ``(n,)`` range (metres) and amplitude of every bearing.
 
     Returns
     -------
-    Extraction
-        Features in the sensor frame with covariances, the count of bad echoes skipped,
-        and both classifiers' statistics.
+    idx, n_bad
+        Indices of the usable echoes in bearing order; count of bad echoes.
     """
-    r_all = np.asarray(scan.range_m, dtype=float)
-    a_all = np.asarray(scan.amplitude, dtype=float)
     n = r_all.shape[0]
     # Comparisons with NaN are False without a warning; no errstate needed.
     valid = np.isfinite(r_all) & (r_all > 0) & np.isfinite(a_all) & (a_all > 0)
     no_echo = np.isnan(r_all) & ~(a_all > 0)
     n_bad = int(n - np.count_nonzero(valid) - np.count_nonzero(no_echo))
-    idx = np.flatnonzero(valid)
-    m = idx.shape[0]
-    if m == 0:
-        return Extraction((), n_bad, m)
-    rr = r_all[idx]
+    return np.flatnonzero(valid), n_bad
+
+
+def _drop_lone_echoes(
+    idx: np.ndarray, rr: np.ndarray, n: int, config: SonarConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """Drop each echo inconsistent with both neighbours while they agree with each other.
+
+    Parameters
+    ----------
+    idx, rr
+        ``(m,)`` bearing index and range (metres) of the usable echoes.
+    n
+        Bearings per sweep.
+    config
+        ``range_tolerance_m`` and ``max_gap_bearings``.
+
+    Returns
+    -------
+    idx, rr
+        The echoes kept.
+    """
+    if idx.shape[0] < 3:
+        return idx, rr
     tol = config.range_tolerance_m
-    gap_limit = config.max_gap_bearings
+    prev_r, next_r = _prev(rr), _next(rr)
+    between = (_next(idx) - _prev(idx)) % n - 1  # bearings between neighbours
+    lone = (
+        (np.abs(rr - prev_r) > tol)
+        & (np.abs(rr - next_r) > tol)
+        & (np.abs(prev_r - next_r) <= tol)
+        & (between - 1 <= config.max_gap_bearings)
+    )
+    if lone.any():
+        return idx[~lone], rr[~lone]
+    return idx, rr
 
-    # A lone echo inside a region (spurious, or a glimpse of something nearer) is dropped.
-    if m >= 3:
-        prev_r, next_r = _prev(rr), _next(rr)
-        between = (_next(idx) - _prev(idx)) % n - 1  # bearings between neighbours
-        lone = (
-            (np.abs(rr - prev_r) > tol)
-            & (np.abs(rr - next_r) > tol)
-            & (np.abs(prev_r - next_r) <= tol)
-            & (between - 1 <= gap_limit)
-        )
-        if lone.any():
-            idx, rr = idx[~lone], rr[~lone]
-            m = idx.shape[0]
 
+def _group_regions(
+    idx: np.ndarray, rr: np.ndarray, n: int, config: SonarConfig
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+    """Group consecutive consistent echoes (circularly) into regions of constant depth.
+
+    Parameters
+    ----------
+    idx, rr
+        ``(m,)`` bearing index and range (metres) of the echoes, in bearing order.
+    n
+        Bearings per sweep.
+    config
+        ``range_tolerance_m`` and ``max_gap_bearings``.
+
+    Returns
+    -------
+    idx, rr
+        The echoes, rotated so that the first begins a region.
+    starts
+        Position of each region's first echo.
+    closed
+        Whether no break was found: one region all the way round.
+    """
+    m = idx.shape[0]
     # Circular breaks between consecutive echoes j and j+1.
     step = (_next(idx) - idx) % n
     step[step == 0] = n  # a single echo
-    join = (step - 1 <= gap_limit) & (np.abs(_next(rr) - rr) <= tol)
+    join = (step - 1 <= config.max_gap_bearings) & (
+        np.abs(_next(rr) - rr) <= config.range_tolerance_m
+    )
     if m == 1:
         join[:] = False
     breaks = np.flatnonzero(~join)
-    if breaks.shape[0]:
-        shift = breaks[0] + 1  # start the arrays at the beginning of a region
-        idx, rr = _rotate(idx, shift), _rotate(rr, shift)
-        join = _rotate(join, shift)
-        starts = np.concatenate(([0], np.flatnonzero(~join)[:-1] + 1))
-    else:
-        starts = np.zeros(1, dtype=int)  # one region all the way round
-    aa = a_all[idx]
-    # Split regions at deep amplitude valleys: two reflectors at about the same range
-    # (a wall and a nearby corner) side by side. A sample is a valley when both the
-    # region's strongest sample before it and after it exceed it by valley_ratio.
+    if not breaks.shape[0]:
+        return idx, rr, np.zeros(1, dtype=int), True
+    shift = breaks[0] + 1  # start the arrays at the beginning of a region
+    idx, rr = _rotate(idx, shift), _rotate(rr, shift)
+    join = _rotate(join, shift)
+    starts = np.concatenate(([0], np.flatnonzero(~join)[:-1] + 1))
+    return idx, rr, starts, False
+
+
+def _split_at_valleys(
+    idx: np.ndarray, rr: np.ndarray, aa: np.ndarray, starts: np.ndarray, valley_ratio: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Split regions at deep amplitude valleys, dropping the valley echoes.
+
+    Two reflectors at about the same range (a wall and a nearby corner) side by side: a
+    sample is a valley when both the region's strongest sample before it and after it
+    exceed it by ``valley_ratio``.
+
+    Parameters
+    ----------
+    idx, rr, aa
+        ``(m,)`` bearing index, range (metres) and amplitude of the echoes, by region.
+    starts
+        Position of each region's first echo.
+    valley_ratio
+        Depth of a valley, as a ratio of amplitudes (> 1).
+
+    Returns
+    -------
+    idx, rr, aa, la, starts
+        The echoes kept, their ``ln A``, and the regions' new starts.
+    """
+    m = idx.shape[0]
     label = np.repeat(np.arange(starts.shape[0]), np.diff(np.concatenate((starts, [m]))))
     la = np.log(aa)
     off = 1e3 * label  # |ln A| << 1e3: per-region running maxima with one accumulate
     left = np.maximum.accumulate(la + off) - off
     off_r = 1e3 * (label[-1] - label)
     right = np.maximum.accumulate((la + off_r)[::-1])[::-1] - off_r
-    dip = la < np.minimum(left, right) - math.log(config.valley_ratio)
-    if dip.any():
-        is_start = np.zeros(m, dtype=bool)
-        is_start[starts] = True
-        is_start |= _prev(dip) & ~dip
-        keep_s = ~dip
-        idx, rr, aa, la = idx[keep_s], rr[keep_s], aa[keep_s], la[keep_s]
-        starts = np.flatnonzero(is_start[keep_s])
-        m = idx.shape[0]
-    sizes = np.diff(np.concatenate((starts, [m])))
-    label = np.repeat(np.arange(starts.shape[0]), sizes)
+    dip = la < np.minimum(left, right) - math.log(valley_ratio)
+    if not dip.any():
+        return idx, rr, aa, la, starts
+    is_start = np.zeros(m, dtype=bool)
+    is_start[starts] = True
+    is_start |= _prev(dip) & ~dip
+    keep = ~dip
+    return idx[keep], rr[keep], aa[keep], la[keep], np.flatnonzero(is_start[keep])
 
-    # Peak of each region: the first of each label after sorting by (label, −amplitude).
+
+def _region_peaks(
+    aa: np.ndarray,
+    label: np.ndarray,
+    starts: np.ndarray,
+    sizes: np.ndarray,
+    ring: bool,
+    min_group_bearings: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each region's strongest echo, and which regions make a feature (step 3).
+
+    Parameters
+    ----------
+    aa, label
+        ``(m,)`` amplitude and region number of each echo.
+    starts, sizes
+        ``(g,)`` position of each region's first echo and its echo count.
+    ring
+        One region all the way round (it has no edge).
+    min_group_bearings
+        Smallest region that makes a feature.
+
+    Returns
+    -------
+    peak_pos, keep
+        ``(g,)`` position of each region's peak echo; whether the region is kept.
+    """
+    # The first of each label after sorting by (label, −amplitude).
     order = np.lexsort((-aa, label))
     peak_pos = order[starts]
-    peak_idx = idx[peak_pos]
     # A peak on the region's edge is a truncated echo (the rest hidden by a nearer one):
     # its true peak, hence its bearing, is unknown.
-    ring = bool(breaks.shape[0] == 0 and starts.shape[0] == 1)
     edge = ((peak_pos == starts) | (peak_pos == starts + sizes - 1)) & (sizes > 1) & (not ring)
-    keep = (sizes >= config.min_group_bearings) & ~edge
-    n_dropped = int(np.count_nonzero(~keep))
-    if not keep.any():
-        return Extraction((), n_bad, m, n_dropped)
+    return peak_pos, (sizes >= min_group_bearings) & ~edge
 
-    # Window around each peak, in bearing steps (circular).
-    off_steps = (idx - peak_idx[label] + n // 2) % n - n // 2
-    win = np.abs(off_steps) <= config.peak_fit_half_width
-    lw = label[win]
-    b_all = np.asarray(scan.bearings_rad, dtype=float)
-    delta = wrap_angle(b_all[idx[win]] - b_all[peak_idx[lw]])
-    a_w = aa[win]
-    k2 = (4.0 / config.beam_width_rad) ** 2
-    y = la[win] + k2 * delta * delta
-    var_ln = config.amplitude_noise_rel_mean**2 + (config.amplitude_noise_abs_mean / a_w) ** 2
-    w = 1.0 / (var_ln + 1e-12)
-    g = starts.shape[0]
-    s0 = np.bincount(lw, weights=w, minlength=g)
-    s1 = np.bincount(lw, weights=w * delta, minlength=g)
-    s2 = np.bincount(lw, weights=w * delta * delta, minlength=g)
-    sy = np.bincount(lw, weights=w * y, minlength=g)
-    s1y = np.bincount(lw, weights=w * delta * y, minlength=g)
+
+def _fit_vertex(
+    sums: tuple[np.ndarray, ...], k2: float, n: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Solve each region's weighted line fit of ``ln A + kΔ²`` for the parabola's vertex.
+
+    Parameters
+    ----------
+    sums
+        ``(g,)`` each: the weighted sums ``Σw, ΣwΔ, ΣwΔ², Σwy, ΣwΔy`` over the fit window.
+    k2
+        The beam's curvature ``k = (4/θ0)²``, per radian squared.
+    n
+        Bearings per sweep (the clip is three steps).
+
+    Returns
+    -------
+    shift_rad, log_peak, log_peak_var
+        ``(g,)`` each: bearing offset of the vertex from the peak sample (clipped), peak
+        log-amplitude ``c`` and its first-order variance.
+    """
+    s0, s1, s2, sy, s1y = sums
     det = s0 * s2 - s1 * s1
     ok = det > 1e-12 * np.maximum(s0 * s0, 1e-300)
     safe = np.where(ok, det, 1.0)
@@ -228,25 +311,104 @@ def extract_features(scan: Scan, config: SonarConfig) -> Extraction:
     var_s = np.where(ok, s0 / safe, 0.0)
     cov_as = np.where(ok, -s1 / safe, 0.0)
     log_peak_var = var_a + gs * gs * var_s + 2.0 * gs * cov_as
+    return shift_rad, log_peak, log_peak_var
+
+
+def _refine_peaks(
+    idx: np.ndarray,
+    rr: np.ndarray,
+    aa: np.ndarray,
+    la: np.ndarray,
+    label: np.ndarray,
+    peak_idx: np.ndarray,
+    b_all: np.ndarray,
+    n: int,
+    config: SonarConfig,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Refine each region's peak by the parabola fit of ``ln A`` around it (step 3).
+
+    Parameters
+    ----------
+    idx, rr, aa, la, label
+        ``(m,)`` bearing index, range (metres), amplitude, ``ln A`` and region of each echo.
+    peak_idx
+        ``(g,)`` bearing index of each region's peak echo.
+    b_all
+        ``(n,)`` bearing of every index, sensor frame, radians.
+    n
+        Bearings per sweep.
+    config
+        ``peak_fit_half_width``, the beam width and the amplitude noise model.
+
+    Returns
+    -------
+    bearing, range_m, log_peak, log_peak_var
+        ``(g,)`` each: refined bearing (radians, sensor frame), mean range over the
+        window (metres), peak log-amplitude and its variance.
+    """
+    # Window around each peak, in bearing steps (circular).
+    off_steps = (idx - peak_idx[label] + n // 2) % n - n // 2
+    win = np.abs(off_steps) <= config.peak_fit_half_width
+    lw = label[win]
+    delta = wrap_angle(b_all[idx[win]] - b_all[peak_idx[lw]])
+    a_w = aa[win]
+    k2 = (4.0 / config.beam_width_rad) ** 2
+    y = la[win] + k2 * delta * delta
+    var_ln = config.amplitude_noise_rel_mean**2 + (config.amplitude_noise_abs_mean / a_w) ** 2
+    w = 1.0 / (var_ln + 1e-12)
+    g = peak_idx.shape[0]
+    sums = tuple(
+        np.bincount(lw, weights=wx, minlength=g)
+        for wx in (w, w * delta, w * delta * delta, w * y, w * delta * y)
+    )
+    shift_rad, log_peak, log_peak_var = _fit_vertex(sums, k2, n)
     range_m = np.bincount(lw, weights=rr[win], minlength=g) / np.bincount(lw, minlength=g)
     bearing = wrap_angle(b_all[peak_idx] + shift_rad)
+    return bearing, range_m, log_peak, log_peak_var
 
-    eq7_n = eq7_reflections(a_all[peak_idx], range_m, config)
-    llr = profile_log_likelihood_ratio(log_peak, log_peak_var, range_m, config)
-    corner = eq7_is_corner(eq7_n) if config.classifier == "eq7" else profile_is_corner(llr)
 
+def _true_kinds(scan: Scan, peak_idx: np.ndarray) -> np.ndarray:
+    """The simulator's source code at each peak bearing (zeros for real data)."""
+    source = getattr(scan, "source_kind", None)  # no ground truth in real data
+    if source is None:
+        return np.zeros(peak_idx.shape[0], dtype=int)
+    return np.asarray(source)[peak_idx]
+
+
+def _make_features(
+    kept: np.ndarray,
+    corner: np.ndarray,
+    bearing: np.ndarray,
+    range_m: np.ndarray,
+    amplitude: np.ndarray,
+    eq7_n: np.ndarray,
+    truth_kind: np.ndarray,
+    config: SonarConfig,
+) -> tuple[Feature, ...]:
+    """The kept regions as features with their covariances (step 4).
+
+    Parameters
+    ----------
+    kept
+        Indices of the regions that make a feature, in bearing order.
+    corner, bearing, range_m, amplitude, eq7_n, truth_kind
+        ``(g,)`` each, per region: classified as a corner; refined bearing (radians,
+        sensor frame); range (metres); peak amplitude; eq. 7 ``N``; source code.
+    config
+        The sensor noise ``σφ, σr``.
+
+    Returns
+    -------
+    tuple of Feature
+        Walls ``[φ, r]`` with ``R``, corners ``r [cos φ, sin φ]`` with ``G R Gᵀ``.
+    """
     # Covariances: R for walls, G R Gᵀ for corners (polar → Cartesian, first order).
     R_wall = config.noise_covariance
     C_corner = corner_covariances_from_polar(
         bearing, range_m, config.sigma_bearing_rad, config.sigma_range_m
     )
     cb, sbn = np.cos(bearing), np.sin(bearing)
-    source = getattr(scan, "source_kind", None)  # no ground truth in real data
-    truth_kind = (
-        np.zeros(peak_idx.shape[0], dtype=int) if source is None else np.asarray(source)[peak_idx]
-    )
     features = []
-    kept = np.flatnonzero(keep)
     for i in kept:
         rng_i, b_i = float(range_m[i]), float(bearing[i])
         if corner[i]:
@@ -272,13 +434,62 @@ def extract_features(scan: Scan, config: SonarConfig) -> Extraction:
                 covariance=cov,
                 bearing_rad=b_i,
                 range_m=rng_i,
-                amplitude=float(a_all[peak_idx[i]]),
+                amplitude=float(amplitude[i]),
                 n_reflections=float(eq7_n[i]),
                 true_kind=true_kind,
             )
         )
+    return tuple(features)
+
+
+def extract_features(scan: Scan, config: SonarConfig) -> Extraction:
+    """Extract wall and corner features from one sweep.
+
+    Parameters
+    ----------
+    scan
+        The sweep (simulated, or real data through :meth:`Scan.from_arrays`, or raw).
+    config
+        Extraction settings and the sensor noise model (``graphloc.config.SonarConfig``).
+
+    Returns
+    -------
+    Extraction
+        Features in the sensor frame with covariances, the count of bad echoes skipped,
+        and both classifiers' statistics.
+    """
+    r_all = np.asarray(scan.range_m, dtype=float)
+    a_all = np.asarray(scan.amplitude, dtype=float)
+    n = r_all.shape[0]
+    idx, n_bad = _usable_echoes(r_all, a_all)
+    if idx.shape[0] == 0:
+        return Extraction((), n_bad, 0)
+    idx, rr = _drop_lone_echoes(idx, r_all[idx], n, config)
+    idx, rr, starts, closed = _group_regions(idx, rr, n, config)
+    idx, rr, aa, la, starts = _split_at_valleys(idx, rr, a_all[idx], starts, config.valley_ratio)
+    m = idx.shape[0]
+    sizes = np.diff(np.concatenate((starts, [m])))
+    label = np.repeat(np.arange(starts.shape[0]), sizes)
+    ring = closed and starts.shape[0] == 1
+    peak_pos, keep = _region_peaks(aa, label, starts, sizes, ring, config.min_group_bearings)
+    n_dropped = int(np.count_nonzero(~keep))
+    if not keep.any():
+        return Extraction((), n_bad, m, n_dropped)
+    peak_idx = idx[peak_pos]
+    b_all = np.asarray(scan.bearings_rad, dtype=float)
+    bearing, range_m, log_peak, log_peak_var = _refine_peaks(
+        idx, rr, aa, la, label, peak_idx, b_all, n, config
+    )
+    amplitude = a_all[peak_idx]
+    eq7_n = eq7_reflections(amplitude, range_m, config)
+    llr = profile_log_likelihood_ratio(log_peak, log_peak_var, range_m, config)
+    corner = eq7_is_corner(eq7_n) if config.classifier == "eq7" else profile_is_corner(llr)
+    kept = np.flatnonzero(keep)
+    features = _make_features(
+        kept, corner, bearing, range_m, amplitude, eq7_n, _true_kinds(scan, peak_idx), config
+    )
     return Extraction(
-        features=tuple(features),
+        features=features,
         n_bad_echoes=n_bad,
         n_echoes=m,
         n_dropped_regions=n_dropped,
