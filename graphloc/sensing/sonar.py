@@ -45,7 +45,7 @@ import contextlib
 import math
 import weakref
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -178,6 +178,135 @@ def _far_end_dirs(
     return v / np.hypot(v[:, 0], v[:, 1])[:, None]
 
 
+def _log_reflectivity(world_map: Any, geo: _Geometry, config: SonarConfig) -> np.ndarray:
+    """``ln C_r`` of every wall, cached on the map's geometry by the default ``C_r``."""
+    log_cr = geo.log_cr.get(config.reflectivity)
+    if log_cr is None:
+        log_cr = geo.log_cr.setdefault(
+            config.reflectivity, np.log(_reflectivity(world_map, config))
+        )
+    return log_cr
+
+
+def _wall_reflectors(
+    geo: _Geometry, position: np.ndarray, reach: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The walls whose perpendicular foot from ``position`` lies on the segment.
+
+    Parameters
+    ----------
+    geo
+        The map's sweep constants.
+    position
+        ``(2,)`` sensor position, world frame, metres.
+    reach
+        Farthest reflector considered, metres.
+
+    Returns
+    -------
+    w_idx, w_dir, dist, foot
+        Indices of the reflecting walls and their world direction from the sensor
+        (radians); ``(n_walls,)`` distance to every wall's line and ``(n_walls, 2)`` the
+        perpendicular feet (metres, world frame).
+    """
+    lines = geo.lines
+    s = lines[:, 1] - (position @ geo.normals.T)  # signed distance to each line
+    foot = position + s[:, None] * geo.normals
+    rel_foot = foot - geo.starts
+    t = (rel_foot[:, 0] * geo.edges[:, 0] + rel_foot[:, 1] * geo.edges[:, 1]) * geo.inv_len2
+    dist = np.abs(s)
+    on_segment = (t >= 0.0) & (t <= 1.0)
+    wall_ok = on_segment & (dist > 1e-6) & (dist <= reach)
+    w_idx = np.flatnonzero(wall_ok)
+    w_dir = np.where(s[w_idx] > 0, lines[w_idx, 0], lines[w_idx, 0] + math.pi)
+    return w_idx, w_dir, dist, foot
+
+
+def _corner_reflectors(
+    geo: _Geometry, position: np.ndarray, reach: float, log_cr: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The concave corners within reach with the sensor inside their interior angle.
+
+    Parameters
+    ----------
+    geo
+        The map's sweep constants.
+    position
+        ``(2,)`` sensor position, world frame, metres.
+    reach
+        Farthest reflector considered, metres.
+    log_cr
+        ``(n_walls,)`` ``ln C_r`` of every wall.
+
+    Returns
+    -------
+    c_idx, c_dir, c_log, cdist, cw
+        Indices of the reflecting corners, their world direction from the sensor
+        (radians) and ``ln C_r^2``; every corner's distance (metres) and ``(m, 2)`` walls.
+    """
+    points = geo.corner_points
+    if not points.shape[0]:
+        empty = np.zeros(0)
+        return np.zeros(0, dtype=int), empty, empty, empty, np.zeros((0, 2), dtype=int)
+    cw = geo.corner_walls
+    u, v = geo.corner_dirs[:, 0], geo.corner_dirs[:, 1]
+    wv = position - points
+    cuv = geo.corner_cross
+    cuw = u[:, 0] * wv[:, 1] - u[:, 1] * wv[:, 0]
+    cwv = wv[:, 0] * v[:, 1] - wv[:, 1] * v[:, 0]
+    inside = (cuw * cuv > 0) & (cwv * cuv > 0)
+    cdist = np.hypot(wv[:, 0], wv[:, 1])
+    corner_ok = geo.corner_concave & inside & (cdist <= reach) & (cdist > 1e-6)
+    c_idx = np.flatnonzero(corner_ok)
+    c_dir = np.arctan2(-wv[c_idx, 1], -wv[c_idx, 0])
+    c_log = log_cr[cw[c_idx, 0]] + log_cr[cw[c_idx, 1]]
+    return c_idx, c_dir, c_log, cdist, cw
+
+
+def _visible(
+    geo: _Geometry,
+    position: np.ndarray,
+    reach: float,
+    targets: np.ndarray,
+    w_idx: np.ndarray,
+    c_idx: np.ndarray,
+    cw: np.ndarray,
+) -> np.ndarray:
+    """Which reflection points (walls first, then corners) no nearby wall hides.
+
+    Parameters
+    ----------
+    geo
+        The map's sweep constants.
+    position
+        ``(2,)`` sensor position, world frame, metres.
+    reach
+        Farthest reflector considered, metres.
+    targets
+        ``(k, 2)`` the reflection points, world frame.
+    w_idx, c_idx
+        The reflecting walls and corners (``targets`` in that order).
+    cw
+        ``(m, 2)`` the walls of every corner.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(k,)`` bool.
+    """
+    # Only walls near the sensor can occlude anything within reach.
+    mid = geo.midpoints - position
+    near = np.flatnonzero(np.hypot(mid[:, 0], mid[:, 1]) <= reach + geo.half_length)
+    k_w = w_idx.shape[0]
+    own = np.zeros((targets.shape[0], geo.starts.shape[0]), dtype=bool)
+    own[np.arange(k_w), w_idx] = True
+    if c_idx.shape[0]:
+        rows = np.arange(k_w, k_w + c_idx.shape[0])
+        own[rows, cw[c_idx, 0]] = True
+        own[rows, cw[c_idx, 1]] = True
+    return ~_occluded(position, targets, geo.starts[near], geo.ends[near], own[:, near])
+
+
 def _reflectors(
     world_map: Any, position: np.ndarray, config: SonarConfig
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -190,73 +319,212 @@ def _reflectors(
         kind (1 wall, 2 corner) and map index of every unoccluded reflector within range.
     """
     geo = _geometry(world_map)
-    starts, ends, lines = geo.starts, geo.ends, geo.lines
-    n_walls = starts.shape[0]
-    log_cr = geo.log_cr.get(config.reflectivity)
-    if log_cr is None:
-        log_cr = geo.log_cr.setdefault(
-            config.reflectivity, np.log(_reflectivity(world_map, config))
-        )
+    log_cr = _log_reflectivity(world_map, geo, config)
     reach = config.max_range_m + 5.0 * config.sigma_range_m
-
-    # Walls: perpendicular foot on the segment.
-    s = lines[:, 1] - (position @ geo.normals.T)  # signed distance to each line
-    foot = position + s[:, None] * geo.normals
-    rel_foot = foot - starts
-    t = (rel_foot[:, 0] * geo.edges[:, 0] + rel_foot[:, 1] * geo.edges[:, 1]) * geo.inv_len2
-    dist = np.abs(s)
-    on_segment = (t >= 0.0) & (t <= 1.0)
-    wall_ok = on_segment & (dist > 1e-6) & (dist <= reach)
-    w_idx = np.flatnonzero(wall_ok)
-    w_dir = np.where(s[w_idx] > 0, lines[w_idx, 0], lines[w_idx, 0] + math.pi)
-    # Only walls near the sensor can occlude anything within reach.
-    mid = geo.midpoints - position
-    near = np.flatnonzero(np.hypot(mid[:, 0], mid[:, 1]) <= reach + geo.half_length)
-
-    # Concave corners with the sensor inside the interior angle.
+    w_idx, w_dir, dist, foot = _wall_reflectors(geo, position, reach)
+    c_idx, c_dir, c_log, cdist, cw = _corner_reflectors(geo, position, reach, log_cr)
     points = geo.corner_points
-    c_idx = np.zeros(0, dtype=int)
-    c_dir = np.zeros(0)
-    c_log = np.zeros(0)
-    if points.shape[0]:
-        cw = geo.corner_walls
-        u, v = geo.corner_dirs[:, 0], geo.corner_dirs[:, 1]
-        wv = position - points
-        cuv = geo.corner_cross
-        cuw = u[:, 0] * wv[:, 1] - u[:, 1] * wv[:, 0]
-        cwv = wv[:, 0] * v[:, 1] - wv[:, 1] * v[:, 0]
-        inside = (cuw * cuv > 0) & (cwv * cuv > 0)
-        cdist = np.hypot(wv[:, 0], wv[:, 1])
-        corner_ok = geo.corner_concave & inside & (cdist <= reach) & (cdist > 1e-6)
-        c_idx = np.flatnonzero(corner_ok)
-        c_dir = np.arctan2(-wv[c_idx, 1], -wv[c_idx, 0])
-        c_log = log_cr[cw[c_idx, 0]] + log_cr[cw[c_idx, 1]]
-    else:
-        cdist = np.zeros(0)
-        cw = np.zeros((0, 2), dtype=int)
-
-    # Occlusion of every candidate's reflection point.
     targets = np.concatenate((foot[w_idx], points[c_idx])) if points.shape[0] else foot[w_idx]
-    k_w = w_idx.shape[0]
-    own = np.zeros((targets.shape[0], n_walls), dtype=bool)
-    own[np.arange(k_w), w_idx] = True
-    if c_idx.shape[0]:
-        rows = np.arange(k_w, k_w + c_idx.shape[0])
-        own[rows, cw[c_idx, 0]] = True
-        own[rows, cw[c_idx, 1]] = True
-    visible = ~_occluded(position, targets, starts[near], ends[near], own[:, near])
-
+    visible = _visible(geo, position, reach, targets, w_idx, c_idx, cw)
     direction = np.concatenate((w_dir, c_dir))[visible]
     range_m = np.concatenate((dist[w_idx], cdist[c_idx]))[visible]
     log_cr_n = np.concatenate((log_cr[w_idx], c_log))[visible]
     kind = np.concatenate(
         (
-            np.full(k_w, SOURCE_WALL, dtype=np.int8),
+            np.full(w_idx.shape[0], SOURCE_WALL, dtype=np.int8),
             np.full(c_idx.shape[0], SOURCE_CORNER, dtype=np.int8),
         )
     )[visible]
     index = np.concatenate((w_idx, c_idx)).astype(np.int32)[visible]
     return direction, range_m, log_cr_n, kind, index
+
+
+def _apparent_reflectors(
+    direction: np.ndarray,
+    dist: np.ndarray,
+    log_cr_n: np.ndarray,
+    kind: np.ndarray,
+    index: np.ndarray,
+    config: SonarConfig,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Draw each reflector's per-sweep apparent geometry; keep those in the sensor's range.
+
+    Parameters
+    ----------
+    direction, dist, log_cr_n, kind, index
+        ``(k,)`` each, as :func:`_reflectors` returns them (radians, metres).
+    config
+        ``σφ, σr``, the ``ln C_r`` jitter and the range limits.
+    rng
+        The run's generator: ``k`` normals for the direction, ``k`` for the range, then
+        ``k`` for ``ln C_r`` when it jitters.
+
+    Returns
+    -------
+    direction, dist, log_cr_n, kind, index
+        The apparent reflectors within ``[min_range_m, max_range_m]``.
+    """
+    k = dist.shape[0]
+    direction = direction + config.sigma_bearing_rad * rng.standard_normal(k)
+    dist = dist + config.sigma_range_m * rng.standard_normal(k)
+    if config.reflectivity_jitter > 0.0:
+        # One independent spot per bounce: a corner's ln Cr² varies with √2 σ.
+        n_bounces = kind.astype(float)  # 1 wall, 2 corner
+        log_cr_n = log_cr_n + config.reflectivity_jitter * np.sqrt(n_bounces) * (
+            rng.standard_normal(k)
+        )
+    in_range = (dist >= config.min_range_m) & (dist <= config.max_range_m)
+    return (
+        direction[in_range],
+        dist[in_range],
+        log_cr_n[in_range],
+        kind[in_range],
+        index[in_range],
+    )
+
+
+class _Echoes(NamedTuple):
+    """The receiver's output per bearing, filled in place phase by phase."""
+
+    range_m: np.ndarray
+    amplitude: np.ndarray
+    source_kind: np.ndarray
+    source_index: np.ndarray
+
+
+def _window_half_width(peak: np.ndarray, gain: float, config: SonarConfig) -> int:
+    """Bearings each side of a reflector's centre where any echo can be detected.
+
+    Only the bearings where the strongest reflector's clean echo (+5σ) is above a tenth
+    of the threshold are computed (the pattern falls as ``exp(−(4θ/θ0)²)``); detections of
+    pure receiver noise further out belong to the spurious rate.
+    """
+    n = config.n_bearings
+    floor = max(
+        config.detection_threshold - 5.0 * config.amplitude_noise_abs_mean,
+        0.1 * config.detection_threshold,
+    )
+    top = float(peak.max()) * (1.0 + 5.0 * config.amplitude_noise_rel_mean)
+    half = 1
+    if top > floor:
+        half = math.ceil(math.sqrt(math.log(top / floor) / gain) / config.bearing_step_rad) + 1
+    return min(half, (n - 1) // 2)
+
+
+def _pulse_echoes(
+    rel: np.ndarray,
+    dist: np.ndarray,
+    log_cr_n: np.ndarray,
+    config: SonarConfig,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each reflector's noisy echo over the bearings of its window (eq. 6).
+
+    Parameters
+    ----------
+    rel
+        ``(k,)`` reflector directions in the sensor frame, radians.
+    dist, log_cr_n
+        ``(k,)`` apparent ranges (metres) and ``ln C_r^N``.
+    config
+        Beam, amplitude and time-of-flight noise settings.
+    rng
+        The run's generator: ``(3, k, w)`` standard normals.
+
+    Returns
+    -------
+    cols, amp, ranges
+        ``(k, w)`` each: bearing index (distinct within a row), amplitude and range.
+    """
+    n = config.n_bearings
+    step = config.bearing_step_rad
+    gain = (4.0 / config.beam_width_rad) ** 2
+    peak = config.a0 * np.exp(log_cr_n - 2.0 * config.attenuation_per_m * dist) / (2 * dist)
+    half = _window_half_width(peak, gain, config)
+    offsets = np.arange(-half, half + 1)
+    centre = np.round(rel / step).astype(np.int64)
+    cols = (centre[:, None] + offsets[None, :]) % n  # (k, w), distinct within a row
+    theta = (centre[:, None] + offsets[None, :]) * step - rel[:, None]
+    theta = theta - _TWO_PI * np.round(theta / _TWO_PI)
+    amp = peak[:, None] * np.exp(-gain * theta * theta)
+    noise = rng.standard_normal((3, *amp.shape))
+    amp = amp * (1.0 + config.amplitude_noise_rel_mean * noise[0]) + (
+        config.amplitude_noise_abs_mean * noise[1]
+    )
+    ranges = dist[:, None] + config.range_noise_m * noise[2]
+    return cols, amp, ranges
+
+
+def _keep_nearest(
+    echoes: _Echoes,
+    cols: np.ndarray,
+    amp: np.ndarray,
+    ranges: np.ndarray,
+    kind: np.ndarray,
+    index: np.ndarray,
+    threshold: float,
+) -> None:
+    """Keep, bearing by bearing, the nearest echo above ``threshold`` (into ``echoes``).
+
+    Parameters
+    ----------
+    echoes
+        The sweep's outputs, written where an echo is detected.
+    cols, amp, ranges
+        ``(k, w)`` each, as :func:`_pulse_echoes` returns them.
+    kind, index
+        ``(k,)`` each reflector's source kind and map index.
+    threshold
+        The receiver's detection threshold.
+    """
+    k, n = cols.shape[0], echoes.range_m.shape[0]
+    rows = np.arange(k)[:, None]  # broadcasts against cols in the indexing
+    candidate = np.full((k, n), np.inf)
+    candidate[rows, cols] = np.where(amp >= threshold, ranges, np.inf)
+    amp_dense = np.zeros((k, n))
+    amp_dense[rows, cols] = amp
+    best = np.argmin(candidate, axis=0)
+    all_cols = np.arange(n)
+    best_range = candidate[best, all_cols]
+    hit = np.isfinite(best_range)
+    echoes.range_m[hit] = best_range[hit]
+    echoes.amplitude[hit] = amp_dense[best, all_cols][hit]
+    echoes.source_kind[hit] = kind[best[hit]]
+    echoes.source_index[hit] = index[best[hit]]
+
+
+def _lose_and_add_spurious(echoes: _Echoes, config: SonarConfig, rng: np.random.Generator) -> None:
+    """Lose echoes at ``miss_rate`` and add spurious ones at ``spurious_rate`` (in place).
+
+    Parameters
+    ----------
+    echoes
+        The sweep's outputs.
+    config
+        The rates, the range limits and the detection threshold.
+    rng
+        The run's generator: ``(3, n)`` uniforms, then one per spurious echo that wins.
+    """
+    u = rng.random((3, echoes.range_m.shape[0]))
+    lost = u[0] < config.miss_rate
+    echoes.range_m[lost] = np.nan
+    echoes.amplitude[lost] = 0.0
+    echoes.source_kind[lost] = SOURCE_NONE
+    echoes.source_index[lost] = -1
+    spurious = u[1] < config.spurious_rate
+    if not np.any(spurious):
+        return
+    s_range = config.min_range_m + (config.max_range_m - config.min_range_m) * u[2]
+    # A spurious echo wins where it is nearer than the real one (or there is none).
+    wins = spurious & ~(echoes.range_m <= s_range)
+    m = int(np.count_nonzero(wins))
+    echoes.range_m[wins] = s_range[wins]
+    echoes.amplitude[wins] = config.detection_threshold * np.exp(
+        math.log(_SPURIOUS_MAX_GAIN) * rng.random(m)
+    )
+    echoes.source_kind[wins] = SOURCE_SPURIOUS
+    echoes.source_index[wins] = -1
 
 
 def simulate_scan(
@@ -285,86 +553,15 @@ def simulate_scan(
     position = np.array([x, y])
     n = config.n_bearings
     bearings = np.arange(n) * config.bearing_step_rad
-
-    direction, dist, log_cr_n, kind, index = _reflectors(world_map, position, config)
-    k = dist.shape[0]
-    # Per-sweep apparent geometry of each reflector (the feature error model).
-    direction = direction + config.sigma_bearing_rad * rng.standard_normal(k)
-    dist = dist + config.sigma_range_m * rng.standard_normal(k)
-    if config.reflectivity_jitter > 0.0:
-        # One independent spot per bounce: a corner's ln Cr² varies with √2 σ.
-        n_bounces = kind.astype(float)  # 1 wall, 2 corner
-        log_cr_n = log_cr_n + config.reflectivity_jitter * np.sqrt(n_bounces) * (
-            rng.standard_normal(k)
-        )
-    in_range = (dist >= config.min_range_m) & (dist <= config.max_range_m)
-    direction, dist, log_cr_n = direction[in_range], dist[in_range], log_cr_n[in_range]
-    kind, index = kind[in_range], index[in_range]
-    k = dist.shape[0]
-
-    range_out = np.full(n, np.nan)
-    amp_out = np.zeros(n)
-    kind_out = np.zeros(n, dtype=np.int8)
-    index_out = np.full(n, -1, dtype=np.int32)
-    if k:
-        step = config.bearing_step_rad
-        gain = (4.0 / config.beam_width_rad) ** 2
-        peak = config.a0 * np.exp(log_cr_n - 2.0 * config.attenuation_per_m * dist) / (2 * dist)
-        # Only the bearings where the strongest reflector's clean echo (+5σ) is above a
-        # tenth of the threshold are computed (the pattern falls as exp(−(4θ/θ0)²));
-        # detections of pure receiver noise further out belong to the spurious rate.
-        floor = max(
-            config.detection_threshold - 5.0 * config.amplitude_noise_abs_mean,
-            0.1 * config.detection_threshold,
-        )
-        top = float(peak.max()) * (1.0 + 5.0 * config.amplitude_noise_rel_mean)
-        half = 1
-        if top > floor:
-            half = math.ceil(math.sqrt(math.log(top / floor) / gain) / step) + 1
-        half = min(half, (n - 1) // 2)
-        offsets = np.arange(-half, half + 1)
-        rel = direction - heading  # reflector direction in the sensor frame
-        centre = np.round(rel / step).astype(np.int64)
-        cols = (centre[:, None] + offsets[None, :]) % n  # (k, w), distinct within a row
-        theta = (centre[:, None] + offsets[None, :]) * step - rel[:, None]
-        theta = theta - _TWO_PI * np.round(theta / _TWO_PI)
-        amp = peak[:, None] * np.exp(-gain * theta * theta)
-        noise = rng.standard_normal((3, *amp.shape))
-        amp = amp * (1.0 + config.amplitude_noise_rel_mean * noise[0]) + (
-            config.amplitude_noise_abs_mean * noise[1]
-        )
-        ranges = dist[:, None] + config.range_noise_m * noise[2]
-        # The receiver keeps the nearest echo above threshold, bearing by bearing.
-        rows = np.arange(k)[:, None]  # broadcasts against cols in the indexing
-        candidate = np.full((k, n), np.inf)
-        candidate[rows, cols] = np.where(amp >= config.detection_threshold, ranges, np.inf)
-        amp_dense = np.zeros((k, n))
-        amp_dense[rows, cols] = amp
-        best = np.argmin(candidate, axis=0)
-        all_cols = np.arange(n)
-        best_range = candidate[best, all_cols]
-        hit = np.isfinite(best_range)
-        range_out[hit] = best_range[hit]
-        amp_out[hit] = amp_dense[best, all_cols][hit]
-        kind_out[hit] = kind[best[hit]]
-        index_out[hit] = index[best[hit]]
-
-    u = rng.random((3, n))
-    lost = u[0] < config.miss_rate
-    range_out[lost] = np.nan
-    amp_out[lost] = 0.0
-    kind_out[lost] = SOURCE_NONE
-    index_out[lost] = -1
-    spurious = u[1] < config.spurious_rate
-    if np.any(spurious):
-        s_range = config.min_range_m + (config.max_range_m - config.min_range_m) * u[2]
-        # A spurious echo wins where it is nearer than the real one (or there is none).
-        wins = spurious & ~(range_out <= s_range)
-        m = int(np.count_nonzero(wins))
-        range_out[wins] = s_range[wins]
-        amp_out[wins] = config.detection_threshold * np.exp(
-            math.log(_SPURIOUS_MAX_GAIN) * rng.random(m)
-        )
-        kind_out[wins] = SOURCE_SPURIOUS
-        index_out[wins] = -1
-    return Scan(bearings, range_out, amp_out, kind_out, index_out)
+    direction, dist, log_cr_n, kind, index = _apparent_reflectors(
+        *_reflectors(world_map, position, config), config, rng
+    )
+    echoes = _Echoes(
+        np.full(n, np.nan), np.zeros(n), np.zeros(n, dtype=np.int8), np.full(n, -1, dtype=np.int32)
+    )
+    if dist.shape[0]:
+        # Reflector directions in the sensor frame.
+        cols, amp, ranges = _pulse_echoes(direction - heading, dist, log_cr_n, config, rng)
+        _keep_nearest(echoes, cols, amp, ranges, kind, index, config.detection_threshold)
+    _lose_and_add_spurious(echoes, config, rng)
+    return Scan(bearings, *echoes)
