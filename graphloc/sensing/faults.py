@@ -64,6 +64,7 @@ class FaultEvent:
 
 
 def _flip_kind(feature: Feature, sigma_bearing_rad: float, sigma_range_m: float) -> Feature:
+    """The feature reported as the other class (wall ↔ corner), with that class's covariance."""
     if feature.kind is FeatureKind.WALL:
         phi, r = float(feature.z[0]), float(feature.z[1])
         z = np.array([r * math.cos(phi), r * math.sin(phi)])
@@ -76,6 +77,7 @@ def _flip_kind(feature: Feature, sigma_bearing_rad: float, sigma_range_m: float)
 
 
 def _ghost(feature: Feature, rng: np.random.Generator, sigma_bearing_rad: float) -> Feature:
+    """A multipath twin of a wall feature: farther by the extra path, its bearing jittered."""
     extra = rng.uniform(*GHOST_EXTRA_RANGE_M)
     phi = float(feature.z[0]) + rng.normal(0.0, sigma_bearing_rad)
     r = float(feature.z[1]) + extra
@@ -90,6 +92,7 @@ def _ghost(feature: Feature, rng: np.random.Generator, sigma_bearing_rad: float)
 
 
 def _slipped(odometry: OdometryIncrement, slip_m: float, slip_rad: float) -> OdometryIncrement:
+    """The increment composed with the slip ``[slip_m, 0, slip_rad]`` (robot frame)."""
     delta = odometry.pose.compose(gtsam.Pose2(slip_m, 0.0, slip_rad))
     return dataclasses.replace(odometry, delta=np.array([delta.x(), delta.y(), delta.theta()]))
 
@@ -97,6 +100,180 @@ def _slipped(odometry: OdometryIncrement, slip_m: float, slip_rad: float) -> Odo
 def _span(first: int, last: int, n: int) -> tuple[int, int]:
     """The inclusive stop span ``[first, last]`` clipped to a run of ``n`` stops (-1: last)."""
     return first, n - 1 if last < 0 else min(last, n - 1)
+
+
+def _kidnap(steps: list[StepData], faults: FaultsConfig) -> tuple[list[StepData], list[FaultEvent]]:
+    """Drop the stops the robot is carried past, before any re-indexing.
+
+    Parameters
+    ----------
+    steps
+        The clean run.
+    faults
+        ``kidnap_step`` and ``kidnap_skip_steps``.
+
+    Returns
+    -------
+    steps, events
+        The run without the skipped stops, and the kidnap event if there was one.
+    """
+    k, skip = faults.kidnap_step, faults.kidnap_skip_steps
+    if not (0 < k < len(steps) and skip > 0):
+        return steps, []
+    skip = min(skip, len(steps) - k - 1)
+    if skip <= 0:
+        return steps, []
+    # The robot stands at stop k-1, is carried to stop k-1+skip, then drives the ordinary
+    # step to k+skip: that step's odometry is what the wheels report.
+    event = FaultEvent(k, "kidnap", f"robot carried {skip} stops ahead before stop {k}", k)
+    return steps[:k] + steps[k + skip :], [event]
+
+
+def _dropout(steps: list[StepData], faults: FaultsConfig) -> list[FaultEvent]:
+    """Empty the features (and the scan) of the dropout's stops, in place.
+
+    Parameters
+    ----------
+    steps
+        The re-indexed run.
+    faults
+        ``dropout_start_step`` and ``dropout_steps``.
+
+    Returns
+    -------
+    list of FaultEvent
+        The dropout event, or none.
+    """
+    if not (faults.dropout_steps > 0 and faults.dropout_start_step < len(steps)):
+        return []
+    first = faults.dropout_start_step
+    last = min(first + faults.dropout_steps, len(steps)) - 1
+    for i in range(first, last + 1):
+        steps[i] = dataclasses.replace(steps[i], features=(), scan=None)
+    return [FaultEvent(first, "dropout", f"sonar silent, stops {first}–{last}", last)]
+
+
+def _slip(steps: list[StepData], faults: FaultsConfig) -> list[FaultEvent]:
+    """Add the wheel slip to the odometry of its stop, in place.
+
+    Parameters
+    ----------
+    steps
+        The re-indexed run.
+    faults
+        ``slip_step``, ``slip_m`` (metres) and ``slip_rad`` (radians).
+
+    Returns
+    -------
+    list of FaultEvent
+        The slip event, or none.
+    """
+    i = faults.slip_step
+    if not (0 < i < len(steps) and (faults.slip_m != 0 or faults.slip_rad != 0)):
+        return []
+    s = steps[i]
+    if s.odometry is None:
+        return []
+    steps[i] = dataclasses.replace(s, odometry=_slipped(s.odometry, faults.slip_m, faults.slip_rad))
+    detail = f"wheel slip {faults.slip_m:+.3f} m, {math.degrees(faults.slip_rad):+.2f}°"
+    return [FaultEvent(i, "slip", detail, i)]
+
+
+def _corrupt_features(
+    features: tuple[Feature, ...],
+    flip: bool,
+    ghost: bool,
+    faults: FaultsConfig,
+    rng: np.random.Generator,
+    sigma_bearing_rad: float,
+    sigma_range_m: float,
+) -> tuple[tuple[Feature, ...], int, int]:
+    """Flip the classes of one stop's features, then add its ghost walls.
+
+    Parameters
+    ----------
+    features
+        The stop's features.
+    flip, ghost
+        Whether the stop lies in the misclassification span, in the ghost span.
+    faults
+        ``misclassification_rate`` and ``ghost_rate``.
+    rng
+        The fault generator: one uniform per feature when flipping; then, when there are
+        walls to mirror, the ghost count, the walls they copy and each ghost's draws.
+    sigma_bearing_rad, sigma_range_m
+        The sonar's feature noise.
+
+    Returns
+    -------
+    features, n_flipped, n_ghosts
+        The stop's new features (flipped in place, ghosts appended) and the counts.
+    """
+    out = list(features)
+    n_flipped = n_ghosts = 0
+    if flip and out:
+        flips = rng.random(len(out)) < faults.misclassification_rate
+        for j in np.flatnonzero(flips):
+            out[j] = _flip_kind(out[j], sigma_bearing_rad, sigma_range_m)
+        n_flipped = int(flips.sum())
+    walls = [f for f in out if f.kind is FeatureKind.WALL]
+    if ghost and walls:
+        n_ghosts = int(rng.poisson(faults.ghost_rate))
+        for j in rng.integers(0, len(walls), size=n_ghosts):
+            out.append(_ghost(walls[j], rng, sigma_bearing_rad))
+    return tuple(out), n_flipped, n_ghosts
+
+
+def _misclassify_and_ghost(
+    steps: list[StepData],
+    faults: FaultsConfig,
+    rng: np.random.Generator,
+    sigma_bearing_rad: float,
+    sigma_range_m: float,
+) -> list[FaultEvent]:
+    """Flip feature classes and add ghost walls over their spans of stops, in place.
+
+    Parameters
+    ----------
+    steps
+        The re-indexed run.
+    faults
+        The rates and spans of both faults.
+    rng
+        The fault generator, drawn stop by stop (see :func:`_corrupt_features`).
+    sigma_bearing_rad, sigma_range_m
+        The sonar's feature noise.
+
+    Returns
+    -------
+    list of FaultEvent
+        The misclassification event then the ghost event, each only if it happened.
+    """
+    if not (faults.misclassification_rate > 0 or faults.ghost_rate > 0):
+        return []
+    n = len(steps)
+    flip_span = _span(faults.misclassification_start_step, faults.misclassification_end_step, n)
+    ghost_span = _span(faults.ghost_start_step, faults.ghost_end_step, n)
+    n_flipped = n_ghosts = 0
+    for i in range(min(flip_span[0], ghost_span[0]), n):
+        flip = faults.misclassification_rate > 0 and flip_span[0] <= i <= flip_span[1]
+        ghost = faults.ghost_rate > 0 and ghost_span[0] <= i <= ghost_span[1]
+        features, flipped, ghosts = _corrupt_features(
+            steps[i].features, flip, ghost, faults, rng, sigma_bearing_rad, sigma_range_m
+        )
+        n_flipped += flipped
+        n_ghosts += ghosts
+        steps[i] = dataclasses.replace(steps[i], features=features)
+    events = []
+    if n_flipped:
+        first, last = flip_span
+        detail = f"{n_flipped} features' class flipped, stops {first}–{last}"
+        events.append(FaultEvent(first, "misclassification", detail, last))
+    if n_ghosts:
+        first, last = ghost_span
+        detail = f"{n_ghosts} ghost walls added, stops {first}–{last}"
+        events.append(FaultEvent(first, "ghost", detail, last))
+    return events
 
 
 def apply_faults(
@@ -128,82 +305,10 @@ def apply_faults(
     """
     if not faults.any_active:
         return steps, ()
-    events: list[FaultEvent] = []
-    out = list(steps)
-
-    k, skip = faults.kidnap_step, faults.kidnap_skip_steps
-    if 0 < k < len(out) and skip > 0:
-        skip = min(skip, len(out) - k - 1)
-        if skip > 0:
-            # The robot stands at stop k-1, is carried to stop k-1+skip, then drives the
-            # ordinary step to k+skip: that step's odometry is what the wheels report.
-            out = out[:k] + out[k + skip :]
-            events.append(
-                FaultEvent(k, "kidnap", f"robot carried {skip} stops ahead before stop {k}", k)
-            )
+    out, events = _kidnap(list(steps), faults)
     out = [dataclasses.replace(s, index=i) for i, s in enumerate(out)]
-
-    if faults.dropout_steps > 0 and faults.dropout_start_step < len(out):
-        first = faults.dropout_start_step
-        last = min(first + faults.dropout_steps, len(out)) - 1
-        for i in range(first, last + 1):
-            out[i] = dataclasses.replace(out[i], features=(), scan=None)
-        events.append(FaultEvent(first, "dropout", f"sonar silent, stops {first}–{last}", last))
-
-    if 0 < faults.slip_step < len(out) and (faults.slip_m != 0 or faults.slip_rad != 0):
-        s = out[faults.slip_step]
-        if s.odometry is not None:
-            out[faults.slip_step] = dataclasses.replace(
-                s, odometry=_slipped(s.odometry, faults.slip_m, faults.slip_rad)
-            )
-            events.append(
-                FaultEvent(
-                    faults.slip_step,
-                    "slip",
-                    f"wheel slip {faults.slip_m:+.3f} m, {math.degrees(faults.slip_rad):+.2f}°",
-                    faults.slip_step,
-                )
-            )
-
-    if faults.misclassification_rate > 0 or faults.ghost_rate > 0:
-        n = len(out)
-        flip_span = _span(faults.misclassification_start_step, faults.misclassification_end_step, n)
-        ghost_span = _span(faults.ghost_start_step, faults.ghost_end_step, n)
-        n_flipped = n_ghosts = 0
-        for i in range(min(flip_span[0], ghost_span[0]), n):
-            s = out[i]
-            features = list(s.features)
-            flip = faults.misclassification_rate > 0 and flip_span[0] <= i <= flip_span[1]
-            if flip and features:
-                flips = rng.random(len(features)) < faults.misclassification_rate
-                for j in np.flatnonzero(flips):
-                    features[j] = _flip_kind(features[j], sigma_bearing_rad, sigma_range_m)
-                n_flipped += int(flips.sum())
-            walls = [f for f in features if f.kind is FeatureKind.WALL]
-            ghost = faults.ghost_rate > 0 and ghost_span[0] <= i <= ghost_span[1]
-            if ghost and walls:
-                k = int(rng.poisson(faults.ghost_rate))
-                for j in rng.integers(0, len(walls), size=k):
-                    features.append(_ghost(walls[j], rng, sigma_bearing_rad))
-                n_ghosts += k
-            out[i] = dataclasses.replace(s, features=tuple(features))
-        if n_flipped:
-            first, last = flip_span
-            events.append(
-                FaultEvent(
-                    first,
-                    "misclassification",
-                    f"{n_flipped} features' class flipped, stops {first}–{last}",
-                    last,
-                )
-            )
-        if n_ghosts:
-            first, last = ghost_span
-            events.append(
-                FaultEvent(
-                    first, "ghost", f"{n_ghosts} ghost walls added, stops {first}–{last}", last
-                )
-            )
-
+    events += _dropout(out, faults)
+    events += _slip(out, faults)
+    events += _misclassify_and_ghost(out, faults, rng, sigma_bearing_rad, sigma_range_m)
     events.sort(key=lambda e: e.step)
     return tuple(out), tuple(events)
