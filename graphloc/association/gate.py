@@ -412,11 +412,73 @@ def _associate_kernel(
     return _result(stack, status, nearest, rows, map_index[:k], d2[:k])
 
 
+def _use_kernel(backend: str) -> bool:
+    """Whether ``backend`` selects the compiled kernel (``"auto"``: when it was built).
+
+    Raises
+    ------
+    ValueError
+        For an unknown backend, or ``"c"`` when the kernel was not built.
+    """
+    if backend not in ("auto", "c", "numpy"):
+        raise ValueError(f"backend must be 'auto', 'c' or 'numpy', got {backend!r}")
+    if backend == "c" and KERNELS is None:
+        raise ValueError("the compiled association kernel is not built in this install")
+    return backend != "numpy" and KERNELS is not None
+
+
+def _associate_numpy(
+    stack: FeatureStack,
+    pose: gtsam.Pose2,
+    P_pose: np.ndarray,
+    world_map: LineMap,
+    gate_d2: float,
+    ambiguity_margin: float,
+    max_range_m: float,
+    visibility_margin_m: float,
+    C_line: np.ndarray | None,
+) -> Association:
+    """The NumPy reference: candidates from the predicted position, then the gate.
+
+    Parameters are those of :func:`associate`; walls and corners are looked up only
+    when the step has features of that kind.
+    """
+    xy = np.array([pose.x(), pose.y()])
+    has_walls, has_corners = stack.n_walls > 0, stack.n_walls < len(stack)
+    walls = (
+        candidate_walls(world_map, xy, max_range_m, visibility_margin_m)
+        if has_walls
+        else np.zeros(0, dtype=int)
+    )
+    corners = (
+        candidate_corners(world_map, xy, max_range_m, visibility_margin_m)
+        if has_corners
+        else np.zeros(0, dtype=int)
+    )
+    corner_points = (
+        np.asarray(world_map.corner_points, dtype=float).reshape(-1, 2)
+        if has_corners
+        else np.zeros((0, 2))
+    )
+    return associate_candidates(
+        stack,
+        pose,
+        P_pose,
+        world_map.lines,
+        walls,
+        corner_points,
+        corners,
+        gate_d2=gate_d2,
+        ambiguity_margin=ambiguity_margin,
+        C_line=C_line,
+    )
+
+
 def associate(
     features: Sequence[Feature] | FeatureStack,
     pose: gtsam.Pose2,
     P_pose: np.ndarray,
-    world_map,
+    world_map: LineMap,
     *,
     gate_d2: float,
     ambiguity_margin: float,
@@ -451,49 +513,8 @@ def associate(
         For an unknown backend, or ``"c"`` when the kernel was not built.
     """
     stack = as_stack(features)
-    if backend not in ("auto", "c", "numpy"):
-        raise ValueError(f"backend must be 'auto', 'c' or 'numpy', got {backend!r}")
-    if backend == "c" and KERNELS is None:
-        raise ValueError("the compiled association kernel is not built in this install")
-    if backend != "numpy" and KERNELS is not None:
+    args = (stack, pose, P_pose, world_map, gate_d2, ambiguity_margin)
+    if _use_kernel(backend):
         reach = max_range_m + visibility_margin_m
-        return _associate_kernel(
-            stack,
-            pose,
-            P_pose,
-            world_map,
-            gate_d2,
-            ambiguity_margin,
-            reach,
-            visibility_margin_m,
-            C_line,
-        )
-    xy = np.array([pose.x(), pose.y()])
-    has_walls, has_corners = stack.n_walls > 0, stack.n_walls < len(stack)
-    walls = (
-        candidate_walls(world_map, xy, max_range_m, visibility_margin_m)
-        if has_walls
-        else np.zeros(0, dtype=int)
-    )
-    corners = (
-        candidate_corners(world_map, xy, max_range_m, visibility_margin_m)
-        if has_corners
-        else np.zeros(0, dtype=int)
-    )
-    corner_points = (
-        np.asarray(world_map.corner_points, dtype=float).reshape(-1, 2)
-        if has_corners
-        else np.zeros((0, 2))
-    )
-    return associate_candidates(
-        stack,
-        pose,
-        P_pose,
-        world_map.lines,
-        walls,
-        corner_points,
-        corners,
-        gate_d2=gate_d2,
-        ambiguity_margin=ambiguity_margin,
-        C_line=C_line,
-    )
+        return _associate_kernel(*args, reach, visibility_margin_m, C_line)
+    return _associate_numpy(*args, max_range_m, visibility_margin_m, C_line)
