@@ -200,7 +200,7 @@ def _group_regions(
 
 def _split_at_valleys(
     idx: np.ndarray, rr: np.ndarray, aa: np.ndarray, starts: np.ndarray, valley_ratio: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, ...]:
     """Split regions at deep amplitude valleys, dropping the valley echoes.
 
     Two reflectors at about the same range (a wall and a nearby corner) side by side: a
@@ -218,11 +218,14 @@ def _split_at_valleys(
 
     Returns
     -------
-    idx, rr, aa, la, starts
-        The echoes kept, their ``ln A``, and the regions' new starts.
+    idx, rr, aa, la
+        ``(m',)`` each: the echoes kept and their ``ln A``.
+    starts, sizes, label
+        Each region's first echo and echo count, and each echo's region number.
     """
     m = idx.shape[0]
-    label = np.repeat(np.arange(starts.shape[0]), np.diff(np.concatenate((starts, [m]))))
+    sizes = np.diff(np.concatenate((starts, [m])))
+    label = np.repeat(np.arange(starts.shape[0]), sizes)
     la = np.log(aa)
     off = 1e3 * label  # |ln A| << 1e3: per-region running maxima with one accumulate
     left = np.maximum.accumulate(la + off) - off
@@ -230,12 +233,16 @@ def _split_at_valleys(
     right = np.maximum.accumulate((la + off_r)[::-1])[::-1] - off_r
     dip = la < np.minimum(left, right) - math.log(valley_ratio)
     if not dip.any():
-        return idx, rr, aa, la, starts
+        return idx, rr, aa, la, starts, sizes, label
     is_start = np.zeros(m, dtype=bool)
     is_start[starts] = True
     is_start |= _prev(dip) & ~dip
     keep = ~dip
-    return idx[keep], rr[keep], aa[keep], la[keep], np.flatnonzero(is_start[keep])
+    idx, rr, aa, la = idx[keep], rr[keep], aa[keep], la[keep]
+    starts = np.flatnonzero(is_start[keep])
+    sizes = np.diff(np.concatenate((starts, [idx.shape[0]])))
+    label = np.repeat(np.arange(starts.shape[0]), sizes)
+    return idx, rr, aa, la, starts, sizes, label
 
 
 def _region_peaks(
@@ -407,19 +414,22 @@ def _make_features(
     C_corner = corner_covariances_from_polar(
         bearing, range_m, config.sigma_bearing_rad, config.sigma_range_m
     )
-    cb, sbn = np.cos(bearing), np.sin(bearing)
+    # Python floats once per array: indexing NumPy scalars one by one costs more.
+    cb, sbn = np.cos(bearing).tolist(), np.sin(bearing).tolist()
+    ranges, bearings, amplitudes = range_m.tolist(), bearing.tolist(), amplitude.tolist()
+    eq7, is_corner, truth = eq7_n.tolist(), corner.tolist(), truth_kind.tolist()
     features = []
-    for i in kept:
-        rng_i, b_i = float(range_m[i]), float(bearing[i])
-        if corner[i]:
-            z = np.array([rng_i * float(cb[i]), rng_i * float(sbn[i])])
+    for i in kept.tolist():
+        rng_i, b_i = ranges[i], bearings[i]
+        if is_corner[i]:
+            z = np.array([rng_i * cb[i], rng_i * sbn[i]])
             cov = C_corner[i].copy()
             kind = FeatureKind.CORNER
         else:
             z = np.array([b_i, rng_i])  # wrap_angle: already the line convention (−π, π]
             cov = R_wall.copy()
             kind = FeatureKind.WALL
-        tk = truth_kind[i]
+        tk = truth[i]
         true_kind = (
             FeatureKind.WALL
             if tk == SOURCE_WALL
@@ -434,8 +444,8 @@ def _make_features(
                 covariance=cov,
                 bearing_rad=b_i,
                 range_m=rng_i,
-                amplitude=float(amplitude[i]),
-                n_reflections=float(eq7_n[i]),
+                amplitude=amplitudes[i],
+                n_reflections=eq7[i],
                 true_kind=true_kind,
             )
         )
@@ -466,10 +476,10 @@ def extract_features(scan: Scan, config: SonarConfig) -> Extraction:
         return Extraction((), n_bad, 0)
     idx, rr = _drop_lone_echoes(idx, r_all[idx], n, config)
     idx, rr, starts, closed = _group_regions(idx, rr, n, config)
-    idx, rr, aa, la, starts = _split_at_valleys(idx, rr, a_all[idx], starts, config.valley_ratio)
+    idx, rr, aa, la, starts, sizes, label = _split_at_valleys(
+        idx, rr, a_all[idx], starts, config.valley_ratio
+    )
     m = idx.shape[0]
-    sizes = np.diff(np.concatenate((starts, [m])))
-    label = np.repeat(np.arange(starts.shape[0]), sizes)
     ring = closed and starts.shape[0] == 1
     peak_pos, keep = _region_peaks(aa, label, starts, sizes, ring, config.min_group_bearings)
     n_dropped = int(np.count_nonzero(~keep))
