@@ -443,10 +443,10 @@ def _pulse_echoes(
     peak = config.a0 * np.exp(log_cr_n - 2.0 * config.attenuation_per_m * dist) / (2 * dist)
     half = _window_half_width(peak, gain, config)
     offsets = np.arange(-half, half + 1)
-    centre = np.round(rel / step).astype(np.int64)
+    centre = (rel / step).round().astype(np.int64)
     cols = (centre[:, None] + offsets[None, :]) % n  # (k, w), distinct within a row
     theta = (centre[:, None] + offsets[None, :]) * step - rel[:, None]
-    theta = theta - _TWO_PI * np.round(theta / _TWO_PI)
+    theta = theta - _TWO_PI * (theta / _TWO_PI).round()
     amp = peak[:, None] * np.exp(-gain * theta * theta)
     noise = rng.standard_normal((3, *amp.shape))
     amp = amp * (1.0 + config.amplitude_noise_rel_mean * noise[0]) + (
@@ -484,7 +484,7 @@ def _keep_nearest(
     candidate[rows, cols] = np.where(amp >= threshold, ranges, np.inf)
     amp_dense = np.zeros((k, n))
     amp_dense[rows, cols] = amp
-    best = np.argmin(candidate, axis=0)
+    best = candidate.argmin(axis=0)  # the method: NumPy's wrapper costs more than the work
     all_cols = np.arange(n)
     best_range = candidate[best, all_cols]
     hit = np.isfinite(best_range)
@@ -513,7 +513,7 @@ def _lose_and_add_spurious(echoes: _Echoes, config: SonarConfig, rng: np.random.
     echoes.source_kind[lost] = SOURCE_NONE
     echoes.source_index[lost] = -1
     spurious = u[1] < config.spurious_rate
-    if not np.any(spurious):
+    if not spurious.any():
         return
     s_range = config.min_range_m + (config.max_range_m - config.min_range_m) * u[2]
     # A spurious echo wins where it is nearer than the real one (or there is none).
