@@ -239,9 +239,14 @@ def _iter_local(
             yield run_trial(scenario, trial, seed, keep_paths=trial == 0)
         return
     from joblib import Parallel, delayed
+    from joblib.externals.loky import get_reusable_executor
 
     par = Parallel(n_jobs=jobs, return_as="generator_unordered")
-    yield from par(delayed(run_trial)(scenario, t, s, keep_paths=t == 0) for t, s in todo)
+    try:
+        yield from par(delayed(run_trial)(scenario, t, s, keep_paths=t == 0) for t, s in todo)
+    finally:
+        # loky keeps its workers for later calls; a comparison leaves no process behind.
+        get_reusable_executor().shutdown(wait=True)
 
 
 def _connect(address: str) -> Any:

@@ -125,8 +125,15 @@ def test_bad_step_is_refused(recording, tmp_path):
         replay(recording, screenshot=tmp_path / "x.png", step=-1)
 
 
+def _children() -> set[int]:
+    # Processes other tests started and keep (multiprocessing's resource tracker) are not
+    # the viewer's: what matters is that a replay leaves none of its own.
+    return {p.pid for p in psutil.Process().children(recursive=True)}
+
+
 def test_screenshot_shows_the_chosen_step(recording, tmp_path, can_render):
     png = tmp_path / "step2.png"
+    before = _children()
     assert replay(recording, screenshot=png, step=2) == png
     image = _load_png(png)
     assert image.shape[0] > 100 and image.shape[1] > 100
@@ -134,7 +141,7 @@ def test_screenshot_shows_the_chosen_step(recording, tmp_path, can_render):
     assert _pixels_near(image, RED) > 50  # the robot is drawn
     assert _pixels_near(image, GREEN) == 0  # the step-3 marker is not there yet
     assert [p.name for p in tmp_path.iterdir()] == ["step2.png"]  # no temporary left
-    assert psutil.Process().children(recursive=True) == []  # the viewer is gone
+    assert _children() <= before  # the viewer is gone
 
 
 def test_screenshot_defaults_to_the_last_step(recording, tmp_path, can_render):
@@ -144,7 +151,8 @@ def test_screenshot_defaults_to_the_last_step(recording, tmp_path, can_render):
 
 
 def test_step_outside_the_recording_is_named(recording, tmp_path, can_render):
+    before = _children()
     with pytest.raises(GraphlocError, match=r"step 9 is outside the recording's steps 0\.\.4"):
         replay(recording, screenshot=tmp_path / "x.png", step=9)
     assert not (tmp_path / "x.png").exists()
-    assert psutil.Process().children(recursive=True) == []
+    assert _children() <= before
