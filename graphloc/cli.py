@@ -256,7 +256,7 @@ def _add_replay(sub: Any) -> None:
         "--step",
         type=_non_negative_int,
         metavar="K",
-        help="step to show in the screenshot (default: the last)",
+        help="step to show (default: the recording's featured step, else the last)",
     )
     rep.set_defaults(handler=_cmd_replay)
 

@@ -230,8 +230,9 @@ def _feed_step(
         if name == primary:
             prim = s
     if prim is not None:
-        log.log_scan(prim.pose, data.scan)
-        log.log_features(prim.pose, data.features, prim.associations, ests[primary].world_map)
+        log.log_robot(
+            primary, prim.pose, prim.covariance, data.scan, data.features, prim.associations
+        )
     if data.scan is None and data.index > 0:
         log.log_event(f"step {data.index}: no sonar sweep (dropout)", level="WARN")
 
@@ -393,7 +394,12 @@ def _start_recording(run: SimulatedRun, estimator: str, record: bool) -> NullLog
     sc = run.scenario
     if not record:
         return NullLogger()
-    logger = RerunLogger(sc.world_map, recording_name=f"{sc.name} {estimator} seed {sc.seed}")
+    logger = RerunLogger(
+        sc.world_map,
+        recording_name=f"{sc.name} {estimator} seed {sc.seed}",
+        range_m=sc.sonar.max_range_m,
+        visibility_margin_m=sc.estimators.visibility_margin_m,
+    )
     logger.log_map(sc.world_map)
     logger.set_step(0)
     logger.log_event(f"{sc.name}: {len(run.steps)} steps, seed {sc.seed}, estimator {estimator}")

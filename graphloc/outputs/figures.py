@@ -24,7 +24,7 @@ import numpy as np
 from graphloc.atomic import atomic_path
 from graphloc.evaluation.aggregation import per_step_values
 from graphloc.evaluation.comparison_results import ComparisonSummary
-from graphloc.outputs.recording import covariance_ellipse_world
+from graphloc.outputs.scene import covariance_ellipse_world
 
 __all__ = ["comparison_figures", "plot_errors", "plot_nees", "plot_paths"]
 

@@ -1,20 +1,36 @@
-r"""The Rerun recording of a run: a logger, its colours and geometry, and the default blueprint.
+r"""The Rerun recording of a run: a logger, its colours, and the default blueprint.
 
 The runner owns the logger and calls it with data; simulators and estimators never
 touch Rerun. :class:`NullLogger` has the same methods and does nothing, so a run without
 a recording takes the same code path. Where each thing is logged (the entity paths and
-the timeline) is :mod:`graphloc.outputs.entities`; its names are re-exported here.
+the timeline) is :mod:`graphloc.outputs.entities`; the geometry of what is drawn (the
+robot frame, the exaggerated ellipses, the features and their associations) is
+:mod:`graphloc.outputs.scene`.
 
-An estimator's covariance is in the Pose2 *body* tangent, so its position block is
-rotated to the world before its 3σ ellipse is drawn: ``Σ_W = R(θ) Σ_B R(θ)ᵀ``.
+The blueprint has two 2-D views side by side. The **map view** shows the whole map, the
+true and estimated paths up to the step, each estimator's pose and its 3σ ellipse
+(× :data:`~graphloc.outputs.scene.ELLIPSE_SCALE`, dead reckoning's at true size,
+labelled so); on a map much larger than
+the sonar's range it opens zoomed on the robot and follows it (its frame, ``world/follow``,
+is moved to the estimate each step, axes fixed). The **robot view**'s
+origin is the robot frame, placed each step at the primary estimator's pose, so it follows
+the robot by itself: the sweep's echoes coloured by amplitude, the extracted walls and
+corners by class, the map walls and corners predicted from the estimate, each association,
+the rejected features, and the pose's 3σ ellipse. Rerun's 2-D views draw y downwards, so
+each view draws in a fixed child frame (``world/view``, ``world/robot/view``) turned so that
+the world's y, and the robot's forward direction, point up the screen and left stays left.
 
-Scan and features are drawn from the primary estimator's pose, not the true one: what
-the user sees is how well the estimate makes the sonar agree with the map.
+The **featured step** (``run/featured_step``) is the first step showing the most kinds of
+things at once (echoes, extracted walls and corners, predicted walls and corners,
+associations, rejected features), then the most associations; ``graphloc replay`` opens on it.
+
+The paths up to the step are logged each step as one line strip; past
+:data:`TRACK_POINTS` poses its older part is thinned to every k-th pose (the newest half
+stays whole), so a long run's recording grows linearly, not quadratically.
 """
 
 from __future__ import annotations
 
-import math
 import uuid
 from collections.abc import Sequence
 from typing import Any
@@ -26,26 +42,48 @@ from graphloc.outputs.entities import (
     EVENTS,
     FEATURE_CORNERS,
     FEATURE_WALLS,
+    FEATURED_STEP,
+    FOLLOW,
+    FOLLOW_VIEW_FRAME,
     MAP_CORNERS,
+    MAP_VIEW_FRAME,
     MAP_WALLS,
     METRICS,
+    PREDICTED_CORNERS,
+    PREDICTED_WALLS,
+    REJECTED,
+    ROBOT,
+    ROBOT_ELLIPSE,
+    ROBOT_VIEW_FRAME,
     SCAN,
     TIMELINE,
     TRUE_POSE,
+    TRUE_TRACK,
     TRUTH_NAME,
-    WORLD,
     estimator_ellipse,
     estimator_path,
     estimator_pose,
+    estimator_track,
     series_path,
+)
+from graphloc.outputs.scene import (
+    RobotScene,
+    covariance_ellipse_world,
+    ellipse_label,
+    ellipse_scale,
+    robot_scene,
 )
 
 __all__ = [
+    "MAP_VIEW_TO_WORLD",
+    "ROBOT_VIEW_TO_ROBOT",
+    "TRACK_POINTS",
     "NullLogger",
     "RerunLogger",
-    "covariance_ellipse_world",
     "default_blueprint",
+    "follows_robot",
     "map_bounds",
+    "track_points",
 ]
 
 _PALETTE = {
@@ -56,15 +94,23 @@ _PALETTE = {
     "batch": (150, 70, 200),
     "fixed_lag": (20, 180, 190),
 }
-_WALL_COLOR = (90, 90, 90)
-_FEATURE_COLORS = {"wall": (30, 120, 255), "corner": (255, 120, 0)}
+_WALL_COLOR = (150, 150, 150)
+_PREDICTED_COLOR = (235, 235, 235)
+_FEATURE_COLORS = {"wall": (30, 140, 255), "corner": (255, 130, 0)}
 _ASSOC_COLOR = (250, 220, 40)
-# A few samples of the viridis map, interpolated: amplitude colours without matplotlib.
-_VIRIDIS = np.array(
-    [[68, 1, 84], [59, 82, 139], [33, 145, 140], [94, 201, 98], [253, 231, 37]], dtype=float
-)
+_REJECTED_COLOR = (255, 40, 40)
 _ARROW_M = 0.6
-_ELLIPSE_POINTS = 48
+#: Poses a path up to the step keeps whole; beyond, its older half is thinned.
+TRACK_POINTS = 400
+# A map this many times longer than the sonar's range opens zoomed on the robot.
+_ZOOM_RATIO = 4.0
+# Negative radii are screen points: lines stay visible at any zoom.
+_PT = -1.0
+
+#: ``p_world = M p_view`` for the map view's frame: y up the screen.
+MAP_VIEW_TO_WORLD = np.diag([1.0, -1.0, -1.0])
+#: ``p_robot = M p_view`` for the robot view's frame: forward up the screen, left on the left.
+ROBOT_VIEW_TO_ROBOT = np.array([[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 
 
 def _color(name: str) -> tuple[int, int, int]:
@@ -74,92 +120,6 @@ def _color(name: str) -> tuple[int, int, int]:
     return (60 + h * 37 % 180, 60 + h * 71 % 180, 60 + h * 113 % 180)
 
 
-def amplitude_colors(amplitude: np.ndarray) -> np.ndarray:
-    """``(n, 3)`` uint8 colours for echo amplitudes, viridis over the log amplitude."""
-    a = np.asarray(amplitude, dtype=float)
-    out = np.zeros((len(a), 3), dtype=np.uint8)
-    ok = np.isfinite(a) & (a > 0)
-    if not np.any(ok):
-        return out
-    la = np.log(a[ok])
-    lo, hi = float(la.min()), float(la.max())
-    u = (la - lo) / (hi - lo) if hi > lo else np.ones_like(la)
-    pos = u * (len(_VIRIDIS) - 1)
-    i = np.minimum(pos.astype(int), len(_VIRIDIS) - 2)
-    f = (pos - i)[:, None]
-    out[ok] = np.round(_VIRIDIS[i] * (1 - f) + _VIRIDIS[i + 1] * f).astype(np.uint8)
-    return out
-
-
-def covariance_ellipse_world(
-    pose_world: np.ndarray, covariance_body: np.ndarray, n_sigma: float = 3.0
-) -> np.ndarray:
-    """Outline of the ``n_sigma`` position ellipse, ``(k, 2)`` world points, closed.
-
-    Parameters
-    ----------
-    pose_world
-        ``[x_m, y_m, theta_rad]``.
-    covariance_body
-        3x3 pose covariance in the Pose2 body tangent; its position block is rotated by
-        ``R(θ)`` into the world frame.
-    """
-    x, y, theta = (float(v) for v in np.asarray(pose_world, dtype=float)[:3])
-    c, s = math.cos(theta), math.sin(theta)
-    rot = np.array([[c, -s], [s, c]])
-    sigma_w = rot @ np.asarray(covariance_body, dtype=float)[:2, :2] @ rot.T
-    sigma_w = 0.5 * (sigma_w + sigma_w.T)
-    vals, vecs = np.linalg.eigh(sigma_w)
-    radii = n_sigma * np.sqrt(np.clip(vals, 0.0, None))
-    t = np.linspace(0.0, 2.0 * math.pi, _ELLIPSE_POINTS)
-    unit = np.stack([np.cos(t), np.sin(t)], axis=1)
-    return np.array([x, y]) + (unit * radii) @ vecs.T
-
-
-def _to_world(pose_world: np.ndarray, points_robot: np.ndarray) -> np.ndarray:
-    x, y, theta = (float(v) for v in pose_world[:3])
-    c, s = math.cos(theta), math.sin(theta)
-    p = np.asarray(points_robot, dtype=float).reshape(-1, 2)
-    return np.stack([x + c * p[:, 0] - s * p[:, 1], y + s * p[:, 0] + c * p[:, 1]], axis=1)
-
-
-def _closest_on_segment(point: np.ndarray, start: np.ndarray, end: np.ndarray) -> np.ndarray:
-    d = end - start
-    den = float(d @ d)
-    u = 0.0 if den == 0 else float(np.clip((point - start) @ d / den, 0.0, 1.0))
-    return start + u * d
-
-
-def _feature_kind(feature: Any) -> str:
-    kind = getattr(feature, "kind", "wall")
-    return str(getattr(kind, "value", kind))
-
-
-def _association_pairs(associations: Any) -> list[tuple[int, str, int]]:
-    """Normalize an estimator's associations to ``(feature_index, kind, map_index)``.
-
-    Accepts an ``Association`` (its ``matches``), pairs ``(feature_index, map_index)``
-    (a wall), triples
-    ``(feature_index, kind, map_index)``, or objects with ``feature_index`` and
-    ``map_index`` (and optional ``kind``) attributes.
-    """
-    out: list[tuple[int, str, int]] = []
-    if associations is None:
-        return out
-    # graphloc.association.gate.Association keeps its accepted pairings in ``matches``.
-    items = getattr(associations, "matches", associations)
-    for a in items:
-        if hasattr(a, "feature_index"):
-            kind = getattr(a, "kind", "wall")
-            out.append((int(a.feature_index), str(getattr(kind, "value", kind)), int(a.map_index)))
-        elif len(a) == 3:
-            kind = a[1]
-            out.append((int(a[0]), str(getattr(kind, "value", kind)), int(a[2])))
-        else:
-            out.append((int(a[0]), "wall", int(a[1])))
-    return out
-
-
 def map_bounds(world_map: Any, margin_m: float = 1.0) -> tuple[tuple[float, float], ...]:
     """``((x_min, x_max), (y_min, y_max))`` of a map's walls plus a margin, metres."""
     pts = np.vstack([np.asarray(world_map.starts, float), np.asarray(world_map.ends, float)])
@@ -167,25 +127,80 @@ def map_bounds(world_map: Any, margin_m: float = 1.0) -> tuple[tuple[float, floa
     return (float(lo[0]), float(hi[0])), (float(lo[1]), float(hi[1]))
 
 
-def default_blueprint(bounds: tuple[tuple[float, float], ...] | None = None) -> Any:
-    """The default layout: the 2D map, the error / NEES time series, the text log.
+def follows_robot(world_map: Any, range_m: float) -> bool:
+    """Whether the map view follows the robot: the map's larger side exceeds
+    ``_ZOOM_RATIO`` sonar ranges (the whole map would leave the sonar's picture too small)."""
+    (x0, x1), (y0, y1) = map_bounds(world_map)
+    return max(x1 - x0, y1 - y0) > _ZOOM_RATIO * range_m
+
+
+def track_points(points: np.ndarray, limit: int = TRACK_POINTS) -> np.ndarray:
+    """A path up to the step as drawn: whole up to ``limit`` points, else thinned.
+
+    The newest ``limit // 2`` points stay whole; the older ones are taken at a stride
+    that leaves about ``limit // 2`` of them, always keeping the first.
+    """
+    p = np.asarray(points, dtype=float)
+    if len(p) <= limit:
+        return p
+    keep = limit // 2
+    old = p[: len(p) - keep]
+    stride = -(-len(old) // keep)  # ceiling division
+    return np.concatenate([old[::stride], p[len(p) - keep :]])
+
+
+def default_blueprint(
+    bounds: tuple[tuple[float, float], ...] | None = None,
+    range_m: float = 8.0,
+    *,
+    follow: bool = False,
+) -> Any:
+    """The default layout: the map view, the robot view, the time series and the text log.
 
     Parameters
     ----------
     bounds
-        ``((x_min, x_max), (y_min, y_max))`` the map view opens on (default: fit
-        everything, which a diverging dead-reckoning path can make huge).
+        ``((x_min, x_max), (y_min, y_max))`` world frame, what the map view opens on
+        (default: fit everything, which a diverging dead-reckoning path can make huge).
+    range_m
+        The sonar's range: the robot view shows a square of ``2 (range + 0.5 m)``.
+    follow
+        The map view draws in ``world/follow/view`` and opens on ``2 (range + 2 m)``
+        about the robot (``bounds`` is then unused).
     """
     import rerun.blueprint as rrb
 
-    visual = (
-        None
-        if bounds is None
-        else rrb.VisualBounds2D(x_range=list(bounds[0]), y_range=list(bounds[1]))
+    visual = None
+    if follow:
+        f = range_m + 2.0
+        visual = rrb.VisualBounds2D(x_range=[-f, f], y_range=[-f, f])
+    elif bounds is not None:
+        # The map view's frame has y negated (MAP_VIEW_TO_WORLD).
+        (x0, x1), (y0, y1) = bounds
+        visual = rrb.VisualBounds2D(x_range=[x0, x1], y_range=[-y1, -y0])
+    h = range_m + 0.5
+    map_view = rrb.Spatial2DView(
+        origin=f"/{FOLLOW_VIEW_FRAME if follow else MAP_VIEW_FRAME}",
+        contents=[
+            "+ /world/**",
+            "- /world/paths/**",
+            "- /world/robot/predicted/**",
+            f"- /{ROBOT_ELLIPSE}",
+            f"- /{ASSOCIATIONS}",
+        ],
+        name="map",
+        visual_bounds=visual,
+    )
+    robot_view = rrb.Spatial2DView(
+        origin=f"/{ROBOT_VIEW_FRAME}",
+        contents=[f"+ /{ROBOT}/**", "+ /world/map/**"],
+        name="robot (estimated frame)",
+        visual_bounds=rrb.VisualBounds2D(x_range=[-h, h], y_range=[-h, h]),
     )
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial2DView(origin=f"/{WORLD}", name="map", visual_bounds=visual),
+            map_view,
+            robot_view,
             rrb.Vertical(
                 rrb.Tabs(
                     rrb.TimeSeriesView(
@@ -201,7 +216,7 @@ def default_blueprint(bounds: tuple[tuple[float, float], ...] | None = None) -> 
                 rrb.TextLogView(origin=f"/{EVENTS}", name="events"),
                 row_shares=[3, 2],
             ),
-            column_shares=[3, 2],
+            column_shares=[2, 3, 2],
         ),
         collapse_panels=True,
     )
@@ -217,22 +232,21 @@ class NullLogger:
         """Set the ``step`` timeline for the following calls."""
 
     def log_truth(self, pose_world: np.ndarray) -> None:
-        """Log the true pose at the current step."""
+        """Log the true pose and the true path up to the current step."""
 
     def log_estimate(self, name: str, pose_world: np.ndarray, covariance_body: np.ndarray) -> None:
-        """Log an estimator's pose and 3σ ellipse at the current step."""
+        """Log an estimator's pose, 3σ ellipse (exaggerated) and path up to the current step."""
 
-    def log_scan(self, pose_world: np.ndarray, scan: Any) -> None:
-        """Log the sonar sweep, echoes placed from ``pose_world``."""
-
-    def log_features(
+    def log_robot(
         self,
+        name: str,
         pose_world: np.ndarray,
+        covariance_body: np.ndarray,
+        scan: Any,
         features: Sequence[Any],
-        associations: Any = (),
-        world_map: Any = None,
+        associations: Any = None,
     ) -> None:
-        """Log extracted features and their associations, placed from ``pose_world``."""
+        """Log the robot frame at estimator ``name``'s pose and the step's sonar picture in it."""
 
     def log_event(self, text: str, level: str = "INFO") -> None:
         """Add a line to the text log at the current step."""
@@ -242,6 +256,11 @@ class NullLogger:
 
     def log_path(self, name: str, poses_world: np.ndarray) -> None:
         """Log a whole trajectory (static)."""
+
+    @property
+    def featured_step(self) -> int | None:
+        """The step the replay opens on; ``None``: nothing was recorded."""
+        return None
 
     def close(self) -> bytes | None:
         """Flush and close the recording; its bytes (``None``: nothing was recorded)."""
@@ -257,37 +276,69 @@ class RerunLogger(NullLogger):
     Parameters
     ----------
     world_map
-        The map, if known now: the map view opens on its extent.
+        The map (a ``LineMap``): the robot view draws the walls and corners predicted from
+        the estimate, and the map view opens on its extent.
     recording_name
         Shown in the viewer.
+    range_m
+        The sonar's range, metres: the robot view's extent and what may be seen.
+    visibility_margin_m
+        The association's visibility margin, metres (which map walls are candidates).
     """
 
-    def __init__(self, world_map: Any = None, recording_name: str = ""):
+    def __init__(
+        self,
+        world_map: Any = None,
+        recording_name: str = "",
+        *,
+        range_m: float = 8.0,
+        visibility_margin_m: float = 0.0,
+    ):
         import rerun as rr
 
         self._rr = rr
+        self._map = world_map
+        self._range_m = float(range_m)
+        self._margin_m = float(visibility_margin_m)
         self._rec = rr.RecordingStream("graphloc", recording_id=uuid.uuid4())
         self._rec.set_log_time_enabled(False)
         self._stream = self._rec.binary_stream()
-        bounds = None if world_map is None else map_bounds(world_map)
-        self._rec.send_blueprint(default_blueprint(bounds), make_active=True, make_default=True)
         if recording_name:
             self._rec.send_recording_name(recording_name)
+        self._step = 0
+        self._tracks: dict[str, list[np.ndarray]] = {}
+        # (kinds shown, associations, -step) of the best step so far.
+        self._featured: tuple[int, int, int] | None = None
         self._data: bytes | None = None
+        self._log_view_frames()
+
+    def _log_view_frames(self) -> None:
+        rr = self._rr
+        for entity, mat in (
+            (MAP_VIEW_FRAME, MAP_VIEW_TO_WORLD),
+            (FOLLOW_VIEW_FRAME, MAP_VIEW_TO_WORLD),
+            (ROBOT_VIEW_FRAME, ROBOT_VIEW_TO_ROBOT),
+        ):
+            self._rec.log(entity, rr.Transform3D(mat3x3=mat), static=True)
 
     # -- static ---------------------------------------------------------------------------
     def log_map(self, world_map: Any) -> None:
         rr = self._rr
+        self._map = world_map
         starts = np.asarray(world_map.starts, dtype=float).reshape(-1, 2)
         ends = np.asarray(world_map.ends, dtype=float).reshape(-1, 2)
         strips = np.stack([starts, ends], axis=1)
         self._rec.log(
-            MAP_WALLS, rr.LineStrips2D(strips, colors=_WALL_COLOR, radii=0.04), static=True
+            MAP_WALLS,
+            rr.LineStrips2D(strips, colors=_WALL_COLOR, radii=1.5 * _PT, draw_order=10.0),
+            static=True,
         )
         corners = np.asarray(getattr(world_map, "corner_points", np.zeros((0, 2))), float)
         self._rec.log(
             MAP_CORNERS,
-            rr.Points2D(corners.reshape(-1, 2), colors=(60, 60, 60), radii=0.08),
+            rr.Points2D(
+                corners.reshape(-1, 2), colors=_WALL_COLOR, radii=2.5 * _PT, draw_order=11.0
+            ),
             static=True,
         )
 
@@ -295,96 +346,164 @@ class RerunLogger(NullLogger):
         p = np.asarray(poses_world, dtype=float).reshape(-1, 3)
         self._rec.log(
             estimator_path(name),
-            self._rr.LineStrips2D([p[:, :2]], colors=_color(name), radii=0.02),
+            self._rr.LineStrips2D([p[:, :2]], colors=_color(name), radii=_PT),
             static=True,
         )
 
     # -- per step -------------------------------------------------------------------------
     def set_step(self, index: int) -> None:
-        self._rec.set_time(TIMELINE, sequence=int(index))
+        self._step = int(index)
+        self._rec.set_time(TIMELINE, sequence=self._step)
 
-    def _arrow(self, entity: str, pose_world: np.ndarray, color: tuple[int, int, int]) -> None:
+    def _arrow(self, entity: str, pose_world: np.ndarray, name: str) -> None:
         x, y, theta = (float(v) for v in np.asarray(pose_world, dtype=float)[:3])
-        vec = [[_ARROW_M * math.cos(theta), _ARROW_M * math.sin(theta)]]
+        vec = [[_ARROW_M * np.cos(theta), _ARROW_M * np.sin(theta)]]
         self._rec.log(
-            entity, self._rr.Arrows2D(origins=[[x, y]], vectors=vec, colors=color, radii=0.03)
+            entity,
+            self._rr.Arrows2D(
+                origins=[[x, y]],
+                vectors=vec,
+                colors=_color(name),
+                radii=2.0 * _PT,
+                labels=[name],
+                show_labels=False,
+                draw_order=70.0,
+            ),
+        )
+
+    def _track(self, entity: str, name: str, pose_world: np.ndarray) -> None:
+        track = self._tracks.setdefault(entity, [])
+        track.append(np.asarray(pose_world, dtype=float)[:2])
+        self._rec.log(
+            entity,
+            self._rr.LineStrips2D(
+                [track_points(np.asarray(track))],
+                colors=_color(name),
+                radii=_PT,
+                draw_order=20.0,
+            ),
         )
 
     def log_truth(self, pose_world: np.ndarray) -> None:
-        self._arrow(TRUE_POSE, pose_world, _color(TRUTH_NAME))
+        self._arrow(TRUE_POSE, pose_world, TRUTH_NAME)
+        self._track(TRUE_TRACK, TRUTH_NAME, pose_world)
 
     def log_estimate(self, name: str, pose_world: np.ndarray, covariance_body: np.ndarray) -> None:
-        color = _color(name)
-        self._arrow(estimator_pose(name), pose_world, color)
-        outline = covariance_ellipse_world(pose_world, covariance_body)
+        self._arrow(estimator_pose(name), pose_world, name)
+        self._track(estimator_track(name), name, pose_world)
+        outline = covariance_ellipse_world(pose_world, covariance_body, scale=ellipse_scale(name))
         self._rec.log(
-            estimator_ellipse(name), self._rr.LineStrips2D([outline], colors=color, radii=0.01)
-        )
-
-    def log_scan(self, pose_world: np.ndarray, scan: Any) -> None:
-        rr = self._rr
-        if scan is None:
-            self._rec.log(SCAN, rr.Points2D(np.zeros((0, 2))))
-            return
-        r = np.asarray(scan.range_m, dtype=float)
-        b = np.asarray(scan.bearings_rad, dtype=float)
-        ok = np.isfinite(r)
-        pts = _to_world(np.asarray(pose_world, float), np.stack([r * np.cos(b), r * np.sin(b)], 1))
-        colors = amplitude_colors(np.asarray(scan.amplitude, dtype=float))
-        self._rec.log(SCAN, rr.Points2D(pts[ok], colors=colors[ok], radii=0.04))
-
-    def log_features(
-        self,
-        pose_world: np.ndarray,
-        features: Sequence[Any],
-        associations: Any = (),
-        world_map: Any = None,
-    ) -> None:
-        rr = self._rr
-        pose = np.asarray(pose_world, dtype=float)
-        wall_strips, wall_colors, corner_pts, corner_colors = [], [], [], []
-        anchors: dict[int, np.ndarray] = {}
-        for i, f in enumerate(features):
-            kind = _feature_kind(f)
-            z = np.asarray(f.z, dtype=float)
-            if kind == "corner":
-                p = _to_world(pose, z)[0]
-                corner_pts.append(p)
-                corner_colors.append(_FEATURE_COLORS["corner"])
-            else:
-                phi, rng = float(z[0]), float(z[1])
-                foot = np.array([rng * math.cos(phi), rng * math.sin(phi)])
-                along = 0.5 * np.array([-math.sin(phi), math.cos(phi)])
-                seg = _to_world(pose, np.stack([foot - along, foot + along]))
-                wall_strips.append(seg)
-                wall_colors.append(_FEATURE_COLORS["wall"])
-                p = seg.mean(axis=0)
-            anchors[i] = p
-        self._rec.log(
-            FEATURE_WALLS,
-            rr.LineStrips2D(wall_strips, colors=wall_colors or None, radii=0.05),
-        )
-        self._rec.log(
-            FEATURE_CORNERS,
-            rr.Points2D(
-                np.asarray(corner_pts).reshape(-1, 2), colors=corner_colors or None, radii=0.12
+            estimator_ellipse(name),
+            self._rr.LineStrips2D(
+                [outline],
+                colors=_color(name),
+                radii=_PT,
+                labels=[f"{name} {ellipse_label(name)}"],
+                draw_order=60.0,
             ),
         )
-        links = []
-        if world_map is not None:
-            starts = np.asarray(world_map.starts, dtype=float)
-            ends = np.asarray(world_map.ends, dtype=float)
-            corners = np.asarray(getattr(world_map, "corner_points", np.zeros((0, 2))), float)
-            for fi, kind, mi in _association_pairs(associations):
-                if fi not in anchors:
-                    continue
-                a = anchors[fi]
-                if kind == "corner":
-                    if 0 <= mi < len(corners):
-                        links.append(np.stack([a, corners[mi]]))
-                elif 0 <= mi < len(starts):
-                    links.append(np.stack([a, _closest_on_segment(a, starts[mi], ends[mi])]))
-        self._rec.log(ASSOCIATIONS, rr.LineStrips2D(links, colors=_ASSOC_COLOR, radii=0.02))
+
+    def log_robot(
+        self,
+        name: str,
+        pose_world: np.ndarray,
+        covariance_body: np.ndarray,
+        scan: Any,
+        features: Sequence[Any],
+        associations: Any = None,
+    ) -> None:
+        rr = self._rr
+        pose = np.asarray(pose_world, dtype=float)[:3]
+        self._rec.log(FOLLOW, rr.Transform3D(translation=[pose[0], pose[1], 0.0]))
+        self._rec.log(
+            ROBOT,
+            rr.Transform3D(
+                translation=[pose[0], pose[1], 0.0],
+                rotation_axis_angle=rr.RotationAxisAngle(axis=[0.0, 0.0, 1.0], radians=pose[2]),
+            ),
+        )
+        if self._map is None:
+            raise ValueError("log_robot needs the map: pass it to RerunLogger or log_map first")
+        scene = robot_scene(
+            pose,
+            covariance_body,
+            scan,
+            features,
+            associations,
+            self._map,
+            range_m=self._range_m,
+            margin_m=self._margin_m,
+            ellipse_scale=ellipse_scale(name),
+        )
+        self._log_scene(scene, name)
+        rank = (*scene.richness, -self._step)
+        if self._featured is None or rank > self._featured:
+            self._featured = rank
+
+    def _log_scene(self, scene: RobotScene, name: str) -> None:
+        rr, log = self._rr, self._rec.log
+        log(
+            ROBOT_ELLIPSE,
+            rr.LineStrips2D(
+                [scene.ellipse],
+                colors=_color(name),
+                radii=1.5 * _PT,
+                labels=[f"{name} {ellipse_label(name)}"],
+                draw_order=55.0,
+            ),
+        )
+        log(
+            SCAN,
+            rr.Points2D(
+                scene.scan_points, colors=scene.scan_colors, radii=2.5 * _PT, draw_order=30.0
+            ),
+        )
+        log(
+            PREDICTED_WALLS,
+            rr.LineStrips2D(
+                scene.predicted_walls, colors=_PREDICTED_COLOR, radii=2.5 * _PT, draw_order=15.0
+            ),
+        )
+        log(
+            PREDICTED_CORNERS,
+            rr.Points2D(
+                scene.predicted_corners, colors=_PREDICTED_COLOR, radii=6.0 * _PT, draw_order=16.0
+            ),
+        )
+        log(
+            FEATURE_WALLS,
+            rr.LineStrips2D(
+                scene.wall_segments,
+                colors=_FEATURE_COLORS["wall"],
+                radii=3.0 * _PT,
+                draw_order=40.0,
+            ),
+        )
+        log(
+            FEATURE_CORNERS,
+            rr.Points2D(
+                scene.corner_points,
+                colors=_FEATURE_COLORS["corner"],
+                radii=5.0 * _PT,
+                draw_order=41.0,
+            ),
+        )
+        log(
+            ASSOCIATIONS,
+            rr.LineStrips2D(
+                scene.associations, colors=_ASSOC_COLOR, radii=1.5 * _PT, draw_order=50.0
+            ),
+        )
+        log(
+            REJECTED,
+            rr.Points2D(
+                scene.rejected_points,
+                colors=_REJECTED_COLOR,
+                radii=7.0 * _PT,
+                labels=list(scene.rejected_labels),
+                draw_order=45.0,
+            ),
+        )
 
     def log_event(self, text: str, level: str = "INFO") -> None:
         self._rec.log(EVENTS, self._rr.TextLog(text, level=level))
@@ -405,9 +524,24 @@ class RerunLogger(NullLogger):
                 columns=rr.Scalars.columns(scalars=v),
             )
 
+    @property
+    def featured_step(self) -> int | None:
+        """The step the replay opens on (see the module notes), ``None`` before any step."""
+        return None if self._featured is None else -self._featured[2]
+
     def close(self) -> bytes:
-        """Flush and close the recording; its bytes (an ``.rrd`` file's content)."""
+        """Send the blueprint, flush and close the recording; its bytes (an ``.rrd`` file)."""
         if self._data is None:
+            if self._featured is not None:
+                self._rec.log(
+                    FEATURED_STEP, self._rr.AnyValues(step_index=self.featured_step), static=True
+                )
+            bounds, follow = None, False
+            if self._map is not None:
+                bounds = map_bounds(self._map)
+                follow = self._featured is not None and follows_robot(self._map, self._range_m)
+            blueprint = default_blueprint(bounds, self._range_m, follow=follow)
+            self._rec.send_blueprint(blueprint, make_active=True, make_default=True)
             self._rec.flush()
             self._data = bytes(self._stream.read(flush=True) or b"")
             self._rec.disconnect()

@@ -12,7 +12,9 @@ keeps its gRPC viewer-control server, which ``rerun.experimental.ViewerClient`` 
    process group, and connect to ``rerun+http://127.0.0.1:P/proxy``;
 2. open the ``.rrd`` and wait until it has loaded;
 3. collapse the blueprint and selection panels (the recording's own views are kept);
-4. move the time cursor to step K of the timeline ``step`` and pause playback;
+4. move the time cursor to step K of the timeline ``step`` and pause playback (default:
+   the recording's featured step, ``run/featured_step``, where every kind of thing the
+   views draw is on screen; the last step for a recording without one);
 5. let the viewer settle: paint small frames until two in a row are identical (data
    loaded, start-up notifications expired), then take the full-size screenshot;
 6. write the PNG atomically, then quit the viewer and reap its whole process group.
@@ -34,11 +36,11 @@ from typing import Any
 
 from graphloc.atomic import write_bytes
 from graphloc.errors import GraphlocError
-from graphloc.outputs.entities import TIMELINE
+from graphloc.outputs.entities import FEATURED_STEP, TIMELINE
 from graphloc.outputs.recording_check import check_recording
 from graphloc.outputs.viewer import PNG_MAGIC, Viewer, viewer_executable, vulkan_problem
 
-__all__ = ["replay"]
+__all__ = ["featured_step", "replay"]
 
 # Frames painted at most while waiting for the viewer to settle before the screenshot.
 MAX_SETTLE_FRAMES = 40
@@ -47,6 +49,25 @@ MAX_SETTLE_FRAMES = 40
 # ---------------------------------------------------------------------------------------
 # Rendering
 # ---------------------------------------------------------------------------------------
+
+
+def featured_step(rrd_path: str | Path) -> int | None:
+    """The step a recording opens on by default (``run/featured_step``), or ``None``.
+
+    Parameters
+    ----------
+    rrd_path
+        A checked recording (:func:`~graphloc.outputs.recording_check.check_recording`).
+    """
+    from rerun.chunk import RrdReader
+
+    for chunk in RrdReader(Path(rrd_path)).stream().to_chunks():
+        if chunk.entity_path != f"/{FEATURED_STEP}":
+            continue
+        values = chunk.to_record_batch().column("step_index").to_pylist()
+        flat = [v for row in values if row for v in row]
+        return int(flat[-1]) if flat else None
+    return None
 
 
 def _load(viewer: Viewer, rrd: Path) -> tuple[Any, Any]:
@@ -71,10 +92,17 @@ def _load(viewer: Viewer, rrd: Path) -> tuple[Any, Any]:
 
 
 def _go_to_step(viewer: Viewer, rrd: Path, step: int | None) -> tuple[Any, int]:
-    """Load ``rrd``, move the time cursor to ``step`` (default: the last) and pause."""
+    """Load ``rrd``, move the time cursor to ``step`` and pause.
+
+    Without a step: the recording's featured step if it has one inside its steps, else
+    the last.
+    """
     recording, timeline = _load(viewer, rrd)
     first, last = int(timeline.start), int(timeline.end)
-    k = last if step is None else step
+    k = step
+    if k is None:
+        featured = featured_step(rrd)
+        k = featured if featured is not None and first <= featured <= last else last
     if not first <= k <= last:
         raise GraphlocError(
             f"step {k} is outside the recording's steps {first}..{last}", path=rrd, field="step"
@@ -158,10 +186,7 @@ def _show(rrd: Path, step: int | None, timeout_s: float) -> None:
             path=rrd,
         )
     with Viewer(exe, headless=False, timeout_s=timeout_s) as viewer:
-        if step is None:
-            _load(viewer, rrd)
-        else:
-            _go_to_step(viewer, rrd, step)
+        _go_to_step(viewer, rrd, step)
         try:
             viewer.wait_closed()
         except KeyboardInterrupt:
@@ -187,7 +212,8 @@ def replay(
         Where to write the PNG. ``None`` opens the interactive viewer instead and returns
         when the user closes it.
     step
-        The step of timeline ``step`` to show, paused (default: the last one).
+        The step of timeline ``step`` to show, paused (default: the recording's featured
+        step, one where the views show everything they draw; else the last step).
     timeout_s
         Longest time the viewer may take to start and load the recording, plus (headless)
         to render, in seconds.
