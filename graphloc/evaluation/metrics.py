@@ -21,6 +21,14 @@ covariance):
 
 NIS of an innovation ``ν`` with covariance ``S``: ``νᵀ S⁻¹ ν ∼ χ²_m``.
 
+Error along and across the path (the paper's figures 2 and 3 show it growing along the
+corridor): with ``u_k = [cos θ_k, sin θ_k]`` the true heading (a differential drive moves
+along it) and ``n_k = [−sin θ_k, cos θ_k]`` its left normal, the position error
+``e_k = p̂_k − p_k`` splits into ``e_k · u_k`` (along, positive ahead) and ``e_k · n_k``
+(across, positive to the left). Their standard deviations are ``sqrt(uᵀ Σ_W u)`` and
+``sqrt(nᵀ Σ_W n)``, ``Σ_W = R(θ̂) Σ_B R(θ̂)ᵀ`` the position covariance in the world.
+The distance travelled is the length of the true path up to the step.
+
 χ² band: the mean of ``N`` independent χ²_d values, times ``N``, is χ²_{N·d}; the
 two-sided 95 % band of the mean is ``[χ²_{N·d}(0.025), χ²_{N·d}(0.975)] / N``
 (3 dof, 100 trials: [2.54, 3.50]).
@@ -37,6 +45,7 @@ from factors import wrap_angle
 
 __all__ = [
     "EndError",
+    "PathFrameErrors",
     "TimingStats",
     "ate_rmse",
     "chi2_band",
@@ -44,6 +53,7 @@ __all__ = [
     "heading_errors",
     "nees",
     "nis",
+    "path_frame_errors",
     "pose_errors_tangent",
     "position_errors",
     "timing_stats",
@@ -57,6 +67,27 @@ class EndError:
     x_m: float
     y_m: float
     theta_rad: float
+
+
+@dataclass(frozen=True)
+class PathFrameErrors:
+    """Position errors along and across the true path, and their standard deviations.
+
+    Attributes
+    ----------
+    distance_m
+        ``(n,)`` length of the true path up to each step, metres.
+    along_m, across_m
+        ``(n,)`` the error ahead along the true heading, and to its left, metres.
+    sigma_along_m, sigma_across_m
+        ``(n,)`` the estimator's standard deviations in those directions, metres.
+    """
+
+    distance_m: np.ndarray
+    along_m: np.ndarray
+    across_m: np.ndarray
+    sigma_along_m: np.ndarray
+    sigma_across_m: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -110,6 +141,40 @@ def heading_errors(poses_est: np.ndarray, poses_true: np.ndarray) -> np.ndarray:
     """Per-step absolute heading error ``|wrap(θ̂_k − θ_k)|``, radians, shape ``(n,)``."""
     e, t = _same_length(poses_est, poses_true)
     return np.abs(wrap_angle(e[:, 2] - t[:, 2]))
+
+
+def path_frame_errors(
+    poses_est: np.ndarray, covariances: np.ndarray, poses_true: np.ndarray
+) -> PathFrameErrors:
+    """Position error along and across the true path, with its standard deviations.
+
+    Parameters
+    ----------
+    poses_est, poses_true
+        ``(n, 3)`` world poses ``[x_m, y_m, θ_rad]``.
+    covariances
+        ``(n, 3, 3)`` the estimates' covariances, Pose2 body tangent.
+    """
+    e, t = _same_length(poses_est, poses_true)
+    cov = np.asarray(covariances, dtype=float).reshape(-1, 3, 3)[:, :2, :2]
+    err = e[:, :2] - t[:, :2]
+    u = np.stack([np.cos(t[:, 2]), np.sin(t[:, 2])], axis=1)
+    n = np.stack([-u[:, 1], u[:, 0]], axis=1)
+    c, s = np.cos(e[:, 2]), np.sin(e[:, 2])
+    rot = np.stack([np.stack([c, -s], axis=1), np.stack([s, c], axis=1)], axis=1)
+    sigma_w = rot @ cov @ rot.transpose(0, 2, 1)
+
+    def spread(d: np.ndarray) -> np.ndarray:
+        return np.sqrt(np.clip(np.einsum("ki,kij,kj->k", d, sigma_w, d), 0.0, None))
+
+    step = np.hypot(*np.diff(t[:, :2], axis=0).T)
+    return PathFrameErrors(
+        distance_m=np.concatenate([[0.0], np.cumsum(step)]),
+        along_m=np.einsum("ki,ki->k", err, u),
+        across_m=np.einsum("ki,ki->k", err, n),
+        sigma_along_m=spread(u),
+        sigma_across_m=spread(n),
+    )
 
 
 def ate_rmse(poses_est: np.ndarray, poses_true: np.ndarray) -> float:

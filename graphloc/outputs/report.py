@@ -19,6 +19,7 @@ from typing import Any
 from graphloc.evaluation.aggregation import PAPER_TABLE1
 from graphloc.evaluation.comparison_results import ComparisonSummary, TrialStats
 from graphloc.evaluation.run_summary import RunSummary
+from graphloc.outputs.scene import ELLIPSE_SCALE
 
 __all__ = ["format_comparison_summary", "format_run_table", "markdown_report"]
 
@@ -210,7 +211,7 @@ def _consistency_section(s: ComparisonSummary) -> list[str]:
         "steps in that band with probability 99 %, counting its correlated steps as "
         "K_eff independent ones (K_eff from the correlation of steps across trials). "
         "The NEES averaged over trials and steps should lie in the 99 % band of a mean of "
-        "trials × K_eff values. The result is a pass iff both hold.",
+        "trials × K_eff values (band (mean)). The result is a pass iff both hold.",
         "",
     ]
     rows = []
@@ -229,8 +230,8 @@ def _consistency_section(s: ComparisonSummary) -> list[str]:
                 "pass" if nees.passed else "fail",
             ]
         )
-    header = ["estimator", "mean NEES", "99 % band of the mean", "per-step band"]
-    header += ["steps in band", "needed", "K_eff", "result"]
+    header = ["estimator", "mean NEES", "band (mean)", "band (step)"]
+    header += ["in band", "needed", "K_eff", "result"]
     return lines + _md_table(header, rows)
 
 
@@ -305,6 +306,20 @@ _SECTIONS: tuple[Callable[[ComparisonSummary], list[str]], ...] = (
 )
 
 
+_CAPTIONS = {
+    "paths_odometry.png": "Dead reckoning on the map (the paper's figure 2), its 3σ ellipses "
+    "at true size.",
+    "path_error_odometry.png": "Dead reckoning's error along and across the path against the "
+    "distance travelled, with its ±3σ band: how the error grows.",
+    "paths_estimated.png": "The line-based estimators on the map (the paper's figure 3); their "
+    f"error from the true path and their 3σ ellipses are drawn × {ELLIPSE_SCALE:g}.",
+    "path_error_estimated.png": "Their error along and across the path, in centimetres, inside "
+    "their ±3σ bands: it stays bounded.",
+    "error_vs_step.png": "Position error against step over all trials: median and 5–95 % spread.",
+    "nees_vs_step.png": "Mean pose NEES against step with the 95 % χ² band.",
+}
+
+
 def markdown_report(summary: ComparisonSummary, figures: Sequence[str] = ()) -> str:
     """The comparison report (``report.md``).
 
@@ -313,7 +328,8 @@ def markdown_report(summary: ComparisonSummary, figures: Sequence[str] = ()) -> 
     summary
         The comparison's figures over its finished trials.
     figures
-        File names of figures beside the report, embedded in order.
+        File names of figures beside the report, embedded in order by relative links
+        (the report renders on a code-hosting site as it is), each after its caption.
     """
     if summary.trials_completed == 0:
         return (
@@ -323,7 +339,11 @@ def markdown_report(summary: ComparisonSummary, figures: Sequence[str] = ()) -> 
     lines = [line for section in _SECTIONS for line in section(summary)]
     if figures:
         lines += ["", "## Figures", ""]
-        lines += [f"![{name}]({name})" for name in figures]
+        for name in figures:
+            caption = _CAPTIONS.get(name, "")
+            lines += [*([caption] if caption else []), "", f"![{name}]({name})", ""]
+        while lines[-1] == "":
+            lines.pop()
     return "\n".join(lines) + "\n"
 
 
