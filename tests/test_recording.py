@@ -45,7 +45,7 @@ def _pose(k: int) -> np.ndarray:
 def _features(pose: np.ndarray) -> tuple[Feature, ...]:
     """The left wall (y = 1) as seen from ``pose``, 5 cm further than predicted, and the
     corner (20, 1) as seen from it, plus a spurious wall the gate will reject."""
-    x, y, th = pose
+    _, y, th = pose
     left = Feature(FeatureKind.WALL, np.array([math.pi / 2 - th, 1.0 - y + 0.05]), np.eye(2))
     corner_r = scene.to_robot(pose, np.array([[20.0, 1.0]]))[0]
     corner = Feature(FeatureKind.CORNER, corner_r, np.eye(2))
