@@ -66,7 +66,8 @@ def test_write_gives_the_files_of_the_command_line(computed, tmp_path):
     files = result.write(tmp_path / "lib")
     assert sorted(files) == sorted(
         ["config.json", "results.json", "report.md", "paths_odometry.png",
-         "paths_estimated.png", "error_vs_step.png", "nees_vs_step.png"]
+         "path_error_odometry.png", "paths_estimated.png", "path_error_estimated.png",
+         "error_vs_step.png", "nees_vs_step.png"]
     )  # fmt: skip
     cli = tmp_path / "cli"
     assert main(["compare", str(SHORT), "--trials", "2", "--out", str(cli), "-q"]) == 0
