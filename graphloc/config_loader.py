@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import functools
 import math
 import types
 import typing
@@ -94,6 +95,12 @@ def _convert(value: Any, tp: Any, field: str) -> Any:
     raise TypeError(f"unsupported config type {tp!r} for {field}")  # a bug, not user input
 
 
+@functools.cache
+def _fields_of(cls: type) -> tuple[dict[str, Any], list[str]]:
+    """A dataclass's resolved annotations and its init fields (a map has thousands of walls)."""
+    return get_type_hints(cls), [f.name for f in dataclasses.fields(cls) if f.init]
+
+
 def section_from_table(cls: type[T], table: Any, *, path: str | Path, section: str) -> T:
     """Build config section ``cls`` from a TOML table, with defaults for missing keys.
 
@@ -119,8 +126,7 @@ def section_from_table(cls: type[T], table: Any, *, path: str | Path, section: s
         raise GraphlocError(
             f"must be a table, got {type(table).__name__}", path=path, field=section or None
         )
-    hints = get_type_hints(cls)
-    known = [f.name for f in dataclasses.fields(cls) if f.init]
+    hints, known = _fields_of(cls)
     kwargs: dict[str, Any] = {}
     for key, value in table.items():
         if key not in known:

@@ -42,7 +42,12 @@ import numpy as np
 
 from factors.corners import predict_corners
 from factors.lines import predict_lines, wrap_angle
-from graphloc.association.candidates import candidate_corners, candidate_walls, line_representatives
+from graphloc.association.candidates import (
+    candidate_corners,
+    candidate_walls,
+    line_representatives,
+    local_kernel_map,
+)
 from graphloc.measurements import Feature, FeatureKind, FeatureStack, as_stack
 from graphloc.native import KERNELS
 from graphloc.world.linemap import LineMap
@@ -384,6 +389,10 @@ def _associate_kernel(
     C_line: np.ndarray | None,
 ) -> Association:
     km = _kernel_map(world_map)
+    # A large map: only what lies within reach of the pose's grid cell (same candidates).
+    local = local_kernel_map(world_map, (pose.x(), pose.y()), reach_m + margin_m, km)
+    if local is not None:
+        km = local.arrays
     n = len(stack)
     status, nearest = np.empty(n, dtype=np.int8), np.empty(n)
     rows, map_index, d2 = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64), np.empty(n)
@@ -408,8 +417,10 @@ def _associate_kernel(
         map_index,
         d2,
     )
-    rows = rows[:k]
-    return _result(stack, status, nearest, rows, map_index[:k], d2[:k])
+    rows, map_index = rows[:k], map_index[:k]
+    if local is not None:
+        map_index = local.map_index(rows, map_index, stack.n_walls)
+    return _result(stack, status, nearest, rows, map_index, d2[:k])
 
 
 def associate(

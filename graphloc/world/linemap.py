@@ -39,14 +39,19 @@ with ``a × b = a_x b_y − a_y b_x``. All walls and rays are solved at once as 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Iterable, Sequence
 from typing import Any
 
 import numpy as np
+from scipy.spatial import cKDTree
+
+from graphloc.world.grid_index import SegmentGrid, grid_cell_size
 
 __all__ = [
     "DEFAULT_REFLECTIVITY",
+    "INDEX_MIN_WALLS",
     "Corner",
     "LineMap",
     "Wall",
@@ -58,6 +63,8 @@ DEFAULT_REFLECTIVITY: float | None = None
 _JOIN_TOL_M = 1e-6  # endpoints closer than this are one corner
 _PARALLEL_EPS = 1e-12  # |d × e| below this: ray parallel to the wall
 _T_EPS = 1e-9  # intersections this close to a sight line's end belong to the target
+#: Maps with at least this many walls answer their local queries from a grid of the walls.
+INDEX_MIN_WALLS = 256
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -120,32 +127,59 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
 
 
+def _joined_endpoints(pts: np.ndarray) -> list[tuple[int, int]]:
+    """Pairs ``(a, b)``, ``a < b`` in ascending order, of points closer than the join tolerance.
+
+    A k-d tree finds the candidate pairs (memory and time about linear in the number of
+    points, where the full distance matrix was quadratic); the exact test
+    ``hypot(Δx, Δy) < _JOIN_TOL_M`` then decides, so the pairs are the matrix's.
+    """
+    if len(pts) < 2:
+        return []
+    tree = cKDTree(pts)
+    pairs = tree.query_pairs(2.0 * _JOIN_TOL_M, output_type="ndarray")
+    if pairs.size == 0:
+        return []
+    a, b = pairs.min(axis=1), pairs.max(axis=1)
+    d = pts[a] - pts[b]
+    keep = np.hypot(d[:, 0], d[:, 1]) < _JOIN_TOL_M
+    a, b = a[keep], b[keep]
+    order = np.lexsort((b, a))
+    return [(int(i), int(j)) for i, j in zip(a[order], b[order], strict=True)]
+
+
 def _find_corners(starts: np.ndarray, ends: np.ndarray) -> tuple[Corner, ...]:
     """Corners where two walls share an endpoint and are not collinear."""
     n = len(starts)
     pts = np.concatenate([starts, ends])  # endpoint k: wall k % n, at its start if k < n
-    dist = np.hypot(*(pts[:, None, :] - pts[None, :, :]).transpose(2, 0, 1))
-    corners: list[Corner] = []
-    for a, b in zip(*np.nonzero(np.triu(dist < _JOIN_TOL_M, k=1)), strict=True):
-        i, j = int(a % n), int(b % n)
-        if i == j:
-            continue
-        # Unit vectors from the corner along each wall, and the walls' front normals.
-        u1 = (ends[i] - starts[i]) if a < n else (starts[i] - ends[i])
-        u2 = (ends[j] - starts[j]) if b < n else (starts[j] - ends[j])
-        u1, u2 = u1 / np.linalg.norm(u1), u2 / np.linalg.norm(u2)
-        if abs(float(_cross(u1, u2))) < 1e-9:
-            continue  # collinear (a straight continuation, or folded back): no corner
-        di, dj = ends[i] - starts[i], ends[j] - starts[j]
-        front_i, front_j = np.array([-di[1], di[0]]), np.array([-dj[1], dj[0]])
-        bisector = u1 + u2
-        # Interior sector in front of at least one wall: concave (a consistently oriented
-        # map has it in front of both or of neither).
-        concave = bool(bisector @ front_i > 0.0 or bisector @ front_j > 0.0)
-        lo, hi = min(i, j), max(i, j)
-        corners.append(Corner(position=0.5 * (pts[a] + pts[b]), walls=(lo, hi), concave=concave))
-    corners.sort(key=lambda c: c.walls)
-    return tuple(corners)
+    pairs = np.array(_joined_endpoints(pts), dtype=np.int64).reshape(-1, 2)
+    a, b = pairs[:, 0], pairs[:, 1]
+    i, j = a % n, b % n
+    a, b, i, j = a[i != j], b[i != j], i[i != j], j[i != j]
+    # Unit vectors from the corner along each wall, and the walls' front normals.
+    di, dj = ends[i] - starts[i], ends[j] - starts[j]
+    u1 = np.where((a < n)[:, None], di, -di)
+    u2 = np.where((b < n)[:, None], dj, -dj)
+    u1 = u1 / np.linalg.norm(u1, axis=1)[:, None]
+    u2 = u2 / np.linalg.norm(u2, axis=1)[:, None]
+    # Collinear (a straight continuation, or folded back): no corner.
+    keep = np.abs(_cross(u1, u2)) >= 1e-9
+    a, b, i, j, di, dj = a[keep], b[keep], i[keep], j[keep], di[keep], dj[keep]
+    bisector = u1[keep] + u2[keep]
+    front_i = np.stack([-di[:, 1], di[:, 0]], axis=1)
+    front_j = np.stack([-dj[:, 1], dj[:, 0]], axis=1)
+    # Interior sector in front of at least one wall: concave (a consistently oriented
+    # map has it in front of both or of neither).
+    concave = (np.einsum("ij,ij->i", bisector, front_i) > 0.0) | (
+        np.einsum("ij,ij->i", bisector, front_j) > 0.0
+    )
+    lo, hi = np.minimum(i, j), np.maximum(i, j)
+    position = 0.5 * (pts[a] + pts[b])
+    order = np.lexsort((hi, lo))  # stable: pairs of the same walls keep their order
+    return tuple(
+        Corner(position=position[k], walls=(int(lo[k]), int(hi[k])), concave=bool(concave[k]))
+        for k in order
+    )
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -209,12 +243,11 @@ class LineMap:
         set_(self, "corner_points", frozen([c.position for c in self.corners]).reshape(-1, 2))
         set_(self, "corner_concave", frozen([c.concave for c in self.corners], bool))
         set_(self, "corner_walls", frozen([c.walls for c in self.corners], int).reshape(-1, 2))
-        dirs = np.zeros((len(self.corners), 2, 2))
-        for k, c in enumerate(self.corners):
-            for side, w in enumerate(c.walls):
-                far = ends[w] if np.hypot(*(starts[w] - c.position)) < _JOIN_TOL_M else starts[w]
-                v = far - c.position
-                dirs[k, side] = v / np.hypot(*v)
+        cw = self.corner_walls
+        pos = self.corner_points[:, None, :]  # (m, 1, 2) against the two walls (m, 2, 2)
+        at_start = np.hypot(*(starts[cw] - pos).transpose(2, 0, 1)) < _JOIN_TOL_M
+        v = np.where(at_start[..., None], ends[cw], starts[cw]) - pos
+        dirs = v / np.hypot(v[..., 0], v[..., 1])[..., None]
         set_(self, "corner_dirs", frozen(dirs))
         set_(self, "_edges", frozen(ends - starts))
         set_(self, "_edge_len2", frozen(np.einsum("ij,ij->i", ends - starts, ends - starts)))
@@ -255,17 +288,64 @@ class LineMap:
         lo, hi = pts.min(axis=0), pts.max(axis=0)
         return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
 
+    @property
+    def indexed(self) -> bool:
+        """Whether local queries go through the grid of walls (``INDEX_MIN_WALLS`` or more)."""
+        return len(self.walls) >= INDEX_MIN_WALLS
+
+    @functools.cached_property
+    def _grids(self) -> tuple[SegmentGrid, SegmentGrid]:
+        # The pad covers the exact tests' tolerances (1e-9 of a wall's length, 1e-6 m)
+        # and their rounding at these coordinates, with room to spare.
+        x0, y0, x1, y1 = self.bounds
+        pad_m = 1e-3 + 1e-9 * max(abs(x0), abs(y0), abs(x1), abs(y1))
+        cell_m = grid_cell_size(self.starts, self.ends)
+        corners = self.corner_points
+        return (
+            SegmentGrid(self.starts, self.ends, cell_m, pad_m),
+            SegmentGrid(corners, corners, cell_m, pad_m),
+        )
+
+    @property
+    def grid_cell_m(self) -> float:
+        """Side of the cells of the grid of walls on an :attr:`indexed` map, metres."""
+        return self._grids[0].cell_m
+
+    def walls_near(self, lo_xy: np.ndarray, hi_xy: np.ndarray) -> np.ndarray:
+        """Ascending indices of walls that may come inside the box ``[lo_xy, hi_xy]``.
+
+        A superset of the walls with a point in the box (every wall on maps that are not
+        :attr:`indexed`), so exact tests on it agree with the same tests on all walls.
+        """
+        if not self.indexed:
+            return np.arange(len(self.walls))
+        return self._grids[0].query_box(lo_xy, hi_xy)
+
+    def corners_near(self, lo_xy: np.ndarray, hi_xy: np.ndarray) -> np.ndarray:
+        """Ascending indices of corners that may lie in the box (as :meth:`walls_near`)."""
+        if not self.indexed:
+            return np.arange(len(self.corners))
+        return self._grids[1].query_box(lo_xy, hi_xy)
+
     def _blocked(
-        self, origin_xy: np.ndarray, targets: np.ndarray, exclude: np.ndarray | None = None
+        self,
+        origin_xy: np.ndarray,
+        targets: np.ndarray,
+        exclude: np.ndarray | None = None,
+        walls: np.ndarray | None = None,
     ) -> np.ndarray:
         """Whether any wall crosses each sight line ``origin → target`` before the target.
 
-        ``exclude`` (k, j) lists walls each sight line ignores (``-1`` for none).
+        ``exclude`` (k, j) lists walls each sight line ignores (``-1`` for none);
+        ``walls`` restricts the test to those walls (default: all).
         """
         o = np.asarray(origin_xy, dtype=float)
+        starts, ends = self.starts, self.ends
+        if walls is not None:
+            starts, ends = starts[walls], ends[walls]
         d = targets - o  # (k, 2), not unit: t in [0, 1] along the sight line
-        e = self.ends - self.starts  # (n, 2)
-        so = self.starts - o  # (n, 2)
+        e = ends - starts  # (n, 2)
+        so = starts - o  # (n, 2)
         denom = _cross(d[:, None, :], e[None, :, :])  # (k, n)
         ok = np.abs(denom) > _PARALLEL_EPS
         safe = np.where(ok, denom, 1.0)
@@ -273,12 +353,22 @@ class LineMap:
         u = _cross(so[None, :, :], d[:, None, :]) / safe
         hit = ok & (t > _T_EPS) & (t < 1.0 - _T_EPS) & (u >= -_T_EPS) & (u <= 1.0 + _T_EPS)
         if exclude is not None:
-            cols = np.arange(len(e))[None, None, :]
+            cols = (np.arange(len(e)) if walls is None else walls)[None, None, :]
             hit &= ~(exclude[:, :, None] == cols).any(axis=1)
         return hit.any(axis=1)
 
+    def _near(self, p: np.ndarray, radius_m: float) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """Walls and corners that may lie within ``radius_m`` of ``p`` (``None``: all)."""
+        if not self.indexed:
+            return None, None
+        lo, hi = p - radius_m, p + radius_m
+        return self.walls_near(lo, hi), self.corners_near(lo, hi)
+
     def visible_walls(self, position_xy: np.ndarray, max_range_m: float) -> np.ndarray:
         """Walls a sonar at ``position_xy`` can see specularly.
+
+        On an :attr:`indexed` map only the walls near the position are tested: a visible
+        wall's foot and every wall that could block the way to it lie within the range.
 
         Parameters
         ----------
@@ -295,15 +385,19 @@ class LineMap:
             crossing the path to the foot.
         """
         p = np.asarray(position_xy, dtype=float)
-        e = self.ends - self.starts
-        u = np.einsum("ij,ij->i", p - self.starts, e) / np.einsum("ij,ij->i", e, e)
-        foot = self.starts + u[:, None] * e
+        near, _ = self._near(p, max_range_m)
+        starts, ends = (self.starts, self.ends) if near is None else (
+            self.starts[near], self.ends[near])  # fmt: skip
+        e = ends - starts
+        u = np.einsum("ij,ij->i", p - starts, e) / np.einsum("ij,ij->i", e, e)
+        foot = starts + u[:, None] * e
         dist = np.hypot(*(foot - p).T)
         cand = np.nonzero((u >= 0.0) & (u <= 1.0) & (dist > 0.0) & (dist <= max_range_m))[0]
         if cand.size == 0:
             return cand
-        blocked = self._blocked(p, foot[cand], exclude=cand[:, None])
-        return cand[~blocked]
+        ids = cand if near is None else near[cand]
+        blocked = self._blocked(p, foot[cand], exclude=ids[:, None], walls=near)
+        return ids[~blocked]
 
     def visible_corners(self, position_xy: np.ndarray, max_range_m: float) -> np.ndarray:
         """Corners that look concave from ``position_xy`` and are in line of sight.
@@ -325,16 +419,21 @@ class LineMap:
         p = np.asarray(position_xy, dtype=float)
         if len(self.corners) == 0:
             return np.zeros(0, dtype=int)
-        v = p - self.corner_points
+        near, corners = self._near(p, max_range_m)
+        points, dirs = self.corner_points, self.corner_dirs
+        if corners is not None:
+            points, dirs = points[corners], dirs[corners]
+        v = p - points
         dist = np.hypot(v[:, 0], v[:, 1])
-        u1, u2 = self.corner_dirs[:, 0], self.corner_dirs[:, 1]
+        u1, u2 = dirs[:, 0], dirs[:, 1]
         side = np.sign(_cross(u1, u2))  # orientation of the interior sector
         inside = (side * _cross(u1, v) > 0.0) & (side * _cross(v, u2) > 0.0)
         cand = np.nonzero(inside & (dist > 0.0) & (dist <= max_range_m))[0]
         if cand.size == 0:
             return cand
-        blocked = self._blocked(p, self.corner_points[cand], exclude=self.corner_walls[cand])
-        return cand[~blocked]
+        ids = cand if corners is None else corners[cand]
+        blocked = self._blocked(p, points[cand], exclude=self.corner_walls[ids], walls=near)
+        return ids[~blocked]
 
     def first_hit(
         self,
