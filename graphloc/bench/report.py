@@ -100,6 +100,15 @@ def table(raw: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 "floor_last10": fl["last10_ms"] if fl else None,
                 "floor_rss_mb": fl["rss_mb"] if fl else None,
             }
+        if row == "large_map_isam2":  # the load's figures and the office step beside it
+            office = _find(raw, "office_isam2")
+            vs = (
+                f", {r['median_ms'] / office['median_ms']:.2f}x the office step; association "
+                f"{r['associate_us']:.0f} us, office {office['associate_us']:.0f} us"
+                if office
+                else ""
+            )
+            line["what"] = f"{row} (load {r['load_s']:.2f} s, {r['load_rss_mb']:.0f} MB{vs})"
         line["ratio"] = _ratio(line.get("median"), line.get("floor"))
         lines.append(line)
     return lines

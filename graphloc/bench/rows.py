@@ -35,6 +35,7 @@ __all__ = [
     "row_breakdown",
     "row_corridor",
     "row_linearize",
+    "row_map_steps",
     "row_online",
     "row_run",
     "row_sonar",
@@ -242,3 +243,82 @@ def row_run(repeats: int) -> dict[str, Any]:
             )
             walls.append(time.perf_counter() - t0)
     return {"wall_s": statistics.median(walls), "runs": repeats}
+
+
+#: Rooms a side of the large map's grid: 50 × 50 rooms are 10,000 walls.
+LARGE_MAP_ROOMS = 50
+
+
+def _large_map_scenario(folder: str) -> tuple[Any, float, float]:
+    """A 10,000-wall floor (a grid of rooms) written as files, loaded as a user's would be.
+
+    Returns the scenario, the seconds :func:`~graphloc.world.scenario.load_scenario` took
+    and the process's peak RSS (MB) just after it.
+    """
+    import resource
+    from pathlib import Path
+
+    from graphloc.world.floorplan import room_centre, room_grid
+    from graphloc.world.map_io import map_to_toml
+    from graphloc.world.scenario import load_scenario
+
+    n = LARGE_MAP_ROOMS
+    Path(folder, "map.toml").write_text(map_to_toml(room_grid(n, n, name="large_map")))
+    # Out along one row of rooms through their doors, back along the next row.
+    (x0, y0), (x1, y1) = room_centre(n // 2 - 1, 0), room_centre(n // 2, n - 1)
+    waypoints = [[x0, y0], [x1, y0], [x1, y1], [x0, y1], [x0, y0]]
+    Path(folder, "scenario.toml").write_text(
+        f'name = "large_map"\nmap = "map.toml"\nseed = 2007\n\n[path]\nwaypoints = {waypoints}\n'
+    )
+    t0 = time.perf_counter()
+    sc = load_scenario(Path(folder, "scenario.toml"))
+    load_s = time.perf_counter() - t0
+    return sc, load_s, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def row_map_steps(which: str, estimator: str, repeats: int) -> dict[str, Any]:
+    """Per-step time of an estimator on the office floor or on a 10,000-wall floor.
+
+    ``which``: ``"office"`` (the bundled scenario, 88 walls) or ``"large_map"`` (a grid of
+    50 × 50 rooms joined by doors, written to a TOML file and loaded from it: ``load_s``
+    and ``load_rss_mb`` are that load's time and the process's peak RSS after it).
+    ``associate_us``: the median time of a step's association (candidates and gate), the
+    part of a step that reads the map.
+    """
+    from graphloc.sensing.simulation import simulate_run
+    from graphloc.world.scenario import bundled_datasets_dir, load_scenario
+
+    with tempfile.TemporaryDirectory() as folder:
+        if which == "large_map":
+            sc, load_s, load_rss_mb = _large_map_scenario(folder)
+        else:
+            t0 = time.perf_counter()
+            sc = load_scenario(bundled_datasets_dir() / "scenarios" / f"{which}.toml")
+            load_s, load_rss_mb = time.perf_counter() - t0, None
+    from graphloc import estimators
+
+    run = simulate_run(sc)
+    stats = []
+    for _ in range(max(1, repeats)):
+        est = estimators.create(estimator, sc.world_map, sc.estimators, sonar=sc.sonar)
+        est.initialize(gtsam.Pose2(*run.poses_true[0]), sc.estimators.initial_covariance)
+        associate, spent = est.associate, []
+
+        def timed(*args: Any, _associate: Any = associate, _spent: list = spent) -> Any:
+            t0 = time.perf_counter()
+            try:
+                return _associate(*args)
+            finally:
+                _spent.append(time.perf_counter() - t0)
+
+        est.associate = timed
+        t = []
+        for data in run.steps:
+            t0 = time.perf_counter()
+            est.step(data)
+            t.append(time.perf_counter() - t0)
+        stats.append(step_stats(np.asarray(t)) | {"associate_us": 1e6 * float(np.median(spent))})
+    out = {k: statistics.median(s[k] for s in stats) for k in stats[0]}
+    out |= {"steps": len(run.steps), "walls": len(sc.world_map.walls), "load_s": load_s}
+    out["load_rss_mb"] = load_rss_mb
+    return out
