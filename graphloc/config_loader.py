@@ -23,7 +23,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal, TypeVar, get_args, get_origin, get_type_hints
 
-from graphloc.errors import FieldError, GraphlocError
+from graphloc.errors import FieldError, GraphlocError, shown, toml_type
 
 __all__ = [
     "MAX_MAGNITUDE",
@@ -40,7 +40,7 @@ MAX_MAGNITUDE = 1e12
 def _type_name(tp: Any) -> str:
     origin = get_origin(tp)
     if origin is Literal:
-        return "one of " + ", ".join(repr(a) for a in get_args(tp))
+        return "one of " + ", ".join(shown(a) for a in get_args(tp))
     if origin is tuple:
         return "a list"
     return getattr(tp, "__name__", str(tp))
@@ -56,12 +56,12 @@ def _convert(value: Any, tp: Any, field: str) -> Any:
         allowed = get_args(tp)
         if value not in allowed:
             close = difflib.get_close_matches(str(value), [str(a) for a in allowed], n=1)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise FieldError(field, f"must be {_type_name(tp)}, got {value!r}{hint}")
+            hint = f" (did you mean {shown(close[0])}?)" if close else ""
+            raise FieldError(field, f"must be {_type_name(tp)}, got {shown(value)}{hint}")
         return value
     if origin is tuple:
         if not isinstance(value, list | tuple):
-            raise FieldError(field, f"must be a list, got {type(value).__name__}")
+            raise FieldError(field, f"must be a list, got {toml_type(value)} {shown(value)}")
         args = get_args(tp)
         if len(args) == 2 and args[1] is Ellipsis:
             return tuple(_convert(v, args[0], f"{field}[{i}]") for i, v in enumerate(value))
@@ -73,7 +73,7 @@ def _convert(value: Any, tp: Any, field: str) -> Any:
         )
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise FieldError(field, f"must be a number, got {type(value).__name__} {value!r}")
+            raise FieldError(field, f"must be a number, got {toml_type(value)} {shown(value)}")
         if not math.isfinite(value):
             raise FieldError(field, f"must be finite, got {value}")
         if abs(value) > MAX_MAGNITUDE:
@@ -82,15 +82,17 @@ def _convert(value: Any, tp: Any, field: str) -> Any:
         return float(value)
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise FieldError(field, f"must be an integer, got {type(value).__name__} {value!r}")
+            raise FieldError(field, f"must be an integer, got {toml_type(value)} {shown(value)}")
+        if not -(2**63) <= value < 2**63:  # TOML's integers are 64-bit; the parser's are not
+            raise FieldError(field, f"must be a 64-bit integer, got {shown(value)}")
         return value
     if tp is bool:
         if not isinstance(value, bool):
-            raise FieldError(field, f"must be true or false, got {value!r}")
+            raise FieldError(field, f"must be true or false, got {shown(value)}")
         return value
     if tp is str:
         if not isinstance(value, str):
-            raise FieldError(field, f"must be a string, got {type(value).__name__}")
+            raise FieldError(field, f"must be a string, got {toml_type(value)} {shown(value)}")
         return value
     raise TypeError(f"unsupported config type {tp!r} for {field}")  # a bug, not user input
 
@@ -124,7 +126,9 @@ def section_from_table(cls: type[T], table: Any, *, path: str | Path, section: s
     prefix = f"{section}." if section else ""
     if not isinstance(table, Mapping):
         raise GraphlocError(
-            f"must be a table, got {type(table).__name__}", path=path, field=section or None
+            f"must be a table, got {toml_type(table)} {shown(table)}",
+            path=path,
+            field=section or None,
         )
     hints, known = _fields_of(cls)
     kwargs: dict[str, Any] = {}

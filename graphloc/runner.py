@@ -43,6 +43,7 @@ from graphloc.world.scenario import (
     bundled_datasets_dir,
     default_scenario_path,
     load_scenario,
+    suspect_settings,
 )
 
 __all__ = [
@@ -128,7 +129,14 @@ def _estimator_config(
         raise GraphlocError(str(err), field="estimators") from None
 
 
-def _solver_guard(call: Callable[..., Any], *args: Any, name: str, file: Any, step: int | None):
+def _solver_guard(
+    call: Callable[..., Any],
+    *args: Any,
+    name: str,
+    file: Any,
+    step: int | None,
+    suspects: str = "",
+):
     """Call an estimator; a graph GTSAM cannot solve becomes the project's error.
 
     GTSAM raises ``RuntimeError`` ("Indeterminate linear system") when the graph is too
@@ -151,7 +159,7 @@ def _solver_guard(call: Callable[..., Any], *args: Any, name: str, file: Any, st
         where = "in its final solve" if step is None else f"at step {step}"
         raise GraphlocError(
             f"{name} could not solve the graph {where}: it is indeterminate (too poorly "
-            "conditioned); check initial_sigma_*, the odometry noise and the map prior",
+            f"conditioned); {suspects or 'check the initial_sigma_*, odometry and map settings'}",
             path=file,
             field=f"estimators.{name}",
         ) from None
@@ -215,6 +223,7 @@ def _feed_step(
     log: NullLogger,
     primary: str,
     file: Any,
+    suspects: str = "",
 ) -> None:
     """One stop through every estimator, timed, and what they returned to the logger."""
     log.set_step(data.index)
@@ -223,7 +232,7 @@ def _feed_step(
     prim = None
     for name, est in ests.items():
         t0 = time.perf_counter()
-        s = _solver_guard(est.step, data, name=name, file=file, step=data.index)
+        s = _solver_guard(est.step, data, name=name, file=file, step=data.index, suspects=suspects)
         tracks[name].add(s, time.perf_counter() - t0)
         log.log_estimate(name, s.pose, s.covariance)
         _log_step_events(log, name, data, s)
@@ -271,21 +280,30 @@ def localize_many(
     sc, file = run.scenario, run.scenario.file
     cfg = _estimator_config(run, config)
     ests = {n: estimators.create(n, sc.world_map, cfg, sonar=sc.sonar) for n in names}
+    suspects = suspect_settings(dataclasses.replace(sc, estimators=cfg))
     for name, e in ests.items():
         _solver_guard(
-            e.initialize, run.initial_pose, run.initial_covariance, name=name, file=file, step=0
+            e.initialize,
+            run.initial_pose,
+            run.initial_covariance,
+            name=name,
+            file=file,
+            step=0,
+            suspects=suspects,
         )
     tracks = {n: _Track() for n in names}
     if progress is not None:
         progress.reset(total=len(run.steps))
     for data in run.steps:
-        _feed_step(ests, tracks, data, log=log, primary=primary or names[0], file=file)
+        _feed_step(
+            ests, tracks, data, log=log, primary=primary or names[0], file=file, suspects=suspects
+        )
         if progress is not None:
             progress.update(1)
     out = {}
     for name, est in ests.items():
         t0 = time.perf_counter()
-        traj = _solver_guard(est.finish, name=name, file=file, step=None)
+        traj = _solver_guard(est.finish, name=name, file=file, step=None, suspects=suspects)
         out[name] = tracks[name].localization(name, traj, time.perf_counter() - t0)
     return out
 

@@ -512,5 +512,33 @@ class LineMap:
             length = float(np.hypot(*d))
             overlap = (np.maximum(s0, s1) >= 0.0) & (np.minimum(s0, s1) <= length)
             hit |= on_line & overlap
+        # A wall that ends on the path: crossing exactly through a joint of two walls,
+        # rounding can put the path just past the end of both.
+        length2 = float(d @ d)
+        for pts in (self.starts, self.ends):
+            rel = pts - a
+            s = np.clip((rel @ d) / max(length2, 1e-300), 0.0, 1.0)
+            gap = rel - s[:, None] * d[None, :]
+            hit |= np.hypot(gap[:, 0], gap[:, 1]) < _JOIN_TOL_M
         found = np.nonzero(hit)[0]
         return int(found[0]) if found.size else -1
+
+    def behind_walls(self, position_xy: Sequence[float], n_rays: int = 72) -> bool:
+        """Whether every wall seen from the position is seen from behind.
+
+        A wall's front is its left side from ``start`` to ``end`` (module notes): in a map
+        so oriented, a point that sees only the backs of walls, along ``n_rays`` rays all
+        round, lies inside solid (a pillar, a block of rooms) or outside the building. A
+        free-standing wall seen from behind does not count when other walls face the point.
+        """
+        p = np.asarray(position_xy, dtype=float)
+        angles = np.arange(n_rays) * (2.0 * math.pi / n_rays)
+        dirs = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+        _, wall = self.first_hit(p, dirs)
+        seen = wall >= 0
+        if not seen.any():
+            return False
+        e = self._edges[wall[seen]]
+        front = np.stack([-e[:, 1], e[:, 0]], axis=1)  # left normal: towards free space
+        # A ray meeting a wall from its front travels against the front normal.
+        return bool((np.einsum("ij,ij->i", dirs[seen], front) > 0.0).all())

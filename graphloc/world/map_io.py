@@ -22,18 +22,22 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
+import stat
 import tomllib
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from graphloc.config import MAX_COORD_M
 from graphloc.config_loader import section_from_table
-from graphloc.errors import FieldError, GraphlocError
+from graphloc.errors import FieldError, GraphlocError, shown
 
 if TYPE_CHECKING:
     from graphloc.world.linemap import LineMap
 
 __all__ = [
+    "MAX_FILE_BYTES",
     "WallSpec",
+    "file_kind",
     "load_map",
     "map_to_toml",
     "read_toml",
@@ -65,6 +69,11 @@ def read_toml(path: str | Path, *, field: str | None = None) -> dict[str, Any]:
         carries the line and column).
     """
     path = Path(path)
+    if "\x00" in str(path):
+        raise GraphlocError(
+            "a file name cannot hold a NUL character", path=_printable(path), field=field
+        )
+    _check_regular_file(path, field)
     try:
         raw = path.read_bytes()
     except FileNotFoundError:
@@ -77,6 +86,57 @@ def read_toml(path: str | Path, *, field: str | None = None) -> dict[str, Any]:
         raise GraphlocError(f"not UTF-8 text ({err.reason})", path=path) from None
     except tomllib.TOMLDecodeError as err:
         raise GraphlocError(f"invalid TOML: {err}", path=path) from None
+    except RecursionError:  # the parser recurses once per level of nested arrays or tables
+        raise GraphlocError("invalid TOML: arrays or tables nested too deeply", path=path) from None
+
+
+#: Largest TOML file graphloc reads (a 100,000-wall map is about 6 MB).
+MAX_FILE_BYTES = 256 * 1024 * 1024
+
+
+def _printable(path: Path) -> str:
+    return str(path).replace("\x00", "\\0")
+
+
+def file_kind(path: Path) -> str | None:
+    """What ``path`` is when it is not a regular file to read (``None`` when it is one).
+
+    ``"not found"``, ``"a folder"``, ``"a named pipe (FIFO)"``, ``"a character device"``
+    (``/dev/null``), ``"a block device"``, ``"a socket"``, or ``"unreadable (reason)"``;
+    a file larger than :data:`MAX_FILE_BYTES` is ``"too large (n bytes)"``.
+    """
+    try:
+        st = path.stat()
+    except FileNotFoundError:
+        return "not found"
+    except OSError as err:
+        return f"unreadable ({err.strerror})"
+    kinds = (
+        (stat.S_ISDIR, "a folder"),
+        (stat.S_ISFIFO, "a named pipe (FIFO)"),
+        (stat.S_ISCHR, "a character device"),
+        (stat.S_ISBLK, "a block device"),
+        (stat.S_ISSOCK, "a socket"),
+    )
+    for test, kind in kinds:
+        if test(st.st_mode):
+            return kind
+    if st.st_size > MAX_FILE_BYTES:
+        return f"too large ({st.st_size:,} bytes, at most {MAX_FILE_BYTES:,})"
+    return None
+
+
+def _check_regular_file(path: Path, field: str | None) -> None:
+    """Refuse what is not a regular file, saying what it is (a FIFO would block the read)."""
+    kind = file_kind(path)
+    if kind == "not found":
+        raise GraphlocError("file not found", path=path, field=field)
+    if kind is not None:
+        raise GraphlocError(
+            kind if kind.startswith(("unreadable", "too large")) else f"is {kind}, not a file",
+            path=path,
+            field=field,
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,7 +146,8 @@ class WallSpec:
     Attributes
     ----------
     start, end
-        Segment endpoints ``[x_m, y_m]`` in the world frame (required).
+        Segment endpoints ``[x_m, y_m]`` in the world frame (required), each coordinate in
+        ``[-1e6, 1e6]`` metres.
     reflectivity
         Reflection coefficient Cr in (0, 1]; omitted: the sonar's default applies.
     """
@@ -100,6 +161,12 @@ class WallSpec:
             raise FieldError("start", "missing (give [x, y] in metres)")
         if self.end is None:
             raise FieldError("end", "missing (give [x, y] in metres)")
+        for name in ("start", "end"):
+            for k, v in enumerate(getattr(self, name)):
+                if not -MAX_COORD_M <= v <= MAX_COORD_M:
+                    raise FieldError(
+                        f"{name}[{k}]", f"must lie in [{-MAX_COORD_M:g}, {MAX_COORD_M:g}], got {v}"
+                    )
         if math.hypot(self.end[0] - self.start[0], self.end[1] - self.start[1]) < _MIN_WALL_M:
             raise FieldError("end", f"zero-length wall (end equals start {list(self.start)})")
         if self.reflectivity is not None and not 0.0 < self.reflectivity <= 1.0:
@@ -138,7 +205,9 @@ def load_map(path: str | Path) -> LineMap:
             raise GraphlocError(f"unknown key{hint}", path=path, field=key)
     name = doc.get("name", path.stem)
     if not isinstance(name, str) or not name.strip():
-        raise GraphlocError(f"must be a non-empty string, got {name!r}", path=path, field="name")
+        raise GraphlocError(
+            f"must be a non-empty string, got {shown(name)}", path=path, field="name"
+        )
     if "walls" not in doc:
         raise GraphlocError("missing (add [[walls]] tables)", path=path, field="walls")
     walls = doc["walls"]

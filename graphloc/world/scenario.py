@@ -18,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
+import unicodedata
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -25,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from graphloc.config import (
+    MAX_STOPS,
     EstimatorsConfig,
     FaultsConfig,
     OdometryConfig,
@@ -32,16 +34,20 @@ from graphloc.config import (
     SonarConfig,
 )
 from graphloc.config_loader import section_from_table
-from graphloc.errors import FieldError, GraphlocError
+from graphloc.errors import FieldError, GraphlocError, shown, toml_type
 from graphloc.world.linemap import LineMap
-from graphloc.world.map_io import load_map, read_toml
+from graphloc.world.map_io import file_kind, load_map, read_toml
 from graphloc.world.motion import path_legs
 
 __all__ = [
+    "MAX_NAME_CHARS",
+    "MAX_STOPS",
     "Scenario",
     "bundled_datasets_dir",
+    "check_name",
     "default_scenario_path",
     "load_scenario",
+    "suspect_settings",
 ]
 
 _SECTIONS: dict[str, type] = {
@@ -53,8 +59,8 @@ _SECTIONS: dict[str, type] = {
 }
 _TOP_KEYS = ("name", "description", "map", "seed", *_SECTIONS)
 _BBOX_TOL_M = 1e-9
-#: Most stops a scenario's path may make (each is a sonar sweep and an estimator step).
-MAX_STOPS = 1_000_000
+#: Longest scenario name (it names the output folder, with the estimator and the seed).
+MAX_NAME_CHARS = 100
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -93,6 +99,9 @@ class Scenario:
     world_map: LineMap
     description: str = ""
 
+    def __post_init__(self) -> None:
+        check_name(self.name, self.file)
+
     def with_overrides(self, **changes: Any) -> Scenario:
         """A copy with some fields replaced.
 
@@ -122,7 +131,12 @@ class Scenario:
                 except TypeError as err:
                     raise GraphlocError(str(err), path=self.file, field=key) from None
             out[key] = value
-        return dataclasses.replace(self, **out)
+        changed = dataclasses.replace(self, **out)
+        if {"path", "world_map", "faults"} & set(out):  # what the loader checks together
+            n_stops = _check_run_length(changed.path, self.file)
+            _check_faults_in_run(changed.faults, n_stops, self.file)
+            _check_path_in_map(changed.path, changed.world_map, self.file)
+        return changed
 
 
 def bundled_datasets_dir() -> Path:
@@ -167,27 +181,22 @@ def load_scenario(path: str | Path) -> Scenario:
             raise GraphlocError(f"unknown key ({hint})", path=path, field=key)
 
     name = doc.get("name", path.stem)
-    if not isinstance(name, str) or not name.strip():
-        raise GraphlocError(f"must be a non-empty string, got {name!r}", path=path, field="name")
+    check_name(name, path)
     description = doc.get("description", "")
     if not isinstance(description, str):
-        raise GraphlocError("must be a string", path=path, field="description")
+        raise GraphlocError(
+            f"must be a string, got {toml_type(description)}", path=path, field="description"
+        )
     if "seed" not in doc:
         raise GraphlocError("missing (give a non-negative integer)", path=path, field="seed")
     seed = doc["seed"]
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**63:
         raise GraphlocError(
-            f"must be a non-negative integer, got {seed!r}", path=path, field="seed"
+            f"must be an integer in [0, 2^63), got {toml_type(seed)} {shown(seed)}",
+            path=path,
+            field="seed",
         )
-    if "map" not in doc:
-        raise GraphlocError(
-            "missing (give the map file, relative to this file)", path=path, field="map"
-        )
-    if not isinstance(doc["map"], str) or not doc["map"].strip():
-        raise GraphlocError(f"must be a file name, got {doc['map']!r}", path=path, field="map")
-    map_path = (path.parent / doc["map"]).resolve()
-    if not map_path.is_file():
-        raise GraphlocError(f"map file not found: {map_path}", path=path, field="map")
+    map_path = _map_path(doc, path)
     if "path" not in doc:
         raise GraphlocError(
             "missing table [path] (waypoints, step_m, laps)", path=path, field="path"
@@ -210,6 +219,64 @@ def load_scenario(path: str | Path) -> Scenario:
         description=description,
         **sections,
     )
+
+
+def check_name(name: Any, file: Path | None) -> None:
+    """Refuse a scenario name that is not one safe path component.
+
+    The name makes the default output folder (``runs/<name>-<estimator>-<seed>``), and a
+    scenario file may come from anyone: so no path separator, no ``.`` or ``..``, no
+    control character (NUL included), no leading or trailing space, at most
+    ``MAX_NAME_CHARS`` characters.
+    """
+    if not isinstance(name, str) or not name.strip():
+        raise GraphlocError(
+            f"must be a non-empty string, got {toml_type(name)} {shown(name)}",
+            path=file,
+            field="name",
+        )
+    why = None
+    if "/" in name or "\\" in name:
+        why = "a path separator (/ or \\)"
+    elif name in (".", ".."):
+        why = "only dots"
+    elif any(unicodedata.category(c) in ("Cc", "Cf", "Zl", "Zp") for c in name):
+        why = "a control character"
+    elif name != name.strip():
+        why = "leading or trailing space"
+    elif len(name) > MAX_NAME_CHARS:
+        why = f"more than {MAX_NAME_CHARS} characters"
+    if why:
+        raise GraphlocError(
+            f"must be one folder name (it names the output folder), but {shown(name)} has {why}",
+            path=file,
+            field="name",
+        )
+
+
+def _map_path(doc: Mapping[str, Any], path: Path) -> Path:
+    """The scenario's map file, resolved against its folder; refused unless a readable file."""
+    if "map" not in doc:
+        raise GraphlocError(
+            "missing (give the map file, relative to this file)", path=path, field="map"
+        )
+    text = doc["map"]
+    if not isinstance(text, str) or not text.strip():
+        raise GraphlocError(
+            f"must be a file name, got {toml_type(text)} {shown(text)}", path=path, field="map"
+        )
+    if "\x00" in text:
+        raise GraphlocError(
+            f"a file name cannot hold a NUL character, got {shown(text)}", path=path, field="map"
+        )
+    map_path = (path.parent / text).resolve()
+    kind = file_kind(map_path)
+    if kind == "not found":
+        raise GraphlocError(f"map file not found: {map_path}", path=path, field="map")
+    if kind is not None:
+        what = kind if kind.startswith(("unreadable", "too large")) else f"is {kind}"
+        raise GraphlocError(f"{map_path} {what}, not a map file", path=path, field="map")
+    return map_path
 
 
 def _n_stops(path_cfg: PathConfig, laps: int) -> int:
@@ -277,7 +344,7 @@ def _check_faults_in_run(faults: FaultsConfig, n_stops: int, file: Path) -> None
 
 
 def _check_path_in_map(path_cfg: PathConfig, world_map: LineMap, file: Path) -> None:
-    """Waypoints inside the map's bounding box; no leg touching or crossing a wall."""
+    """Waypoints inside the map's bounding box, not behind walls; no leg meeting a wall."""
     x0, y0, x1, y1 = world_map.bounds
     for i, (x, y) in enumerate(path_cfg.waypoints):
         if not (
@@ -285,6 +352,14 @@ def _check_path_in_map(path_cfg: PathConfig, world_map: LineMap, file: Path) -> 
         ):
             raise GraphlocError(
                 f"[{x}, {y}] lies outside the map (x in [{x0}, {x1}], y in [{y0}, {y1}])",
+                path=file,
+                field=f"path.waypoints[{i}]",
+            )
+        if world_map.behind_walls((x, y)):
+            raise GraphlocError(
+                f"{shown([x, y])} lies behind every wall around it, inside solid or outside "
+                "the walls (a wall's front, towards free space, is its left side from start "
+                "to end)",
                 path=file,
                 field=f"path.waypoints[{i}]",
             )
@@ -306,3 +381,61 @@ def _check_path_in_map(path_cfg: PathConfig, world_map: LineMap, file: Path) -> 
             path=file,
             field=f"path.waypoints[{n - 1}]",
         )
+
+
+#: What each setting :func:`suspect_settings` weighs is compared with: its default, or a
+#: typical size where the default is 0 (off).
+_TYPICAL = {
+    "odometry.calibration_sigma_radius": 2e-5,
+    "odometry.calibration_sigma_wheelbase": 3e-4,
+    "estimators.map_sigma_alpha_deg": 1.0,
+    "estimators.map_sigma_rho_m": 0.05,
+    "faults.slip_m": 0.3,
+    "faults.slip_rad": 0.1,
+}
+
+
+def suspect_settings(scenario: Scenario) -> str:
+    """The settings most likely to make a graph unsolvable, as one clause of a message.
+
+    A graph is indeterminate when its standard deviations span too many orders of
+    magnitude. The settings that set them (the initial pose's sigmas, the wheels' and the
+    skid's random error, the calibration sigmas, the sonar's sigmas, the map prior, the
+    step length and an injected slip) are each compared with their default (or a typical
+    size, when off by default); those more than 100 times from it are named, farthest
+    first (at most three); ``""`` when none is.
+    """
+    sections = {
+        "path": (scenario.path, PathConfig(waypoints=((0.0, 0.0), (1.0, 0.0)))),
+        "odometry": (scenario.odometry, OdometryConfig()),
+        "estimators": (scenario.estimators, EstimatorsConfig()),
+        "sonar": (scenario.sonar, SonarConfig()),
+        "faults": (scenario.faults, FaultsConfig()),
+    }
+    keys = (
+        "path.step_m",
+        "estimators.initial_sigma_xy_m",
+        "estimators.initial_sigma_theta_deg",
+        "sonar.sigma_range_m",
+        "sonar.sigma_bearing_deg",
+        "odometry.k_right_m2_per_m",
+        "odometry.k_left_m2_per_m",
+        "odometry.k_slip_m2_per_m",
+        *_TYPICAL,
+    )
+    off: dict[str, tuple[float, float]] = {}
+    for key in keys:
+        section, field = key.split(".")
+        value = abs(float(getattr(sections[section][0], field)))
+        typical = _TYPICAL.get(key) or abs(float(getattr(sections[section][1], field)))
+        if key.startswith("faults.") and scenario.faults.slip_step <= 0:
+            continue  # the slip is off
+        if value > 0 and typical > 0:
+            # Variances per metre (k) count by their square root: a standard deviation.
+            power = 0.5 if key.startswith("odometry.k_") else 1.0
+            off[key] = (value, power * abs(math.log10(value / typical)))
+    far = sorted((k for k in off if off[k][1] >= 2.0), key=lambda k: -off[k][1])
+    if not far:
+        return ""
+    named = ", ".join(f"{k} = {shown(off[k][0])}" for k in far[:3])
+    return f"the likely cause: {named} (more than 100 times its usual size)"
