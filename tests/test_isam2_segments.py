@@ -231,8 +231,8 @@ def test_zero_is_one_tree():
 
 @pytest.mark.parametrize(
     ("value", "message"),
-    [(-1, "[0, 1e+06]"), (-500, "[0, 1e+06]"), (2.5, "integer"), (500.0, "integer"), (True, "integer"),
-     ("500", "integer")],
+    [(-1, "[0, 1e+06]"), (-500, "[0, 1e+06]"), (2.5, "integer"), (500.0, "integer"),
+     (True, "integer"), ("500", "integer")],
 )  # fmt: skip
 def test_bad_segment_steps_name_the_field(value, message):
     with pytest.raises(GraphlocError) as info:
