@@ -45,8 +45,17 @@ def _raw() -> tuple[RowMeasurement, ...]:
         ("batch", 10_000, {"solve_s": 9.0, "pass_s": 6.0, "total_s": 15.0}),  # 9x its floor
         ("floor_batch", 10_000, {"solve_s": 1.0}),
         ("breakdown_isam2", 1000, {**breakdown, "total_ms": 0.4}),
+        ("office_isam2", 0, {**_online(0.5, 1.0, 0.5, 0.5), "associate_us": 40.0}),
+        # 1.4x the office step; loaded in 0.9 s (10,700 yardstick steps), 150 MB.
+        (
+            "large_map_isam2",
+            0,
+            {**_online(0.7, 1.2, 0.7, 0.7), "associate_us": 55.0, "load_s": 0.9},
+        ),
     ]
-    measured = tuple(RowMeasurement(r, n, 1, {"rss_mb": 90.0, **f}) for r, n, f in rows)
+    measured = tuple(
+        RowMeasurement(r, n, 1, {"rss_mb": 90.0, "load_rss_mb": 150.0, **f}) for r, n, f in rows
+    )
     return (*measured, RowMeasurement("corridor_ekf", 0, 3, error="MemoryError"))
 
 
@@ -75,6 +84,14 @@ def test_targets_are_judged_from_ratios_of_the_rows():
     assert got[names[5]] is False  # fixed_lag's last 10 % is twice its first
     assert got[names[6]] is False  # batch solve 9x its floor's
     assert got[names[7]] is False  # 600 MB
+    assert got[names[8]] is True  # the large map: 1.4x the office step, 150 MB to load
+    slow = [
+        dataclasses.replace(r, figures={**r.figures, "median_ms": 1.1})
+        if r.row == "large_map_isam2"
+        else r
+        for r in _raw()
+    ]
+    assert targets.check_targets(tuple(slow))[8].ok is False  # 2.2x the office step
     # Without the fixed_lag row the online target is judged on isam2 alone: 4.2x, 10.7x.
     only_isam2 = tuple(r for r in _raw() if r.row != "fixed_lag")
     assert targets.check_targets(only_isam2)[3].ok is True

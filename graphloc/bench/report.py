@@ -15,16 +15,30 @@ from graphloc.bench.result import (
     RowMeasurement,
     TableLine,
     TargetCheck,
+    find_row,
 )
 from graphloc.bench.targets import YARDSTICK, check_targets, floor_of, yardstick
 
 __all__ = ["assemble_result", "format_markdown", "format_table", "table_lines"]
 
 
+def _large_map_label(raw: tuple[RowMeasurement, ...], r: RowMeasurement) -> str:
+    """The large map's row with its load figures and the office step beside it."""
+    office = find_row(raw, "office_isam2")
+    vs = (
+        f", {r['median_ms'] / office['median_ms']:.2f}x the office step; association "
+        f"{r['associate_us']:.0f} us, office {office['associate_us']:.0f} us"
+        if office
+        else ""
+    )
+    return f"{r.row} (load {r['load_s']:.2f} s, {r['load_rss_mb']:.0f} MB{vs})"
+
+
 def _table_line(raw: tuple[RowMeasurement, ...], r: RowMeasurement) -> TableLine:
     row = r.row
     size = int(r.figures.get("steps", r.size))
-    common: dict[str, Any] = {"what": row, "size": size, "rss_mb": r["rss_mb"]}
+    what = _large_map_label(raw, r) if row == "large_map_isam2" else row
+    common: dict[str, Any] = {"what": what, "size": size, "rss_mb": r["rss_mb"]}
     fl = floor_of(raw, r)
     if row == "sonar":
         return TableLine(

@@ -27,6 +27,9 @@ __all__ = [
     "FIXED_LAG_MAX_GROWTH",
     "FIXED_LAG_MAX_RSS_MB",
     "ISAM2_MAX_STEPS",
+    "LARGE_MAP_LOAD_MAX_RSS_MB",
+    "LARGE_MAP_LOAD_MAX_YARDSTICKS",
+    "LARGE_MAP_MAX_VS_OFFICE",
     "LINEARIZE_MAX_VS_FLOOR",
     "ONLINE_MAX_VS_EKF",
     "ONLINE_MEDIAN_MAX_VS_FLOOR",
@@ -64,6 +67,11 @@ FIXED_LAG_MAX_GROWTH = 1.5
 BATCH_MAX_VS_FLOOR = 8.0
 #: fixed_lag's peak resident memory at 100,000 steps.
 FIXED_LAG_MAX_RSS_MB = 500.0
+#: An iSAM2 step on the 10,000-wall map against one on the office map, same run.
+LARGE_MAP_MAX_VS_OFFICE = 2.0
+#: Loading the 10,000-wall map: wall time in yardstick steps, and peak resident memory.
+LARGE_MAP_LOAD_MAX_YARDSTICKS = 20_000
+LARGE_MAP_LOAD_MAX_RSS_MB = 500.0
 
 #: The targets, as (name, limit) pairs; :func:`check_targets` evaluates them in this order.
 TARGETS: tuple[tuple[str, str], ...] = (
@@ -82,6 +90,11 @@ TARGETS: tuple[tuple[str, str], ...] = (
     ("fixed_lag flat to 100,000 steps", f"last 10 % / first 10 % < {FIXED_LAG_MAX_GROWTH:g}"),
     ("batch, 10,000 poses, to convergence", f"solve < {BATCH_MAX_VS_FLOOR:g}x the floor's"),
     ("fixed_lag at 100,000 steps, peak RSS", f"< {FIXED_LAG_MAX_RSS_MB:g} MB"),
+    (
+        "10,000-wall map: step vs office step, load",
+        f"median < {LARGE_MAP_MAX_VS_OFFICE:g}x; load < {LARGE_MAP_LOAD_MAX_YARDSTICKS:,} "
+        f"yardstick steps and < {LARGE_MAP_LOAD_MAX_RSS_MB:g} MB",
+    ),
 )
 _LIMITS = dict(TARGETS)
 
@@ -235,6 +248,25 @@ def _rss(raw: Raw) -> TargetCheck:
     return _check(name, f"{r['rss_mb']:.0f} MB at {r.size:,}", ok)
 
 
+def _large_map(raw: Raw) -> TargetCheck:
+    name, ys = TARGETS[8][0], yardstick(raw)
+    big, office = find_row(raw, "large_map_isam2"), find_row(raw, "office_isam2")
+    if big is None or office is None:
+        return _check(name, "-", None)
+    ratio = big["median_ms"] / office["median_ms"]
+    load_ys = big["load_s"] * 1e3 / ys if ys else math.nan
+    value = (
+        f"{ratio:.2f}x ({big['median_ms']:.3f} vs {office['median_ms']:.3f} ms); load "
+        f"{load_ys:,.0f} yardstick steps ({big['load_s']:.2f} s), {big['load_rss_mb']:.0f} MB"
+    )
+    oks = [
+        ratio < LARGE_MAP_MAX_VS_OFFICE,
+        load_ys < LARGE_MAP_LOAD_MAX_YARDSTICKS if ys else None,
+        big["load_rss_mb"] < LARGE_MAP_LOAD_MAX_RSS_MB,
+    ]
+    return _check(name, value, _all(oks))
+
+
 #: One function per target, in the order of :data:`TARGETS`.
 _CHECKS: tuple[Callable[[Raw], TargetCheck], ...] = (
     _run,
@@ -245,6 +277,7 @@ _CHECKS: tuple[Callable[[Raw], TargetCheck], ...] = (
     _growth,
     _batch,
     _rss,
+    _large_map,
 )
 
 
