@@ -3,7 +3,10 @@
 Subcommands (each a thin wrapper over one library function):
 
 - ``graphloc run [SCENARIO]``: :func:`graphloc.runner.run`, then
-  :meth:`~graphloc.runner.RunResult.write`;
+  :meth:`~graphloc.runner.RunResult.write`; ``graphloc run --log LOG``:
+  :func:`graphloc.runner.run_from_log`, then the same;
+- ``graphloc simulate [SCENARIO] --out LOG``: :func:`graphloc.runner.simulate`, then
+  :meth:`~graphloc.sensing.run_log.RunLog.write`;
 - ``graphloc compare [SCENARIO]``: :func:`graphloc.comparison.compare_scenario`
   (:func:`graphloc.comparison.compare`, then the files);
 - ``graphloc replay RUN.rrd``: :func:`graphloc.outputs.replay.replay`;
@@ -93,6 +96,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from graphloc.runner import resolve_scenario, run
 
     check_name(args.estimator, field="--estimator")
+    if args.log is not None:
+        return _run_log(args)
+    if args.map is not None:
+        raise GraphlocError("--map goes with --log (a scenario names its own map)", field="--map")
     scenario = resolve_scenario(args.scenario)
     seed = scenario.seed if args.seed is None else args.seed
     out = args.out or Path("runs") / f"{scenario.name}-{args.estimator}-{seed}"
@@ -103,6 +110,46 @@ def _cmd_run(args: argparse.Namespace) -> int:
     print(result.table)
     if not args.quiet:
         print(f"\nwrote {out}/: {', '.join(sorted(files))}")
+    return EXIT_OK
+
+
+def _run_log(args: argparse.Namespace) -> int:
+    from graphloc.atomic import ensure_writable_dir
+    from graphloc.runner import run_from_log
+    from graphloc.sensing.run_log import read_run_log
+
+    if args.scenario is not None:
+        raise GraphlocError("give a SCENARIO or --log LOG, not both", field="--log")
+    if args.seed is not None:
+        raise GraphlocError("a log is one recorded run: it takes no --seed", field="--seed")
+    log = read_run_log(args.log)
+    seed = 0 if log.seed is None else log.seed
+    out = args.out or Path("runs") / f"{log.name}-{args.estimator}-{seed}"
+    out = ensure_writable_dir(out, field="--out")
+    with _progress_bar(not args.quiet, f"{log.name} {args.estimator}") as bar:
+        result = run_from_log(
+            log, args.estimator, map_file=args.map, record=not args.no_rerun, progress=bar
+        )
+    files = result.write(out, timing=not args.no_timing)
+    print(result.table)
+    if not args.quiet:
+        print(f"\nwrote {out}/: {', '.join(sorted(files))}")
+    return EXIT_OK
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from graphloc.atomic import ensure_writable_dir
+    from graphloc.runner import simulate
+    from graphloc.sensing.log_steps import log_of_simulated
+
+    out = ensure_writable_dir(args.out, field="--out")
+    log = log_of_simulated(simulate(args.scenario, args.seed))
+    files = log.write(out)
+    if not args.quiet:
+        print(
+            f"wrote {out}/: {', '.join(sorted(files))} ({len(log.pings):,} pings, "
+            f"{int(log.pings.sweep[-1]) + 1 if log.pings.sweep is not None else 0} sweeps)"
+        )
     return EXIT_OK
 
 
@@ -185,6 +232,16 @@ def _add_run(sub: Any) -> None:
         metavar="DIR",
         help="output folder (default: runs/<scenario>-<estimator>-<seed>)",
     )
+    run.add_argument(
+        "--log",
+        type=Path,
+        metavar="LOG",
+        help="localize a run log folder (graphloc simulate --out, graphloc import-bag) "
+        "instead of simulating a scenario",
+    )
+    run.add_argument(
+        "--map", type=Path, metavar="MAP", help="with --log: the map file (default: the log's)"
+    )
     run.add_argument("--no-rerun", action="store_true", help="do not write run.rrd")
     run.add_argument(
         "--no-timing",
@@ -193,6 +250,20 @@ def _add_run(sub: Any) -> None:
     )
     run.add_argument("--quiet", "-q", action="store_true", help="no progress bar, no file list")
     run.set_defaults(handler=_cmd_run)
+
+
+def _add_simulate(sub: Any) -> None:
+    sim = sub.add_parser("simulate", help="simulate one run of a scenario, write it as a run log")
+    _add_scenario(sim)
+    sim.add_argument(
+        "--seed",
+        type=_non_negative_int,
+        metavar="N",
+        help="seed of the run (default: the scenario's)",
+    )
+    sim.add_argument("--out", type=Path, required=True, metavar="LOG", help="the log folder")
+    sim.add_argument("--quiet", "-q", action="store_true", help="no file list")
+    sim.set_defaults(handler=_cmd_simulate)
 
 
 def _add_scenario(parser: argparse.ArgumentParser) -> None:
@@ -280,9 +351,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"graphloc {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
-    for add in (_add_run, _add_compare, _add_replay, _add_bench):
+    for add in (_add_run, _add_simulate, _add_compare, _add_replay, _add_bench, *_BAG_COMMANDS):
         add(sub)
     return parser
+
+
+_BAG_COMMANDS: tuple[Callable[[Any], None], ...] = ()
 
 
 def _fail(message: str, code: int = EXIT_USAGE) -> int:

@@ -37,6 +37,8 @@ from graphloc.measurements import StepData
 from graphloc.outputs.recording import NullLogger, RerunLogger
 from graphloc.outputs.report import format_run_table
 from graphloc.outputs.run_folder import write_run_folder
+from graphloc.sensing.log_steps import LoggedRun, build_run
+from graphloc.sensing.run_log import RunLog, read_run_log
 from graphloc.sensing.simulation import SimulatedRun, simulate_run
 from graphloc.world.scenario import (
     Scenario,
@@ -53,11 +55,15 @@ __all__ = [
     "localize_many",
     "resolve_scenario",
     "run",
+    "run_from_log",
     "simulate",
 ]
 
 #: Dead reckoning, run beside every estimator as the paper's baseline.
 BASELINE = "odometry"
+
+RunLike = SimulatedRun | LoggedRun
+"""A simulated run or a run read from a log: what the estimators are fed."""
 
 ScenarioLike = Scenario | str | Path | None
 """A ``Scenario``, a bundled scenario's name (``"corridor"``), a scenario file, or ``None``
@@ -113,7 +119,7 @@ def simulate(scenario: ScenarioLike = None, seed: int | None = None) -> Simulate
 
 
 def _estimator_config(
-    run: SimulatedRun, config: EstimatorsConfig | Mapping[str, Any] | None
+    run: RunLike, config: EstimatorsConfig | Mapping[str, Any] | None
 ) -> EstimatorsConfig:
     """The scenario's estimator settings, replaced or overridden field by field."""
     if config is None:
@@ -237,7 +243,7 @@ def _feed_step(
 
 
 def localize_many(
-    run: SimulatedRun,
+    run: RunLike,
     names: Sequence[str],
     *,
     config: EstimatorsConfig | Mapping[str, Any] | None = None,
@@ -250,7 +256,7 @@ def localize_many(
     Parameters
     ----------
     run
-        A simulated run (its scenario gives the map and the settings).
+        A simulated run, or a run from a log (its scenario gives the map and the settings).
     names
         Estimators to run; each gets its own instance and the same steps.
     config
@@ -322,7 +328,8 @@ class RunResult:
     Attributes
     ----------
     run
-        The simulated run (its scenario carries the seed used).
+        The simulated run (its scenario carries the seed used), or the run read from a
+        log (:func:`run_from_log`).
     estimator
         The estimator the run was made for.
     localizations
@@ -333,15 +340,15 @@ class RunResult:
         The Rerun recording's bytes, ``None`` when the run was computed without one.
     """
 
-    run: SimulatedRun
+    run: RunLike
     estimator: str
     localizations: Mapping[str, Localization]
     summary: RunSummary
     recording: bytes | None = None
 
     @property
-    def poses_true(self) -> np.ndarray:
-        """``(n, 3)`` the true poses ``[x_m, y_m, θ_rad]``."""
+    def poses_true(self) -> np.ndarray | None:
+        """``(n, 3)`` the true poses ``[x_m, y_m, θ_rad]`` (``None``: a log without truth)."""
         return self.run.poses_true
 
     @property
@@ -370,26 +377,27 @@ class RunResult:
 
 
 def _record_run(
-    logger: NullLogger, run: SimulatedRun, estimator: str, locs: Mapping[str, Localization]
+    logger: NullLogger, run: RunLike, estimator: str, locs: Mapping[str, Localization]
 ) -> None:
     """What the recording holds beside the steps: the faults, the paths, the series."""
-    truth = np.asarray(run.poses_true, dtype=float).reshape(-1, 3)
     steps_idx = np.array([s.index for s in run.steps])
-    logger.log_path("truth", truth)
+    truth = None
+    if run.poses_true is not None:  # a run from a log may have no ground truth
+        truth = np.asarray(run.poses_true, dtype=float).reshape(-1, 3)
+        logger.log_path("truth", truth)
     for name, r in locs.items():
         logger.log_path(name, r.poses)
-        logger.log_series(
-            name,
-            steps_idx,
-            position_error_m=metrics.position_errors(r.online_poses, truth),
-            heading_error_rad=metrics.heading_errors(r.online_poses, truth),
-            nees=metrics.nees(r.online_poses, r.online_covariances, truth),
-            nis=r.nis_mean,
-            step_ms=r.step_s * 1e3,
-        )
+        errors = {}
+        if truth is not None:
+            errors = {
+                "position_error_m": metrics.position_errors(r.online_poses, truth),
+                "heading_error_rad": metrics.heading_errors(r.online_poses, truth),
+                "nees": metrics.nees(r.online_poses, r.online_covariances, truth),
+            }
+        logger.log_series(name, steps_idx, **errors, nis=r.nis_mean, step_ms=r.step_s * 1e3)
 
 
-def _start_recording(run: SimulatedRun, estimator: str, record: bool) -> NullLogger:
+def _start_recording(run: RunLike, estimator: str, record: bool) -> NullLogger:
     sc = run.scenario
     if not record:
         return NullLogger()
@@ -445,3 +453,72 @@ def run(
     _record_run(logger, sim, estimator, ordered)
     summary = summarize_run(sim, ordered, list(ordered), primary=estimator)
     return RunResult(sim, estimator, ordered, summary, logger.close())
+
+
+def _log_map(log: RunLog, map_file: str | Path | None) -> tuple[Any, Path]:
+    """The map a log is localized in: the one given, else the log's own."""
+    from graphloc.world.map_io import load_map
+
+    if map_file is None and log.map_file is None:
+        raise GraphlocError(
+            "the log names no map (no 'map' in log.toml): give one (--map MAP)",
+            path=log.file,
+            field="map",
+        )
+    path = Path(map_file if map_file is not None else log.map_file)
+    return load_map(path), path
+
+
+def run_from_log(
+    log: RunLog | str | Path,
+    estimator: str = "isam2",
+    *,
+    map_file: str | Path | None = None,
+    config: EstimatorsConfig | Mapping[str, Any] | None = None,
+    record: bool = True,
+    progress: Any = None,
+) -> RunResult:
+    """Localize a run log (:mod:`graphloc.sensing.run_log`), dead reckoning beside.
+
+    The same as :func:`run` from the log's steps instead of a simulation: a log written by
+    ``graphloc simulate`` gives the direct run's trajectories and figures exactly. Without
+    truth in the log, the error figures are ``None`` and there is no ``truth.tum``.
+
+    Parameters
+    ----------
+    log
+        A :class:`~graphloc.sensing.run_log.RunLog` or a log folder.
+    estimator
+        The estimator to run.
+    map_file
+        The map to localize in (default: the log's).
+    config
+        Estimator settings (see :func:`localize`; default: the log's, else the defaults).
+    record, progress
+        As for :func:`run`.
+
+    Raises
+    ------
+    GraphlocError
+        For a bad log (naming the file, the line and the column), a missing map, an
+        unknown estimator, a graph that cannot be solved.
+    """
+    estimators.check_name(estimator, field="estimator")
+    if not isinstance(log, RunLog):
+        log = read_run_log(log)
+    world_map, map_path = _log_map(log, map_file)
+    logged = build_run(log, world_map, map_path)
+    names = [estimator] + ([BASELINE] if estimator != BASELINE else [])
+    logger = _start_recording(logged, estimator, record)
+    locs = localize_many(
+        logged,
+        names,
+        config=config,
+        logger=logger,
+        primary=estimator,
+        progress=progress,
+    )
+    ordered = {n: locs[n] for n in [BASELINE] + [n for n in names if n != BASELINE]}
+    _record_run(logger, logged, estimator, ordered)
+    summary = summarize_run(logged, ordered, list(ordered), primary=estimator)
+    return RunResult(logged, estimator, ordered, summary, logger.close())

@@ -27,6 +27,7 @@ from graphloc.estimators.localization import Localization
 from graphloc.evaluation import metrics
 from graphloc.measurements import FeatureKind, StepData
 from graphloc.sensing.faults import FaultEvent
+from graphloc.sensing.log_steps import LoggedRun
 from graphloc.sensing.simulation import SimulatedRun
 
 __all__ = [
@@ -73,9 +74,14 @@ class TrajectoryAccuracy:
 
     @classmethod
     def of(
-        cls, poses: np.ndarray, covariances: np.ndarray, poses_true: np.ndarray
+        cls, poses: np.ndarray, covariances: np.ndarray, poses_true: np.ndarray | None
     ) -> TrajectoryAccuracy:
-        """The figures of ``(n, 3)`` world poses with ``(n, 3, 3)`` body-tangent covariances."""
+        """The figures of ``(n, 3)`` world poses with ``(n, 3, 3)`` body-tangent covariances.
+
+        Without true poses (a recorded run with no ground truth) every figure is ``None``.
+        """
+        if poses_true is None:
+            return cls(metrics.EndError(None, None, None), None, None)  # type: ignore[arg-type]
         end = metrics.end_error(poses, poses_true)
         nees = metrics.nees(poses, covariances, poses_true)
         return cls(
@@ -139,8 +145,8 @@ class EstimatorSummary(TrajectoryAccuracy):
     kidnap_steps: tuple[int, ...] = ()
 
     @classmethod
-    def of_localization(cls, loc: Localization, poses_true: np.ndarray) -> EstimatorSummary:
-        """The summary of an estimator's output against the true poses."""
+    def of_localization(cls, loc: Localization, poses_true: np.ndarray | None) -> EstimatorSummary:
+        """The summary of an estimator's output against the true poses (``None``: none)."""
         acc = TrajectoryAccuracy.of(loc.poses, loc.covariances, poses_true)
         t = metrics.timing_stats(loc.step_s)
         online = None
@@ -358,7 +364,7 @@ class RunSummary:
 
 
 def summarize_run(
-    run: SimulatedRun,
+    run: SimulatedRun | LoggedRun,
     localizations: Mapping[str, Localization],
     ordered: Sequence[str],
     primary: str,
@@ -368,7 +374,7 @@ def summarize_run(
     Parameters
     ----------
     run
-        The simulated run (its truth, steps and faults).
+        The simulated run, or a run from a log (its truth, if any, steps and faults).
     localizations
         Each estimator's output, by name.
     ordered
@@ -376,7 +382,9 @@ def summarize_run(
     primary
         The estimator whose association counts are the feature statistics.
     """
-    truth = np.asarray(run.poses_true, dtype=float).reshape(-1, 3)
+    truth = None
+    if run.poses_true is not None:
+        truth = np.asarray(run.poses_true, dtype=float).reshape(-1, 3)
     return RunSummary(
         scenario=run.scenario.name,
         seed=run.scenario.seed,

@@ -35,6 +35,7 @@ from graphloc.evaluation import metrics
 from graphloc.evaluation.run_summary import RunSummary, round_significant
 from graphloc.outputs.report import format_run_table
 from graphloc.outputs.trajectory_io import write_tum
+from graphloc.sensing.log_steps import LoggedRun
 from graphloc.sensing.simulation import SimulatedRun
 
 __all__ = ["dumps_json", "scenario_config", "timing_document", "write_run_folder"]
@@ -89,7 +90,7 @@ def timing_document(localizations: Mapping[str, Localization]) -> dict[str, Any]
 
 def write_run_folder(
     out: Path,
-    run: SimulatedRun,
+    run: SimulatedRun | LoggedRun,
     localizations: Mapping[str, Localization],
     summary: RunSummary,
     *,
@@ -124,8 +125,9 @@ def write_run_folder(
     files: dict[str, Path] = {}
     if recording is not None:
         files["run.rrd"] = write_bytes(out / "run.rrd", recording)
-    truth = np.asarray(run.poses_true, dtype=float).reshape(-1, 3)
-    for name, poses in [("truth", truth)] + [(n, r.poses) for n, r in localizations.items()]:
+    # A run from a log without ground truth has no truth.tum.
+    truth = [] if run.poses_true is None else [("truth", np.asarray(run.poses_true, float))]
+    for name, poses in truth + [(n, r.poses) for n, r in localizations.items()]:
         files[f"{name}.tum"] = write_tum(out / f"{name}.tum", poses)
     table = format_run_table(summary)
     files["summary.json"] = write_text(out / "summary.json", dumps_json(summary.to_dict(timing)))
