@@ -9,6 +9,8 @@ Subcommands (each a thin wrapper over one library function):
   :meth:`~graphloc.sensing.run_log.RunLog.write`;
 - ``graphloc compare [SCENARIO]``: :func:`graphloc.comparison.compare_scenario`
   (:func:`graphloc.comparison.compare`, then the files);
+- ``graphloc import-bag BAG --out LOG``: :func:`graphloc.sensing.bag_import.import_bag`;
+- ``graphloc export-bag RUN --out BAG``: :func:`graphloc.outputs.bag_export.export_run_folder`;
 - ``graphloc replay RUN.rrd``: :func:`graphloc.outputs.replay.replay`;
 - ``graphloc bench [--quick] [--out FILE]``: :func:`graphloc.bench.run_benchmark`.
 
@@ -356,7 +358,140 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-_BAG_COMMANDS: tuple[Callable[[Any], None], ...] = ()
+def _cmd_import_bag(args: argparse.Namespace) -> int:
+    from graphloc.atomic import ensure_writable_dir
+    from graphloc.sensing.bag_import import BagTopics, import_bag
+
+    if len(args.wheel_joints) != 2:
+        raise GraphlocError("give two joint names, LEFT,RIGHT", field="--wheel-joints")
+    topics = BagTopics(
+        scan=args.scan_topic,
+        odom=args.odom_topic,
+        truth=args.truth_topic,
+        bearing=args.bearing_topic,
+        bearing_joint=args.bearing_joint,
+        wheel_joints=(args.wheel_joints[0], args.wheel_joints[1]),
+        wheel_radius_m=args.wheel_radius,
+        wheelbase_m=args.wheelbase,
+    )
+    out = ensure_writable_dir(args.out, field="--out")
+    log = import_bag(args.bag, topics, map_file=args.map, initial_pose=args.initial_pose)
+    files = log.write(out)
+    if not args.quiet:
+        print(f"wrote {out}/: {', '.join(sorted(files))} ({len(log.pings):,} pings)")
+    return EXIT_OK
+
+
+def _cmd_export_bag(args: argparse.Namespace) -> int:
+    from graphloc.outputs.bag_export import export_run_folder
+
+    out = export_run_folder(args.run, args.out, ros=args.ros)
+    if not args.quiet:
+        print(f"wrote {out}")
+    return EXIT_OK
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
+    return value
+
+
+def _finite_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+    if value != value or abs(value) == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be finite, got {text}")
+    return value
+
+
+def _add_import_bag(sub: Any) -> None:
+    from graphloc.sensing.bag_import import DEFAULT_TRUTH_TOPIC, BagTopics
+
+    d = BagTopics()
+    imp = sub.add_parser("import-bag", help="read a ROS 1 or ROS 2 bag into a run log")
+    imp.add_argument("bag", type=Path, metavar="BAG", help="a ROS 1 .bag file or ROS 2 bag folder")
+    imp.add_argument("--out", type=Path, required=True, metavar="LOG", help="the log folder")
+    imp.add_argument(
+        "--scan-topic",
+        default=d.scan,
+        metavar="TOPIC",
+        help=f"LaserScan or Range topic (default {d.scan})",
+    )
+    imp.add_argument(
+        "--odom-topic",
+        default=d.odom,
+        metavar="TOPIC",
+        help=f"Odometry or wheel JointState topic (default {d.odom})",
+    )
+    imp.add_argument(
+        "--truth-topic",
+        metavar="TOPIC",
+        help=f"PoseStamped ground truth (default {DEFAULT_TRUTH_TOPIC}, if the bag has it)",
+    )
+    imp.add_argument(
+        "--bearing-topic",
+        default=d.bearing,
+        metavar="TOPIC",
+        help=f"JointState with the transducer's bearing, for Range pings (default {d.bearing})",
+    )
+    imp.add_argument(
+        "--bearing-joint",
+        default=d.bearing_joint,
+        metavar="NAME",
+        help=f"the transducer's joint (default {d.bearing_joint})",
+    )
+    imp.add_argument(
+        "--wheel-joints",
+        type=lambda t: t.split(","),
+        default=list(d.wheel_joints),
+        metavar="LEFT,RIGHT",
+        help=f"wheel joints, for JointState odometry (default {','.join(d.wheel_joints)})",
+    )
+    imp.add_argument(
+        "--wheel-radius",
+        type=_positive_float,
+        default=d.wheel_radius_m,
+        metavar="M",
+        help=f"wheel radius, metres (default {d.wheel_radius_m})",
+    )
+    imp.add_argument(
+        "--wheelbase",
+        type=_positive_float,
+        default=d.wheelbase_m,
+        metavar="M",
+        help=f"distance between the wheels, metres (default {d.wheelbase_m})",
+    )
+    imp.add_argument("--map", type=Path, metavar="MAP", help="the map, copied into the log")
+    imp.add_argument(
+        "--initial-pose",
+        type=_finite_float,
+        nargs=3,
+        metavar=("X", "Y", "THETA"),
+        help="start pose, metres and radians (default: the first true, else odometry, pose)",
+    )
+    imp.add_argument("--quiet", "-q", action="store_true", help="no file list")
+    imp.set_defaults(handler=_cmd_import_bag)
+
+
+def _add_export_bag(sub: Any) -> None:
+    exp = sub.add_parser("export-bag", help="a run folder's estimates as a ROS bag")
+    exp.add_argument("run", type=Path, metavar="RUN", help="a run folder (graphloc run --out)")
+    exp.add_argument("--out", type=Path, required=True, metavar="BAG", help="the bag to write")
+    exp.add_argument(
+        "--ros", type=int, choices=(1, 2), default=2, help="ROS 1 .bag or ROS 2 folder (default 2)"
+    )
+    exp.add_argument("--quiet", "-q", action="store_true", help="no file name")
+    exp.set_defaults(handler=_cmd_export_bag)
+
+
+_BAG_COMMANDS: tuple[Callable[[Any], None], ...] = (_add_import_bag, _add_export_bag)
 
 
 def _fail(message: str, code: int = EXIT_USAGE) -> int:

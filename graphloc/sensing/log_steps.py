@@ -3,7 +3,8 @@
 **Sweeps.** A step is one sweep. With a ``sweep`` column in ``pings.csv`` the sweeps are
 delimited explicitly (consecutive integers, in time order); without it, a sweep is the
 pings between two stops, i.e. a run of consecutive pings with no odometry row between
-them. A sweep's time ``t_k`` is its first ping's.
+them that moves the robot (by more than :data:`MOTION_EPS`; a stop's rows do not). A
+sweep's time ``t_k`` is its first ping's.
 
 **Increments.** Step ``k ≥ 1`` gets the odometry rows with ``t_{k−1} < t ≤ t_k``, composed
 in order. Increment rows ``(Δ_i, Σ_i)`` (Pose2 between consecutive poses, covariance in
@@ -47,6 +48,7 @@ __all__ = [
     "build_run",
     "compose_increments_cov",
     "log_of_simulated",
+    "motion_times",
     "sweep_bounds",
     "truth_at",
     "wheel_increment",
@@ -135,15 +137,32 @@ def sweep_bounds(
     sweep
         The explicit sweep column (checked consecutive by the reader), or ``None``.
     ping_time_s, odom_time_s
-        Non-decreasing times of the pings and of the odometry rows.
+        Non-decreasing times of the pings and of the odometry rows that move the robot
+        (:func:`motion_times`).
     """
     if sweep is not None:
         cuts = np.flatnonzero(np.diff(sweep)) + 1
     else:
-        # Pings i and i+1 are in different sweeps when an odometry row lies between them.
+        # Pings i and i+1 are in different sweeps when the robot moved between them.
         moved = np.searchsorted(odom_time_s, ping_time_s, side="left")
         cuts = np.flatnonzero(np.diff(moved)) + 1
     return np.concatenate([[0], cuts, [len(ping_time_s)]]).astype(np.int64)
+
+
+#: An odometry row moves the robot when it changes a coordinate by more than this (m, rad).
+MOTION_EPS = 1e-9
+
+
+def motion_times(o: OdometryRows) -> np.ndarray:
+    """The times of the odometry rows that move the robot (a stop's rows do not)."""
+    if o.form == "wheels":
+        assert o.right_m is not None and o.left_m is not None
+        moved = np.abs(np.diff(o.right_m, prepend=o.right_m[:1])) > MOTION_EPS
+        moved |= np.abs(np.diff(o.left_m, prepend=o.left_m[:1])) > MOTION_EPS
+    else:
+        assert o.delta is not None
+        moved = np.any(np.abs(o.delta) > MOTION_EPS, axis=1)
+    return o.time_s[moved]
 
 
 def compose_increments_cov(
@@ -306,7 +325,7 @@ def build_run(
     from graphloc.sensing.features import extract_features  # the sonar stack loads on use
 
     p = log.pings
-    bounds = sweep_bounds(p.sweep, p.time_s, log.odometry.time_s)
+    bounds = sweep_bounds(p.sweep, p.time_s, motion_times(log.odometry))
     sweep_time = p.time_s[bounds[:-1]]
     increments = _increments(log, sweep_time)
     _check_increments(increments, _table_path(log, "odometry.csv"))
