@@ -18,7 +18,7 @@ def _store(ros: int):
 
 def _header(store, t: float, frame: str):
     T = store.types
-    sec = int(math.floor(t))
+    sec = math.floor(t)
     kw = {"seq": 0} if "seq" in T["std_msgs/msg/Header"].__dataclass_fields__ else {}
     stamp = T["builtin_interfaces/msg/Time"](sec=sec, nanosec=round((t - sec) * 1e9))
     return T["std_msgs/msg/Header"](**kw, stamp=stamp, frame_id=frame)

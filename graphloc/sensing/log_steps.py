@@ -226,7 +226,8 @@ def truth_at(
     if np.any(gap > TRUTH_MAX_GAP_S):
         k = int(np.flatnonzero(gap > TRUTH_MAX_GAP_S)[0])
         raise GraphlocError(
-            f"no true pose within {TRUTH_MAX_GAP_S} s of sweep {k} (t = {sweep_time_s[k]!r} s)",
+            f"no true pose within {TRUTH_MAX_GAP_S} s of sweep {k} "
+            f"(t = {float(sweep_time_s[k])!r} s)",
             path=path,
         )
     return truth_poses[j]
@@ -267,7 +268,7 @@ def _increments(log: RunLog, sweep_time_s: np.ndarray) -> list[OdometryIncrement
             if b - first < 2:
                 raise GraphlocError(
                     f"no wheel reading between sweep {k - 1} and sweep {k} "
-                    f"(t = {sweep_time_s[k - 1]!r} to {sweep_time_s[k]!r} s)",
+                    f"(t = {float(sweep_time_s[k - 1])!r} to {float(sweep_time_s[k])!r} s)",
                     path=path,
                 )
             out.append(wheel_increment(o.right_m[first:b], o.left_m[first:b], o.wheels))
@@ -275,7 +276,7 @@ def _increments(log: RunLog, sweep_time_s: np.ndarray) -> list[OdometryIncrement
         if b == a:
             raise GraphlocError(
                 f"no odometry row between sweep {k - 1} and sweep {k} "
-                f"(t = {sweep_time_s[k - 1]!r} to {sweep_time_s[k]!r} s)",
+                f"(t = {float(sweep_time_s[k - 1])!r} to {float(sweep_time_s[k])!r} s)",
                 path=path,
             )
         assert o.delta is not None and o.covariance is not None and o.distance_m is not None

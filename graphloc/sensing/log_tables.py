@@ -14,7 +14,8 @@ a log written and read again holds the same numbers bit for bit.
 ``qz = sin(θ/2), qw = cos(θ/2)``, and ``2 atan2(qz, qw)`` need not give back the very same
 double ``θ``. :func:`format_truth` moves ``qz`` and ``qw`` by a few units in the last place
 (the quaternion stays unit to 1e-16) until it does, so the file is plain TUM for ``evo``
-and still carries the truth exactly.
+and still carries the truth exactly (every heading but those below about 1e-300 rad, whose
+half is subnormal).
 """
 
 from __future__ import annotations

@@ -272,7 +272,11 @@ def _check_non_decreasing(t: tables.Table, column: str, values: np.ndarray) -> N
     back = np.flatnonzero(np.diff(values) < 0)
     if back.size:
         k = int(back[0]) + 1
-        raise t.fail(k, column, f"time goes backwards ({values[k]!r} s after {values[k - 1]!r} s)")
+        raise t.fail(
+            k,
+            column,
+            f"time goes backwards ({float(values[k])!r} s after {float(values[k - 1])!r} s)",
+        )
 
 
 def _string(doc: dict[str, Any], key: str, path: Path, default: str | None = None) -> str:
@@ -391,7 +395,9 @@ def _read_pings(path: Path, units: dict[str, str], sonar: SonarConfig) -> Pings:
     orphan = no_echo & (amp > 0)
     if orphan.any():
         k = int(np.flatnonzero(orphan)[0])
-        raise t.fail(k, "amplitude", f"is {amp[k]!r} on a ping with no echo (range {rng[k]!r})")
+        raise t.fail(
+            k, "amplitude", f"is {float(amp[k])!r} on a ping with no echo (range {float(rng[k])!r})"
+        )
     rng = np.where(no_echo, np.nan, rng)
     sweep = None
     if "sweep" in c:
