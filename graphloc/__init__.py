@@ -35,6 +35,7 @@ from graphloc.runner import RunResult as RunResult
 from graphloc.runner import bundled_scenarios as bundled_scenarios
 from graphloc.runner import localize as localize
 from graphloc.runner import run as run
+from graphloc.runner import run_from_log as run_from_log
 from graphloc.runner import simulate as simulate
 from graphloc.sensing.simulation import SimulatedRun as SimulatedRun
 from graphloc.world.map_io import load_map as load_map
@@ -62,5 +63,6 @@ __all__ = [
     "localize",
     "metrics",
     "run",
+    "run_from_log",
     "simulate",
 ]

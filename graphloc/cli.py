@@ -3,9 +3,14 @@
 Subcommands (each a thin wrapper over one library function):
 
 - ``graphloc run [SCENARIO]``: :func:`graphloc.runner.run`, then
-  :meth:`~graphloc.runner.RunResult.write`;
+  :meth:`~graphloc.runner.RunResult.write`; ``graphloc run --log LOG``:
+  :func:`graphloc.runner.run_from_log`, then the same;
+- ``graphloc simulate [SCENARIO] --out LOG``: :func:`graphloc.runner.simulate`, then
+  :meth:`~graphloc.sensing.run_log.RunLog.write`;
 - ``graphloc compare [SCENARIO]``: :func:`graphloc.comparison.compare_scenario`
   (:func:`graphloc.comparison.compare`, then the files);
+- ``graphloc import-bag BAG --out LOG``: :func:`graphloc.sensing.bag_import.import_bag`;
+- ``graphloc export-bag RUN --out BAG``: :func:`graphloc.outputs.bag_export.export_run_folder`;
 - ``graphloc replay RUN.rrd``: :func:`graphloc.outputs.replay.replay`;
 - ``graphloc bench [--quick] [--out FILE]``: :func:`graphloc.bench.run_benchmark`.
 
@@ -93,6 +98,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from graphloc.runner import resolve_scenario, run
 
     check_name(args.estimator, field="--estimator")
+    if args.log is not None:
+        return _run_log(args)
+    if args.map is not None:
+        raise GraphlocError("--map goes with --log (a scenario names its own map)", field="--map")
     scenario = resolve_scenario(args.scenario)
     seed = scenario.seed if args.seed is None else args.seed
     out = args.out or Path("runs") / f"{scenario.name}-{args.estimator}-{seed}"
@@ -103,6 +112,46 @@ def _cmd_run(args: argparse.Namespace) -> int:
     print(result.table)
     if not args.quiet:
         print(f"\nwrote {out}/: {', '.join(sorted(files))}")
+    return EXIT_OK
+
+
+def _run_log(args: argparse.Namespace) -> int:
+    from graphloc.atomic import ensure_writable_dir
+    from graphloc.runner import run_from_log
+    from graphloc.sensing.run_log import read_run_log
+
+    if args.scenario is not None:
+        raise GraphlocError("give a SCENARIO or --log LOG, not both", field="--log")
+    if args.seed is not None:
+        raise GraphlocError("a log is one recorded run: it takes no --seed", field="--seed")
+    log = read_run_log(args.log)
+    seed = 0 if log.seed is None else log.seed
+    out = args.out or Path("runs") / f"{log.name}-{args.estimator}-{seed}"
+    out = ensure_writable_dir(out, field="--out")
+    with _progress_bar(not args.quiet, f"{log.name} {args.estimator}") as bar:
+        result = run_from_log(
+            log, args.estimator, map_file=args.map, record=not args.no_rerun, progress=bar
+        )
+    files = result.write(out, timing=not args.no_timing)
+    print(result.table)
+    if not args.quiet:
+        print(f"\nwrote {out}/: {', '.join(sorted(files))}")
+    return EXIT_OK
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from graphloc.atomic import ensure_writable_dir
+    from graphloc.runner import simulate
+    from graphloc.sensing.log_steps import log_of_simulated
+
+    out = ensure_writable_dir(args.out, field="--out")
+    log = log_of_simulated(simulate(args.scenario, args.seed))
+    files = log.write(out)
+    if not args.quiet:
+        print(
+            f"wrote {out}/: {', '.join(sorted(files))} ({len(log.pings):,} pings, "
+            f"{int(log.pings.sweep[-1]) + 1 if log.pings.sweep is not None else 0} sweeps)"
+        )
     return EXIT_OK
 
 
@@ -185,6 +234,16 @@ def _add_run(sub: Any) -> None:
         metavar="DIR",
         help="output folder (default: runs/<scenario>-<estimator>-<seed>)",
     )
+    run.add_argument(
+        "--log",
+        type=Path,
+        metavar="LOG",
+        help="localize a run log folder (graphloc simulate --out, graphloc import-bag) "
+        "instead of simulating a scenario",
+    )
+    run.add_argument(
+        "--map", type=Path, metavar="MAP", help="with --log: the map file (default: the log's)"
+    )
     run.add_argument("--no-rerun", action="store_true", help="do not write run.rrd")
     run.add_argument(
         "--no-timing",
@@ -193,6 +252,20 @@ def _add_run(sub: Any) -> None:
     )
     run.add_argument("--quiet", "-q", action="store_true", help="no progress bar, no file list")
     run.set_defaults(handler=_cmd_run)
+
+
+def _add_simulate(sub: Any) -> None:
+    sim = sub.add_parser("simulate", help="simulate one run of a scenario, write it as a run log")
+    _add_scenario(sim)
+    sim.add_argument(
+        "--seed",
+        type=_non_negative_int,
+        metavar="N",
+        help="seed of the run (default: the scenario's)",
+    )
+    sim.add_argument("--out", type=Path, required=True, metavar="LOG", help="the log folder")
+    sim.add_argument("--quiet", "-q", action="store_true", help="no file list")
+    sim.set_defaults(handler=_cmd_simulate)
 
 
 def _add_scenario(parser: argparse.ArgumentParser) -> None:
@@ -280,9 +353,145 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"graphloc {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
-    for add in (_add_run, _add_compare, _add_replay, _add_bench):
+    for add in (_add_run, _add_simulate, _add_compare, _add_replay, _add_bench, *_BAG_COMMANDS):
         add(sub)
     return parser
+
+
+def _cmd_import_bag(args: argparse.Namespace) -> int:
+    from graphloc.atomic import ensure_writable_dir
+    from graphloc.sensing.bag_import import BagTopics, import_bag
+
+    if len(args.wheel_joints) != 2:
+        raise GraphlocError("give two joint names, LEFT,RIGHT", field="--wheel-joints")
+    topics = BagTopics(
+        scan=args.scan_topic,
+        odom=args.odom_topic,
+        truth=args.truth_topic,
+        bearing=args.bearing_topic,
+        bearing_joint=args.bearing_joint,
+        wheel_joints=(args.wheel_joints[0], args.wheel_joints[1]),
+        wheel_radius_m=args.wheel_radius,
+        wheelbase_m=args.wheelbase,
+    )
+    out = ensure_writable_dir(args.out, field="--out")
+    log = import_bag(args.bag, topics, map_file=args.map, initial_pose=args.initial_pose)
+    files = log.write(out)
+    if not args.quiet:
+        print(f"wrote {out}/: {', '.join(sorted(files))} ({len(log.pings):,} pings)")
+    return EXIT_OK
+
+
+def _cmd_export_bag(args: argparse.Namespace) -> int:
+    from graphloc.outputs.bag_export import export_run_folder
+
+    out = export_run_folder(args.run, args.out, ros=args.ros)
+    if not args.quiet:
+        print(f"wrote {out}")
+    return EXIT_OK
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
+    return value
+
+
+def _finite_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+    if value != value or abs(value) == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be finite, got {text}")
+    return value
+
+
+def _add_import_bag(sub: Any) -> None:
+    from graphloc.sensing.bag_import import DEFAULT_TRUTH_TOPIC, BagTopics
+
+    d = BagTopics()
+    imp = sub.add_parser("import-bag", help="read a ROS 1 or ROS 2 bag into a run log")
+    imp.add_argument("bag", type=Path, metavar="BAG", help="a ROS 1 .bag file or ROS 2 bag folder")
+    imp.add_argument("--out", type=Path, required=True, metavar="LOG", help="the log folder")
+    imp.add_argument(
+        "--scan-topic",
+        default=d.scan,
+        metavar="TOPIC",
+        help=f"LaserScan or Range topic (default {d.scan})",
+    )
+    imp.add_argument(
+        "--odom-topic",
+        default=d.odom,
+        metavar="TOPIC",
+        help=f"Odometry or wheel JointState topic (default {d.odom})",
+    )
+    imp.add_argument(
+        "--truth-topic",
+        metavar="TOPIC",
+        help=f"PoseStamped ground truth (default {DEFAULT_TRUTH_TOPIC}, if the bag has it)",
+    )
+    imp.add_argument(
+        "--bearing-topic",
+        default=d.bearing,
+        metavar="TOPIC",
+        help=f"JointState with the transducer's bearing, for Range pings (default {d.bearing})",
+    )
+    imp.add_argument(
+        "--bearing-joint",
+        default=d.bearing_joint,
+        metavar="NAME",
+        help=f"the transducer's joint (default {d.bearing_joint})",
+    )
+    imp.add_argument(
+        "--wheel-joints",
+        type=lambda t: t.split(","),
+        default=list(d.wheel_joints),
+        metavar="LEFT,RIGHT",
+        help=f"wheel joints, for JointState odometry (default {','.join(d.wheel_joints)})",
+    )
+    imp.add_argument(
+        "--wheel-radius",
+        type=_positive_float,
+        default=d.wheel_radius_m,
+        metavar="M",
+        help=f"wheel radius, metres (default {d.wheel_radius_m})",
+    )
+    imp.add_argument(
+        "--wheelbase",
+        type=_positive_float,
+        default=d.wheelbase_m,
+        metavar="M",
+        help=f"distance between the wheels, metres (default {d.wheelbase_m})",
+    )
+    imp.add_argument("--map", type=Path, metavar="MAP", help="the map, copied into the log")
+    imp.add_argument(
+        "--initial-pose",
+        type=_finite_float,
+        nargs=3,
+        metavar=("X", "Y", "THETA"),
+        help="start pose, metres and radians (default: the first true, else odometry, pose)",
+    )
+    imp.add_argument("--quiet", "-q", action="store_true", help="no file list")
+    imp.set_defaults(handler=_cmd_import_bag)
+
+
+def _add_export_bag(sub: Any) -> None:
+    exp = sub.add_parser("export-bag", help="a run folder's estimates as a ROS bag")
+    exp.add_argument("run", type=Path, metavar="RUN", help="a run folder (graphloc run --out)")
+    exp.add_argument("--out", type=Path, required=True, metavar="BAG", help="the bag to write")
+    exp.add_argument(
+        "--ros", type=int, choices=(1, 2), default=2, help="ROS 1 .bag or ROS 2 folder (default 2)"
+    )
+    exp.add_argument("--quiet", "-q", action="store_true", help="no file name")
+    exp.set_defaults(handler=_cmd_export_bag)
+
+
+_BAG_COMMANDS: tuple[Callable[[Any], None], ...] = (_add_import_bag, _add_export_bag)
 
 
 def _fail(message: str, code: int = EXIT_USAGE) -> int:

@@ -426,9 +426,13 @@ def suspect_settings(scenario: Scenario) -> str:
     off: dict[str, tuple[float, float]] = {}
     for key in keys:
         section, field = key.split(".")
+        if sections[section][0] is None:  # a run from a log has no planned path
+            continue
         value = abs(float(getattr(sections[section][0], field)))
         typical = _TYPICAL.get(key) or abs(float(getattr(sections[section][1], field)))
-        if key.startswith("faults.") and scenario.faults.slip_step <= 0:
+        if key.startswith("faults.") and (
+            scenario.faults is None or scenario.faults.slip_step <= 0
+        ):
             continue  # the slip is off
         if value > 0 and typical > 0:
             # Variances per metre (k) count by their square root: a standard deviation.
