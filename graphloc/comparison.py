@@ -19,7 +19,9 @@ finished is lost, a rerun into the same folder with the same settings and
 written from the trials that finished.
 
 Each trial's record (:func:`run_trial`) holds per estimator the end errors, the ATE, the
-mean NEES and the per-step position errors and NEES; the Cramér–Rao bound of batch
+mean NEES and the per-step position errors and NEES (and, for an estimator that held the
+odometry's calibration as a state, its ``odometry_calibration`` {``estimate``, ``sigma``,
+``truth``}); the Cramér–Rao bound of batch
 smoothing on the run (``cramer_rao_batch``: the predicted position RMSE over all poses,
 ``sqrt(mean_k tr P_k)``, and at the end, from the information matrix at the true poses, see
 :func:`graphloc.estimators.batch.cramer_rao_bound`); per-step wall time (median, p99) and
@@ -47,7 +49,9 @@ from graphloc.evaluation.aggregation import aggregate
 from graphloc.evaluation.comparison_results import ComparisonSummary
 from graphloc.evaluation.run_summary import (
     FeatureStatistics,
+    OdometryCalibration,
     TrajectoryAccuracy,
+    calibration_truth,
     round_significant,
 )
 from graphloc.outputs.figures import comparison_figures
@@ -106,6 +110,7 @@ def run_trial(
     record: dict[str, Any] = {"trial": trial, "seed": seed, "steps": len(run.steps)}
     record["distance_m"] = _r(float(np.sum(np.hypot(*np.diff(truth[:, :2], axis=0).T))))
     ests: dict[str, Any] = {}
+    c_true = calibration_truth(scenario.odometry)
     for name, r in runs.items():
         variants = [(name, r.poses, r.covariances)]
         if name in _ONLINE and not np.array_equal(r.poses, r.online_poses):
@@ -119,6 +124,10 @@ def run_trial(
             block["finish_ms"] = _r(r.finish_s * 1e3, 4)
             if r.kidnap_steps:
                 block["kidnap_steps"] = list(r.kidnap_steps)
+            if r.calibration is not None and key == name:
+                block["odometry_calibration"] = OdometryCalibration.of(
+                    r.calibration, r.calibration_covariance, c_true
+                ).to_dict()
             ests[key] = block
     record["estimators"] = ests
     if "batch" in names:

@@ -27,6 +27,7 @@ __all__ = [
     "OdometryConfig",
     "PathConfig",
     "SonarConfig",
+    "check_calibration_prior",
 ]
 
 #: Most bearings a sweep may have (0.01° steps).
@@ -384,6 +385,13 @@ class EstimatorsConfig:
     recovery_sigma_xy_m, recovery_sigma_theta_deg
         A suspicious step is re-associated with the odometry noise inflated by these
         standard deviations (a wheel slip the odometry did not see); both 0: off.
+    calibrate_odometry
+        ``true``: the estimators estimate the odometry's scale errors
+        ``c = [e_R, e_L, e_b]`` (wheel radii, wheelbase) as states, with a prior from
+        ``odometry.calibration_sigma_radius`` and ``calibration_sigma_wheelbase``: the
+        graph estimators hold one variable ``c`` linked to every odometry factor, the EKF
+        a six-dimensional state (see ``factors.odometry_factors``); the increments'
+        covariance then leaves out the term those sigmas otherwise add to it. A bool.
     """
 
     gate_probability: float = 0.99
@@ -404,9 +412,16 @@ class EstimatorsConfig:
     kidnap_steps: int = 3
     recovery_sigma_xy_m: float = 0.2
     recovery_sigma_theta_deg: float = 10.0
+    calibrate_odometry: bool = False
 
     def __post_init__(self) -> None:
         _probability("gate_probability", self.gate_probability, open_interval=True)
+        if not isinstance(self.calibrate_odometry, bool | np.bool_):
+            raise FieldError(
+                "calibrate_odometry",
+                f"must be true or false, got {type(self.calibrate_odometry).__name__} "
+                f"{self.calibrate_odometry!r}",
+            )
         _non_negative("ambiguity_margin", self.ambiguity_margin)
         _non_negative("visibility_margin_m", self.visibility_margin_m)
         if self.robust_kernel not in ("none", "huber", "cauchy"):
@@ -554,3 +569,24 @@ class FaultsConfig:
             or (self.slip_step > 0 and (self.slip_m != 0 or self.slip_rad != 0))
             or self.kidnap_step > 0
         )
+
+
+def check_calibration_prior(odometry: OdometryConfig, estimators: EstimatorsConfig) -> None:
+    """Refuse ``calibrate_odometry`` with a calibration sigma of 0.
+
+    The calibration state's prior is ``diag(σ_r², σ_r², σ_b²)``: both sigmas must be > 0.
+
+    Raises
+    ------
+    FieldError
+        Naming ``odometry.calibration_sigma_radius`` or ``calibration_sigma_wheelbase``.
+    """
+    if not estimators.calibrate_odometry:
+        return
+    for name in ("calibration_sigma_radius", "calibration_sigma_wheelbase"):
+        if not getattr(odometry, name) > 0:
+            raise FieldError(
+                f"odometry.{name}",
+                f"must be > 0 when estimators.calibrate_odometry is true (the prior of the "
+                f"calibration state), got {getattr(odometry, name)}",
+            )

@@ -50,11 +50,26 @@ class OdometryIncrement:
         ``[dx, dy, dθ]`` (the noise a ``BetweenFactorPose2`` takes).
     distance_m
         Distance travelled by the robot's centre (for reporting).
+    calibration_jacobian
+        ``J_e``, 3x3: how ``delta`` (in the same tangent as ``covariance``) moves with the
+        robot's wheel-radius and wheelbase scale errors ``c = [e_R, e_L, e_b]`` at 0
+        (``graphloc.world.motion``); what an odometry factor on ``c`` needs. ``None``: the
+        increment says nothing about ``c``.
+    calibration_covariance
+        3x3 prior covariance of ``c`` (``diag(σ_r², σ_r², σ_b²)`` from the odometry's
+        calibration sigmas), ``None`` when unknown.
+    random_covariance
+        3x3 covariance of the random error alone: ``covariance`` without the term the
+        calibration sigmas add to it (``J_e Σ_c J_eᵀ``), the noise of an odometry factor
+        that estimates ``c``. ``None``: the same as ``covariance``.
     """
 
     delta: np.ndarray
     covariance: np.ndarray
     distance_m: float = 0.0
+    calibration_jacobian: np.ndarray | None = None
+    calibration_covariance: np.ndarray | None = None
+    random_covariance: np.ndarray | None = None
 
     @cached_property
     def pose(self) -> gtsam.Pose2:

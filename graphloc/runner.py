@@ -191,6 +191,8 @@ class _Track:
             n_ambiguous=counts[:, 2].copy(),
             nis_mean=np.asarray(self.nis_mean, dtype=float),
             kidnap_steps=tuple(getattr(trajectory, "kidnap_steps", ())),
+            calibration=getattr(trajectory, "calibration", None),
+            calibration_covariance=getattr(trajectory, "calibration_covariance", None),
         )
 
 

@@ -40,11 +40,13 @@ from numpy.typing import ArrayLike
 
 from graphloc.association.gate import Association, associate, gate_threshold
 from graphloc.config import EstimatorsConfig, SonarConfig
+from graphloc.errors import GraphlocError
 from graphloc.estimators.kidnap import KidnapMonitor
 from graphloc.estimators.prediction import (
     check_state,
     odometry_covariance,
     pose_to_array,
+    predict_calibrated,
     predict_pose,
 )
 from graphloc.measurements import StepData
@@ -137,6 +139,9 @@ class Prediction:
     raw_association
         The association of the un-inflated prediction, the one the kidnap test sees: the
         same object as ``association`` unless ``recovered``.
+    joint_covariance
+        ``(6, 6)`` covariance of the predicted ``[x, c]`` when the odometry's calibration
+        ``c`` is a state (``covariance`` is its pose block), ``None`` otherwise.
     """
 
     pose: gtsam.Pose2
@@ -145,6 +150,7 @@ class Prediction:
     association: Association
     recovered: bool
     raw_association: Association
+    joint_covariance: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -193,6 +199,10 @@ class Trajectory:
     map_lines
         ``(n_walls, 2)`` ``[α_W, ρ_W]`` of every wall after refinement when the map lines
         were variables (the map's own lines for walls never seen); ``None`` otherwise.
+    calibration, calibration_covariance
+        ``(3,)`` the estimate of the odometry's scale errors ``c = [e_R, e_L, e_b]`` and
+        its ``(3, 3)`` covariance when they were states (``calibrate_odometry``), at the
+        end of the run (smoothed for the smoothers); ``None`` otherwise.
     """
 
     name: str
@@ -201,6 +211,8 @@ class Trajectory:
     covariances: np.ndarray
     kidnap_steps: tuple[int, ...] = ()
     map_lines: np.ndarray | None = None
+    calibration: np.ndarray | None = None
+    calibration_covariance: np.ndarray | None = None
 
 
 def _pose_array(pose_world: ArrayLike, estimator: str) -> np.ndarray:
@@ -302,6 +314,10 @@ class Estimator(abc.ABC):
         self._initialized = True
         self._n = 0
         self._rows.clear()
+        # The odometry's calibration c and the (6, 6) covariance of [newest pose, c], once
+        # c is a state (calibrate_odometry, from the first increment that carries J_e).
+        self.calibration: np.ndarray | None = None
+        self.joint_P: np.ndarray | None = None
         self.kidnap = KidnapMonitor(self.config.kidnap_nis_threshold, self.config.kidnap_steps)
         self._reset()
 
@@ -356,9 +372,19 @@ class Estimator(abc.ABC):
         return self._trajectory(rows[:, 1:4].copy(), rows[:, 4:].copy())
 
     def _trajectory(
-        self, poses: np.ndarray, covariances: np.ndarray, map_lines: np.ndarray | None = None
+        self,
+        poses: np.ndarray,
+        covariances: np.ndarray,
+        map_lines: np.ndarray | None = None,
+        calibration: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> Trajectory:
-        """This run's :class:`Trajectory` from ``(n, 3)`` poses and body-tangent covariances."""
+        """This run's :class:`Trajectory` from ``(n, 3)`` poses and body-tangent covariances.
+
+        ``calibration``: the final ``(ĉ, covariance)`` (default: the online one, if any).
+        """
+        if calibration is None and self.calibration is not None:
+            calibration = (self.calibration, self.joint_P[3:, 3:])
+        c, c_cov = (None, None) if calibration is None else calibration
         return Trajectory(
             self.name,
             self.step_indices(),
@@ -366,7 +392,39 @@ class Estimator(abc.ABC):
             covariances.reshape(-1, 3, 3),
             tuple(self.kidnap.detected),
             map_lines,
+            None if c is None else np.array(c, dtype=float).reshape(3),
+            None if c_cov is None else np.array(c_cov, dtype=float).reshape(3, 3),
         )
+
+    def _calibration_prior(self, data: StepData) -> np.ndarray | None:
+        """``Σ_c`` when this step starts estimating the calibration ``c``, else ``None``.
+
+        That is the first step whose increment carries a calibration Jacobian and prior,
+        with ``calibrate_odometry`` on and ``c`` not yet a state.
+
+        Raises
+        ------
+        GraphlocError
+            On a prior that is not a finite positive-definite 3x3 (a calibration sigma of 0).
+        """
+        odo = data.odometry
+        if (
+            not self.config.calibrate_odometry
+            or self.calibration is not None
+            or odo is None
+            or odo.calibration_jacobian is None
+            or odo.calibration_covariance is None
+        ):
+            return None
+        prior = np.asarray(odo.calibration_covariance, dtype=float).reshape(3, 3)
+        prior = 0.5 * (prior + prior.T)
+        if not (np.isfinite(prior).all() and np.linalg.eigvalsh(prior).min() > 0.0):
+            raise GraphlocError(
+                "must be > 0 (with calibration_sigma_wheelbase) when "
+                "estimators.calibrate_odometry is true: the calibration's prior needs both",
+                field="odometry.calibration_sigma_radius",
+            )
+        return prior
 
     def step_indices(self) -> np.ndarray:
         """``(n,)`` the indices of the steps taken."""
@@ -401,6 +459,8 @@ class Estimator(abc.ABC):
         if data.odometry is None:
             assoc = self._associate(data, pose, P)
             return Prediction(pose, P, None, assoc, False, assoc)
+        if self.calibration is not None:
+            return self._predict_calibrated(data, pose)
         Q = odometry_covariance(data.odometry)
         pose_pred, P_pred = predict_pose(pose, P, data.odometry, Q)
         assoc = self._associate(data, pose_pred, P_pred)
@@ -411,6 +471,21 @@ class Estimator(abc.ABC):
             if wide.n_accepted and not self.kidnap.suspicious(wide, stack):
                 return Prediction(pose_pred, P_wide, Q + self.recovery_boost, wide, True, assoc)
         return Prediction(pose_pred, P_pred, Q, assoc, False, assoc)
+
+    def _predict_calibrated(self, data: StepData, pose: gtsam.Pose2) -> Prediction:
+        """:meth:`_predict_and_associate` with ``[x, c]`` (``self.calibration``, ``joint_P``)."""
+        Q = odometry_covariance(data.odometry, random_only=True)
+        c, P6 = self.calibration, self.joint_P
+        pose_pred, P6_pred = predict_calibrated(pose, c, P6, data.odometry, Q)
+        assoc = self._associate(data, pose_pred, P6_pred[:3, :3])
+        stack = data.feature_stack
+        if self.recovery_boost is not None and self.kidnap.suspicious(assoc, stack):
+            Q_wide = Q + self.recovery_boost
+            _, P6_wide = predict_calibrated(pose, c, P6, data.odometry, Q_wide)
+            wide = self._associate(data, pose_pred, P6_wide[:3, :3])
+            if wide.n_accepted and not self.kidnap.suspicious(wide, stack):
+                return Prediction(pose_pred, P6_wide[:3, :3], Q_wide, wide, True, assoc, P6_wide)
+        return Prediction(pose_pred, P6_pred[:3, :3], Q, assoc, False, assoc, P6_pred)
 
     @abc.abstractmethod
     def _reset(self) -> None:

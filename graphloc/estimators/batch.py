@@ -35,7 +35,7 @@ from graphloc.config import EstimatorsConfig, SonarConfig
 from graphloc.errors import GraphlocError
 from graphloc.estimators.base import StepUpdate, Trajectory
 from graphloc.estimators.deep_stack import with_deep_stack
-from graphloc.estimators.graph import StepGraphBuilder, X
+from graphloc.estimators.graph import CALIBRATION_KEY, StepGraphBuilder, X
 from graphloc.estimators.isam2 import Isam2Estimator
 from graphloc.estimators.prediction import pose_to_array
 from graphloc.measurements import StepData
@@ -134,6 +134,8 @@ class BatchEstimator(Isam2Estimator):
         # Gauss–Newton starts the pose at the online estimate as the step reports it
         # ([x, y, θ]), not at the prediction iSAM2 was given.
         self.values.update(X(self._n), gtsam.Pose2(*pose_to_array(update.pose).tolist()))
+        if self.calibration is not None:
+            self.values.update(CALIBRATION_KEY, np.asarray(self.calibration, dtype=float))
         return update
 
     def finish(self) -> Trajectory:
@@ -144,9 +146,15 @@ class BatchEstimator(Isam2Estimator):
 
     def _smooth(self) -> Trajectory:
         self.values, self.iterations = gauss_newton(self.graph, self.values)
+        calibration = None
         try:
             marginals = gtsam.Marginals(self.graph, self.values)
             covs = np.array([marginals.marginalCovariance(X(i)) for i in range(self._n)])
+            if self.values.exists(CALIBRATION_KEY):
+                calibration = (
+                    self.values.atVector(CALIBRATION_KEY),
+                    marginals.marginalCovariance(CALIBRATION_KEY),
+                )
         except RuntimeError as exc:
             raise GraphlocError(
                 f"batch marginals failed in the final solve: {exc}", field="estimators.batch"
@@ -156,7 +164,7 @@ class BatchEstimator(Isam2Estimator):
             raise GraphlocError(
                 "batch solution is not finite in the final solve", field="estimators.batch"
             )
-        return self._trajectory(poses, covs, self.builder.refined_lines(self.values))
+        return self._trajectory(poses, covs, self.builder.refined_lines(self.values), calibration)
 
 
 def cramer_rao_bound(

@@ -21,6 +21,15 @@ Gauss–Newton step from ``(x̂, x̂ · u)`` and marginalizing the old pose give
 ``δ`` and this ``P`` (the covariance of the linearization at ``x̂⁻``); the filter and the
 graph differ only in rounding.
 
+With the odometry's calibration as a state (``calibrate_odometry``) the state is
+``[x, c]``, ``c = [e_R, e_L, e_b]``, with a ``6 × 6`` covariance: ``c`` joins at the first
+increment that carries its Jacobian, with the increments' prior ``Σ_c`` and no correlation;
+the prediction is :func:`~graphloc.estimators.prediction.predict_calibrated` (the
+linearized factor of :mod:`factors.odometry_factors`), and the update the one above with
+``H = [H_x, 0]`` (the sonar does not see ``c``), ``x̂ = x̂⁻ ⊕ δ_x``, ``ĉ = ĉ⁻ + δ_c``: again one
+Gauss–Newton step of the graph ``prior(x̂, ĉ; P) + odometry(x, x', c) + sonar(x')``,
+marginalized.
+
 With an uncertain map (``map_sigma_* > 0``) the filter keeps the map out of its state and
 adds ``J_z_line C_W J_z_lineᵀ`` to each measurement covariance (eq. 5), which ignores the
 correlation that re-observing a line creates; the graph estimators model it exactly.
@@ -37,7 +46,14 @@ from graphloc.estimators.matched import measurement_arrays
 from graphloc.estimators.prediction import predict_pose
 from graphloc.measurements import OdometryIncrement, StepData
 
-__all__ = ["EkfEstimator", "ekf_predict", "ekf_update", "ekf_update_stacked"]
+__all__ = [
+    "EkfEstimator",
+    "ekf_predict",
+    "ekf_update",
+    "ekf_update_joint",
+    "ekf_update_stacked",
+    "stacked_error",
+]
 
 
 def ekf_predict(
@@ -79,6 +95,66 @@ def ekf_update(
     # Joseph form: stays symmetric positive definite under rounding, unlike (I − KH)P.
     P_new = IKH @ P @ IKH.T + K @ K.T
     return pose.retract(delta), 0.5 * (P_new + P_new.T)
+
+
+def ekf_update_joint(
+    pose: gtsam.Pose2, calibration: np.ndarray, P: np.ndarray, e: np.ndarray, H: np.ndarray
+) -> tuple[gtsam.Pose2, np.ndarray, np.ndarray]:
+    """:func:`ekf_update` of the state ``[x, c]`` (the measurement does not see ``c``).
+
+    Parameters
+    ----------
+    pose, calibration
+        Predicted pose ``x̂⁻`` and calibration ``ĉ⁻`` (3,).
+    P
+        ``(6, 6)`` their covariance (pose body tangent, then ``c``).
+    e, H
+        ``(n,)`` whitened error and ``(n, 3)`` its pose Jacobian.
+
+    Returns
+    -------
+    pose, calibration, P
+        The corrected state, Joseph form.
+    """
+    if e.size == 0:
+        return pose, calibration, P
+    H6 = np.zeros((e.size, 6))
+    H6[:, :3] = H
+    S = H6 @ P @ H6.T + np.eye(e.size)
+    K = np.linalg.solve(S, H6 @ P).T
+    delta = -K @ e
+    IKH = np.eye(6) - K @ H6
+    P_new = IKH @ P @ IKH.T + K @ K.T
+    return pose.retract(delta[:3]), calibration + delta[3:], 0.5 * (P_new + P_new.T)
+
+
+def stacked_error(
+    pose: gtsam.Pose2,
+    lines: np.ndarray | None,
+    z: np.ndarray | None,
+    cov: np.ndarray | None,
+    corners: np.ndarray | None = None,
+    z_corners: np.ndarray | None = None,
+    cov_corners: np.ndarray | None = None,
+    kernel: str = "none",
+    kernel_param: float | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The whitened stacked error and its pose Jacobian (as :func:`ekf_update_stacked`)."""
+    k = 0 if lines is None else len(lines)
+    m = 0 if corners is None else len(corners)
+    if k + m == 0:
+        return np.zeros(0), np.zeros((0, 3))
+    return stacked_error_and_jacobian(
+        pose,
+        lines if k else None,
+        z if k else None,
+        sqrt_information(cov) if k else None,
+        corners if m else None,
+        z_corners if m else None,
+        sqrt_information(cov_corners) if m else None,
+        kernel,
+        kernel_param,
+    )
 
 
 def ekf_update_stacked(
@@ -142,6 +218,13 @@ class EkfEstimator(Estimator):
         self.P = self.cov0.copy()
 
     def _step(self, data: StepData) -> StepUpdate:
+        prior_c = self._calibration_prior(data)
+        if prior_c is not None:  # c joins the state, uncorrelated with the pose
+            self.calibration = np.zeros(3)
+            self.joint_P = np.zeros((6, 6))
+            self.joint_P[:3, :3], self.joint_P[3:, 3:] = self.P, prior_c
+        if self.calibration is not None:
+            return self._step_calibrated(data)
         pred = self._predict_and_associate(data, self.pose, self.P)
         self.pose, self.P = pred.pose, pred.covariance
         if pred.association.n_accepted:
@@ -160,4 +243,27 @@ class EkfEstimator(Estimator):
                 self.config.robust_kernel,
                 self.config.robust_kernel_param,
             )
+        return StepUpdate(self.pose, self.P, pred)
+
+    def _step_calibrated(self, data: StepData) -> StepUpdate:
+        pred = self._predict_and_associate(data, self.pose, self.P)
+        pose, c, P6 = pred.pose, self.calibration, pred.joint_covariance
+        if pred.association.n_accepted:
+            _, lines, z, cov, pts, zc, covc = measurement_arrays(
+                pred.association, data.feature_stack, self.world_map, self.C_line, pred.pose
+            )
+            e, H = stacked_error(
+                pose,
+                lines,
+                z,
+                cov,
+                pts,
+                zc,
+                covc,
+                self.config.robust_kernel,
+                self.config.robust_kernel_param,
+            )
+            pose, c, P6 = ekf_update_joint(pose, c, P6, e, H)
+        self.pose, self.calibration, self.joint_P = pose, c, P6
+        self.P = P6[:3, :3].copy()
         return StepUpdate(self.pose, self.P, pred)

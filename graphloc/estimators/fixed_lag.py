@@ -18,7 +18,10 @@ shortcuts serve the rest). With an
 uncertain map each line variable carries the timestamp of its latest sighting; a line
 that leaves the window is marginalized with its information, and a later sighting
 starts a fresh variable from the map's prior (conservative: that sighting ignores the
-refinement the old variable had).
+refinement the old variable had). The odometry's calibration ``c`` (``calibrate_odometry``)
+is constant over the run and linked to every odometry factor: its timestamp is renewed at
+every step, so it never leaves the window, and the online state is the joint marginal of
+the newest pose and ``c``.
 """
 
 from __future__ import annotations
@@ -28,8 +31,8 @@ import numpy as np
 
 from graphloc.config import EstimatorsConfig, SonarConfig
 from graphloc.estimators.base import Estimator, RowBuffer, StepUpdate, Trajectory
-from graphloc.estimators.graph import StepGraphBuilder, X
-from graphloc.estimators.isam2 import isam2_params
+from graphloc.estimators.graph import CALIBRATION_KEY, StepGraphBuilder, X
+from graphloc.estimators.isam2 import isam2_params, joint_pose_calibration
 from graphloc.estimators.prediction import pose_to_array
 from graphloc.measurements import StepData
 
@@ -61,6 +64,11 @@ class FixedLagEstimator(Estimator):
         n = self._n
         if not self.builder.known_map:
             self._forget_old_lines(n)
+        prior_c = self._calibration_prior(data)
+        if prior_c is not None:  # c becomes a state, uncorrelated with the pose
+            self.calibration = np.zeros(3)
+            self.joint_P = np.zeros((6, 6))
+            self.joint_P[:3, :3], self.joint_P[3:, 3:] = self.P, prior_c
         prev = (self.pose0, self.cov0) if n == 0 else (self.pose, self.P)
         pred = self._predict_and_associate(data, *prev)
         sf = self.builder.build(
@@ -70,14 +78,23 @@ class FixedLagEstimator(Estimator):
             pred.pose,
             prior=(self.pose0, self.cov0),
             Q=pred.odometry_covariance,
+            calibrated=self.calibration is not None,
+            calibration_prior=prior_c,
         )
         stamps = {X(n): float(n)}
         for lk in sf.line_keys:
             stamps[lk] = float(n)
             self._line_stamp[lk] = n
+        if self.calibration is not None:
+            stamps[CALIBRATION_KEY] = float(n)  # renewed: c never leaves the window
         self.smoother.update(sf.graph, sf.values, stamps)
         self.pose = self.smoother.calculateEstimatePose2(X(n))
-        self.P = np.asarray(self.smoother.marginalCovariance(X(n)), dtype=float)
+        if self.calibration is None:
+            self.P = np.asarray(self.smoother.marginalCovariance(X(n)), dtype=float)
+        else:
+            self.calibration = np.asarray(self.smoother.calculateEstimateVector(CALIBRATION_KEY))
+            self.joint_P = joint_pose_calibration(self.smoother.getISAM2(), X(n))
+            self.P = self.joint_P[:3, :3].copy()
         leaving = n - int(self.lag)  # marginalized at the next update
         if leaving >= 0 and leaving % self.block == 0:
             # This pose and the next block − 1, all still in the window (block ≤ lag + 1).

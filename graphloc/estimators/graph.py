@@ -7,6 +7,11 @@ Per step ``n``:
 
 - the first step: ``PriorFactorPose2(X(0), x₀, P₀)``;
 - later steps: ``BetweenFactorPose2(X(n−1), X(n), u, Q)`` from the odometry increment;
+  with the odometry's calibration as a state (``calibrate_odometry``), one variable
+  ``C = symbol('c', 0)`` (a 3-vector ``[e_R, e_L, e_b]``, a ``PriorFactorVector`` from the
+  increments' calibration prior when it is created) and instead the factor on
+  ``(X(n−1), X(n), C)`` of :mod:`factors.odometry_factors`, with ``Q`` the random error's
+  covariance alone;
 - the matched sonar features. Known map: ONE stacked factor (``factors.stacked_line_factor``)
   holding all the step's line and corner measurements, whitened inside, the robust kernel
   per measurement — one Python callback per step instead of one per measurement. Where
@@ -38,6 +43,7 @@ from factors.line_priors import (
     collapsed_prior_factors,
     separable_covariances,
 )
+from factors.odometry_factors import calibrated_odometry_factor
 from graphloc.association.gate import Association
 from graphloc.config import EstimatorsConfig
 from graphloc.estimators.matched import measurement_arrays
@@ -45,7 +51,10 @@ from graphloc.estimators.prediction import odometry_covariance
 from graphloc.measurements import StepData
 from graphloc.native import COMPILED
 
-__all__ = ["LINE_KEY_STRIDE", "L", "StepFactors", "StepGraphBuilder", "X"]
+__all__ = ["CALIBRATION_KEY", "LINE_KEY_STRIDE", "L", "StepFactors", "StepGraphBuilder", "X"]
+
+#: Key of the odometry's calibration ``c = [e_R, e_L, e_b]`` (one variable per run).
+CALIBRATION_KEY = gtsam.symbol("c", 0)
 
 #: Line variables re-created after marginalization get index ``j + generation · stride``.
 LINE_KEY_STRIDE = 1_000_000
@@ -158,6 +167,8 @@ class StepGraphBuilder:
         pose_initial: gtsam.Pose2,
         prior: tuple[gtsam.Pose2, np.ndarray] | None = None,
         Q: np.ndarray | None = None,
+        calibrated: bool = False,
+        calibration_prior: np.ndarray | None = None,
     ) -> StepFactors:
         """The new factors and values of step ``n``.
 
@@ -175,6 +186,12 @@ class StepGraphBuilder:
             ``(pose, covariance)`` of the prior on ``X(0)``; required for ``n = 0``.
         Q
             Odometry covariance to use (default: the increment's own).
+        calibrated
+            The odometry factor depends on ``CALIBRATION_KEY`` (when the increment carries
+            its calibration Jacobian; a plain ``BetweenFactorPose2`` otherwise).
+        calibration_prior
+            ``(3, 3)`` covariance of ``c``: the variable is created at this step, at 0,
+            with that prior.
         """
         graph = gtsam.NonlinearFactorGraph()
         values = gtsam.Values()
@@ -185,14 +202,24 @@ class StepGraphBuilder:
                 gtsam.PriorFactorPose2(key, pose0, gtsam.noiseModel.Gaussian.Covariance(cov0))
             )
         else:
-            Q = odometry_covariance(data.odometry) if Q is None else Q
-            graph.add(
-                gtsam.BetweenFactorPose2(
-                    X(n - 1), key, data.odometry.pose, gtsam.noiseModel.Gaussian.Covariance(Q)
+            Q = odometry_covariance(data.odometry, calibrated) if Q is None else Q
+            noise = gtsam.noiseModel.Gaussian.Covariance(Q)
+            J_e = data.odometry.calibration_jacobian
+            if calibrated and J_e is not None:
+                graph.add(
+                    calibrated_odometry_factor(
+                        X(n - 1), key, CALIBRATION_KEY, data.odometry.pose, J_e, noise
+                    )
                 )
-            )
+            else:
+                graph.add(gtsam.BetweenFactorPose2(X(n - 1), key, data.odometry.pose, noise))
         values.insert(key, pose_initial)
         new_keys = [key]
+        if calibration_prior is not None:
+            c_noise = gtsam.noiseModel.Gaussian.Covariance(np.asarray(calibration_prior))
+            graph.add(gtsam.PriorFactorVector(CALIBRATION_KEY, np.zeros(3), c_noise))
+            values.insert(CALIBRATION_KEY, np.zeros(3))
+            new_keys.append(CALIBRATION_KEY)
         line_keys: list[int] = []
         if association is not None and association.n_accepted:
             wall_idx, lines, z, cov, pts, zc, covc = measurement_arrays(

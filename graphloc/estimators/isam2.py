@@ -35,7 +35,10 @@ Every step's factors (never the handoff priors) are kept, and
 latest estimate: the final trajectory is the full-smoothing optimum, as with one tree.
 ``S = 0``: one tree for the whole run. With map lines as variables the graph is not a
 chain (a line links poses far apart) and a prior on one pose does not summarize the past:
-segments do not apply, one tree as before.
+segments do not apply, one tree as before. So too with the odometry's calibration as a
+state (``calibrate_odometry``): the variable ``c`` links every odometry factor of the run,
+and the online state handed from step to step is the joint marginal of the newest pose and
+``c`` (``jointMarginalCovariance``), which the next prediction propagates.
 
 Relinearization: a variable is relinearized when its tangent update exceeds
 ``relinearize_threshold``, checked every ``relinearize_skip`` updates. :meth:`finish` sets
@@ -57,11 +60,11 @@ from factors.lines import wrap_angle
 from graphloc.config import EstimatorsConfig, SonarConfig
 from graphloc.estimators.base import Estimator, StepUpdate, Trajectory
 from graphloc.estimators.deep_stack import with_deep_stack
-from graphloc.estimators.graph import StepGraphBuilder, X
+from graphloc.estimators.graph import CALIBRATION_KEY, StepGraphBuilder, X
 from graphloc.estimators.prediction import pose_to_array
 from graphloc.measurements import StepData
 
-__all__ = ["Isam2Estimator", "isam2_params"]
+__all__ = ["Isam2Estimator", "isam2_params", "joint_pose_calibration"]
 
 #: Forced-relinearization updates at most, at :meth:`Isam2Estimator.finish`.
 FINAL_UPDATES = 10
@@ -84,6 +87,13 @@ def isam2_params(config: EstimatorsConfig) -> gtsam.ISAM2Params:
     return params
 
 
+def joint_pose_calibration(isam: gtsam.ISAM2, key: int) -> np.ndarray:
+    """``(6, 6)`` joint marginal covariance of a pose (body tangent) and the calibration."""
+    jm = isam.jointMarginalCovariance([key, CALIBRATION_KEY])
+    c = CALIBRATION_KEY
+    return np.block([[jm.at(key, key), jm.at(key, c)], [jm.at(c, key), jm.at(c, c)]])
+
+
 class Isam2Estimator(Estimator):
     """iSAM2 over odometry and stacked sonar factors, in segments with a known map.
 
@@ -99,7 +109,8 @@ class Isam2Estimator(Estimator):
     def __init__(self, world_map, config: EstimatorsConfig, sonar: SonarConfig | None = None):
         super().__init__(world_map, config, sonar)
         self.params = isam2_params(config)
-        self.segment_steps = config.isam2_segment_steps if config.map_line_known else 0
+        chain = config.map_line_known and not config.calibrate_odometry
+        self.segment_steps = config.isam2_segment_steps if chain else 0
 
     def _reset(self) -> None:
         self._new_isam()
@@ -118,6 +129,7 @@ class Isam2Estimator(Estimator):
 
     def _step(self, data: StepData) -> StepUpdate:
         n = self._n
+        prior_c = self._start_calibration(data)
         prev = (self.pose0, self.cov0) if n == 0 else (self.pose, self.P)
         pred = self._predict_and_associate(data, *prev)
         sf = self.builder.build(
@@ -127,6 +139,8 @@ class Isam2Estimator(Estimator):
             pred.pose,
             prior=(self.pose0, self.cov0),
             Q=pred.odometry_covariance,
+            calibrated=self.calibration is not None,
+            calibration_prior=prior_c,
         )
         S = self.segment_steps
         if S:
@@ -136,8 +150,22 @@ class Isam2Estimator(Estimator):
         else:
             self.isam.update(sf.graph, sf.values)
         self.pose = self.isam.calculateEstimatePose2(X(n))
-        self.P = np.asarray(self.isam.marginalCovariance(X(n)), dtype=float)
+        if self.calibration is None:
+            self.P = np.asarray(self.isam.marginalCovariance(X(n)), dtype=float)
+        else:
+            self.calibration = np.asarray(self.isam.calculateEstimateVector(CALIBRATION_KEY))
+            self.joint_P = joint_pose_calibration(self.isam, X(n))
+            self.P = self.joint_P[:3, :3].copy()
         return StepUpdate(self.pose, self.P, pred, sf)
+
+    def _start_calibration(self, data: StepData) -> np.ndarray | None:
+        """At the step ``c`` becomes a state: its prior, and ``[x, c]`` uncorrelated."""
+        prior_c = self._calibration_prior(data)
+        if prior_c is not None:
+            self.calibration = np.zeros(3)
+            self.joint_P = np.zeros((6, 6))
+            self.joint_P[:3, :3], self.joint_P[3:, 3:] = self.P, prior_c
+        return prior_c
 
     def _start_segment(
         self, n: int, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values
@@ -227,4 +255,8 @@ class Isam2Estimator(Estimator):
         est = self.isam.calculateBestEstimate()
         poses = self._pose_array(est)
         covs = np.array([self.isam.marginalCovariance(X(i)) for i in range(self._n)])
-        return self._trajectory(poses, covs, self.builder.refined_lines(est))
+        calibration = None
+        if est.exists(CALIBRATION_KEY):
+            cov_c = self.isam.marginalCovariance(CALIBRATION_KEY)
+            calibration = (est.atVector(CALIBRATION_KEY), cov_c)
+        return self._trajectory(poses, covs, self.builder.refined_lines(est), calibration)

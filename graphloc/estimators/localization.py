@@ -41,6 +41,10 @@ class Localization:
         ``(n,)`` mean NIS of the step's matches (``nan`` without a match).
     kidnap_steps
         Steps at which a kidnapping was declared.
+    calibration, calibration_covariance
+        ``(3,)`` the final estimate of the odometry's scale errors ``c = [e_R, e_L, e_b]``
+        (dimensionless) and its ``(3, 3)`` covariance, when the estimator held ``c`` as a
+        state (``calibrate_odometry``); ``None`` otherwise.
     """
 
     name: str
@@ -55,6 +59,8 @@ class Localization:
     n_ambiguous: np.ndarray
     nis_mean: np.ndarray
     kidnap_steps: tuple[int, ...] = ()
+    calibration: np.ndarray | None = None
+    calibration_covariance: np.ndarray | None = None
 
     @property
     def smoothed(self) -> bool:

@@ -13,6 +13,21 @@ the tangent at ``u``): ``x' = x · u``; a body perturbation ``δ`` of ``x`` move
 
 which is exactly the marginal of the new pose in the linearized graph
 ``prior(x) + BetweenFactorPose2(x, x', u, Q)``.
+
+With the odometry's calibration ``c`` as a state (``calibrate_odometry``), the state is
+``[x, c]`` with a ``6 × 6`` covariance (pose body tangent, then ``c``) and the increment
+is the factor of :mod:`factors.odometry_factors`: ``x' = x · Δ̃ · Exp(−J_e ĉ)``, where its
+error vanishes. Linearized there, ``H_i δ + H_j δ' + H_c δc = w`` (``w ~ N(0, Q)``), so
+
+.. math::
+
+    δ' = −H_j^{-1} H_i δ − H_j^{-1} H_c δc + H_j^{-1} w,\qquad
+    P' = F P Fᵀ + \mathrm{blockdiag}(H_j^{-1} Q H_j^{-ᵀ}, 0),\quad
+    F = \begin{bmatrix} −H_j^{-1} H_i & −H_j^{-1} H_c \\ 0 & I \end{bmatrix},
+
+the marginal of ``(x', c)`` in the linearized graph ``prior(x, c) + factor(x, x', c)``
+(with ``ĉ = 0``, ``−H_j^{-1} H_i = Ad(u⁻¹)`` and the noise is ``Q``: the plain prediction).
+An increment without a calibration Jacobian says nothing about ``c``: ``J_e = 0``.
 """
 
 from __future__ import annotations
@@ -22,13 +37,16 @@ import math
 import gtsam
 import numpy as np
 
+from factors.odometry_factors import calibrated_odometry_error, corrected_increment
 from graphloc.errors import GraphlocError
 from graphloc.measurements import OdometryIncrement
 
 __all__ = [
+    "calibration_jacobian_of",
     "check_state",
     "odometry_covariance",
     "pose_to_array",
+    "predict_calibrated",
     "predict_pose",
 ]
 
@@ -38,15 +56,26 @@ def pose_to_array(pose: gtsam.Pose2) -> np.ndarray:
     return np.array([pose.x(), pose.y(), pose.theta()])
 
 
-def odometry_covariance(odometry: OdometryIncrement) -> np.ndarray:
+def odometry_covariance(odometry: OdometryIncrement, random_only: bool = False) -> np.ndarray:
     """The increment's covariance, symmetrized and checked.
+
+    Parameters
+    ----------
+    odometry
+        The increment.
+    random_only
+        Its random error's covariance alone (``random_covariance``, where it has one):
+        what an odometry factor that estimates the calibration takes.
 
     Raises
     ------
     GraphlocError
         If it is not finite or not positive definite.
     """
-    Q = np.asarray(odometry.covariance, dtype=float).reshape(3, 3)
+    cov = odometry.covariance
+    if random_only and odometry.random_covariance is not None:
+        cov = odometry.random_covariance
+    Q = np.asarray(cov, dtype=float).reshape(3, 3)
     Q = 0.5 * (Q + Q.T)
     # A sum is finite only if every term is (or an overflow, as bad): two calls, not four.
     if not (math.isfinite(float(Q.sum())) and math.isfinite(float(np.sum(odometry.delta)))):
@@ -97,6 +126,53 @@ def predict_pose(
     F = u.inverse().AdjointMap()
     P_pred = F @ P @ F.T + (odometry_covariance(odometry) if Q is None else Q)
     return pose.compose(u), 0.5 * (P_pred + P_pred.T)
+
+
+def calibration_jacobian_of(odometry: OdometryIncrement) -> np.ndarray:
+    """The increment's ``J_e`` (zeros when it has none: it says nothing about ``c``)."""
+    J_e = odometry.calibration_jacobian
+    return np.zeros((3, 3)) if J_e is None else np.asarray(J_e, dtype=float).reshape(3, 3)
+
+
+def predict_calibrated(
+    pose: gtsam.Pose2,
+    calibration: np.ndarray,
+    P: np.ndarray,
+    odometry: OdometryIncrement,
+    Q: np.ndarray,
+) -> tuple[gtsam.Pose2, np.ndarray]:
+    """Predict ``[x, c]`` through an increment whose factor depends on ``c`` (see above).
+
+    Parameters
+    ----------
+    pose
+        Current pose, world frame.
+    calibration
+        ``(3,)`` current estimate ``ĉ = [e_R, e_L, e_b]``.
+    P
+        ``(6, 6)`` covariance of ``[x, c]`` (pose body tangent, then ``c``).
+    odometry
+        The increment.
+    Q
+        ``(3, 3)`` its noise (random error; already checked).
+
+    Returns
+    -------
+    pose_pred : gtsam.Pose2
+        ``x · Δ̃ · Exp(−J_e ĉ)``.
+    P_pred : numpy.ndarray
+        ``(6, 6)`` covariance of ``[x', c]``.
+    """
+    J_e = calibration_jacobian_of(odometry)
+    pose_pred = pose.compose(corrected_increment(odometry.pose, J_e, calibration))
+    _, H_i, H_j, H_c = calibrated_odometry_error(pose, pose_pred, calibration, odometry.pose, J_e)
+    Hj_inv = np.linalg.inv(H_j)
+    F = np.eye(6)
+    F[:3, :3] = -Hj_inv @ H_i
+    F[:3, 3:] = -Hj_inv @ H_c
+    P_pred = F @ P @ F.T
+    P_pred[:3, :3] += Hj_inv @ Q @ Hj_inv.T
+    return pose_pred, 0.5 * (P_pred + P_pred.T)
 
 
 def check_state(pose: np.ndarray, P: np.ndarray, index: int, estimator: str | None = None) -> None:

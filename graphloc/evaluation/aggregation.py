@@ -11,7 +11,9 @@ Over the ``N`` finished trials, per estimator:
   the two-sided 95 % band of a mean of ``N`` χ²_3 values; the verdict of
   :func:`graphloc.evaluation.consistency.nees_verdict`;
 - wall time: the median over trials of each trial's median step time, the largest of the
-  trials' 99th percentiles, and the median final-solve time (ms).
+  trials' 99th percentiles, and the median final-solve time (ms);
+- with the odometry's calibration as a state: for each of ``e_R``, ``e_L``, ``e_b`` the
+  fraction of trials whose ``estimate ± 2σ`` holds the truth (``coverage_2sigma``).
 
 Over all trials: the Cramér–Rao bound of batch smoothing (median, mean and 95th percentile
 of each trial's predicted position RMSE, over all poses and at the end, m); features per run
@@ -30,6 +32,7 @@ import numpy as np
 
 from graphloc.evaluation import metrics
 from graphloc.evaluation.comparison_results import (
+    CalibrationCoverage,
     Checks,
     ComparisonSummary,
     CramerRaoStats,
@@ -41,7 +44,7 @@ from graphloc.evaluation.comparison_results import (
     TrialStats,
 )
 from graphloc.evaluation.consistency import nees_verdict
-from graphloc.evaluation.run_summary import round_significant
+from graphloc.evaluation.run_summary import OdometryCalibration, round_significant
 from graphloc.sensing.faults import FaultEvent
 
 __all__ = ["EQUAL_WITHIN_M", "PAPER_TABLE1", "aggregate", "judge_claims", "per_step_values"]
@@ -132,7 +135,22 @@ def _estimator_stats(
         ),
         finish_ms_median=_r(float(np.median([b["finish_ms"] for b in blocks]))),
         kidnap_trials=sum(1 for b in blocks if b.get("kidnap_steps")),
+        odometry_calibration=_calibration_coverage(blocks),
     )
+
+
+def _calibration_coverage(blocks: Sequence[Mapping[str, Any]]) -> CalibrationCoverage | None:
+    """The fraction of trials whose 2σ calibration interval holds the truth, per component."""
+    calib = [
+        OdometryCalibration.from_dict(b["odometry_calibration"])
+        for b in blocks
+        if "odometry_calibration" in b
+    ]
+    if not calib:
+        return None
+    held = np.array([c.covers(2.0) for c in calib], dtype=float)
+    a, b, c = (_r(float(v)) for v in held.mean(axis=0))
+    return CalibrationCoverage((a, b, c), len(calib))
 
 
 def _cramer_rao_stats(trials: Sequence[Mapping[str, Any]]) -> CramerRaoStats | None:

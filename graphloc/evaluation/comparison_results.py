@@ -153,6 +153,27 @@ class StepTimeStats:
 
 
 @dataclass(frozen=True)
+class CalibrationCoverage:
+    """How often an estimator's calibration interval held the truth, over the trials."""
+
+    coverage_2sigma: tuple[float | None, float | None, float | None]
+    """For ``e_R``, ``e_L``, ``e_b``: the fraction of trials whose ``estimate ± 2 sigma``
+    holds the true scale error (a consistent estimator: about 0.954)."""
+    trials: int
+    """Trials with a calibration estimate."""
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``odometry_calibration`` block of an estimator in ``results.json``."""
+        return {"coverage_2sigma": list(self.coverage_2sigma), "trials": self.trials}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> CalibrationCoverage:
+        """The inverse of :meth:`to_dict`."""
+        a, b, c = d["coverage_2sigma"]
+        return cls((a, b, c), int(d["trials"]))
+
+
+@dataclass(frozen=True)
 class EstimatorStats:
     """One estimator's figures over the trials."""
 
@@ -165,10 +186,12 @@ class EstimatorStats:
     """Median over the trials of the final solve's wall time, ms."""
     kidnap_trials: int
     """Trials in which the estimator declared a kidnapping (a false alarm without one)."""
+    odometry_calibration: CalibrationCoverage | None = None
+    """With ``calibrate_odometry``: the coverage of its calibration estimates."""
 
     def to_dict(self) -> dict[str, Any]:
         """The estimator's block in ``results.json``."""
-        return {
+        block = {
             "end_error": self.end_error.to_dict(),
             "ate_rmse_m": self.ate_rmse_m.to_dict(),
             "nees": self.nees.to_dict(),
@@ -176,6 +199,9 @@ class EstimatorStats:
             "finish_ms": {"median": self.finish_ms_median},
             "kidnap_trials": self.kidnap_trials,
         }
+        if self.odometry_calibration is not None:
+            block["odometry_calibration"] = self.odometry_calibration.to_dict()
+        return block
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> EstimatorStats:
@@ -187,6 +213,11 @@ class EstimatorStats:
             step_ms=StepTimeStats(d["step_ms"]["median"], d["step_ms"]["p99"]),
             finish_ms_median=d["finish_ms"]["median"],
             kidnap_trials=int(d["kidnap_trials"]),
+            odometry_calibration=(
+                CalibrationCoverage.from_dict(d["odometry_calibration"])
+                if "odometry_calibration" in d
+                else None
+            ),
         )
 
 

@@ -4,9 +4,11 @@ Per estimator, of its final trajectory and, for a smoother, of its online estima
 the end-point error (the paper's Table 1: ``εx, εy`` metres, ``εθ`` radians, absolute),
 the ATE (position RMSE over all poses, no alignment) and the mean pose NEES
 (:mod:`graphloc.evaluation.metrics`); the median and 99th percentile of its step times
-and its final solve's time. For the run: the feature counts of the chosen estimator's
-association and the classification rates against the simulator's truth (the fraction of
-true walls classified as walls, of true corners as corners), and the injected faults.
+and its final solve's time; with ``calibrate_odometry``, its estimate of the odometry's
+scale errors with their standard deviations and the truth. For the run: the feature
+counts of the chosen estimator's association and the classification rates against the
+simulator's truth (the fraction of true walls classified as walls, of true corners as
+corners), and the injected faults.
 
 Every figure is held as the JSON outputs print it, to ten significant digits
 (:func:`round_significant`; timings to four), so that a table rendered from the object and
@@ -22,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from graphloc.config import OdometryConfig
 from graphloc.errors import GraphlocError
 from graphloc.estimators.localization import Localization
 from graphloc.evaluation import metrics
@@ -33,8 +36,10 @@ __all__ = [
     "SCHEMA_VERSION",
     "EstimatorSummary",
     "FeatureStatistics",
+    "OdometryCalibration",
     "RunSummary",
     "TrajectoryAccuracy",
+    "calibration_truth",
     "round_significant",
     "summarize_run",
 ]
@@ -112,6 +117,68 @@ class TrajectoryAccuracy:
         }
 
 
+def calibration_truth(odometry: OdometryConfig) -> np.ndarray:
+    """The true ``c = [e_R, e_L, e_b]`` of a run: the odometry's systematic scale errors."""
+    return np.array(
+        [odometry.radius_error_right, odometry.radius_error_left, odometry.wheelbase_error]
+    )
+
+
+@dataclass(frozen=True)
+class OdometryCalibration:
+    """An estimator's estimate of the odometry's scale errors, and the truth beside it.
+
+    Attributes
+    ----------
+    estimate
+        ``[e_R, e_L, e_b]``: wheel-radius (right, left) and wheelbase scale errors, real /
+        nominal − 1, dimensionless.
+    sigma
+        Their standard deviations (square roots of the covariance's diagonal).
+    truth
+        The simulated errors (``odometry.radius_error_right``, ``radius_error_left``,
+        ``wheelbase_error``).
+    """
+
+    estimate: tuple[float | None, float | None, float | None]
+    sigma: tuple[float | None, float | None, float | None]
+    truth: tuple[float | None, float | None, float | None]
+
+    @classmethod
+    def of(
+        cls, estimate: np.ndarray, covariance: np.ndarray, truth: np.ndarray
+    ) -> OdometryCalibration:
+        """From an estimate, its ``(3, 3)`` covariance and the truth."""
+        sigma = np.sqrt(np.clip(np.diag(np.asarray(covariance, dtype=float)), 0.0, None))
+
+        def three(v: np.ndarray) -> tuple[Any, Any, Any]:
+            a, b, c = (round_significant(float(x)) for x in np.asarray(v).reshape(3))
+            return a, b, c
+
+        return cls(three(estimate), three(sigma), three(truth))
+
+    @classmethod
+    def from_dict(cls, doc: Mapping[str, Any]) -> OdometryCalibration:
+        """Read a block written by :meth:`to_dict` back."""
+        return cls(*(tuple(doc[k]) for k in ("estimate", "sigma", "truth")))
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``odometry_calibration`` block: ``estimate``, ``sigma``, ``truth``."""
+        return {
+            "estimate": list(self.estimate),
+            "sigma": list(self.sigma),
+            "truth": list(self.truth),
+        }
+
+    def covers(self, k: float = 2.0) -> tuple[bool, bool, bool]:
+        """Whether each ``estimate ± k sigma`` holds the truth."""
+        out = [
+            e is not None and s is not None and t is not None and abs(e - t) <= k * s
+            for e, s, t in zip(self.estimate, self.sigma, self.truth, strict=True)
+        ]
+        return out[0], out[1], out[2]
+
+
 @dataclass(frozen=True)
 class EstimatorSummary(TrajectoryAccuracy):
     """One estimator's figures over a run (its final trajectory's accuracy, and more).
@@ -129,6 +196,9 @@ class EstimatorSummary(TrajectoryAccuracy):
         (the smoothers); ``None`` otherwise.
     kidnap_steps
         Steps at which it declared a kidnapping.
+    odometry_calibration
+        Its final estimate of the odometry's scale errors when it held them as states
+        (``calibrate_odometry``), with the truth; ``None`` otherwise.
     """
 
     name: str = ""
@@ -137,10 +207,21 @@ class EstimatorSummary(TrajectoryAccuracy):
     finish_ms: float | None = None
     online: TrajectoryAccuracy | None = None
     kidnap_steps: tuple[int, ...] = ()
+    odometry_calibration: OdometryCalibration | None = None
 
     @classmethod
-    def of_localization(cls, loc: Localization, poses_true: np.ndarray) -> EstimatorSummary:
-        """The summary of an estimator's output against the true poses."""
+    def of_localization(
+        cls,
+        loc: Localization,
+        poses_true: np.ndarray,
+        calibration_true: np.ndarray | None = None,
+    ) -> EstimatorSummary:
+        """The summary of an estimator's output against the true poses (and calibration)."""
+        calib = None
+        if loc.calibration is not None and calibration_true is not None:
+            calib = OdometryCalibration.of(
+                loc.calibration, loc.calibration_covariance, calibration_true
+            )
         acc = TrajectoryAccuracy.of(loc.poses, loc.covariances, poses_true)
         t = metrics.timing_stats(loc.step_s)
         online = None
@@ -156,6 +237,7 @@ class EstimatorSummary(TrajectoryAccuracy):
             finish_ms=round_significant(loc.finish_s * 1e3, 4),
             online=online,
             kidnap_steps=tuple(loc.kidnap_steps),
+            odometry_calibration=calib,
         )
 
     @classmethod
@@ -171,6 +253,11 @@ class EstimatorSummary(TrajectoryAccuracy):
             finish_ms=doc.get("finish_ms"),
             online=None if online is None else TrajectoryAccuracy.from_dict(online),
             kidnap_steps=tuple(doc.get("kidnap_steps", ())),
+            odometry_calibration=(
+                OdometryCalibration.from_dict(doc["odometry_calibration"])
+                if "odometry_calibration" in doc
+                else None
+            ),
         )
 
     def to_dict(self, timing: bool = True) -> dict[str, Any]:
@@ -183,6 +270,8 @@ class EstimatorSummary(TrajectoryAccuracy):
             block["online"] = self.online.to_dict()
         if self.kidnap_steps:
             block["kidnap_steps"] = list(self.kidnap_steps)
+        if self.odometry_calibration is not None:
+            block["odometry_calibration"] = self.odometry_calibration.to_dict()
         return block
 
 
@@ -377,12 +466,15 @@ def summarize_run(
         The estimator whose association counts are the feature statistics.
     """
     truth = np.asarray(run.poses_true, dtype=float).reshape(-1, 3)
+    c_true = calibration_truth(run.scenario.odometry)
     return RunSummary(
         scenario=run.scenario.name,
         seed=run.scenario.seed,
         steps=len(run.steps),
         distance_m=round_significant(run.distance_m),
-        estimators={n: EstimatorSummary.of_localization(localizations[n], truth) for n in ordered},
+        estimators={
+            n: EstimatorSummary.of_localization(localizations[n], truth, c_true) for n in ordered
+        },
         features=FeatureStatistics.of(run.steps, localizations[primary]),
         faults=tuple(run.faults),
     )

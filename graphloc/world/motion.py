@@ -263,16 +263,23 @@ class DiffDriveOdometry:
         travel_meas = float(np.abs(rolls).sum() / 2.0)
         cov[0, 0] += cfg.k_slip_m2_per_m * travel_meas
         cov[1, 1] += cfg.k_slip_m2_per_m * travel_meas
+        J_e = _calibration_jacobian(rolls, jacobians)
+        sigma_r2, sigma_b2 = cfg.calibration_sigma_radius**2, cfg.calibration_sigma_wheelbase**2
+        prior_c = np.diag([sigma_r2, sigma_r2, sigma_b2])
+        random_cov = 0.5 * (cov + cov.T) + _COV_FLOOR * np.eye(3)
         if cfg.calibration_sigma_radius > 0.0 or cfg.calibration_sigma_wheelbase > 0.0:
-            J_e = _calibration_jacobian(rolls, jacobians)
-            sigma_r2, sigma_b2 = cfg.calibration_sigma_radius**2, cfg.calibration_sigma_wheelbase**2
-            cov += J_e @ np.diag([sigma_r2, sigma_r2, sigma_b2]) @ J_e.T
+            cov = cov + J_e @ prior_c @ J_e.T
         if normals is not None:
             skid = math.sqrt(cfg.k_slip_m2_per_m * travel_m) * normals[6:8]
             delta_pose = delta_pose.compose(gtsam.Pose2(float(skid[0]), float(skid[1]), 0.0))
         cov = 0.5 * (cov + cov.T) + _COV_FLOOR * np.eye(3)
         return OdometryIncrement(
-            delta=_xyt(delta_pose), covariance=cov, distance_m=abs(float(rolls[1].mean()))
+            delta=_xyt(delta_pose),
+            covariance=cov,
+            distance_m=abs(float(rolls[1].mean())),
+            calibration_jacobian=J_e,
+            calibration_covariance=prior_c,
+            random_covariance=random_cov,
         )
 
 

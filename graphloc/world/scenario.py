@@ -30,6 +30,7 @@ from graphloc.config import (
     OdometryConfig,
     PathConfig,
     SonarConfig,
+    check_calibration_prior,
 )
 from graphloc.config_loader import section_from_table
 from graphloc.errors import FieldError, GraphlocError
@@ -122,7 +123,9 @@ class Scenario:
                 except TypeError as err:
                     raise GraphlocError(str(err), path=self.file, field=key) from None
             out[key] = value
-        return dataclasses.replace(self, **out)
+        changed = dataclasses.replace(self, **out)
+        _check_sections(changed.odometry, changed.estimators, self.file)
+        return changed
 
 
 def bundled_datasets_dir() -> Path:
@@ -197,6 +200,7 @@ def load_scenario(path: str | Path) -> Scenario:
         key: section_from_table(cls, doc.get(key), path=path, section=key)
         for key, cls in _SECTIONS.items()
     }
+    _check_sections(sections["odometry"], sections["estimators"], path)
     n_stops = _check_run_length(sections["path"], path)
     _check_faults_in_run(sections["faults"], n_stops, path)
     world_map = load_map(map_path)
@@ -210,6 +214,14 @@ def load_scenario(path: str | Path) -> Scenario:
         description=description,
         **sections,
     )
+
+
+def _check_sections(odometry: OdometryConfig, estimators: EstimatorsConfig, file: Any) -> None:
+    """Settings of two sections that must agree (see ``config.check_calibration_prior``)."""
+    try:
+        check_calibration_prior(odometry, estimators)
+    except FieldError as err:
+        raise GraphlocError(err.message, path=file, field=err.field) from None
 
 
 def _n_stops(path_cfg: PathConfig, laps: int) -> int:
