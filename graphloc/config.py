@@ -303,6 +303,8 @@ class OdometryConfig:
         radius scale error as the estimators believe it (dimensionless, >= 0). It only
         widens the increments' covariance; the simulated errors are
         ``radius_error_right`` and ``radius_error_left``. 0: the covariance models the
+        random error alone. With ``estimators.calibrate_odometry`` it is instead the
+        prior of the estimated radius errors (then > 0), and the covariance carries the
         random error alone.
     calibration_sigma_wheelbase
         The same for the wheelbase scale error (dimensionless, >= 0; the simulated error

@@ -99,6 +99,30 @@ def _collapse(lines: np.ndarray, z: np.ndarray, cov: np.ndarray, pose: gtsam.Pos
     return LineCollapse(*COMPILED.collapse_lines(pose.x(), pose.y(), lines, z, cov))
 
 
+def _odometry_factor(
+    n: int, data: StepData, Q: np.ndarray | None, calibrated: bool
+) -> gtsam.NonlinearFactor:
+    """Step ``n``'s odometry factor: on ``(X(n−1), X(n))``, or with ``C`` when calibrating."""
+    Q = odometry_covariance(data.odometry, calibrated) if Q is None else Q
+    noise = gtsam.noiseModel.Gaussian.Covariance(Q)
+    J_e = data.odometry.calibration_jacobian
+    if calibrated and J_e is not None:
+        return calibrated_odometry_factor(
+            X(n - 1), X(n), CALIBRATION_KEY, data.odometry.pose, J_e, noise
+        )
+    return gtsam.BetweenFactorPose2(X(n - 1), X(n), data.odometry.pose, noise)
+
+
+def _add_calibration(
+    graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, prior: np.ndarray
+) -> int:
+    """Add the calibration variable at 0 with its prior; returns its key."""
+    noise = gtsam.noiseModel.Gaussian.Covariance(np.asarray(prior, dtype=float))
+    graph.add(gtsam.PriorFactorVector(CALIBRATION_KEY, np.zeros(3), noise))
+    values.insert(CALIBRATION_KEY, np.zeros(3))
+    return CALIBRATION_KEY
+
+
 class StepGraphBuilder:
     """Turns a step's odometry and associations into new factors and values.
 
@@ -187,11 +211,9 @@ class StepGraphBuilder:
         Q
             Odometry covariance to use (default: the increment's own).
         calibrated
-            The odometry factor depends on ``CALIBRATION_KEY`` (when the increment carries
-            its calibration Jacobian; a plain ``BetweenFactorPose2`` otherwise).
+            The odometry factor depends on ``CALIBRATION_KEY`` (if the increment has a ``J_e``).
         calibration_prior
-            ``(3, 3)`` covariance of ``c``: the variable is created at this step, at 0,
-            with that prior.
+            ``(3, 3)`` covariance of ``c``: the variable starts here, at 0, with that prior.
         """
         graph = gtsam.NonlinearFactorGraph()
         values = gtsam.Values()
@@ -202,24 +224,11 @@ class StepGraphBuilder:
                 gtsam.PriorFactorPose2(key, pose0, gtsam.noiseModel.Gaussian.Covariance(cov0))
             )
         else:
-            Q = odometry_covariance(data.odometry, calibrated) if Q is None else Q
-            noise = gtsam.noiseModel.Gaussian.Covariance(Q)
-            J_e = data.odometry.calibration_jacobian
-            if calibrated and J_e is not None:
-                graph.add(
-                    calibrated_odometry_factor(
-                        X(n - 1), key, CALIBRATION_KEY, data.odometry.pose, J_e, noise
-                    )
-                )
-            else:
-                graph.add(gtsam.BetweenFactorPose2(X(n - 1), key, data.odometry.pose, noise))
+            graph.add(_odometry_factor(n, data, Q, calibrated))
         values.insert(key, pose_initial)
         new_keys = [key]
         if calibration_prior is not None:
-            c_noise = gtsam.noiseModel.Gaussian.Covariance(np.asarray(calibration_prior))
-            graph.add(gtsam.PriorFactorVector(CALIBRATION_KEY, np.zeros(3), c_noise))
-            values.insert(CALIBRATION_KEY, np.zeros(3))
-            new_keys.append(CALIBRATION_KEY)
+            new_keys.append(_add_calibration(graph, values, calibration_prior))
         line_keys: list[int] = []
         if association is not None and association.n_accepted:
             wall_idx, lines, z, cov, pts, zc, covc = measurement_arrays(
