@@ -20,7 +20,7 @@ from typing import Literal
 
 import numpy as np
 
-from graphloc.errors import FieldError, shown
+from graphloc.errors import FieldError, shown, toml_type
 
 __all__ = [
     "EstimatorsConfig",
@@ -28,6 +28,7 @@ __all__ = [
     "OdometryConfig",
     "PathConfig",
     "SonarConfig",
+    "check_calibration_prior",
 ]
 
 #: Most bearings a sweep may have (0.01° steps).
@@ -304,6 +305,8 @@ class OdometryConfig:
         radius scale error as the estimators believe it (dimensionless, >= 0). It only
         widens the increments' covariance; the simulated errors are
         ``radius_error_right`` and ``radius_error_left``. 0: the covariance models the
+        random error alone. With ``estimators.calibrate_odometry`` it is instead the
+        prior of the estimated radius errors (then > 0), and the covariance carries the
         random error alone. ``calibration_sigma_radius`` in ``[0, 0.5]``.
     calibration_sigma_wheelbase
         The same for the wheelbase scale error (dimensionless, >= 0; the simulated error
@@ -398,6 +401,13 @@ class EstimatorsConfig:
         standard deviations (a wheel slip the odometry did not see); both 0: off.
         ``recovery_sigma_xy_m`` in ``0 or [1e-06, 1000]``,
         ``recovery_sigma_theta_deg`` in ``0 or [1e-06, 180]``.
+    calibrate_odometry
+        ``true``: the estimators estimate the odometry's scale errors
+        ``c = [e_R, e_L, e_b]`` (wheel radii, wheelbase) as states, with a prior from
+        ``odometry.calibration_sigma_radius`` and ``calibration_sigma_wheelbase``: the
+        graph estimators hold one variable ``c`` linked to every odometry factor, the EKF
+        a six-dimensional state (see ``factors.odometry_factors``); the increments'
+        covariance then leaves out the term those sigmas otherwise add to it. A bool.
     """
 
     gate_probability: float = 0.99
@@ -418,9 +428,16 @@ class EstimatorsConfig:
     kidnap_steps: int = 3
     recovery_sigma_xy_m: float = 0.2
     recovery_sigma_theta_deg: float = 10.0
+    calibrate_odometry: bool = False
 
     def __post_init__(self) -> None:
         _in("gate_probability", self.gate_probability, 0.0, 1.0, lo_open=True, hi_open=True)
+        if not isinstance(self.calibrate_odometry, bool | np.bool_):
+            raise FieldError(
+                "calibrate_odometry",
+                f"must be true or false, got {toml_type(self.calibrate_odometry)} "
+                f"{shown(self.calibrate_odometry)}",
+            )
         _in("ambiguity_margin", self.ambiguity_margin, 0.0, 1e6)
         _in("visibility_margin_m", self.visibility_margin_m, 0.0, 100.0)
         if self.robust_kernel not in ("none", "huber", "cauchy"):
@@ -575,3 +592,24 @@ class FaultsConfig:
             or (self.slip_step > 0 and (self.slip_m != 0 or self.slip_rad != 0))
             or self.kidnap_step > 0
         )
+
+
+def check_calibration_prior(odometry: OdometryConfig, estimators: EstimatorsConfig) -> None:
+    """Refuse ``calibrate_odometry`` with a calibration sigma of 0.
+
+    The calibration state's prior is ``diag(σ_r², σ_r², σ_b²)``: both sigmas must be > 0.
+
+    Raises
+    ------
+    FieldError
+        Naming ``odometry.calibration_sigma_radius`` or ``calibration_sigma_wheelbase``.
+    """
+    if not estimators.calibrate_odometry:
+        return
+    for name in ("calibration_sigma_radius", "calibration_sigma_wheelbase"):
+        if not getattr(odometry, name) > 0:
+            raise FieldError(
+                f"odometry.{name}",
+                f"must be > 0 when estimators.calibrate_odometry is true (the prior of the "
+                f"calibration state), got {getattr(odometry, name)}",
+            )

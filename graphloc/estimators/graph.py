@@ -7,6 +7,11 @@ Per step ``n``:
 
 - the first step: ``PriorFactorPose2(X(0), x₀, P₀)``;
 - later steps: ``BetweenFactorPose2(X(n−1), X(n), u, Q)`` from the odometry increment;
+  with the odometry's calibration as a state (``calibrate_odometry``), one variable
+  ``C = symbol('c', 0)`` (a 3-vector ``[e_R, e_L, e_b]``, a ``PriorFactorVector`` from the
+  increments' calibration prior when it is created) and instead the factor on
+  ``(X(n−1), X(n), C)`` of :mod:`factors.odometry_factors`, with ``Q`` the random error's
+  covariance alone;
 - the matched sonar features. Known map: ONE stacked factor (``factors.stacked_line_factor``)
   holding all the step's line and corner measurements, whitened inside, the robust kernel
   per measurement — one Python callback per step instead of one per measurement. Where
@@ -38,6 +43,7 @@ from factors.line_priors import (
     collapsed_prior_factors,
     separable_covariances,
 )
+from factors.odometry_factors import calibrated_odometry_factor
 from graphloc.association.gate import Association
 from graphloc.config import EstimatorsConfig
 from graphloc.estimators.matched import measurement_arrays
@@ -45,7 +51,10 @@ from graphloc.estimators.prediction import odometry_covariance
 from graphloc.measurements import StepData
 from graphloc.native import COMPILED
 
-__all__ = ["LINE_KEY_STRIDE", "L", "StepFactors", "StepGraphBuilder", "X"]
+__all__ = ["CALIBRATION_KEY", "LINE_KEY_STRIDE", "L", "StepFactors", "StepGraphBuilder", "X"]
+
+#: Key of the odometry's calibration ``c = [e_R, e_L, e_b]`` (one variable per run).
+CALIBRATION_KEY = gtsam.symbol("c", 0)
 
 #: Line variables re-created after marginalization get index ``j + generation · stride``.
 LINE_KEY_STRIDE = 1_000_000
@@ -88,6 +97,30 @@ def _collapse(lines: np.ndarray, z: np.ndarray, cov: np.ndarray, pose: gtsam.Pos
     if COMPILED is None:
         return collapse_line_measurements(lines, z, cov, pose)
     return LineCollapse(*COMPILED.collapse_lines(pose.x(), pose.y(), lines, z, cov))
+
+
+def _odometry_factor(
+    n: int, data: StepData, Q: np.ndarray | None, calibrated: bool
+) -> gtsam.NonlinearFactor:
+    """Step ``n``'s odometry factor: on ``(X(n−1), X(n))``, or with ``C`` when calibrating."""
+    Q = odometry_covariance(data.odometry, calibrated) if Q is None else Q
+    noise = gtsam.noiseModel.Gaussian.Covariance(Q)
+    J_e = data.odometry.calibration_jacobian
+    if calibrated and J_e is not None:
+        return calibrated_odometry_factor(
+            X(n - 1), X(n), CALIBRATION_KEY, data.odometry.pose, J_e, noise
+        )
+    return gtsam.BetweenFactorPose2(X(n - 1), X(n), data.odometry.pose, noise)
+
+
+def _add_calibration(
+    graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, prior: np.ndarray
+) -> int:
+    """Add the calibration variable at 0 with its prior; returns its key."""
+    noise = gtsam.noiseModel.Gaussian.Covariance(np.asarray(prior, dtype=float))
+    graph.add(gtsam.PriorFactorVector(CALIBRATION_KEY, np.zeros(3), noise))
+    values.insert(CALIBRATION_KEY, np.zeros(3))
+    return CALIBRATION_KEY
 
 
 class StepGraphBuilder:
@@ -158,6 +191,8 @@ class StepGraphBuilder:
         pose_initial: gtsam.Pose2,
         prior: tuple[gtsam.Pose2, np.ndarray] | None = None,
         Q: np.ndarray | None = None,
+        calibrated: bool = False,
+        calibration_prior: np.ndarray | None = None,
     ) -> StepFactors:
         """The new factors and values of step ``n``.
 
@@ -175,6 +210,10 @@ class StepGraphBuilder:
             ``(pose, covariance)`` of the prior on ``X(0)``; required for ``n = 0``.
         Q
             Odometry covariance to use (default: the increment's own).
+        calibrated
+            The odometry factor depends on ``CALIBRATION_KEY`` (if the increment has a ``J_e``).
+        calibration_prior
+            ``(3, 3)`` covariance of ``c``: the variable starts here, at 0, with that prior.
         """
         graph = gtsam.NonlinearFactorGraph()
         values = gtsam.Values()
@@ -185,14 +224,11 @@ class StepGraphBuilder:
                 gtsam.PriorFactorPose2(key, pose0, gtsam.noiseModel.Gaussian.Covariance(cov0))
             )
         else:
-            Q = odometry_covariance(data.odometry) if Q is None else Q
-            graph.add(
-                gtsam.BetweenFactorPose2(
-                    X(n - 1), key, data.odometry.pose, gtsam.noiseModel.Gaussian.Covariance(Q)
-                )
-            )
+            graph.add(_odometry_factor(n, data, Q, calibrated))
         values.insert(key, pose_initial)
         new_keys = [key]
+        if calibration_prior is not None:
+            new_keys.append(_add_calibration(graph, values, calibration_prior))
         line_keys: list[int] = []
         if association is not None and association.n_accepted:
             wall_idx, lines, z, cov, pts, zc, covc = measurement_arrays(

@@ -32,6 +32,7 @@ from graphloc.config import (
     OdometryConfig,
     PathConfig,
     SonarConfig,
+    check_calibration_prior,
 )
 from graphloc.config_loader import section_from_table
 from graphloc.errors import FieldError, GraphlocError, shown, toml_type
@@ -136,6 +137,7 @@ class Scenario:
             n_stops = _check_run_length(changed.path, self.file)
             _check_faults_in_run(changed.faults, n_stops, self.file)
             _check_path_in_map(changed.path, changed.world_map, self.file)
+        _check_sections(changed.odometry, changed.estimators, self.file)
         return changed
 
 
@@ -206,6 +208,7 @@ def load_scenario(path: str | Path) -> Scenario:
         key: section_from_table(cls, doc.get(key), path=path, section=key)
         for key, cls in _SECTIONS.items()
     }
+    _check_sections(sections["odometry"], sections["estimators"], path)
     n_stops = _check_run_length(sections["path"], path)
     _check_faults_in_run(sections["faults"], n_stops, path)
     world_map = load_map(map_path)
@@ -277,6 +280,14 @@ def _map_path(doc: Mapping[str, Any], path: Path) -> Path:
         what = kind if kind.startswith(("unreadable", "too large")) else f"is {kind}"
         raise GraphlocError(f"{map_path} {what}, not a map file", path=path, field="map")
     return map_path
+
+
+def _check_sections(odometry: OdometryConfig, estimators: EstimatorsConfig, file: Any) -> None:
+    """Settings of two sections that must agree (see ``config.check_calibration_prior``)."""
+    try:
+        check_calibration_prior(odometry, estimators)
+    except FieldError as err:
+        raise GraphlocError(err.message, path=file, field=err.field) from None
 
 
 def _n_stops(path_cfg: PathConfig, laps: int) -> int:
