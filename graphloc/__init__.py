@@ -19,27 +19,75 @@ Step by step, for online use::
     estimate = est.step(step_data)
 """
 
-from graphloc._version import __version__ as __version__
-from graphloc.comparison import ComparisonResult as ComparisonResult
-from graphloc.comparison import compare as compare
-from graphloc.config import EstimatorsConfig as EstimatorsConfig
-from graphloc.config import SonarConfig as SonarConfig
-from graphloc.errors import GraphlocError as GraphlocError
-from graphloc.estimators import ESTIMATOR_NAMES as ESTIMATOR_NAMES
-from graphloc.estimators import create as estimator
-from graphloc.estimators.localization import Localization as Localization
-from graphloc.evaluation import metrics as metrics
-from graphloc.evaluation.run_summary import RunSummary as RunSummary
-from graphloc.measurements import StepData as StepData
-from graphloc.runner import RunResult as RunResult
-from graphloc.runner import bundled_scenarios as bundled_scenarios
-from graphloc.runner import localize as localize
-from graphloc.runner import run as run
-from graphloc.runner import simulate as simulate
-from graphloc.sensing.simulation import SimulatedRun as SimulatedRun
-from graphloc.world.map_io import load_map as load_map
-from graphloc.world.scenario import Scenario as Scenario
-from graphloc.world.scenario import load_scenario as load_scenario
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+from graphloc._version import __version__
+
+# The names are imported on first use (PEP 562): the command line starts without loading
+# GTSAM, numpy and matplotlib, so that it can answer an interrupt from its first moment.
+_EXPORTS: dict[str, tuple[str, str | None]] = {
+    "ComparisonResult": ("graphloc.comparison", "ComparisonResult"),
+    "compare": ("graphloc.comparison", "compare"),
+    "EstimatorsConfig": ("graphloc.config", "EstimatorsConfig"),
+    "SonarConfig": ("graphloc.config", "SonarConfig"),
+    "GraphlocError": ("graphloc.errors", "GraphlocError"),
+    "ESTIMATOR_NAMES": ("graphloc.estimators", "ESTIMATOR_NAMES"),
+    "estimator": ("graphloc.estimators", "create"),
+    "Localization": ("graphloc.estimators.localization", "Localization"),
+    "metrics": ("graphloc.evaluation.metrics", None),
+    "RunSummary": ("graphloc.evaluation.run_summary", "RunSummary"),
+    "StepData": ("graphloc.measurements", "StepData"),
+    "RunResult": ("graphloc.runner", "RunResult"),
+    "bundled_scenarios": ("graphloc.runner", "bundled_scenarios"),
+    "localize": ("graphloc.runner", "localize"),
+    "run": ("graphloc.runner", "run"),
+    "simulate": ("graphloc.runner", "simulate"),
+    "SimulatedRun": ("graphloc.sensing.simulation", "SimulatedRun"),
+    "load_map": ("graphloc.world.map_io", "load_map"),
+    "Scenario": ("graphloc.world.scenario", "Scenario"),
+    "load_scenario": ("graphloc.world.scenario", "load_scenario"),
+}
+
+if TYPE_CHECKING:
+    from graphloc.comparison import ComparisonResult, compare
+    from graphloc.config import EstimatorsConfig, SonarConfig
+    from graphloc.errors import GraphlocError
+    from graphloc.estimators import ESTIMATOR_NAMES
+    from graphloc.estimators import create as estimator
+    from graphloc.estimators.localization import Localization
+    from graphloc.evaluation import metrics
+    from graphloc.evaluation.run_summary import RunSummary
+    from graphloc.measurements import StepData
+    from graphloc.runner import RunResult, bundled_scenarios, localize, run, simulate
+    from graphloc.sensing.simulation import SimulatedRun
+    from graphloc.world.map_io import load_map
+    from graphloc.world.scenario import Scenario, load_scenario
+
+
+def __getattr__(name: str) -> Any:
+    """Import a public name (or a subpackage) the first time it is asked for."""
+    if name in _EXPORTS:
+        module, attr = _EXPORTS[name]
+        value = importlib.import_module(module)
+        if attr is not None:
+            value = getattr(value, attr)
+        globals()[name] = value
+        return value
+    if not name.startswith("_"):
+        try:
+            return importlib.import_module(f"{__name__}.{name}")
+        except ModuleNotFoundError as err:
+            if err.name != f"{__name__}.{name}":
+                raise
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
+
 
 __all__ = [
     "ESTIMATOR_NAMES",

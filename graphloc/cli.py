@@ -11,14 +11,25 @@ Subcommands (each a thin wrapper over one library function):
 
 A user error (:class:`~graphloc.errors.GraphlocError`, a bad argument, an OS error on a
 file) prints one line, ``graphloc: error: <message>``, on stderr and exits with status 2;
-never a traceback. An interrupt exits with 130 (a comparison first saves what finished).
-Set ``GRAPHLOC_DEBUG=1`` to see the traceback of an unexpected failure.
+never a traceback. Set ``GRAPHLOC_DEBUG=1`` to see the traceback of an unexpected failure.
+
+Signals: Ctrl-C (SIGINT), SIGTERM and SIGHUP are handled alike, from the first moment
+(the package imports its heavy parts only on use): what is being written is finished or
+removed, a comparison first saves the trials that finished, one line is printed and the
+exit status is 128 + the signal's number (130 for Ctrl-C). A closed stdout (``| head``)
+ends graphloc quietly with 141, as SIGPIPE would.
+
+Any locale: what the terminal's encoding cannot show is printed in ASCII (``ε`` as
+``e``), never an encoding error.
 """
 
 from __future__ import annotations
 
 import argparse
+import codecs
+import contextlib
 import os
+import signal
 import sys
 import traceback
 from collections.abc import Callable, Sequence
@@ -34,6 +45,90 @@ EXIT_OK = 0
 EXIT_FAILURE = 1
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
+EXIT_BROKEN_PIPE = 128 + 13  # as a process ended by SIGPIPE
+
+
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM or SIGHUP, raised where Ctrl-C's KeyboardInterrupt would be."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+
+#: The first ending signal received (SIGINT, SIGTERM, SIGHUP), for the exit status.
+_received: list[int] = []
+
+
+def _on_signal(signum: int, _frame: Any) -> None:
+    _received.append(signum)
+    raise _Terminated(signum)
+
+
+def _on_interrupt(signum: int, _frame: Any) -> None:
+    _received.append(signum)
+    raise KeyboardInterrupt
+
+
+def _install_signal_handlers() -> None:
+    signal.signal(signal.SIGINT, _on_interrupt)
+    for name in ("SIGTERM", "SIGHUP"):
+        if hasattr(signal, name):
+            signal.signal(getattr(signal, name), _on_signal)
+
+
+def _interrupted_status() -> int:
+    signum = _received[0] if _received else signal.SIGINT
+    return 128 + int(signum)
+
+
+# Symbols of the outputs, and their ASCII spelling for a terminal that cannot show them.
+_ASCII = {
+    "ε": "e",
+    "θ": "th",
+    "σ": "sigma",
+    "χ": "chi",
+    "²": "2",
+    "³": "3",
+    "√": "sqrt",
+    "±": "+/-",
+    "≤": "<=",
+    "≥": ">=",
+    "×": "x",
+    "·": ".",
+    "‖": "|",
+    "–": "-",
+    "—": "-",
+    "→": "->",
+    "°": " deg",
+    "µ": "u",
+    "μ": "u",
+}
+
+
+def _ascii_fallback(err: UnicodeError) -> tuple[str, int]:
+    if not isinstance(err, UnicodeEncodeError):
+        raise err
+    bad = err.object[err.start : err.end]
+    text = "".join(
+        _ASCII.get(c) or (f"\\x{ord(c) - 0xDC00:02x}" if 0xDC80 <= ord(c) <= 0xDCFF else "?")
+        for c in bad
+    )
+    return text, err.end
+
+
+codecs.register_error("graphloc-ascii", _ascii_fallback)
+
+
+def _make_streams_safe() -> None:
+    """Print whatever the terminal's encoding can show; the rest in ASCII."""
+    for stream in (sys.stdout, sys.stderr):
+        reconfigure = getattr(stream, "reconfigure", None)
+        if reconfigure is not None:
+            try:
+                reconfigure(errors="graphloc-ascii")
+            except (ValueError, OSError):  # a closed or detached stream
+                pass
 
 
 class _UsageError(Exception):
@@ -63,6 +158,19 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _path(text: str) -> Path:
+    # Path("") is ".": an empty option would silently mean the current folder.
+    if not text.strip():
+        raise argparse.ArgumentTypeError("must not be empty")
+    return Path(text)
+
+
+def _address(text: str) -> str:
+    if not text.strip():
+        raise argparse.ArgumentTypeError("must not be empty (leave the option out to run here)")
+    return text
+
+
 def _jobs(text: str) -> int:
     try:
         value = int(text)
@@ -88,18 +196,21 @@ def _progress_bar(enabled: bool, desc: str) -> Any:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from graphloc.atomic import ensure_writable_dir
+    from graphloc.atomic import folder_lock
     from graphloc.estimators import check_name
+    from graphloc.outputs.run_folder import check_run_folder
     from graphloc.runner import resolve_scenario, run
 
     check_name(args.estimator, field="--estimator")
     scenario = resolve_scenario(args.scenario)
     seed = scenario.seed if args.seed is None else args.seed
     out = args.out or Path("runs") / f"{scenario.name}-{args.estimator}-{seed}"
-    out = ensure_writable_dir(out, field="--out")
-    with _progress_bar(not args.quiet, f"{scenario.name} {args.estimator}") as bar:
-        result = run(scenario, args.estimator, seed, record=not args.no_rerun, progress=bar)
-    files = result.write(out, timing=not args.no_timing)
+    out = check_run_folder(out, field="--out")
+    # Held from the start: a second run into the same folder is refused at once.
+    with folder_lock(out, field="--out"):
+        with _progress_bar(not args.quiet, f"{scenario.name} {args.estimator}") as bar:
+            result = run(scenario, args.estimator, seed, record=not args.no_rerun, progress=bar)
+        files = result.write(out, timing=not args.no_timing)
     print(result.table)
     if not args.quiet:
         print(f"\nwrote {out}/: {', '.join(sorted(files))}")
@@ -128,7 +239,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
             f"trial(s) in {result.out_dir}",
             file=sys.stderr,
         )
-        return EXIT_INTERRUPTED
+        return _interrupted_status()
     return EXIT_OK
 
 
@@ -181,7 +292,7 @@ def _add_run(sub: Any) -> None:
     )
     run.add_argument(
         "--out",
-        type=Path,
+        type=_path,
         metavar="DIR",
         help="output folder (default: runs/<scenario>-<estimator>-<seed>)",
     )
@@ -199,7 +310,7 @@ def _add_scenario(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "scenario",
         nargs="?",
-        type=Path,
+        type=_path,
         metavar="SCENARIO",
         help="scenario TOML file or bundled name (default: the bundled paper corridor)",
     )
@@ -230,12 +341,13 @@ def _add_compare(sub: Any) -> None:
     )
     cmp_.add_argument(
         "--out",
-        type=Path,
+        type=_path,
         metavar="DIR",
         help="output folder (default: runs/<scenario>-compare-<seed>)",
     )
     cmp_.add_argument(
         "--scheduler",
+        type=_address,
         metavar="ADDR",
         help="dask.distributed scheduler address (needs graphloc[distributed])",
     )
@@ -248,9 +360,9 @@ def _add_compare(sub: Any) -> None:
 
 def _add_replay(sub: Any) -> None:
     rep = sub.add_parser("replay", help="open a recording in the Rerun viewer, or screenshot it")
-    rep.add_argument("recording", type=Path, metavar="RUN.rrd", help="a run's recording")
+    rep.add_argument("recording", type=_path, metavar="RUN.rrd", help="a run's recording")
     rep.add_argument(
-        "--screenshot", type=Path, metavar="PNG", help="render headless to this PNG and exit"
+        "--screenshot", type=_path, metavar="PNG", help="render headless to this PNG and exit"
     )
     rep.add_argument(
         "--step",
@@ -265,7 +377,7 @@ def _add_bench(sub: Any) -> None:
     bench = sub.add_parser("bench", help="time every stage beside GTSAM's floor, write JSON")
     bench.add_argument("--quick", action="store_true", help="a reduced set, under a minute")
     bench.add_argument(
-        "--out", type=Path, default=Path("bench.json"), help="JSON file (default bench.json)"
+        "--out", type=_path, default=Path("bench.json"), help="JSON file (default bench.json)"
     )
     bench.add_argument("--quiet", "-q", action="store_true", help="no per-row progress")
     bench.set_defaults(handler=_cmd_bench)
@@ -293,18 +405,32 @@ def _fail(message: str, code: int = EXIT_USAGE) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit status (the console script exits with it)."""
-    parser = build_parser()
     try:
-        args = parser.parse_args(argv)
+        _install_signal_handlers()
+        _make_streams_safe()
+        return _dispatch(argv)
+    except KeyboardInterrupt:
+        # Here also when the signal came while the error of another was being reported.
+        return _report_interrupt()
+    except BrokenPipeError:
+        return _quiet_broken_pipe()
+
+
+def _dispatch(argv: Sequence[str] | None) -> int:
+    try:
+        args = build_parser().parse_args(argv)
         handler: Callable[[argparse.Namespace], int] = args.handler
-        return handler(args)
+        status = handler(args)
+        sys.stdout.flush()  # a closed pipe is found here, not at exit
+        return status
     except _UsageError as err:
         return _fail(str(err))
     except GraphlocError as err:
         return _fail(str(err))
     except KeyboardInterrupt:
-        print("graphloc: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        return _report_interrupt()
+    except BrokenPipeError:
+        return _quiet_broken_pipe()
     except OSError as err:
         where = f"{err.filename}: " if getattr(err, "filename", None) else ""
         return _fail(f"{where}{err.strerror or err}")
@@ -315,6 +441,27 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"internal error: {type(err).__name__}: {err} (GRAPHLOC_DEBUG=1 shows the traceback)",
             EXIT_FAILURE,
         )
+
+
+def _report_interrupt() -> int:
+    signum = _received[0] if _received else signal.SIGINT
+    name = signal.Signals(signum).name
+    with _suppress_output_errors():
+        print(f"graphloc: interrupted ({name})", file=sys.stderr, flush=True)
+    return 128 + int(signum)
+
+
+def _quiet_broken_pipe() -> int:
+    # Point stdout at /dev/null so that the interpreter's last flush fails no more.
+    with _suppress_output_errors():
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    return EXIT_BROKEN_PIPE
+
+
+def _suppress_output_errors() -> contextlib.AbstractContextManager[None]:
+    """Swallow the errors of a stream that is gone, and a further interrupt."""
+    return contextlib.suppress(OSError, ValueError, KeyboardInterrupt)
 
 
 if __name__ == "__main__":  # pragma: no cover

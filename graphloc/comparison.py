@@ -18,6 +18,13 @@ finished is lost, a rerun into the same folder with the same settings and
 ``resume=True`` (``--resume``) reuses those trials, and on an interrupt the files are
 written from the trials that finished.
 
+Reliability: the trials are generated as they are needed (a request for a billion trials
+starts at once and holds a bounded queue); a folder is written by one comparison at a
+time (:func:`graphloc.atomic.folder_lock`); a resume continues exactly the comparison the
+folder holds or is refused; the files describing finished trials are written whole even
+when a signal arrives meanwhile (:func:`graphloc.atomic.deferred_signals`). Local worker
+processes watch the process that started them and end when it is gone, whatever ended it.
+
 Each trial's record (:func:`run_trial`) holds per estimator the end errors, the ATE, the
 mean NEES and the per-step position errors and NEES; the Cramér–Rao bound of batch
 smoothing on the run (``cramer_rao_batch``: the predicted position RMSE over all poses,
@@ -30,16 +37,26 @@ the final solve's time. The aggregates over the trials are described in
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
+import os
 import sys
-from collections.abc import Callable, Collection, Iterator, Mapping, Sequence
+import threading
+import time
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
-from graphloc.atomic import ensure_writable_dir, write_text
+from graphloc.atomic import (
+    deferred_signals,
+    ensure_writable_dir,
+    folder_lock,
+    remove_stale_temporaries,
+    write_text,
+)
 from graphloc.errors import GraphlocError
 from graphloc.estimators import ESTIMATOR_NAMES
 from graphloc.evaluation import metrics
@@ -61,6 +78,7 @@ if TYPE_CHECKING:
     from graphloc.world.scenario import Scenario
 
 __all__ = [
+    "COMPARISON_FILES",
     "ComparisonResult",
     "TrialSink",
     "WrittenComparison",
@@ -68,6 +86,17 @@ __all__ = [
     "compare_scenario",
     "run_trial",
 ]
+
+#: The files :meth:`ComparisonResult.write` may write, drawn from the trials.
+COMPARISON_FILES = (
+    "config.json",
+    "results.json",
+    "report.md",
+    "paths_odometry.png",
+    "paths_estimated.png",
+    "error_vs_step.png",
+    "nees_vs_step.png",
+)
 
 _ONLINE = ("isam2", "fixed_lag")
 _PRIMARY = "isam2"
@@ -164,8 +193,11 @@ def _cramer_rao_record(scenario: Scenario, run: Any, truth: np.ndarray) -> dict[
 class TrialSink(Protocol):
     """Where :func:`compare` keeps its trials as they finish (a :class:`TrialStore`)."""
 
-    def start(self, config: Mapping[str, Any], seeds: Collection[int]) -> Mapping[int, dict]:
-        """Begin a comparison of ``config`` over ``seeds``; the trials finished earlier."""
+    def start(self, config: Mapping[str, Any], first_seed: int, trials: int) -> Mapping[int, dict]:
+        """Begin a comparison of ``config``, seeds ``first_seed + i`` for ``i < trials``.
+
+        Returns the trials finished earlier, by index.
+        """
         ...
 
     def append(self, record: Mapping[str, Any]) -> None:
@@ -231,17 +263,49 @@ class WrittenComparison:
         return self.comparison.to_dict()
 
 
+_PARENT_POLL_S = 0.2
+_watching_parent = False
+
+
+def _watch_parent() -> None:
+    """In a worker process: end it as soon as the process that started it is gone.
+
+    The parent may die of any signal, SIGKILL included, without a word to its workers;
+    a worker then finds itself adopted by another process and exits.
+    """
+    global _watching_parent
+    if _watching_parent:
+        return
+    _watching_parent = True
+    parent = os.getppid()
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(_PARENT_POLL_S)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="graphloc-parent-watch", daemon=True).start()
+
+
+def _run_trial_in_worker(
+    scenario: Scenario, trial: int, seed: int, keep_paths: bool
+) -> dict[str, Any]:
+    _watch_parent()
+    return run_trial(scenario, trial, seed, keep_paths=keep_paths)
+
+
 def _iter_local(
-    scenario: Scenario, todo: Sequence[tuple[int, int]], jobs: int
+    scenario: Scenario, todo: Iterable[tuple[int, int]], count: int, jobs: int
 ) -> Iterator[dict[str, Any]]:
-    if jobs == 1 or len(todo) <= 1:
+    if jobs == 1 or count <= 1:
         for trial, seed in todo:
             yield run_trial(scenario, trial, seed, keep_paths=trial == 0)
         return
     from joblib import Parallel, delayed
 
+    # joblib takes the tasks from the generator a few at a time (pre_dispatch).
     par = Parallel(n_jobs=jobs, return_as="generator_unordered")
-    yield from par(delayed(run_trial)(scenario, t, s, keep_paths=t == 0) for t, s in todo)
+    yield from par(delayed(_run_trial_in_worker)(scenario, t, s, t == 0) for t, s in todo)
 
 
 def _connect(address: str) -> Any:
@@ -261,16 +325,26 @@ def _connect(address: str) -> Any:
 
 
 def _iter_dask(
-    scenario: Scenario, todo: Sequence[tuple[int, int]], client: Any
+    scenario: Scenario, todo: Iterable[tuple[int, int]], client: Any
 ) -> Iterator[dict[str, Any]]:
     from dask.distributed import as_completed
 
+    tasks = iter(todo)
+    # A bounded number of trials in flight: a long request never builds every future.
+    in_flight = max(2, 2 * sum(client.nthreads().values()))
     try:
-        futures = [
-            client.submit(run_trial, scenario, t, s, keep_paths=t == 0, pure=False) for t, s in todo
-        ]
-        for fut in as_completed(futures):
+
+        def submit(batch: Iterable[tuple[int, int]]) -> list[Any]:
+            return [
+                client.submit(run_trial, scenario, t, s, keep_paths=t == 0, pure=False)
+                for t, s in batch
+            ]
+
+        queue = as_completed(submit(itertools.islice(tasks, in_flight)))
+        for fut in queue:
             yield fut.result()
+            for nxt in submit(itertools.islice(tasks, 1)):
+                queue.add(nxt)
     finally:
         client.close()
 
@@ -373,14 +447,18 @@ def compare(
     first = int(sc.seed if seed is None else seed)
     client = _connect(scheduler) if scheduler else None  # fail before the store is touched
     cfg = scenario_config(sc, estimators=list(ESTIMATOR_NAMES), first_seed=first)
-    wanted = [(i, first + i) for i in range(trials)]
     finished: dict[int, dict[str, Any]] = {}
     if store is not None:
         # The run settings (estimators, first seed) do not change a trial's outcome.
         trial_config = {k: v for k, v in cfg.items() if k != "run"}
-        finished.update(store.start(trial_config, [s for _, s in wanted]))
-    todo = [(i, s) for i, s in wanted if i not in finished]
-    source = _iter_dask(sc, todo, client) if client is not None else _iter_local(sc, todo, jobs)
+        finished.update(store.start(trial_config, first, trials))
+    count = trials - len(finished)
+    # A generator, not a list: the trials are made as the workers take them.
+    todo = ((i, first + i) for i in range(trials) if i not in finished)
+    if client is not None:
+        source = _iter_dask(sc, todo, client)
+    else:
+        source = _iter_local(sc, todo, count, jobs)
     bar = _progress_bar(trials, len(finished), sc.name, progress)
     interrupted = _collect(source, finished, bar, store, on_trial)
     done = tuple(finished[i] for i in sorted(finished))
@@ -413,9 +491,10 @@ def compare_scenario(
     out_dir
         Output folder (default ``runs/<scenario>-compare-<seed>``).
     resume
-        Keep the trials already in the folder's ``trials.jsonl`` that were run with the
-        same scenario, settings, seeds and graphloc version, and run only the others.
-        Without it an existing ``trials.jsonl`` is replaced.
+        Continue the comparison the folder's ``trials.jsonl`` holds: keep its trials and
+        run only the others. It must be the same comparison (scenario, settings, first
+        seed, graphloc version), or a :class:`~graphloc.errors.GraphlocError` refuses it;
+        ``trials`` may differ. Without it the folder's earlier comparison is replaced.
 
     Returns
     -------
@@ -428,16 +507,20 @@ def compare_scenario(
     first = int(sc.seed if seed is None else seed)
     out = Path(out_dir) if out_dir is not None else Path("runs") / f"{sc.name}-compare-{first}"
     out = ensure_writable_dir(out, field="--out")
-    store = TrialStore(out / "trials.jsonl", resume=resume)
-    result = compare(
-        sc,
-        trials,
-        jobs,
-        seed=first,
-        scheduler=scheduler,
-        store=store,
-        progress=progress,
-        on_trial=on_trial,
-    )
-    files = {"trials.jsonl": store.path, **result.write(out)}
+    with folder_lock(out, field="--out"):
+        remove_stale_temporaries(out)  # left by a writer that was killed
+        store = TrialStore(out / "trials.jsonl", resume=resume, derived=COMPARISON_FILES)
+        result = compare(
+            sc,
+            trials,
+            jobs,
+            seed=first,
+            scheduler=scheduler,
+            store=store,
+            progress=progress,
+            on_trial=on_trial,
+        )
+        # What finished is written whole: an interrupt now waits for the files.
+        with deferred_signals():
+            files = {"trials.jsonl": store.path, **result.write(out)}
     return WrittenComparison(comparison=result, out_dir=out, files=files)

@@ -353,13 +353,11 @@ class RunResult:
         """Write the run folder (as ``graphloc run`` does); the files written, by name.
 
         ``timing=False`` leaves the wall times out of ``summary.json`` (byte-reproducible);
-        they always go to ``timing.json``.
+        they always go to ``timing.json``. The folder is replaced whole: it holds this
+        run's files and no others (see :func:`graphloc.outputs.run_folder.write_run_folder`).
         """
-        from graphloc.atomic import ensure_writable_dir
-
-        out = ensure_writable_dir(Path(out_dir), field="out_dir")
         return write_run_folder(
-            out,
+            Path(out_dir),
             self.run,
             self.localizations,
             self.summary,

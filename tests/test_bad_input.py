@@ -303,7 +303,8 @@ def prepare(case: Case, root: Path, recording: bytes) -> list[str]:
         (root / name).write_bytes(data)
     out = root / "out"
     out.mkdir()
-    (out / "earlier.txt").write_text("a file from before\n")  # must survive untouched
+    # An earlier run's file: a run that fails must leave it as it was.
+    (out / "summary.md").write_text("an earlier run's summary\n")
     return [a.format(dir=root, out=out) for a in case.argv]
 
 
@@ -408,11 +409,13 @@ def test_a_write_that_fails_leaves_no_partial_file(tmp_path, capsys, monkeypatch
     monkeypatch.setattr(atomic, "os", FullDiskOs())
     code = main(["run", str(scenario), "--out", str(out), "--no-rerun", "-q"])
     line = one_error_line(capsys.readouterr().err)
-    assert code == 2 and "No space left on device" in line and Path(calls[2]).name in line
-    names = sorted(p.name for p in out.iterdir())
-    # The two files renamed before the failure are whole; nothing else, no temporary file.
-    assert names == sorted(Path(c).name for c in calls[:2])
-    assert not [n for n in names if n.endswith(".part") or n.startswith(".")]
+    # The error names the file asked for in the folder, not a temporary name.
+    assert code == 2 and "No space left on device" in line
+    assert f"{out / Path(calls[2]).name}: " in line and ".part" not in line
+    # The run is swapped in whole or not at all: the folder is as it was, and beside it
+    # nothing is left (no temporary folder, no lock).
+    assert sorted(p.name for p in out.iterdir()) == []
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["map.toml", "out", "scenario.toml"]
 
 
 def test_an_interrupted_run_leaves_no_recording_or_partial_file(tmp_path, capsys, monkeypatch):

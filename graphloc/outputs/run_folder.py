@@ -17,19 +17,37 @@ too. The timings always go to ``timing.json``.
 
 The figures come from :mod:`graphloc.evaluation.run_summary`, the recording's bytes from
 the run (:class:`graphloc.runner.RunResult`); :func:`write_run_folder` writes them.
+
+A run folder holds one run and nothing else. The files are written into a temporary
+folder beside it and swapped in whole (:func:`graphloc.atomic.staged_folder`), so a rerun
+that fails part-way leaves the previous run as it was, and a rerun replaces every file of
+the previous one (its ``run.rrd`` and ``<estimator>.tum`` included). While a run is being
+written its folder is locked (:func:`graphloc.atomic.folder_lock`); a folder that holds
+files that are not a run's is refused (:func:`check_run_folder`) rather than emptied.
 """
 
 from __future__ import annotations
 
 import json
+import os
+import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from graphloc.atomic import write_bytes, write_text
+from graphloc.atomic import (
+    TEMPORARY_NAME,
+    ensure_writable_dir,
+    folder_lock,
+    remove_stale_temporaries,
+    staged_folder,
+    write_bytes,
+    write_text,
+)
 from graphloc.config_loader import config_to_dict
+from graphloc.errors import GraphlocError
 from graphloc.estimators.localization import Localization
 from graphloc.evaluation import metrics
 from graphloc.evaluation.run_summary import RunSummary, round_significant
@@ -37,7 +55,67 @@ from graphloc.outputs.report import format_run_table
 from graphloc.outputs.trajectory_io import write_tum
 from graphloc.sensing.simulation import SimulatedRun
 
-__all__ = ["dumps_json", "scenario_config", "timing_document", "write_run_folder"]
+__all__ = [
+    "RUN_FILES",
+    "check_run_folder",
+    "dumps_json",
+    "path_text",
+    "scenario_config",
+    "timing_document",
+    "write_run_folder",
+]
+
+#: The names a run folder holds, besides the ``<name>.tum`` trajectories.
+RUN_FILES = frozenset({"run.rrd", "summary.json", "summary.md", "timing.json", "config.json"})
+
+
+def _is_run_file(name: str) -> bool:
+    return name in RUN_FILES or (name.endswith(".tum") and not name.startswith("."))
+
+
+def check_run_folder(out: str | Path, field: str | None = None) -> Path:
+    """Check that ``out`` can take a run: writable, beside a writable folder, no other files.
+
+    Creates ``out`` if needed (see :func:`graphloc.atomic.ensure_writable_dir`).
+
+    Parameters
+    ----------
+    out
+        The run folder.
+    field
+        The setting that named it (``--out``), for the error message.
+
+    Raises
+    ------
+    GraphlocError
+        Naming the folder when it cannot be written, or when it holds files that are not
+        a run's (a run folder holds one run; graphloc does not delete other files).
+    """
+    folder = ensure_writable_dir(out, field=field)
+    foreign = sorted(
+        p.name
+        for p in folder.iterdir()
+        if not _is_run_file(p.name) and not TEMPORARY_NAME.match(p.name)
+    )
+    if foreign:
+        shown = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
+        raise GraphlocError(
+            f"holds files that are not a run's ({shown}); a run folder holds one run: "
+            "choose an empty or a run's folder",
+            path=folder,
+            field=field,
+        )
+    parent = folder.resolve().parent
+    try:
+        with tempfile.TemporaryFile(dir=parent):
+            pass
+    except OSError as err:
+        raise GraphlocError(
+            f"cannot write beside the output folder, in {parent} ({err.strerror or err})",
+            path=folder,
+            field=field,
+        ) from None
+    return folder
 
 
 def dumps_json(obj: Any) -> str:
@@ -45,12 +123,21 @@ def dumps_json(obj: Any) -> str:
     return json.dumps(obj, indent=2, allow_nan=False, ensure_ascii=False) + "\n"
 
 
+def path_text(path: str | Path) -> str:
+    """A path as text any file can hold: bytes that are not UTF-8 shown as ``\\xNN``.
+
+    The operating system accepts any bytes in a path; Python keeps the ones that are not
+    UTF-8 as lone surrogates, which no UTF-8 file can hold.
+    """
+    return os.fsencode(str(path)).decode("utf-8", "backslashreplace")
+
+
 def scenario_config(scenario: Any, **settings: Any) -> dict[str, Any]:
     """The resolved scenario and run settings as a plain dict (``config.json``)."""
     cfg: dict[str, Any] = {
         "name": scenario.name,
-        "scenario_file": str(getattr(scenario, "file", "") or ""),
-        "map": str(getattr(scenario, "map_path", "")),
+        "scenario_file": path_text(getattr(scenario, "file", "") or ""),
+        "map": path_text(getattr(scenario, "map_path", "")),
         "seed": getattr(scenario, "seed", None),
     }
     for section in ("path", "sonar", "odometry", "estimators", "faults"):
@@ -102,7 +189,7 @@ def write_run_folder(
     Parameters
     ----------
     out
-        The run folder (writable).
+        The run folder: created if needed, replaced whole if it holds an earlier run.
     run
         The simulated run (its scenario carries the seed the run used).
     localizations
@@ -119,8 +206,34 @@ def write_run_folder(
     Returns
     -------
     dict
-        The files written, by name.
+        The files written, by name (their paths in ``out``).
+
+    Raises
+    ------
+    GraphlocError
+        When ``out`` cannot take the run (:func:`check_run_folder`), another writer holds
+        it, or a write fails (naming the file in ``out``); ``out`` is then as it was.
     """
+    target = check_run_folder(out, field="out_dir")
+    with folder_lock(target, field="out_dir"):
+        # Left by a writer that was killed: graphloc's temporary names only.
+        remove_stale_temporaries(target)
+        remove_stale_temporaries(target.resolve().parent, prefix=f"{target.resolve().name}.")
+        with staged_folder(target) as stage:
+            names = _write_files(stage, run, localizations, summary, estimator, recording, timing)
+    return {name: target / name for name in names}
+
+
+def _write_files(
+    out: Path,
+    run: SimulatedRun,
+    localizations: Mapping[str, Localization],
+    summary: RunSummary,
+    estimator: str,
+    recording: bytes | None,
+    timing: bool,
+) -> list[str]:
+    """Write a run's files into ``out``; their names, in the order written."""
     files: dict[str, Path] = {}
     if recording is not None:
         files["run.rrd"] = write_bytes(out / "run.rrd", recording)
@@ -137,4 +250,4 @@ def write_run_folder(
         run.scenario, estimator=estimator, seed=run.scenario.seed, rerun=recording is not None
     )
     files["config.json"] = write_text(out / "config.json", dumps_json(cfg))
-    return files
+    return list(files)
