@@ -22,9 +22,11 @@ Step by step, for online use::
 from __future__ import annotations
 
 import importlib
-from typing import TYPE_CHECKING, Any
 
 from graphloc._version import __version__
+
+# Not typing.TYPE_CHECKING: importing typing costs the command line's first moments.
+TYPE_CHECKING = False
 
 # The names are imported on first use (PEP 562): the command line starts without loading
 # GTSAM, numpy and matplotlib, so that it can answer an interrupt from its first moment.
@@ -52,6 +54,8 @@ _EXPORTS: dict[str, tuple[str, str | None]] = {
 }
 
 if TYPE_CHECKING:
+    from typing import Any
+
     from graphloc.comparison import ComparisonResult, compare
     from graphloc.config import EstimatorsConfig, SonarConfig
     from graphloc.errors import GraphlocError

@@ -25,19 +25,28 @@ Any locale: what the terminal's encoding cannot show is printed in ASCII (``ε``
 
 from __future__ import annotations
 
-import argparse
-import codecs
-import contextlib
-import os
-import signal
-import sys
-import traceback
-from collections.abc import Callable, Sequence
-from pathlib import Path
-from typing import Any, NoReturn
+import _signal  # the builtin beneath signal: no import time of its own
 
-from graphloc._version import __version__
-from graphloc.errors import GraphlocError
+_pending: list[int] = []
+if __name__ == "__main__":  # pragma: no cover - python -m graphloc.cli
+    # From the first line on, a signal is noted (not raised mid-import); main acts on it.
+    for _name in ("SIGINT", "SIGTERM", "SIGHUP"):
+        if hasattr(_signal, _name):
+            _signal.signal(getattr(_signal, _name), lambda s, _f: _pending.append(s))
+
+import argparse  # noqa: E402
+import codecs  # noqa: E402
+import contextlib  # noqa: E402
+import os  # noqa: E402
+import signal  # noqa: E402
+import sys  # noqa: E402
+import traceback  # noqa: E402
+from collections.abc import Callable, Sequence  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Any, NoReturn  # noqa: E402
+
+from graphloc._version import __version__  # noqa: E402
+from graphloc.errors import GraphlocError  # noqa: E402
 
 __all__ = ["build_parser", "main"]
 
@@ -70,11 +79,14 @@ def _on_interrupt(signum: int, _frame: Any) -> None:
     raise KeyboardInterrupt
 
 
-def _install_signal_handlers() -> None:
-    signal.signal(signal.SIGINT, _on_interrupt)
+def _install_signal_handlers() -> dict[int, Any]:
+    """Handle SIGINT, SIGTERM and SIGHUP; the handlers they had before."""
+    previous = {signal.SIGINT: signal.signal(signal.SIGINT, _on_interrupt)}
     for name in ("SIGTERM", "SIGHUP"):
         if hasattr(signal, name):
-            signal.signal(getattr(signal, name), _on_signal)
+            signum = getattr(signal, name)
+            previous[signum] = signal.signal(signum, _on_signal)
+    return previous
 
 
 def _interrupted_status() -> int:
@@ -405,8 +417,13 @@ def _fail(message: str, code: int = EXIT_USAGE) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit status (the console script exits with it)."""
+    _received.clear()
+    previous: dict[int, Any] = {}
     try:
-        _install_signal_handlers()
+        previous = _install_signal_handlers()
+        if _pending:
+            _received.append(_pending[0])
+            raise KeyboardInterrupt
         _make_streams_safe()
         return _dispatch(argv)
     except KeyboardInterrupt:
@@ -414,6 +431,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _report_interrupt()
     except BrokenPipeError:
         return _quiet_broken_pipe()
+    finally:
+        for signum, handler in previous.items():
+            with contextlib.suppress(ValueError, TypeError):
+                signal.signal(signum, handler)
 
 
 def _dispatch(argv: Sequence[str] | None) -> int:
@@ -435,6 +456,8 @@ def _dispatch(argv: Sequence[str] | None) -> int:
         where = f"{err.filename}: " if getattr(err, "filename", None) else ""
         return _fail(f"{where}{err.strerror or err}")
     except Exception as err:  # a bug, not user input: still one line unless debugging
+        if _received:  # an interrupt that reached us in another form (a failed import)
+            return _report_interrupt()
         if os.environ.get("GRAPHLOC_DEBUG"):
             traceback.print_exc()
         return _fail(

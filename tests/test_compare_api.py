@@ -41,8 +41,8 @@ class ListStore:
         self.started = []
         self.appended = []
 
-    def start(self, config, seeds):
-        self.started.append((config, sorted(seeds)))
+    def start(self, config, first_seed, trials):
+        self.started.append((config, list(range(first_seed, first_seed + trials))))
         return self.earlier
 
     def append(self, record):

@@ -18,6 +18,11 @@ of each trial's predicted position RMSE, over all poses and at the end, m); feat
 on average, and classification rates pooled over the trials (correct / true count); the
 accuracy claims against the source paper's Table 1 (:data:`PAPER_TABLE1`) and its abstract
 (:func:`judge_claims`). Every figure keeps 8 significant digits (the per-step means 6).
+
+Missing values: a record's ``null`` (a figure that was not finite when the trial ran) is
+left out of the statistics over trials, and a per-step NEES ``null`` out of that step's
+mean. A NaN or an infinity in a record is refused (``ValueError``, naming the trial and
+the field): it would turn an aggregate into ``null`` without a word.
 """
 
 from __future__ import annotations
@@ -62,9 +67,17 @@ def _r(x: float, digits: int = 8) -> float | None:
     return round_significant(x, digits)
 
 
-def _trial_stats(values: Sequence[float | None]) -> TrialStats:
+def _finite(values: Sequence[float | None], what: str) -> list[float | None]:
+    """``values``, refused if one is a NaN or an infinity (``None`` is a missing value)."""
+    for i, x in enumerate(values):
+        if x is not None and not math.isfinite(x):
+            raise ValueError(f"{what}: value {i} is {x!r}, not finite (a record holds null)")
+    return list(values)
+
+
+def _trial_stats(values: Sequence[float | None], what: str = "a figure") -> TrialStats:
     """Median, mean and 95th percentile of ``values``, the missing (``None``) ones left out."""
-    v = np.array([x for x in values if x is not None], dtype=float)
+    v = np.array([x for x in _finite(values, what) if x is not None], dtype=float)
     if v.size == 0:
         return TrialStats(None, None, None)
     return TrialStats(
@@ -92,6 +105,8 @@ def per_step_values(trials: Sequence[Mapping[str, Any]], name: str, key: str) ->
     """
     rows = [t["estimators"][name][key] for t in trials if name in t["estimators"]]
     n = min(len(r) for r in rows)
+    for t, r in zip((t for t in trials if name in t["estimators"]), rows, strict=True):
+        _finite(r[:n], f"trial {t['trial']}: estimators.{name}.{key}")
     return np.array([[np.nan if v is None else v for v in r[:n]] for r in rows], dtype=float)
 
 
@@ -118,19 +133,28 @@ def _estimator_stats(
 ) -> EstimatorStats:
     blocks = [t["estimators"][name] for t in trials if name in t["estimators"]]
     ends = [b["end_error"] for b in blocks]
+    where = f"estimators.{name}"
     end = EndErrorStats(
-        *(_trial_stats([e[k] for e in ends]) for k in ("x_m", "y_m", "theta_rad")),
-        position_m=_trial_stats([math.hypot(e["x_m"], e["y_m"]) for e in ends]),
+        *(
+            _trial_stats([e[k] for e in ends], f"{where}.end_error.{k}")
+            for k in ("x_m", "y_m", "theta_rad")
+        ),
+        position_m=_trial_stats(
+            [math.hypot(e["x_m"], e["y_m"]) for e in ends], f"{where}.end_error"
+        ),
     )
+    step_median = _finite([b["step_ms"]["median"] for b in blocks], f"{where}.step_ms.median")
+    step_p99 = _finite([b["step_ms"]["p99"] for b in blocks], f"{where}.step_ms.p99")
+    finish = _finite([b["finish_ms"] for b in blocks], f"{where}.finish_ms")
     return EstimatorStats(
         end_error=end,
-        ate_rmse_m=_trial_stats([b["ate_rmse_m"] for b in blocks]),
+        ate_rmse_m=_trial_stats([b["ate_rmse_m"] for b in blocks], f"{where}.ate_rmse_m"),
         nees=_nees_stats(trials, name, band),
         step_ms=StepTimeStats(
-            median=_r(float(np.median([b["step_ms"]["median"] for b in blocks]))),
-            p99=_r(float(np.max([b["step_ms"]["p99"] for b in blocks]))),
+            median=_r(float(np.median(step_median))),
+            p99=_r(float(np.max(step_p99))),
         ),
-        finish_ms_median=_r(float(np.median([b["finish_ms"] for b in blocks]))),
+        finish_ms_median=_r(float(np.median(finish))),
         kidnap_trials=sum(1 for b in blocks if b.get("kidnap_steps")),
     )
 
@@ -140,8 +164,8 @@ def _cramer_rao_stats(trials: Sequence[Mapping[str, Any]]) -> CramerRaoStats | N
     if not bounds:
         return None
     return CramerRaoStats(
-        ate_rmse_m=_trial_stats([b["ate_rmse_m"] for b in bounds]),
-        end_m=_trial_stats([b["end_m"] for b in bounds]),
+        ate_rmse_m=_trial_stats([b["ate_rmse_m"] for b in bounds], "cramer_rao_batch.ate_rmse_m"),
+        end_m=_trial_stats([b["end_m"] for b in bounds], "cramer_rao_batch.end_m"),
     )
 
 
@@ -251,7 +275,7 @@ def aggregate(
     return ComparisonSummary(
         **head,
         steps=trials[0]["steps"],
-        distance_m=_r(float(np.mean([t["distance_m"] for t in trials]))),
+        distance_m=_r(float(np.mean(_finite([t["distance_m"] for t in trials], "distance_m")))),
         estimators=estimators,
         cramer_rao_batch=_cramer_rao_stats(trials),
         features=_feature_stats(trials),
