@@ -43,6 +43,7 @@ import os
 import sys
 import threading
 import time
+import warnings
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -370,9 +371,10 @@ def _collect(
     interrupted = False
     try:
         for record in source:
-            if store is not None:
-                store.append(record)
-            finished[record["trial"]] = record
+            with deferred_signals():  # kept in the store and in the results, or in neither
+                if store is not None:
+                    store.append(record)
+                finished[record["trial"]] = record
             bar.update(1)
             if on_trial is not None:
                 on_trial(record)
@@ -382,7 +384,10 @@ def _collect(
         close = getattr(source, "close", None)
         if close is not None:
             try:
-                close()
+                with warnings.catch_warnings():
+                    # joblib warns that it cancelled the trials under way: they were meant to be.
+                    warnings.simplefilter("ignore", UserWarning)
+                    close()
             except KeyboardInterrupt:
                 interrupted = True
         bar.close()

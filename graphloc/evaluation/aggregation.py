@@ -71,7 +71,7 @@ def _finite(values: Sequence[float | None], what: str) -> list[float | None]:
     """``values``, refused if one is a NaN or an infinity (``None`` is a missing value)."""
     for i, x in enumerate(values):
         if x is not None and not math.isfinite(x):
-            raise ValueError(f"{what}: value {i} is {x!r}, not finite (a record holds null)")
+            raise ValueError(f"{what}: value {i} is {x!r}, not finite")
     return list(values)
 
 
