@@ -20,7 +20,7 @@ import time
 import pytest
 
 from graphloc.cli import main
-from graphloc.comparison import compare, compare_scenario
+from graphloc.comparison import compare_scenario
 from graphloc.evaluation.aggregation import aggregate
 from graphloc.world.scenario import bundled_datasets_dir
 
@@ -187,18 +187,26 @@ def test_an_aggregate_is_never_nulled_by_a_nan(two_trials):
 # ---- large requests stream
 
 
-def test_a_billion_trials_start_at_once(tmp_path):
-    def stop_after_the_first(record):
-        raise KeyboardInterrupt
-
-    result = compare(SHORT, trials=1_000_000_000, on_trial=stop_after_the_first)
-    assert result.interrupted and result.trials_completed == 1
-    assert result.trials_requested == 1_000_000_000 and result.seeds == (FIRST_SEED,)
-
-
 def _limit_memory():  # the child's address space: a list of 10^9 seeds cannot fit
     limit = 6 * 1024**3
     resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
+
+
+def test_a_billion_trials_start_at_once(tmp_path):
+    # In a process of its own with bounded memory: a list of every seed would not fit.
+    code = f"""
+from graphloc.comparison import compare
+def stop(record):
+    raise KeyboardInterrupt
+result = compare({str(SHORT)!r}, trials=1_000_000_000, on_trial=stop)
+assert result.interrupted and result.trials_completed == 1, result
+assert result.trials_requested == 1_000_000_000 and result.seeds == ({FIRST_SEED},)
+"""
+    proc = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+        preexec_fn=_limit_memory,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
 
 
 @pytest.mark.parametrize("jobs", ["1", "2"])

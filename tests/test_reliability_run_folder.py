@@ -19,7 +19,6 @@ from pathlib import Path
 import pytest
 
 import graphloc.atomic as atomic
-from graphloc.atomic import folder_lock
 from graphloc.cli import main
 from graphloc.runner import run
 from graphloc.world.scenario import bundled_datasets_dir
@@ -130,6 +129,8 @@ def test_the_library_write_replaces_the_folder_too(tmp_path):
 
 
 def test_a_second_writer_into_a_folder_in_use_is_refused(tmp_path):
+    from graphloc.atomic import folder_lock
+
     out = tmp_path / "out"
     out.mkdir()
     with folder_lock(out):  # this process writes into it
@@ -146,6 +147,8 @@ def test_a_second_writer_into_a_folder_in_use_is_refused(tmp_path):
 
 
 def test_a_second_comparison_into_a_folder_in_use_is_refused(tmp_path):
+    from graphloc.atomic import folder_lock
+
     out = tmp_path / "cmp"
     out.mkdir()
     with folder_lock(out):
@@ -159,6 +162,8 @@ def test_a_second_comparison_into_a_folder_in_use_is_refused(tmp_path):
 
 
 def test_the_lock_is_released_and_removed_after_a_run(tmp_path):
+    from graphloc.atomic import folder_lock
+
     out = tmp_path / "out"
     assert main(["run", str(SHORT), "--out", str(out), "--no-rerun", "-q"]) == 0
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
