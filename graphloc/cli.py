@@ -7,7 +7,10 @@ Subcommands (each a thin wrapper over one library function):
 - ``graphloc compare [SCENARIO]``: :func:`graphloc.comparison.compare_scenario`
   (:func:`graphloc.comparison.compare`, then the files);
 - ``graphloc replay RUN.rrd``: :func:`graphloc.outputs.replay.replay`;
-- ``graphloc bench [--quick] [--out FILE]``: :func:`graphloc.bench.run_benchmark`.
+- ``graphloc bench [--quick] [--out FILE]``: :func:`graphloc.bench.run_benchmark`;
+- ``graphloc calibrate [SCENARIO] [--trials N] [--out FILE]``:
+  :func:`graphloc.sensing.calibration.calibrate`, then
+  :meth:`~graphloc.sensing.calibration.SonarCalibration.write`.
 
 A user error (:class:`~graphloc.errors.GraphlocError`, a bad argument, an OS error on a
 file) prints one line, ``graphloc: error: <message>``, on stderr and exits with status 2;
@@ -164,6 +167,57 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    from graphloc.atomic import ensure_writable_dir
+    from graphloc.runner import resolve_scenario
+    from graphloc.sensing.calibration import calibrate
+
+    scenario = resolve_scenario(args.scenario)
+    out = args.out or Path(f"{scenario.name}-sonar-noise.toml")
+    if out.is_dir():
+        raise GraphlocError("the output path is a folder, not a file", path=out, field="--out")
+    ensure_writable_dir(out.parent if str(out.parent) else Path("."), field="--out")
+    cal = calibrate(scenario, args.trials, args.seed)
+    cal.write(out)
+    for label, fit in (("walls", cal.walls), ("corners", cal.corners)):
+        print(
+            f"{label:8s} sigma_phi = {fit.sigma_bearing_deg:.3f} deg, "
+            f"sigma_r = {fit.sigma_range_m:.4f} m  ({fit.n_residuals} features, "
+            f"outliers {100 * fit.outlier_fraction:.1f} %)"
+        )
+    if not args.quiet:
+        print(
+            f"\n{scenario.name}: {cal.trials} runs, {cal.n_stops} stops; "
+            f"simulated with sigma_phi = {scenario.sonar.sigma_bearing_deg:g} deg, "
+            f"sigma_r = {scenario.sonar.sigma_range_m:g} m\nwrote {out}"
+        )
+    return EXIT_OK
+
+
+def _add_calibrate(sub: Any) -> None:
+    cal = sub.add_parser(
+        "calibrate", help="fit the sonar noise (walls, corners) by maximum likelihood, write TOML"
+    )
+    _add_scenario(cal)
+    cal.add_argument(
+        "--trials", type=_positive_int, default=10, metavar="N", help="simulated runs (default 10)"
+    )
+    cal.add_argument(
+        "--seed",
+        type=_non_negative_int,
+        metavar="N",
+        help="seed of the first run (default: the scenario's)",
+    )
+    cal.add_argument(
+        "--out",
+        type=Path,
+        metavar="FILE",
+        help="the TOML file (default: <scenario>-sonar-noise.toml)",
+    )
+    cal.add_argument("--quiet", "-q", action="store_true", help="print the fits only")
+    cal.set_defaults(handler=_cmd_calibrate)
+
+
 def _add_run(sub: Any) -> None:
     run = sub.add_parser("run", help="localize one simulated run, write recording and summary")
     _add_scenario(run)
@@ -272,7 +326,7 @@ def _add_bench(sub: Any) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The argument parser (subcommands ``run``, ``compare``, ``replay``, ``bench``)."""
+    """The argument parser (``run``, ``compare``, ``replay``, ``bench``, ``calibrate``)."""
     parser = _Parser(
         prog="graphloc",
         description="Line-map robot localization from a rotary sonar and odometry on GTSAM.",
@@ -280,7 +334,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"graphloc {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
-    for add in (_add_run, _add_compare, _add_replay, _add_bench):
+    for add in (_add_run, _add_compare, _add_replay, _add_bench, _add_calibrate):
         add(sub)
     return parser
 

@@ -33,6 +33,12 @@ __all__ = [
 MAX_BEARINGS = 36_000
 #: Most multipath ghosts a sweep may receive on average.
 MAX_GHOST_RATE = 100.0
+_PHYSICS_RANGES = {  # the sonar's optional error physics: low, high, as printed
+    "surface_offset_sigma_m": (0.0, 1.0, "[0, 1] m"),
+    "surface_ar_sigma_m": (0.0, 1.0, "[0, 1] m"),
+    "surface_ar_coefficient": (0.0, 0.999, "[0, 0.999]"),
+    "incidence_bias_m": (0.0, 0.1, "[0, 0.1] m"),
+}
 
 
 def _positive(name: str, value: float) -> None:
@@ -156,6 +162,13 @@ class SonarConfig:
     classifier
         ``"eq7"``: the paper's eq. 7 at the amplitude peak; ``"profile"``: the
         likelihood-ratio test over the whole region's amplitude profile (the default).
+    surface_offset_sigma_m, surface_ar_sigma_m, surface_ar_coefficient
+        Error physics, all off (0) by default (``graphloc.sensing.sonar``): a wall's range
+        offset fixed per run (std, m, in [0, 1]) plus an AR(1) over stops (stationary
+        std, m, in [0, 1]; coefficient in [0, 0.999]).
+    incidence_bias_m, heavy_tail_dof
+        Range bias ``b (4θ/θ0)²`` of an echo off the reflector's direction (``b``, m, in
+        [0, 0.1]); ν of Student-t per-sweep errors of the same σ (0 or in (2, 1000]).
     """
 
     n_bearings: int = 200
@@ -181,8 +194,20 @@ class SonarConfig:
     valley_ratio: float = 3.0
     peak_fit_half_width: int = 8
     classifier: Literal["eq7", "profile"] = "profile"
+    surface_offset_sigma_m: float = 0.0
+    surface_ar_sigma_m: float = 0.0
+    surface_ar_coefficient: float = 0.0
+    incidence_bias_m: float = 0.0
+    heavy_tail_dof: float = 0.0
 
     def __post_init__(self) -> None:
+        for name, (low, high, text) in _PHYSICS_RANGES.items():
+            if not low <= getattr(self, name) <= high:
+                raise FieldError(name, f"must lie in {text}, got {getattr(self, name)}")
+        if self.heavy_tail_dof != 0.0 and not 2.0 < self.heavy_tail_dof <= 1000.0:
+            raise FieldError(
+                "heavy_tail_dof", f"must be 0 or in (2, 1000], got {self.heavy_tail_dof}"
+            )
         if not 3 <= self.n_bearings <= MAX_BEARINGS:
             raise FieldError(
                 "n_bearings", f"must be >= 3 and <= {MAX_BEARINGS}, got {self.n_bearings}"
@@ -384,6 +409,14 @@ class EstimatorsConfig:
     recovery_sigma_xy_m, recovery_sigma_theta_deg
         A suspicious step is re-associated with the odometry noise inflated by these
         standard deviations (a wheel slip the odometry did not see); both 0: off.
+    sonar_noise
+        A ``graphloc calibrate`` file (relative to the scenario file) whose σφ, σr the
+        features' covariances use instead of ``[sonar]``'s; ``""``: ``[sonar]``'s.
+    use_corners, ekf_frame
+        Fuse corners (``False``: walls only); the EKF's covariance frame, ``"body"`` (the
+        Pose2 tangent) or ``"world"`` (the paper's equations in ``[x, y, θ]``).
+    preset
+        ``"paper"``: walls only, the world-frame EKF, the eq. 7 classifier; or ``"none"``.
     """
 
     gate_probability: float = 0.99
@@ -404,8 +437,18 @@ class EstimatorsConfig:
     kidnap_steps: int = 3
     recovery_sigma_xy_m: float = 0.2
     recovery_sigma_theta_deg: float = 10.0
+    sonar_noise: str = ""
+    use_corners: bool = True
+    ekf_frame: Literal["body", "world"] = "body"
+    preset: Literal["none", "paper"] = "none"
 
     def __post_init__(self) -> None:
+        for name, allowed in (("ekf_frame", ("body", "world")), ("preset", ("none", "paper"))):
+            if getattr(self, name) not in allowed:
+                raise FieldError(name, f"must be one of {allowed}, got {getattr(self, name)!r}")
+        if self.preset == "paper" and (self.use_corners or self.ekf_frame != "world"):
+            field = "use_corners" if self.use_corners else "ekf_frame"
+            raise FieldError(field, "preset 'paper' needs use_corners = false, ekf_frame = 'world'")
         _probability("gate_probability", self.gate_probability, open_interval=True)
         _non_negative("ambiguity_margin", self.ambiguity_margin)
         _non_negative("visibility_margin_m", self.visibility_margin_m)

@@ -57,6 +57,9 @@ def scenario_config(scenario: Any, **settings: Any) -> dict[str, Any]:
         value = getattr(scenario, section, None)
         if value is not None:
             cfg[section] = config_to_dict(value)
+    noise = getattr(scenario, "estimator_noise", None)
+    if noise is not None:  # the noise the features' covariances used, and its source
+        cfg["sonar_noise"] = noise.to_dict()
     cfg["run"] = settings
     return cfg
 

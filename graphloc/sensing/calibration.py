@@ -16,6 +16,17 @@ by maximum likelihood over features logged during a run with known poses. Here:
    ``σφ² = Σ w_i e_φ,i² / Σ w_i``, ``σr² = Σ w_i e_r,i² / Σ w_i``, ``ε = 1 − mean(w)``.
    Without outliers this is the plain ML estimate ``σ² = mean(e²)``.
 
+Corners apart. A corner feature is a robot-frame point ``q = r [cos φ, sin φ]`` whose
+covariance is ``G diag(σφ², σr²) Gᵀ`` (``G`` the polar Jacobian). Its polar residuals
+against the map corner ``p`` seen from the true pose, ``[φ(q) − φ(R(θ)ᵀ(p − t)),
+|q| − |p − t|]``, are exactly the whitened components of that covariance to first order
+(the Jacobian's determinant ``r`` does not depend on σ), so the same EM fits ``σφ, σr``
+of corners from them (:func:`corner_residuals`).
+
+:func:`calibrate` does both over simulated runs with truth; a scenario's
+``[estimators] sonar_noise`` gives the result to the estimators
+(:func:`graphloc.sensing.simulation.with_noise_model`).
+
 Logs. :func:`save_feature_log` / :func:`load_feature_log` keep the features of a run with
 the true (hand-measured, in the paper) pose of each stop in one ``.npz`` file: arrays
 ``step`` (k,), ``pose`` (k, 3), ``kind`` (k,, 0 wall, 1 corner), ``z`` (k, 2),
@@ -38,9 +49,13 @@ from factors import predict_lines, wrap_angle
 from graphloc.atomic import write_bytes
 from graphloc.errors import GraphlocError
 from graphloc.measurements import Feature, FeatureKind, StepData
+from graphloc.world.sonar_noise import KindNoise, sonar_noise_document
 
 __all__ = [
     "NoiseFit",
+    "SonarCalibration",
+    "calibrate",
+    "corner_residuals",
     "fit_wall_noise",
     "load_feature_log",
     "save_feature_log",
@@ -122,14 +137,70 @@ def wall_residuals(
         z = np.array([f.z for f in walls])  # (k, 2)
         e_phi = wrap_angle(z[:, None, 0] - h[None, :, 0])
         e_r = z[:, None, 1] - h[None, :, 1]
-        d = (e_phi / window_bearing_rad) ** 2 + (e_r / window_range_m) ** 2
-        best = np.argmin(d, axis=1)
-        rows = np.arange(z.shape[0])
-        inside = (np.abs(e_phi[rows, best]) <= window_bearing_rad) & (
-            np.abs(e_r[rows, best]) <= window_range_m
-        )
-        out.append(np.column_stack((e_phi[rows, best], e_r[rows, best]))[inside])
+        out.append(_nearest_inside(e_phi, e_r, window_bearing_rad, window_range_m))
     return np.concatenate(out) if out else np.zeros((0, 2))
+
+
+def corner_residuals(
+    steps: Iterable[Any],
+    world_map: Any,
+    max_range_m: float,
+    *,
+    window_bearing_rad: float = math.radians(20.0),
+    window_range_m: float = 0.3,
+) -> np.ndarray:
+    """Polar residuals of logged corner features against the map's corners, true poses.
+
+    Parameters
+    ----------
+    steps
+        Logged steps with ``pose_true`` and ``features``; steps without a true pose are
+        skipped.
+    world_map
+        The map (its visible concave corners are the candidates).
+    max_range_m
+        Range within which map corners are candidates, metres.
+    window_bearing_rad, window_range_m
+        Half-widths of the association window (as :func:`wall_residuals`).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(k, 2)`` residuals ``[e_φ_rad, e_r_m]``: measured minus predicted bearing
+        (wrapped) and range of the associated corner features, sensor frame.
+    """
+    out: list[np.ndarray] = []
+    for step in steps:
+        pose = step.pose_true
+        corners = [f for f in step.features if f.kind == FeatureKind.CORNER]
+        if pose is None or not corners:
+            continue
+        visible = world_map.visible_corners(np.asarray(pose[:2]), max_range_m + window_range_m)
+        if visible.shape[0] == 0:
+            continue
+        c, s = math.cos(float(pose[2])), math.sin(float(pose[2]))
+        d = world_map.corner_points[visible] - np.asarray(pose[:2], dtype=float)
+        q_pred = np.column_stack((c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]))
+        q = np.array([f.z for f in corners])  # (k, 2) robot frame
+        e_phi = wrap_angle(
+            np.arctan2(q[:, 1], q[:, 0])[:, None] - np.arctan2(q_pred[:, 1], q_pred[:, 0])[None]
+        )
+        e_r = np.hypot(q[:, 0], q[:, 1])[:, None] - np.hypot(q_pred[:, 0], q_pred[:, 1])[None]
+        out.append(_nearest_inside(e_phi, e_r, window_bearing_rad, window_range_m))
+    return np.concatenate(out) if out else np.zeros((0, 2))
+
+
+def _nearest_inside(
+    e_phi: np.ndarray, e_r: np.ndarray, window_bearing_rad: float, window_range_m: float
+) -> np.ndarray:
+    """Each feature's residual to its nearest candidate, for those inside the window."""
+    d = (e_phi / window_bearing_rad) ** 2 + (e_r / window_range_m) ** 2
+    best = np.argmin(d, axis=1)
+    rows = np.arange(e_phi.shape[0])
+    inside = (np.abs(e_phi[rows, best]) <= window_bearing_rad) & (
+        np.abs(e_r[rows, best]) <= window_range_m
+    )
+    return np.column_stack((e_phi[rows, best], e_r[rows, best]))[inside]
 
 
 def fit_wall_noise(
@@ -139,6 +210,7 @@ def fit_wall_noise(
     window_range_m: float = 0.3,
     max_iterations: int = 200,
     tolerance: float = 1e-10,
+    kind: str = "wall",
 ) -> NoiseFit:
     """Maximum-likelihood ``σφ, σr`` (and outlier share) from wall-feature residuals.
 
@@ -150,6 +222,9 @@ def fit_wall_noise(
         The association window the residuals were taken in (support of the outliers).
     max_iterations, tolerance
         EM stopping rule (relative change of both σ²).
+    kind
+        What the residuals are of (``"wall"``, or ``"corner"`` for
+        :func:`corner_residuals`), for the error message.
 
     Returns
     -------
@@ -164,7 +239,7 @@ def fit_wall_noise(
     k = e.shape[0]
     if k < 10:
         raise GraphlocError(
-            f"needs at least 10 associated wall features, got {k}", field="features"
+            f"needs at least 10 associated {kind} features, got {k}", field="features"
         )
     e2 = e * e
     var = np.median(e2, axis=0) / 0.4549  # robust start: median of χ²₁ is 0.4549
@@ -276,3 +351,94 @@ def load_feature_log(path: str | Path) -> list[StepData]:
         )
         steps.append(StepData(int(arrays["step"][idx[0]]), None, feats, arrays["pose"][idx[0]]))
     return steps
+
+
+@dataclass(frozen=True)
+class SonarCalibration:
+    """The ML sonar noise of a scenario's simulated runs, walls and corners apart.
+
+    Attributes
+    ----------
+    walls, corners
+        The fits.
+    scenario
+        The scenario's name.
+    trials, first_seed
+        Runs simulated (seeds ``first_seed, first_seed + 1, ...``).
+    n_stops
+        Stops with a true pose the residuals came from.
+    """
+
+    walls: NoiseFit
+    corners: NoiseFit
+    scenario: str
+    trials: int
+    first_seed: int
+    n_stops: int
+
+    def kinds(self) -> tuple[KindNoise, KindNoise]:
+        """The two fits as a calibration file's ``[walls]`` and ``[corners]``."""
+        return tuple(  # type: ignore[return-value]
+            KindNoise(
+                sigma_phi_deg=round(fit.sigma_bearing_deg, 6),
+                sigma_r_m=round(fit.sigma_range_m, 8),
+                n=fit.n_residuals,
+                outlier_fraction=round(min(fit.outlier_fraction, 0.5), 6),
+            )
+            for fit in (self.walls, self.corners)
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """The calibration file's contents (``schema_version = 1``)."""
+        walls, corners = self.kinds()
+        return sonar_noise_document(
+            walls, corners, scenario=self.scenario, trials=self.trials, first_seed=self.first_seed
+        )
+
+    def write(self, path: str | Path) -> Path:
+        """Write the calibration file (TOML) atomically; a scenario's ``sonar_noise`` reads it."""
+        import tomli_w
+
+        return write_bytes(path, tomli_w.dumps(self.to_dict()).encode())
+
+
+def calibrate(scenario: Any, trials: int = 10, first_seed: int | None = None) -> SonarCalibration:
+    """Fit σφ, σr of walls and of corners by ML from simulated runs with truth (paper §2.3).
+
+    Parameters
+    ----------
+    scenario
+        A ``graphloc.world.scenario.Scenario``; its ``[sonar]`` is the simulated sensor.
+    trials
+        Runs to simulate, >= 1.
+    first_seed
+        Seed of the first run (default: the scenario's).
+
+    Returns
+    -------
+    SonarCalibration
+
+    Raises
+    ------
+    GraphlocError
+        When fewer than 10 features of a kind could be associated with the truth.
+    """
+    from graphloc.sensing.simulation import simulate_run  # the sonar stack loads on use
+
+    first = int(scenario.seed if first_seed is None else first_seed)
+    steps: list[StepData] = []
+    for i in range(trials):
+        steps.extend(simulate_run(scenario, seed=first + i).steps)
+    max_range_m = scenario.sonar.max_range_m
+    fits = [
+        fit_wall_noise(residuals(steps, scenario.world_map, max_range_m), kind=kind)
+        for residuals, kind in ((wall_residuals, "wall"), (corner_residuals, "corner"))
+    ]
+    return SonarCalibration(
+        walls=fits[0],
+        corners=fits[1],
+        scenario=scenario.name,
+        trials=trials,
+        first_seed=first,
+        n_stops=sum(1 for s in steps if s.pose_true is not None),
+    )

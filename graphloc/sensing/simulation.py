@@ -9,7 +9,14 @@
 3. the fault stream: :func:`graphloc.sensing.faults.apply_faults` on the clean run;
 
 and the start pose the estimators are told comes from a fourth,
-``SeedSequence(seed, spawn_key=(3,))`` (:func:`initial_estimate`).
+``SeedSequence(seed, spawn_key=(3,))`` (:func:`initial_estimate`); the walls' persistent
+surface errors, when ``[sonar]`` switches them on, from a fifth,
+``SeedSequence(seed, spawn_key=(4,))`` (:class:`SurfaceErrors`).
+
+The features' covariances are the estimators' noise model: the simulator's ``[sonar]``
+σφ, σr, or the calibration file ``[estimators] sonar_noise`` names
+(:func:`with_noise_model`), while the sweeps keep the
+simulator's own noise.
 
 The streams are independent, so changing the sonar's settings leaves the odometry of a
 seed unchanged, and switching a fault on leaves the clean run's draws untouched. Same
@@ -18,26 +25,32 @@ scenario and seed: bit-identical run.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import dataclasses
+import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import gtsam
 import numpy as np
 
+from factors import corner_covariances_from_polar
 from graphloc.config import SonarConfig
-from graphloc.measurements import Feature, StepData
+from graphloc.measurements import Feature, FeatureKind, StepData
 from graphloc.sensing.faults import FaultEvent, apply_faults
 from graphloc.world.linemap import LineMap
 from graphloc.world.motion import plan_stops, simulate_odometry
 from graphloc.world.scenario import Scenario
+from graphloc.world.sonar_noise import SonarNoise
 
 __all__ = [
     "SenseFn",
     "SimulatedRun",
+    "SurfaceErrors",
     "initial_estimate",
     "sense_with_sonar",
     "simulate_run",
+    "with_noise_model",
 ]
 
 SenseFn = Callable[
@@ -47,14 +60,53 @@ SenseFn = Callable[
 
 
 def sense_with_sonar(
-    world_map: LineMap, pose_world: np.ndarray, config: SonarConfig, rng: np.random.Generator
+    world_map: LineMap,
+    pose_world: np.ndarray,
+    config: SonarConfig,
+    rng: np.random.Generator,
+    wall_offset_m: np.ndarray | None = None,
 ) -> tuple[Any, tuple[Feature, ...]]:
-    """One sweep of the simulated rotary sonar and the features extracted from it."""
+    """One sweep of the simulated rotary sonar and the features extracted from it.
+
+    ``wall_offset_m``: the walls' persistent range errors at this stop (``None``: none).
+    """
     from graphloc.sensing.features import extract_features  # the sonar stack loads on first use
     from graphloc.sensing.sonar import simulate_scan
 
-    scan = simulate_scan(world_map, pose_world, config, rng)
+    scan = simulate_scan(world_map, pose_world, config, rng, wall_offset_m)
     return scan, tuple(extract_features(scan, config).features)
+
+
+class SurfaceErrors:
+    """The persistent per-wall range errors of a run, one stop at a time.
+
+    Parameters
+    ----------
+    n_walls
+        Walls in the map.
+    config
+        ``surface_offset_sigma_m`` (σ_o), ``surface_ar_sigma_m`` (σ_e) and
+        ``surface_ar_coefficient`` (a).
+    rng
+        A generator of the surface errors' own: ``n_walls`` normals for the offsets, then
+        ``n_walls`` per stop for the AR(1).
+    """
+
+    def __init__(self, n_walls: int, config: SonarConfig, rng: np.random.Generator) -> None:
+        self._rng = rng
+        self._a = config.surface_ar_coefficient
+        self._sigma = config.surface_ar_sigma_m
+        self._offset = config.surface_offset_sigma_m * rng.standard_normal(n_walls)
+        self._state: np.ndarray | None = None
+
+    def next_stop(self) -> np.ndarray:
+        """``(n_walls,)`` every wall's range error at the next stop, metres."""
+        w = self._rng.standard_normal(self._offset.shape[0])
+        if self._state is None:
+            self._state = self._sigma * w
+        else:
+            self._state = self._a * self._state + math.sqrt(1.0 - self._a**2) * self._sigma * w
+        return self._offset + self._state
 
 
 @dataclass(frozen=True, eq=False)
@@ -97,6 +149,30 @@ class SimulatedRun:
         return d
 
 
+def with_noise_model(steps: Sequence[StepData], noise: SonarNoise) -> tuple[StepData, ...]:
+    """The steps with every feature's covariance from ``noise`` (the estimators' model).
+
+    Walls get ``diag(σφ², σr²)`` of ``noise.walls``; a corner ``q`` gets
+    ``G diag(σφ², σr²) Gᵀ`` of ``noise.corners`` at its own bearing and range. Values,
+    truth and scans are untouched.
+    """
+    w, c = noise.walls, noise.corners
+    R_wall = np.diag([w.sigma_phi_rad**2, w.sigma_r_m**2])
+    out = []
+    for step in steps:
+        feats = []
+        for f in step.features:
+            if f.kind == FeatureKind.CORNER:
+                z = np.asarray(f.z, dtype=float)
+                b, r = np.array([math.atan2(z[1], z[0])]), np.array([math.hypot(z[0], z[1])])
+                cov = corner_covariances_from_polar(b, r, c.sigma_phi_rad, c.sigma_r_m)[0]
+            else:
+                cov = R_wall.copy()
+            feats.append(dataclasses.replace(f, covariance=cov))
+        out.append(dataclasses.replace(step, features=tuple(feats)))
+    return tuple(out)
+
+
 def initial_estimate(pose_true: np.ndarray, cov0: np.ndarray, seed: int) -> np.ndarray:
     """The start pose the estimators are given: the truth perturbed by the prior.
 
@@ -129,7 +205,8 @@ def simulate_run(
     seed
         Seed of the run's generator; ``None``: ``scenario.seed``.
     sense
-        What the robot senses at a stop; default :func:`sense_with_sonar`.
+        What the robot senses at a stop; default :func:`sense_with_sonar`. With surface
+        errors on, it is called with ``wall_offset_m=`` the walls' errors at the stop.
 
     Returns
     -------
@@ -144,9 +221,22 @@ def simulate_run(
     poses = plan_stops(scenario.path.waypoints, scenario.path.step_m, scenario.path.laps)
     poses.setflags(write=False)
     odometry = simulate_odometry(poses, scenario.odometry, odo_rng)
+    surface = None
+    if scenario.sonar.surface_offset_sigma_m > 0 or scenario.sonar.surface_ar_sigma_m > 0:
+        surface_rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(4,)))
+        surface = SurfaceErrors(len(scenario.world_map.walls), scenario.sonar, surface_rng)
     steps = []
     for i, pose in enumerate(poses):
-        scan, features = sense(scenario.world_map, pose, scenario.sonar, sonar_rng)
+        if surface is None:
+            scan, features = sense(scenario.world_map, pose, scenario.sonar, sonar_rng)
+        else:
+            scan, features = sense(
+                scenario.world_map,
+                pose,
+                scenario.sonar,
+                sonar_rng,
+                wall_offset_m=surface.next_stop(),
+            )
         steps.append(
             StepData(
                 index=i,
@@ -163,6 +253,8 @@ def simulate_run(
         sigma_bearing_rad=scenario.sonar.sigma_bearing_rad,
         sigma_range_m=scenario.sonar.sigma_range_m,
     )
+    if scenario.sonar_noise is not None:
+        faulty = with_noise_model(faulty, scenario.sonar_noise)
     if events:
         poses = np.array([s.pose_true for s in faulty])
         poses.setflags(write=False)

@@ -30,6 +30,14 @@ per-bearing time-of-flight noise, amplitude noise of a single pulse reduced by
 lost echoes and spurious echoes at configurable rates. The jitter of ``ln C_r`` is drawn
 per bounce (a corner's ``ln C_r^2`` varies by ``√2`` times a wall's).
 
+Error physics that is not the estimators' model (``[sonar]`` options, off by default):
+a persistent range error per wall (a fixed offset plus an AR(1) over stops, drawn by
+:class:`graphloc.sensing.simulation.SurfaceErrors` and passed in per stop); an
+incidence-dependent range bias, an echo at beam angle θ off the reflector's direction
+reading ``b (4θ/θ0)²`` long (a weaker echo crosses the threshold later, so a feature's
+range, averaged over its region, is biased more the wider, i.e. stronger, its echo); and
+Student-t ``δφ, δr`` with ν degrees of freedom scaled by ``√((ν − 2)/ν)`` (same σ).
+
 Everything is vectorised over reflectors × bearings; each reflector's echo is computed
 only over the bearings where the strongest reflector's clean echo reaches a tenth of the
 threshold (the beam pattern makes it vanish beyond), so detections of pure receiver noise
@@ -339,6 +347,14 @@ def _reflectors(
     return direction, range_m, log_cr_n, kind, index
 
 
+def _standard_errors(k: int, config: SonarConfig, rng: np.random.Generator) -> np.ndarray:
+    """``k`` unit-variance draws: normal, or Student-t with ``heavy_tail_dof`` scaled to unit."""
+    nu = config.heavy_tail_dof
+    if nu == 0.0:
+        return rng.standard_normal(k)
+    return rng.standard_t(nu, k) * math.sqrt((nu - 2.0) / nu)
+
+
 def _apparent_reflectors(
     direction: np.ndarray,
     dist: np.ndarray,
@@ -347,6 +363,7 @@ def _apparent_reflectors(
     index: np.ndarray,
     config: SonarConfig,
     rng: np.random.Generator,
+    wall_offset_m: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Draw each reflector's per-sweep apparent geometry; keep those in the sensor's range.
 
@@ -357,8 +374,10 @@ def _apparent_reflectors(
     config
         ``σφ, σr``, the ``ln C_r`` jitter and the range limits.
     rng
-        The run's generator: ``k`` normals for the direction, ``k`` for the range, then
-        ``k`` for ``ln C_r`` when it jitters.
+        The run's generator: ``k`` normals (Student-t with heavy tails) for the direction,
+        ``k`` for the range, then ``k`` normals for ``ln C_r`` when it jitters.
+    wall_offset_m
+        ``(n_walls,)`` the walls' persistent range errors at this stop (metres), or ``None``.
 
     Returns
     -------
@@ -366,8 +385,11 @@ def _apparent_reflectors(
         The apparent reflectors within ``[min_range_m, max_range_m]``.
     """
     k = dist.shape[0]
-    direction = direction + config.sigma_bearing_rad * rng.standard_normal(k)
-    dist = dist + config.sigma_range_m * rng.standard_normal(k)
+    direction = direction + config.sigma_bearing_rad * _standard_errors(k, config, rng)
+    dist = dist + config.sigma_range_m * _standard_errors(k, config, rng)
+    if wall_offset_m is not None:
+        walls = kind == SOURCE_WALL
+        dist[walls] += wall_offset_m[index[walls]]
     if config.reflectivity_jitter > 0.0:
         # One independent spot per bounce: a corner's ln Cr² varies with √2 σ.
         n_bounces = kind.astype(float)  # 1 wall, 2 corner
@@ -453,6 +475,8 @@ def _pulse_echoes(
         config.amplitude_noise_abs_mean * noise[1]
     )
     ranges = dist[:, None] + config.range_noise_m * noise[2]
+    if config.incidence_bias_m > 0.0:
+        ranges = ranges + config.incidence_bias_m * gain * theta * theta
     return cols, amp, ranges
 
 
@@ -528,7 +552,11 @@ def _lose_and_add_spurious(echoes: _Echoes, config: SonarConfig, rng: np.random.
 
 
 def simulate_scan(
-    world_map: Any, pose_world: np.ndarray, config: SonarConfig, rng: np.random.Generator
+    world_map: Any,
+    pose_world: np.ndarray,
+    config: SonarConfig,
+    rng: np.random.Generator,
+    wall_offset_m: np.ndarray | None = None,
 ) -> Scan:
     """Simulate one 360° sweep from a robot pose.
 
@@ -543,6 +571,9 @@ def simulate_scan(
         Sonar settings.
     rng
         The run's random generator (advanced by this call).
+    wall_offset_m
+        ``(n_walls,)`` persistent range errors of the walls at this stop, metres
+        (:meth:`graphloc.sensing.simulation.SurfaceErrors.next_stop`); ``None``: none.
 
     Returns
     -------
@@ -554,7 +585,7 @@ def simulate_scan(
     n = config.n_bearings
     bearings = np.arange(n) * config.bearing_step_rad
     direction, dist, log_cr_n, kind, index = _apparent_reflectors(
-        *_reflectors(world_map, position, config), config, rng
+        *_reflectors(world_map, position, config), config, rng, wall_offset_m
     )
     echoes = _Echoes(
         np.full(n, np.nan), np.zeros(n), np.zeros(n, dtype=np.int8), np.full(n, -1, dtype=np.int32)

@@ -36,12 +36,14 @@ from graphloc.errors import FieldError, GraphlocError
 from graphloc.world.linemap import LineMap
 from graphloc.world.map_io import load_map, read_toml
 from graphloc.world.motion import path_legs
+from graphloc.world.sonar_noise import SonarNoise, load_sonar_noise
 
 __all__ = [
     "Scenario",
     "bundled_datasets_dir",
     "default_scenario_path",
     "load_scenario",
+    "paper_model",
 ]
 
 _SECTIONS: dict[str, type] = {
@@ -79,6 +81,9 @@ class Scenario:
         The loaded map.
     description
         Free text from the file.
+    sonar_noise
+        The noise the features' covariances use, from ``[estimators] sonar_noise``;
+        ``None``: the ``[sonar]`` table's (see :attr:`estimator_noise`).
     """
 
     name: str
@@ -92,6 +97,14 @@ class Scenario:
     faults: FaultsConfig
     world_map: LineMap
     description: str = ""
+    sonar_noise: SonarNoise | None = None
+
+    @property
+    def estimator_noise(self) -> SonarNoise:
+        """The sonar noise the estimators are told: the calibration file's, else ``[sonar]``'s."""
+        return (
+            self.sonar_noise if self.sonar_noise is not None else SonarNoise.from_sonar(self.sonar)
+        )
 
     def with_overrides(self, **changes: Any) -> Scenario:
         """A copy with some fields replaced.
@@ -193,10 +206,12 @@ def load_scenario(path: str | Path) -> Scenario:
             "missing table [path] (waypoints, step_m, laps)", path=path, field="path"
         )
 
+    tables = _with_preset(doc, path)
     sections = {
-        key: section_from_table(cls, doc.get(key), path=path, section=key)
+        key: section_from_table(cls, tables.get(key), path=path, section=key)
         for key, cls in _SECTIONS.items()
     }
+    noise = _load_noise_file(sections["estimators"].sonar_noise, path)
     n_stops = _check_run_length(sections["path"], path)
     _check_faults_in_run(sections["faults"], n_stops, path)
     world_map = load_map(map_path)
@@ -208,8 +223,59 @@ def load_scenario(path: str | Path) -> Scenario:
         seed=seed,
         world_map=world_map,
         description=description,
+        sonar_noise=noise,
         **sections,
     )
+
+
+#: What ``[estimators] preset = "paper"`` sets: table -> key -> value.
+_PAPER_PRESET = {
+    "sonar": {"classifier": "eq7"},
+    "estimators": {"use_corners": False, "ekf_frame": "world"},
+}
+
+
+def _with_preset(doc: Mapping[str, Any], file: Path) -> dict[str, Any]:
+    """The section tables with a preset's settings filled in; a contradiction is refused."""
+    tables = {key: doc.get(key) for key in _SECTIONS}
+    est = tables["estimators"]
+    if not isinstance(est, Mapping) or est.get("preset") != "paper":
+        return tables
+    for section, values in _PAPER_PRESET.items():
+        raw = tables[section]
+        if raw is not None and not isinstance(raw, Mapping):
+            continue  # refused, naming the table, when it is read
+        table = dict(raw or {})
+        for key, value in values.items():
+            if key in table and table[key] != value:
+                raise GraphlocError(
+                    f"must be {value!r} with [estimators] preset = 'paper' (the paper's model),"
+                    f" got {table[key]!r}",
+                    path=file,
+                    field=f"{section}.{key}",
+                )
+            table[key] = value
+        tables[section] = table
+    return tables
+
+
+def paper_model(scenario: Scenario) -> Scenario:
+    """The scenario with the paper's model (``preset = "paper"``): same world, seeds, physics."""
+    return scenario.with_overrides(
+        sonar=_PAPER_PRESET["sonar"], estimators={**_PAPER_PRESET["estimators"], "preset": "paper"}
+    )
+
+
+def _load_noise_file(name: str, file: Path) -> SonarNoise | None:
+    """The calibration file ``[estimators] sonar_noise`` names (relative to ``file``)."""
+    if not name:
+        return None
+    noise_path = (file.parent / name).resolve()
+    if not noise_path.is_file():
+        raise GraphlocError(
+            f"sonar noise file not found: {noise_path}", path=file, field="estimators.sonar_noise"
+        )
+    return load_sonar_noise(noise_path)
 
 
 def _n_stops(path_cfg: PathConfig, laps: int) -> int:
