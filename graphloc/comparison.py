@@ -23,7 +23,9 @@ mean NEES and the per-step position errors and NEES; the Cramér–Rao bound of 
 smoothing on the run (``cramer_rao_batch``: the predicted position RMSE over all poses,
 ``sqrt(mean_k tr P_k)``, and at the end, from the information matrix at the true poses, see
 :func:`graphloc.estimators.batch.cramer_rao_bound`); per-step wall time (median, p99) and
-the final solve's time. The aggregates over the trials are described in
+the final solve's time. Beside ``ekf``, ``ekf_paper`` is the paper's own filter on the same
+run (walls only, the eq. 7 classifier, its world-frame equations: ``preset = "paper"``),
+the like-for-like row of Table 1. The aggregates over the trials are described in
 :mod:`graphloc.evaluation.aggregation`.
 """
 
@@ -54,7 +56,8 @@ from graphloc.outputs.figures import comparison_figures
 from graphloc.outputs.report import markdown_report
 from graphloc.outputs.run_folder import dumps_json, scenario_config
 from graphloc.outputs.trial_store import TrialStore
-from graphloc.runner import localize_many, resolve_scenario, simulate
+from graphloc.runner import localize, localize_many, resolve_scenario, simulate
+from graphloc.world.scenario import paper_model
 
 if TYPE_CHECKING:
     from graphloc.world.linemap import LineMap
@@ -71,6 +74,8 @@ __all__ = [
 
 _ONLINE = ("isam2", "fixed_lag")
 _PRIMARY = "isam2"
+#: The EKF with the paper's model (walls only, eq. 7, world-frame equations), in Table 1.
+PAPER_ROW = "ekf_paper"
 
 
 def _r(x: float, digits: int = 8) -> float | None:
@@ -111,16 +116,8 @@ def run_trial(
         if name in _ONLINE and not np.array_equal(r.poses, r.online_poses):
             variants.append((f"{name}_online", r.online_poses, r.online_covariances))
         for key, poses, covs in variants:
-            block = TrajectoryAccuracy.of(poses, covs, truth).to_dict()
-            block["position_error_m"] = [_r(v, 6) for v in metrics.position_errors(poses, truth)]
-            block["nees"] = [_r(v, 6) for v in metrics.nees(poses, covs, truth)]
-            t = metrics.timing_stats(r.step_s)
-            block["step_ms"] = {"median": _r(t.median_ms, 4), "p99": _r(t.p99_ms, 4)}
-            block["finish_ms"] = _r(r.finish_s * 1e3, 4)
-            if r.kidnap_steps:
-                block["kidnap_steps"] = list(r.kidnap_steps)
-            ests[key] = block
-    record["estimators"] = ests
+            ests[key] = _estimator_block(r, poses, covs, truth)
+    record["estimators"] = _with_paper_row(scenario, seed, ests, truth) if "ekf" in names else ests
     if "batch" in names:
         record["cramer_rao_batch"] = _cramer_rao_record(scenario, run, truth)
     if run.faults:
@@ -143,6 +140,41 @@ def run_trial(
             },
         }
     return record
+
+
+def _estimator_block(r: Any, poses: np.ndarray, covs: np.ndarray, truth: np.ndarray) -> dict:
+    """One estimator's figures in a trial's record."""
+    block = TrajectoryAccuracy.of(poses, covs, truth).to_dict()
+    block["position_error_m"] = [_r(v, 6) for v in metrics.position_errors(poses, truth)]
+    block["nees"] = [_r(v, 6) for v in metrics.nees(poses, covs, truth)]
+    t = metrics.timing_stats(r.step_s)
+    block["step_ms"] = {"median": _r(t.median_ms, 4), "p99": _r(t.p99_ms, 4)}
+    block["finish_ms"] = _r(r.finish_s * 1e3, 4)
+    if r.kidnap_steps:
+        block["kidnap_steps"] = list(r.kidnap_steps)
+    return block
+
+
+def _with_paper_row(
+    scenario: Scenario, seed: int, ests: dict[str, Any], truth: np.ndarray
+) -> dict[str, Any]:
+    """The estimators' figures with the paper's model of the EKF after ``ekf`` (Table 1).
+
+    On a scenario with ``preset = "paper"`` its ``ekf`` is that row (renamed). Otherwise
+    the same seed is simulated with the paper's model (the eq. 7 classifier changes the
+    features' kinds, not the draws: the same stops, odometry and sweeps) and its EKF
+    (walls only, world-frame equations) scored against the same truth.
+    """
+    if scenario.estimators.preset == "paper":
+        return {PAPER_ROW if k == "ekf" else k: v for k, v in ests.items()}
+    run = simulate(paper_model(scenario), seed)
+    r = localize(run, "ekf")
+    out: dict[str, Any] = {}
+    for key, block in ests.items():
+        out[key] = block
+        if key == "ekf":
+            out[PAPER_ROW] = _estimator_block(r, r.poses, r.covariances, truth)
+    return out
 
 
 def _cramer_rao_record(scenario: Scenario, run: Any, truth: np.ndarray) -> dict[str, float | None]:

@@ -68,6 +68,25 @@ dropout_steps = 0
 """
 
 
+NOISE = b"""schema_version = 1
+scenario = "room_run"
+trials = 2
+first_seed = 3
+
+[walls]
+sigma_phi_deg = 3.0
+sigma_r_m = 0.03
+n = 100
+outlier_fraction = 0.0
+
+[corners]
+sigma_phi_deg = 3.0
+sigma_r_m = 0.03
+n = 200
+outlier_fraction = 0.0
+"""
+
+
 def sub(text: str, old: str, new: str) -> str:
     """``text`` with the one occurrence of ``old`` replaced (the case fails loudly if absent)."""
     assert text.count(old) == 1, old
@@ -274,6 +293,44 @@ CASES = [
     Case("rrd-truncated-screenshot", ("run.rrd", "truncated"),
          argv=("replay", "{dir}/run.rrd", "--screenshot", "{out}/shot.png"),
          extra_files={"run.rrd": b"<truncated recording>"}),
+    # ---- the sonar noise file, the error physics, the paper preset, graphloc calibrate
+    scn("noise-file-missing", 'robust_kernel = "none"', 'sonar_noise = "noise.toml"',
+        "estimators.sonar_noise", "not found"),
+    Case("noise-file-sigma-range", ("noise.toml", "walls.sigma_phi_deg", "(0, 45]"),
+         scenario=sub(SCENARIO, 'robust_kernel = "none"', 'sonar_noise = "noise.toml"'),
+         extra_files={"noise.toml": NOISE.replace(b"sigma_phi_deg = 3.0", b"sigma_phi_deg = 0.0",
+                                                  1)}),
+    Case("noise-file-missing-table", ("noise.toml", "corners", "missing"),
+         scenario=sub(SCENARIO, 'robust_kernel = "none"', 'sonar_noise = "noise.toml"'),
+         extra_files={"noise.toml": NOISE.split(b"[corners]")[0]}),
+    Case("noise-file-unknown-key", ("noise.toml", "walls.sigma_r", "'sigma_r_m'"),
+         scenario=sub(SCENARIO, 'robust_kernel = "none"', 'sonar_noise = "noise.toml"'),
+         extra_files={"noise.toml": NOISE.replace(b"sigma_r_m", b"sigma_r", 1)}),
+    Case("noise-file-schema", ("noise.toml", "schema_version", "must be 1"),
+         scenario=sub(SCENARIO, 'robust_kernel = "none"', 'sonar_noise = "noise.toml"'),
+         extra_files={"noise.toml": NOISE.replace(b"schema_version = 1", b"schema_version = 7")}),
+    Case("noise-file-few-samples", ("noise.toml", "corners.n", ">= 10"),
+         scenario=sub(SCENARIO, 'robust_kernel = "none"', 'sonar_noise = "noise.toml"'),
+         extra_files={"noise.toml": NOISE.replace(b"n = 200", b"n = 3")}),
+    scn("surface-coefficient-one", "sigma_range_m = 0.03",
+        "sigma_range_m = 0.03\nsurface_ar_coefficient = 1.0", "sonar.surface_ar_coefficient",
+        "[0, 0.999]"),
+    scn("incidence-bias-negative", "sigma_range_m = 0.03",
+        "sigma_range_m = 0.03\nincidence_bias_m = -0.01", "sonar.incidence_bias_m", "[0, 0.1]"),
+    scn("heavy-tail-dof-two", "sigma_range_m = 0.03", "sigma_range_m = 0.03\nheavy_tail_dof = 2",
+        "sonar.heavy_tail_dof", "(2, 1000]"),
+    scn("preset-unknown", 'robust_kernel = "none"', 'preset = "papr"', "estimators.preset",
+        "did you mean 'paper'"),
+    scn("preset-contradicted", 'robust_kernel = "none"',
+        'preset = "paper"\nuse_corners = true', "estimators.use_corners", "preset = 'paper'"),
+    Case("preset-classifier", ("scenario.toml", "sonar.classifier", "preset = 'paper'"),
+         scenario=sub(sub(SCENARIO, "sigma_range_m = 0.03",
+                          'sigma_range_m = 0.03\nclassifier = "profile"'),
+                      'robust_kernel = "none"', 'preset = "paper"')),
+    Case("calibrate-trials-zero", ("--trials", ">= 1"),
+         argv=("calibrate", "{dir}/scenario.toml", "--trials", "0", "--out", "{out}/n.toml")),
+    Case("calibrate-out-folder", ("--out", "folder"),
+         argv=("calibrate", "{dir}/scenario.toml", "--trials", "1", "--out", "{out}")),
 ]  # fmt: skip
 
 

@@ -251,7 +251,7 @@ def test_comparison_results_and_report_count_the_kidnapping_alarms():
     assert results.estimators["odometry"].kidnap_trials == 0
     report = markdown_report(results)
     assert "## Injected faults" in report and "kidnap: robot carried 5 stops" in report
-    assert "EKF (lines): declared a kidnapping in 1 of 1 trial(s)" in report
+    assert "EKF, graphloc (walls and corners): declared a kidnapping in 1 of 1 trial(s)" in report
     assert "odometry only: declared" not in report
 
 

@@ -29,6 +29,7 @@ step. The kidnap test always sees the un-inflated statistic.
 from __future__ import annotations
 
 import abc
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -47,7 +48,7 @@ from graphloc.estimators.prediction import (
     pose_to_array,
     predict_pose,
 )
-from graphloc.measurements import StepData
+from graphloc.measurements import FeatureKind, StepData
 
 if TYPE_CHECKING:
     from graphloc.estimators.graph import StepFactors
@@ -313,6 +314,10 @@ class Estimator(abc.ABC):
             raise ValueError(
                 f"{self.name}: step {data.index} odometry must be None exactly at the first step"
             )
+        if not self.config.use_corners and data.features:
+            # Walls only (the paper's filter): the corners never reach the association.
+            walls = tuple(f for f in data.features if f.kind is FeatureKind.WALL)
+            data = dataclasses.replace(data, features=walls)
         t0 = time.perf_counter()
         update = self._step(data)
         xyt, P = pose_to_array(update.pose), update.covariance

@@ -21,6 +21,19 @@ Gauss–Newton step from ``(x̂, x̂ · u)`` and marginalizing the old pose give
 ``δ`` and this ``P`` (the covariance of the linearization at ``x̂⁻``); the filter and the
 graph differ only in rounding.
 
+The paper's equations (``ekf_frame = "world"``, the ``paper`` preset). The paper keeps
+``P_W`` over world coordinates ``[x, y, θ]`` and differentiates there. Predict with the
+increment ``u = [u_x, u_y, u_θ]`` (robot frame of the old pose) and ``Q`` (the new pose's
+frame): ``P_W⁻ = F_W P_W F_Wᵀ + G Q Gᵀ``, ``F_W = [[1, 0, −Δy], [0, 1, Δx], [0, 0, 1]]``
+with ``[Δx, Δy] = R(θ) [u_x, u_y]``, ``G = T(θ⁻)``, ``T(θ) = blockdiag(R(θ), 1)``. A line
+``[αW, ρW]`` is measured as ``h = [αW − θ, ρW − x cos αW − y sin αW]``, Jacobian
+``H_W = [[0, 0, −1], [−cos αW, −sin αW, 0]]`` (``= H T(θ)ᵀ``, ``H`` the body one; corners
+likewise); ``K = P_W H_Wᵀ S⁻¹`` and the correction is added, ``x̂ = x̂⁻ − K e``. Since
+``F_W = T(θ⁻) Ad(u⁻¹) T(θ)ᵀ`` exactly, ``P_W = T P Tᵀ`` holds through prediction and
+update: the two filters agree in their covariances, and in their means up to the
+difference between adding ``T δ`` and retracting ``δ``, second order, at most
+``|δθ| |δ_xy| / 2`` per update. The reported covariance is rotated back, ``Tᵀ P_W T``.
+
 With an uncertain map (``map_sigma_* > 0``) the filter keeps the map out of its state and
 adds ``J_z_line C_W J_z_lineᵀ`` to each measurement covariance (eq. 5), which ignores the
 correlation that re-observing a line creates; the graph estimators model it exactly.
@@ -37,7 +50,15 @@ from graphloc.estimators.matched import measurement_arrays
 from graphloc.estimators.prediction import predict_pose
 from graphloc.measurements import OdometryIncrement, StepData
 
-__all__ = ["EkfEstimator", "ekf_predict", "ekf_update", "ekf_update_stacked"]
+__all__ = [
+    "EkfEstimator",
+    "ekf_predict",
+    "ekf_predict_world",
+    "ekf_update",
+    "ekf_update_stacked",
+    "ekf_update_world",
+    "world_rotation",
+]
 
 
 def ekf_predict(
@@ -132,6 +153,74 @@ def ekf_update_stacked(
     return ekf_update(pose, P, e, H)
 
 
+def world_rotation(theta_rad: float) -> np.ndarray:
+    """``T(θ) = blockdiag(R(θ), 1)``: body-tangent perturbations to world coordinates."""
+    c, s = np.cos(theta_rad), np.sin(theta_rad)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def ekf_predict_world(
+    pose: gtsam.Pose2, P_world: np.ndarray, increment: gtsam.Pose2, Q: np.ndarray | None
+) -> np.ndarray:
+    """The paper's prediction of the world-coordinate covariance through an increment.
+
+    Parameters
+    ----------
+    pose
+        The pose before the increment.
+    P_world
+        ``(3, 3)`` its covariance over ``[x_m, y_m, θ_rad]``, world frame.
+    increment
+        The odometry increment ``u``, robot frame of ``pose``.
+    Q
+        ``(3, 3)`` the increment's covariance in the new pose's frame (``None``: zero).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(3, 3)`` ``F_W P_W F_Wᵀ + G Q Gᵀ``.
+    """
+    c, s = np.cos(pose.theta()), np.sin(pose.theta())
+    dx = c * increment.x() - s * increment.y()
+    dy = s * increment.x() + c * increment.y()
+    F = np.array([[1.0, 0.0, -dy], [0.0, 1.0, dx], [0.0, 0.0, 1.0]])
+    P = F @ P_world @ F.T
+    if Q is not None:
+        G = world_rotation(pose.theta() + increment.theta())
+        P = P + G @ Q @ G.T
+    return 0.5 * (P + P.T)
+
+
+def ekf_update_world(
+    pose: gtsam.Pose2, P_world: np.ndarray, e: np.ndarray, H: np.ndarray
+) -> tuple[gtsam.Pose2, np.ndarray]:
+    """The paper's correction in world coordinates, from a whitened error and body Jacobian.
+
+    Parameters
+    ----------
+    pose, P_world
+        Predicted pose and its ``(3, 3)`` world-coordinate covariance.
+    e, H
+        ``(n,)`` whitened error ``W (h(x̂⁻) − z)`` and ``(n, 3)`` its body-tangent
+        Jacobian; ``H T(θ)ᵀ`` is the world one.
+
+    Returns
+    -------
+    pose, P_world
+        ``x̂⁻ − K e`` (heading wrapped) and the Joseph-form covariance.
+    """
+    if e.size == 0:
+        return pose, P_world
+    H_w = H @ world_rotation(pose.theta()).T
+    S = H_w @ P_world @ H_w.T + np.eye(e.size)
+    K = np.linalg.solve(S, H_w @ P_world).T
+    d = -K @ e
+    IKH = np.eye(3) - K @ H_w
+    P_new = IKH @ P_world @ IKH.T + K @ K.T
+    new = gtsam.Pose2(pose.x() + d[0], pose.y() + d[1], pose.theta() + d[2])
+    return new, 0.5 * (P_new + P_new.T)
+
+
 class EkfEstimator(Estimator):
     """The paper's EKF (predict, associate, Joseph-form stacked update)."""
 
@@ -140,8 +229,12 @@ class EkfEstimator(Estimator):
     def _reset(self) -> None:
         self.pose = self.pose0
         self.P = self.cov0.copy()
+        T = world_rotation(self.pose0.theta())
+        self.P_world = T @ self.P @ T.T
 
     def _step(self, data: StepData) -> StepUpdate:
+        if self.config.ekf_frame == "world":
+            return self._step_world(data)
         pred = self._predict_and_associate(data, self.pose, self.P)
         self.pose, self.P = pred.pose, pred.covariance
         if pred.association.n_accepted:
@@ -160,4 +253,32 @@ class EkfEstimator(Estimator):
                 self.config.robust_kernel,
                 self.config.robust_kernel_param,
             )
+        return StepUpdate(self.pose, self.P, pred)
+
+    def _step_world(self, data: StepData) -> StepUpdate:
+        """The paper's equations: ``P_W`` predicted and corrected in world coordinates."""
+        pred = self._predict_and_associate(data, self.pose, self.P)
+        P_w = self.P_world
+        if data.odometry is not None:
+            P_w = ekf_predict_world(self.pose, P_w, data.odometry.pose, pred.odometry_covariance)
+        pose = pred.pose
+        if pred.association.n_accepted:
+            _, lines, z, cov, pts, zc, covc = measurement_arrays(
+                pred.association, data.feature_stack, self.world_map, self.C_line, pose
+            )
+            k, m = (0 if a is None else len(a) for a in (lines, pts))
+            e, H = stacked_error_and_jacobian(
+                pose,
+                lines if k else None,
+                z if k else None,
+                sqrt_information(cov) if k else None,
+                pts if m else None,
+                zc if m else None,
+                sqrt_information(covc) if m else None,
+                self.config.robust_kernel,
+                self.config.robust_kernel_param,
+            )
+            pose, P_w = ekf_update_world(pose, P_w, e, H)
+        T = world_rotation(pose.theta())
+        self.pose, self.P_world, self.P = pose, P_w, T.T @ P_w @ T
         return StepUpdate(self.pose, self.P, pred)

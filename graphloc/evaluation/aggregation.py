@@ -51,6 +51,7 @@ __all__ = ["EQUAL_WITHIN_M", "PAPER_TABLE1", "aggregate", "judge_claims", "per_s
 PAPER_TABLE1: dict[str, dict[str, float | None]] = {
     "odometry": {"x_m": 0.631, "y_m": None, "theta_rad": None},
     "ekf": {"x_m": 0.035, "y_m": None, "theta_rad": None},
+    "ekf_paper": {"x_m": 0.035, "y_m": None, "theta_rad": None},
 }
 
 #: Two median end errors closer than this (0.1 mm) count as equal in the claims.

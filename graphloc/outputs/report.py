@@ -24,7 +24,8 @@ __all__ = ["format_comparison_summary", "format_run_table", "markdown_report"]
 
 _LABELS = {
     "odometry": "odometry only",
-    "ekf": "EKF (lines)",
+    "ekf": "EKF, graphloc (walls and corners)",
+    "ekf_paper": "EKF, paper's model (lines only)",
     "isam2": "iSAM2",
     "batch": "batch smoothing",
     "fixed_lag": "fixed-lag smoother",

@@ -181,8 +181,11 @@ def load_sonar_noise(path: str | Path) -> SonarNoise:
             raise GraphlocError(
                 "missing table (sigma_phi_deg, sigma_r_m, n)", path=path, field=table
             )
-        for key in ("sigma_phi_deg", "sigma_r_m"):
-            if isinstance(doc[table], dict) and key not in doc[table]:
-                raise GraphlocError("missing", path=path, field=f"{table}.{key}")
-        kinds[table] = section_from_table(KindNoise, doc[table], path=path, section=table)
+        raw = doc[table]
+        known = {f.name for f in dataclasses.fields(KindNoise)}
+        if isinstance(raw, dict) and set(raw) <= known:  # an unknown key is named below
+            for key in ("sigma_phi_deg", "sigma_r_m"):
+                if key not in raw:
+                    raise GraphlocError("missing", path=path, field=f"{table}.{key}")
+        kinds[table] = section_from_table(KindNoise, raw, path=path, section=table)
     return SonarNoise(kinds["walls"], kinds["corners"], str(path))
