@@ -33,6 +33,11 @@ _LABELS = {
     "fixed_lag_online": "fixed-lag (online)",
 }
 
+# A run's terminal table keeps its labels (its summary.md is byte-reproducible), and the
+# paper's row stands for its line EKF once; only a comparison scores the paper's model.
+_RUN_LABELS = {"ekf": "EKF (lines)"}
+_REPORT_ONLY = ("ekf_paper",)
+
 _CHECKS = {
     "odometry_end_x_within_2x_of_paper": "odometry-only εx (median) within a factor of two of "
     f"the paper's {PAPER_TABLE1['odometry']['x_m']} m",
@@ -73,7 +78,7 @@ def format_run_table(summary: RunSummary) -> str:
     cols = ("", "εx [m]", "εy [m]", "εθ [deg]", "ATE [m]", "NEES")
     rows = [
         (
-            _label(name),
+            _RUN_LABELS.get(name, _label(name)),
             _num(est.end_error.x_m),
             _num(est.end_error.y_m),
             _num(_deg(est.end_error.theta_rad), 2),
@@ -83,7 +88,9 @@ def format_run_table(summary: RunSummary) -> str:
         for name, est in summary.estimators.items()
     ]
     for name, paper in PAPER_TABLE1.items():
-        rows.append((f"paper: {_label(name)}", _num(paper["x_m"]), "—", "—", "—", "—"))
+        if name not in _REPORT_ONLY:
+            label = _RUN_LABELS.get(name, _label(name))
+            rows.append((f"paper: {label}", _num(paper["x_m"]), "—", "—", "—", "—"))
     return "\n".join([head, *_fixed_width(cols, rows), *_run_notes(summary)])
 
 
