@@ -39,6 +39,12 @@ MAX_COORD_M = 1e6
 MAX_STOPS = 1_000_000
 #: Most multipath ghosts a sweep may receive on average.
 MAX_GHOST_RATE = 100.0
+_PHYSICS_RANGES = {  # the sonar's optional error physics: low, high, as printed
+    "surface_offset_sigma_m": (0.0, 1.0, "[0, 1] m"),
+    "surface_ar_sigma_m": (0.0, 1.0, "[0, 1] m"),
+    "surface_ar_coefficient": (0.0, 0.999, "[0, 0.999]"),
+    "incidence_bias_m": (0.0, 0.1, "[0, 0.1] m"),
+}
 
 
 def _in(
@@ -170,6 +176,15 @@ class SonarConfig:
     classifier
         ``"eq7"``: the paper's eq. 7 at the amplitude peak; ``"profile"``: the
         likelihood-ratio test over the whole region's amplitude profile (the default).
+    surface_offset_sigma_m, surface_ar_sigma_m, surface_ar_coefficient
+        Error physics, all off (0) by default (``graphloc.sensing.sonar``): a wall's range
+        offset fixed per run (std, m) plus an AR(1) over stops (stationary std, m; its
+        coefficient). ``surface_offset_sigma_m`` in ``[0, 1]``,
+        ``surface_ar_sigma_m`` in ``[0, 1]``, ``surface_ar_coefficient`` in ``[0, 0.999]``.
+    incidence_bias_m, heavy_tail_dof
+        Range bias ``b (4θ/θ0)²`` of an echo off the reflector's direction (``b``, m); ν of
+        Student-t per-sweep errors of the same σ. ``incidence_bias_m`` in ``[0, 0.1]``,
+        ``heavy_tail_dof`` in ``0 or (2, 1000]``.
     """
 
     n_bearings: int = 200
@@ -195,11 +210,23 @@ class SonarConfig:
     valley_ratio: float = 3.0
     peak_fit_half_width: int = 8
     classifier: Literal["eq7", "profile"] = "profile"
+    surface_offset_sigma_m: float = 0.0
+    surface_ar_sigma_m: float = 0.0
+    surface_ar_coefficient: float = 0.0
+    incidence_bias_m: float = 0.0
+    heavy_tail_dof: float = 0.0
 
     def __post_init__(self) -> None:
         _in("n_bearings", self.n_bearings, 3, MAX_BEARINGS)
         _in("max_range_m", self.max_range_m, 0.01, 1000.0)
         _in("min_range_m", self.min_range_m, 0.0, 1000.0)
+        for name, (low, high, text) in _PHYSICS_RANGES.items():
+            if not low <= getattr(self, name) <= high:
+                raise FieldError(name, f"must lie in {text}, got {shown(getattr(self, name))}")
+        if self.heavy_tail_dof != 0.0 and not 2.0 < self.heavy_tail_dof <= 1000.0:
+            raise FieldError(
+                "heavy_tail_dof", f"must be 0 or in (2, 1000], got {shown(self.heavy_tail_dof)}"
+            )
         if not self.min_range_m < self.max_range_m:
             raise FieldError(
                 "min_range_m", f"must be < max_range_m ({self.max_range_m}), got {self.min_range_m}"
@@ -408,6 +435,14 @@ class EstimatorsConfig:
         graph estimators hold one variable ``c`` linked to every odometry factor, the EKF
         a six-dimensional state (see ``factors.odometry_factors``); the increments'
         covariance then leaves out the term those sigmas otherwise add to it. A bool.
+    sonar_noise
+        A ``graphloc calibrate`` file (relative to the scenario file) whose σφ, σr the
+        features' covariances use instead of ``[sonar]``'s; ``""``: ``[sonar]``'s.
+    use_corners, ekf_frame
+        Fuse corners (``False``: walls only); the EKF's covariance frame, ``"body"`` (the
+        Pose2 tangent) or ``"world"`` (the paper's equations in ``[x, y, θ]``).
+    preset
+        ``"paper"``: walls only, the world-frame EKF, the eq. 7 classifier; or ``"none"``.
     """
 
     gate_probability: float = 0.99
@@ -429,8 +464,20 @@ class EstimatorsConfig:
     recovery_sigma_xy_m: float = 0.2
     recovery_sigma_theta_deg: float = 10.0
     calibrate_odometry: bool = False
+    sonar_noise: str = ""
+    use_corners: bool = True
+    ekf_frame: Literal["body", "world"] = "body"
+    preset: Literal["none", "paper"] = "none"
 
     def __post_init__(self) -> None:
+        for name, allowed in (("ekf_frame", ("body", "world")), ("preset", ("none", "paper"))):
+            if getattr(self, name) not in allowed:
+                raise FieldError(
+                    name, f"must be one of {allowed}, got {shown(getattr(self, name))}"
+                )
+        if self.preset == "paper" and (self.use_corners or self.ekf_frame != "world"):
+            field = "use_corners" if self.use_corners else "ekf_frame"
+            raise FieldError(field, "preset 'paper' needs use_corners = false, ekf_frame = 'world'")
         _in("gate_probability", self.gate_probability, 0.0, 1.0, lo_open=True, hi_open=True)
         if not isinstance(self.calibrate_odometry, bool | np.bool_):
             raise FieldError(
