@@ -7,7 +7,10 @@ Subcommands (each a thin wrapper over one library function):
 - ``graphloc compare [SCENARIO]``: :func:`graphloc.comparison.compare_scenario`
   (:func:`graphloc.comparison.compare`, then the files);
 - ``graphloc replay RUN.rrd``: :func:`graphloc.outputs.replay.replay`;
-- ``graphloc bench [--quick] [--out FILE]``: :func:`graphloc.bench.run_benchmark`.
+- ``graphloc bench [--quick] [--out FILE]``: :func:`graphloc.bench.run_benchmark`;
+- ``graphloc map import|show|export``: :func:`graphloc.world.map_import.import_map`,
+  :func:`graphloc.outputs.map_render.draw_map_png`,
+  :func:`graphloc.outputs.map_render.rasterize_map`.
 
 A user error (:class:`~graphloc.errors.GraphlocError`, a bad argument, an OS error on a
 file) prints one line, ``graphloc: error: <message>``, on stderr and exits with status 2;
@@ -164,6 +167,119 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+    if not (value > 0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
+    return value
+
+
+def _non_negative_float(text: str) -> float:
+    if text.strip() in ("0", "0.0"):
+        return 0.0
+    return _positive_float(text)
+
+
+def _cmd_map_import(args: argparse.Namespace) -> int:
+    from graphloc.atomic import ensure_writable_dir, write_text
+    from graphloc.world.map_import import import_map
+    from graphloc.world.map_io import load_map
+
+    if args.out.is_dir():
+        raise GraphlocError("the output path is a folder, not a file", path=args.out, field="--out")
+    ensure_writable_dir(args.out.parent if str(args.out.parent) else Path("."), field="--out")
+    imported = import_map(
+        args.file,
+        layers=tuple(args.layer) if args.layer else None,
+        units=args.units,
+        min_wall_m=args.min_wall,
+        name=args.name,
+    )
+    write_text(args.out, imported.to_toml())
+    load_map(args.out)  # what was written reads back as a map
+    m = imported.world_map
+    sigma = (
+        f", sigma_rho_m {imported.sigma_rho_m:g}, sigma_alpha_deg {imported.sigma_alpha_deg:.3g}"
+        if imported.sigma_rho_m > 0
+        else ""
+    )
+    print(f"{args.out}: {len(m.walls)} walls, {len(m.corners)} corners{sigma}")
+    for line in imported.skipped:
+        print(f"skipped: {line}")
+    return EXIT_OK
+
+
+def _cmd_map_show(args: argparse.Namespace) -> int:
+    from graphloc.atomic import ensure_writable_dir
+    from graphloc.outputs.map_render import draw_map_png
+    from graphloc.world.map_io import load_map
+
+    world_map = load_map(args.map)
+    ensure_writable_dir(args.png.parent if str(args.png.parent) else Path("."), field="--png")
+    print(draw_map_png(world_map, args.png))
+    return EXIT_OK
+
+
+def _cmd_map_export(args: argparse.Namespace) -> int:
+    from graphloc.atomic import ensure_writable_dir
+    from graphloc.outputs.map_render import rasterize_map
+    from graphloc.world.map_io import load_map
+
+    world_map = load_map(args.map)
+    ensure_writable_dir(args.yaml.parent if str(args.yaml.parent) else Path("."), field="--yaml")
+    grid = rasterize_map(world_map, args.resolution, args.margin)
+    yaml_path, image_path = grid.write(args.yaml)
+    rows, cols = grid.image.shape
+    print(f"{yaml_path}, {image_path}: {cols} x {rows} cells of {grid.resolution_m:g} m")
+    return EXIT_OK
+
+
+def _add_map(sub: Any) -> None:
+    map_ = sub.add_parser("map", help="import, draw or export a map")
+    msub = map_.add_subparsers(dest="map_command", metavar="ACTION", parser_class=_Parser)
+    msub.required = True
+    imp = msub.add_parser("import", help="a map_server map.yaml or a DXF drawing to a map file")
+    imp.add_argument("file", type=Path, metavar="FILE", help="map.yaml (with its image) or .dxf")
+    imp.add_argument("--out", type=Path, required=True, metavar="MAP.toml", help="map file")
+    imp.add_argument(
+        "--layer", action="append", metavar="NAME", help="DXF layer to read (repeatable)"
+    )
+    imp.add_argument("--units", metavar="U", help="DXF units: m, cm, mm, in or ft")
+    imp.add_argument(
+        "--min-wall",
+        type=_positive_float,
+        metavar="M",
+        help="grid: shortest wall kept, metres (default max(0.1, 4 cells))",
+    )
+    imp.add_argument("--name", metavar="NAME", help="the map's name (default: the file's stem)")
+    imp.set_defaults(handler=_cmd_map_import)
+    show = msub.add_parser("show", help="draw a map to a PNG for checking")
+    show.add_argument("map", type=Path, metavar="MAP", help="map TOML file")
+    show.add_argument("--png", type=Path, required=True, metavar="FILE", help="picture to write")
+    show.set_defaults(handler=_cmd_map_show)
+    exp = msub.add_parser("export", help="rasterize a map for Nav2 (map.yaml + PGM)")
+    exp.add_argument("map", type=Path, metavar="MAP", help="map TOML file")
+    exp.add_argument("--yaml", type=Path, required=True, metavar="FILE", help="map.yaml to write")
+    exp.add_argument(
+        "--resolution",
+        type=_positive_float,
+        default=0.05,
+        metavar="M",
+        help="cell side, metres (default 0.05)",
+    )
+    exp.add_argument(
+        "--margin",
+        type=_non_negative_float,
+        default=0.5,
+        metavar="M",
+        help="free border around the walls, metres (default 0.5)",
+    )
+    exp.set_defaults(handler=_cmd_map_export)
+
+
 def _add_run(sub: Any) -> None:
     run = sub.add_parser("run", help="localize one simulated run, write recording and summary")
     _add_scenario(run)
@@ -272,7 +388,7 @@ def _add_bench(sub: Any) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The argument parser (subcommands ``run``, ``compare``, ``replay``, ``bench``)."""
+    """The argument parser (subcommands ``run``, ``compare``, ``replay``, ``bench``, ``map``)."""
     parser = _Parser(
         prog="graphloc",
         description="Line-map robot localization from a rotary sonar and odometry on GTSAM.",
@@ -280,7 +396,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"graphloc {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
-    for add in (_add_run, _add_compare, _add_replay, _add_bench):
+    for add in (_add_run, _add_compare, _add_replay, _add_bench, _add_map):
         add(sub)
     return parser
 

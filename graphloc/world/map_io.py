@@ -10,6 +10,11 @@ A map file (DESIGN §5) holds an optional ``name`` (default: the file's stem) an
     end = [10.0, 0.0]
     reflectivity = 0.9      # optional, in (0, 1]
 
+A map that knows its walls only approximately (one imported from an occupancy grid) may
+say how well at the top level: ``sigma_rho_m`` and ``sigma_alpha_deg``, both ``>= 0`` and
+both zero or both positive (the standard deviations of a wall line's ``ρ`` and ``α``).
+:func:`load_map` checks them; :func:`load_map_uncertainty` reads them.
+
 :func:`load_map` checks what a user can get wrong (unknown keys, missing or mistyped
 endpoints, NaN, zero-length or duplicate walls, no walls) and raises
 :class:`~graphloc.errors.GraphlocError` naming the file and the field; the geometry is
@@ -35,12 +40,14 @@ if TYPE_CHECKING:
 __all__ = [
     "WallSpec",
     "load_map",
+    "load_map_uncertainty",
     "map_to_toml",
     "read_toml",
 ]
 
 _MIN_WALL_M = 1e-6  # shorter walls are an input error
-_MAP_KEYS = ("name", "walls")
+_SIGMA_KEYS = ("sigma_rho_m", "sigma_alpha_deg")
+_MAP_KEYS = ("name", "walls", *_SIGMA_KEYS)
 
 
 def read_toml(path: str | Path, *, field: str | None = None) -> dict[str, Any]:
@@ -134,8 +141,11 @@ def load_map(path: str | Path) -> LineMap:
     for key in doc:
         if key not in _MAP_KEYS:
             close = difflib.get_close_matches(key, _MAP_KEYS, n=1, cutoff=0.5)
-            hint = f" (did you mean {close[0]!r}?)" if close else " (known: name, walls)"
+            hint = (
+                f" (did you mean {close[0]!r}?)" if close else f" (known: {', '.join(_MAP_KEYS)})"
+            )
             raise GraphlocError(f"unknown key{hint}", path=path, field=key)
+    _check_uncertainty(doc, path)
     name = doc.get("name", path.stem)
     if not isinstance(name, str) or not name.strip():
         raise GraphlocError(f"must be a non-empty string, got {name!r}", path=path, field="name")
@@ -167,6 +177,38 @@ def load_map(path: str | Path) -> LineMap:
         [(s.start, s.end) for s in specs],
         reflectivity=[s.reflectivity for s in specs],
     )
+
+
+def _check_uncertainty(doc: dict[str, Any], path: Path) -> tuple[float, float]:
+    """The map's ``(sigma_rho_m, sigma_alpha_deg)``, (0, 0) when absent; checked."""
+    values = []
+    for key in _SIGMA_KEYS:
+        v = doc.get(key, 0.0)
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
+            raise GraphlocError(f"must be a finite number >= 0, got {v!r}", path=path, field=key)
+        values.append(float(v))
+    if (values[0] > 0) != (values[1] > 0):
+        raise GraphlocError(
+            "sigma_rho_m and sigma_alpha_deg must both be 0 (exact walls) or both > 0",
+            path=path,
+            field=_SIGMA_KEYS[1] if values[0] > 0 else _SIGMA_KEYS[0],
+        )
+    return values[0], values[1]
+
+
+def load_map_uncertainty(path: str | Path) -> tuple[float, float]:
+    """How well a map file knows its walls: ``(sigma_rho_m, sigma_alpha_deg)``.
+
+    ``(0.0, 0.0)`` for a map without the keys (exact walls).
+
+    Raises
+    ------
+    GraphlocError
+        As :func:`read_toml`, or naming the key when a value is not a number >= 0 or
+        only one of the two is positive.
+    """
+    path = Path(path)
+    return _check_uncertainty(read_toml(path), path)
 
 
 def map_to_toml(world_map: LineMap) -> str:
