@@ -64,11 +64,27 @@ class PathConfig:
         Distance driven between two stops (sonar sweeps), metres.
     laps
         How many times the waypoint list is driven from start to end.
+    continuous
+        False (default): the robot stops for every sweep. True: it drives on while the
+        sonar sweeps, each ping taken at its own pose and time
+        (:mod:`graphloc.sensing.moving`); the stops become the sweeps' middles.
+    speed_mps
+        Driving speed during a sweep when ``continuous``, m/s, in (0, 5].
+    sweep_s
+        Duration of one sweep when ``continuous``, seconds, in (0, 60]. One sweep's
+        distance, ``speed_mps · sweep_s``, may not exceed ``step_m`` (sweeps would overlap).
+    deskew
+        When ``continuous``, correct every feature for the motion during its sweep
+        (default True; False measures what the correction is worth).
     """
 
     waypoints: tuple[tuple[float, float], ...] = ()
     step_m: float = 1.5
     laps: int = 1
+    continuous: bool = False
+    speed_mps: float = 0.3
+    sweep_s: float = 2.0
+    deskew: bool = True
 
     def __post_init__(self) -> None:
         if len(self.waypoints) < 2:
@@ -83,6 +99,16 @@ class PathConfig:
         _positive("step_m", self.step_m)
         if self.laps < 1:
             raise FieldError("laps", f"must be >= 1, got {self.laps}")
+        if not 0 < self.speed_mps <= 5.0:
+            raise FieldError("speed_mps", f"must lie in (0, 5], got {self.speed_mps}")
+        if not 0 < self.sweep_s <= 60.0:
+            raise FieldError("sweep_s", f"must lie in (0, 60], got {self.sweep_s}")
+        if self.continuous and self.speed_mps * self.sweep_s > self.step_m:
+            raise FieldError(
+                "sweep_s",
+                f"a sweep drives {self.speed_mps * self.sweep_s:g} m, more than step_m "
+                f"({self.step_m:g} m): sweeps would overlap",
+            )
 
 
 @dataclasses.dataclass(frozen=True)

@@ -52,6 +52,9 @@ class Scan:
         3 spurious (all 0 for real data).
     source_index
         ``(n,)`` int, index of the wall (kind 1) or corner (kind 2) in the map, else -1.
+    time_s
+        ``(n,)`` time of each ping relative to the sweep's middle, seconds, for a sweep
+        taken while moving; ``None`` for a sweep at a stop.
     """
 
     bearings_rad: np.ndarray
@@ -59,6 +62,7 @@ class Scan:
     amplitude: np.ndarray
     source_kind: np.ndarray
     source_index: np.ndarray
+    time_s: np.ndarray | None = None
 
     @property
     def n_bearings(self) -> int:

@@ -5,7 +5,9 @@
 
 1. the odometry stream: ``simulate_odometry`` draws all steps' wheel and skid errors in
    one call (``(n − 1, 8)`` standard normals, step-major);
-2. the sonar stream: one ``sense`` call per stop, in stop order, from stop 0;
+2. the sonar stream: one ``sense`` call per stop, in stop order, from stop 0 (with
+   ``[path] continuous``, one sweep taken while driving per stop instead:
+   :mod:`graphloc.sensing.moving`);
 3. the fault stream: :func:`graphloc.sensing.faults.apply_faults` on the clean run;
 
 and the start pose the estimators are told comes from a fourth,
@@ -117,6 +119,21 @@ def initial_estimate(pose_true: np.ndarray, cov0: np.ndarray, seed: int) -> np.n
     return np.array([est.x(), est.y(), est.theta()])
 
 
+def _sense_moving(
+    scenario: Scenario,
+    poses: np.ndarray,
+    odometry: list[Any],
+    stop: int,
+    rng: np.random.Generator,
+) -> tuple[Any, tuple[Feature, ...]]:
+    """The sweep around a stop taken while driving (``[path] continuous``)."""
+    from graphloc.sensing.moving import sense_while_moving
+
+    return sense_while_moving(
+        scenario.world_map, poses, odometry, stop, scenario.path, scenario.sonar, rng
+    )
+
+
 def simulate_run(
     scenario: Scenario, seed: int | None = None, sense: SenseFn | None = None
 ) -> SimulatedRun:
@@ -146,7 +163,10 @@ def simulate_run(
     odometry = simulate_odometry(poses, scenario.odometry, odo_rng)
     steps = []
     for i, pose in enumerate(poses):
-        scan, features = sense(scenario.world_map, pose, scenario.sonar, sonar_rng)
+        if scenario.path.continuous:
+            scan, features = _sense_moving(scenario, poses, odometry, i, sonar_rng)
+        else:
+            scan, features = sense(scenario.world_map, pose, scenario.sonar, sonar_rng)
         steps.append(
             StepData(
                 index=i,
