@@ -16,6 +16,9 @@ Subcommands (each a thin wrapper over one library function):
 - ``graphloc calibrate [SCENARIO] [--trials N] [--out FILE]``:
   :func:`graphloc.sensing.calibration.calibrate`, then
   :meth:`~graphloc.sensing.calibration.SonarCalibration.write`.
+- ``graphloc map import|show|export``: :func:`graphloc.world.map_import.import_map`,
+  :func:`graphloc.outputs.map_render.draw_map_png`,
+  :func:`graphloc.outputs.map_render.rasterize_map`.
 
 A user error (:class:`~graphloc.errors.GraphlocError`, a bad argument, an OS error on a
 file) prints one line, ``graphloc: error: <message>``, on stderr and exits with status 2;
@@ -34,9 +37,10 @@ Any locale: what the terminal's encoding cannot show is printed in ASCII (``ε``
 from __future__ import annotations
 
 import _signal  # the builtin beneath signal: no import time of its own
+import sys
 
 _pending: list[int] = []
-if __name__ == "__main__":  # pragma: no cover - python -m graphloc.cli
+if sys.argv[:1] == ["-m"]:  # pragma: no cover - python -m graphloc.cli, being located
     # From the first line on, a signal is noted (not raised mid-import); main acts on it.
     for _name in ("SIGINT", "SIGTERM", "SIGHUP"):
         if hasattr(_signal, _name):
@@ -47,13 +51,24 @@ import codecs  # noqa: E402
 import contextlib  # noqa: E402
 import os  # noqa: E402
 import signal  # noqa: E402
-import sys  # noqa: E402
 import traceback  # noqa: E402
 from collections.abc import Callable, Sequence  # noqa: E402
 from pathlib import Path  # noqa: E402
-from typing import Any, NoReturn  # noqa: E402
+from typing import Any  # noqa: E402
 
 from graphloc._version import __version__  # noqa: E402
+from graphloc.cli.arguments import (  # noqa: E402
+    Parser,
+    UsageError,
+    add_scenario,
+    address,
+    jobs,
+    non_negative_int,
+    path,
+    positive_int,
+    progress_bar,
+)
+from graphloc.cli.data import DATA_COMMANDS  # noqa: E402
 from graphloc.errors import GraphlocError  # noqa: E402
 
 __all__ = ["build_parser", "main"]
@@ -151,70 +166,6 @@ def _make_streams_safe() -> None:
                 pass
 
 
-class _UsageError(Exception):
-    """An argument the parser refused."""
-
-
-class _Parser(argparse.ArgumentParser):
-    # argparse prints the usage and exits on its own; graphloc wants one line and exit 2.
-    def error(self, message: str) -> NoReturn:
-        raise _UsageError(message)
-
-
-def _non_negative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
-    return value
-
-
-def _positive_int(text: str) -> int:
-    value = _non_negative_int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
-
-
-def _path(text: str) -> Path:
-    # Path("") is ".": an empty option would silently mean the current folder.
-    if not text.strip():
-        raise argparse.ArgumentTypeError("must not be empty")
-    return Path(text)
-
-
-def _address(text: str) -> str:
-    if not text.strip():
-        raise argparse.ArgumentTypeError("must not be empty (leave the option out to run here)")
-    return text
-
-
-def _jobs(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
-    if value == 0 or value < -1:
-        raise argparse.ArgumentTypeError(f"must be >= 1 or -1 (every core), got {value}")
-    return value
-
-
-def _progress_bar(enabled: bool, desc: str) -> Any:
-    """A tqdm bar on stderr, shown only on a terminal (the run sets its total)."""
-    from tqdm import tqdm
-
-    return tqdm(
-        desc=desc,
-        unit="step",
-        file=sys.stderr,
-        disable=not (enabled and sys.stderr.isatty()),
-        leave=False,
-        dynamic_ncols=True,
-    )
-
-
 def _cmd_run(args: argparse.Namespace) -> int:
     from graphloc.atomic import folder_lock
     from graphloc.estimators import check_name
@@ -232,7 +183,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     out = check_run_folder(out, field="--out")
     # Held from the start: a second run into the same folder is refused at once.
     with folder_lock(out, field="--out"):
-        with _progress_bar(not args.quiet, f"{scenario.name} {args.estimator}") as bar:
+        with progress_bar(not args.quiet, f"{scenario.name} {args.estimator}") as bar:
             result = run(scenario, args.estimator, seed, record=not args.no_rerun, progress=bar)
         files = result.write(out, timing=not args.no_timing)
     print(result.table)
@@ -254,7 +205,7 @@ def _run_log(args: argparse.Namespace) -> int:
     seed = 0 if log.seed is None else log.seed
     out = args.out or Path("runs") / f"{log.name}-{args.estimator}-{seed}"
     out = ensure_writable_dir(out, field="--out")
-    with _progress_bar(not args.quiet, f"{log.name} {args.estimator}") as bar:
+    with progress_bar(not args.quiet, f"{log.name} {args.estimator}") as bar:
         result = run_from_log(
             log, args.estimator, map_file=args.map, record=not args.no_rerun, progress=bar
         )
@@ -370,13 +321,13 @@ def _add_calibrate(sub: Any) -> None:
     cal = sub.add_parser(
         "calibrate", help="fit the sonar noise (walls, corners) by maximum likelihood, write TOML"
     )
-    _add_scenario(cal)
+    add_scenario(cal)
     cal.add_argument(
-        "--trials", type=_positive_int, default=10, metavar="N", help="simulated runs (default 10)"
+        "--trials", type=positive_int, default=10, metavar="N", help="simulated runs (default 10)"
     )
     cal.add_argument(
         "--seed",
-        type=_non_negative_int,
+        type=non_negative_int,
         metavar="N",
         help="seed of the first run (default: the scenario's)",
     )
@@ -392,7 +343,7 @@ def _add_calibrate(sub: Any) -> None:
 
 def _add_run(sub: Any) -> None:
     run = sub.add_parser("run", help="localize one simulated run, write recording and summary")
-    _add_scenario(run)
+    add_scenario(run)
     run.add_argument(
         "--estimator",
         default="isam2",
@@ -401,13 +352,13 @@ def _add_run(sub: Any) -> None:
     )
     run.add_argument(
         "--seed",
-        type=_non_negative_int,
+        type=non_negative_int,
         metavar="N",
         help="seed of the run (default: the scenario's)",
     )
     run.add_argument(
         "--out",
-        type=_path,
+        type=path,
         metavar="DIR",
         help="output folder (default: runs/<scenario>-<estimator>-<seed>)",
     )
@@ -433,10 +384,10 @@ def _add_run(sub: Any) -> None:
 
 def _add_simulate(sub: Any) -> None:
     sim = sub.add_parser("simulate", help="simulate one run of a scenario, write it as a run log")
-    _add_scenario(sim)
+    add_scenario(sim)
     sim.add_argument(
         "--seed",
-        type=_non_negative_int,
+        type=non_negative_int,
         metavar="N",
         help="seed of the run (default: the scenario's)",
     )
@@ -445,48 +396,38 @@ def _add_simulate(sub: Any) -> None:
     sim.set_defaults(handler=_cmd_simulate)
 
 
-def _add_scenario(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "scenario",
-        nargs="?",
-        type=_path,
-        metavar="SCENARIO",
-        help="scenario TOML file or bundled name (default: the bundled paper corridor)",
-    )
-
-
 def _add_compare(sub: Any) -> None:
     cmp_ = sub.add_parser("compare", help="Monte Carlo comparison of every estimator")
-    _add_scenario(cmp_)
+    add_scenario(cmp_)
     cmp_.add_argument(
         "--trials",
-        type=_positive_int,
+        type=positive_int,
         default=20,
         metavar="N",
         help="Monte Carlo trials (default 20)",
     )
     cmp_.add_argument(
         "--jobs",
-        type=_jobs,
+        type=jobs,
         default=1,
         metavar="J",
         help="parallel workers, -1 for every core (default 1)",
     )
     cmp_.add_argument(
         "--seed",
-        type=_non_negative_int,
+        type=non_negative_int,
         metavar="N",
         help="seed of the first trial (default: the scenario's)",
     )
     cmp_.add_argument(
         "--out",
-        type=_path,
+        type=path,
         metavar="DIR",
         help="output folder (default: runs/<scenario>-compare-<seed>)",
     )
     cmp_.add_argument(
         "--scheduler",
-        type=_address,
+        type=address,
         metavar="ADDR",
         help="dask.distributed scheduler address (needs graphloc[distributed])",
     )
@@ -499,13 +440,13 @@ def _add_compare(sub: Any) -> None:
 
 def _add_replay(sub: Any) -> None:
     rep = sub.add_parser("replay", help="open a recording in the Rerun viewer, or screenshot it")
-    rep.add_argument("recording", type=_path, metavar="RUN.rrd", help="a run's recording")
+    rep.add_argument("recording", type=path, metavar="RUN.rrd", help="a run's recording")
     rep.add_argument(
-        "--screenshot", type=_path, metavar="PNG", help="render headless to this PNG and exit"
+        "--screenshot", type=path, metavar="PNG", help="render headless to this PNG and exit"
     )
     rep.add_argument(
         "--step",
-        type=_non_negative_int,
+        type=non_negative_int,
         metavar="K",
         help="step to show (default: the recording's featured step, else the last)",
     )
@@ -516,20 +457,20 @@ def _add_bench(sub: Any) -> None:
     bench = sub.add_parser("bench", help="time every stage beside GTSAM's floor, write JSON")
     bench.add_argument("--quick", action="store_true", help="a reduced set, under a minute")
     bench.add_argument(
-        "--out", type=_path, default=Path("bench.json"), help="JSON file (default bench.json)"
+        "--out", type=path, default=Path("bench.json"), help="JSON file (default bench.json)"
     )
     bench.add_argument("--quiet", "-q", action="store_true", help="no per-row progress")
     bench.set_defaults(handler=_cmd_bench)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The argument parser (``run``, ``compare``, ``replay``, ``bench``, ``calibrate``)."""
-    parser = _Parser(
+    """The argument parser (its subcommands: run, simulate, compare, replay, bench, ...)."""
+    parser = Parser(
         prog="graphloc",
         description="Line-map robot localization from a rotary sonar and odometry on GTSAM.",
     )
     parser.add_argument("--version", action="version", version=f"graphloc {__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
     sub.required = True
     for add in (
         _add_run,
@@ -538,146 +479,10 @@ def build_parser() -> argparse.ArgumentParser:
         _add_replay,
         _add_bench,
         _add_calibrate,
-        *_BAG_COMMANDS,
+        *DATA_COMMANDS,
     ):
         add(sub)
     return parser
-
-
-def _cmd_import_bag(args: argparse.Namespace) -> int:
-    from graphloc.atomic import ensure_writable_dir
-    from graphloc.sensing.bag_import import BagTopics, import_bag
-
-    if len(args.wheel_joints) != 2:
-        raise GraphlocError("give two joint names, LEFT,RIGHT", field="--wheel-joints")
-    topics = BagTopics(
-        scan=args.scan_topic,
-        odom=args.odom_topic,
-        truth=args.truth_topic,
-        bearing=args.bearing_topic,
-        bearing_joint=args.bearing_joint,
-        wheel_joints=(args.wheel_joints[0], args.wheel_joints[1]),
-        wheel_radius_m=args.wheel_radius,
-        wheelbase_m=args.wheelbase,
-    )
-    out = ensure_writable_dir(args.out, field="--out")
-    log = import_bag(args.bag, topics, map_file=args.map, initial_pose=args.initial_pose)
-    files = log.write(out)
-    if not args.quiet:
-        print(f"wrote {out}/: {', '.join(sorted(files))} ({len(log.pings):,} pings)")
-    return EXIT_OK
-
-
-def _cmd_export_bag(args: argparse.Namespace) -> int:
-    from graphloc.outputs.bag_export import export_run_folder
-
-    out = export_run_folder(args.run, args.out, ros=args.ros)
-    if not args.quiet:
-        print(f"wrote {out}")
-    return EXIT_OK
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
-    if not value > 0 or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
-    return value
-
-
-def _finite_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
-    if value != value or abs(value) == float("inf"):
-        raise argparse.ArgumentTypeError(f"must be finite, got {text}")
-    return value
-
-
-def _add_import_bag(sub: Any) -> None:
-    from graphloc.sensing.bag_import import DEFAULT_TRUTH_TOPIC, BagTopics
-
-    d = BagTopics()
-    imp = sub.add_parser("import-bag", help="read a ROS 1 or ROS 2 bag into a run log")
-    imp.add_argument("bag", type=Path, metavar="BAG", help="a ROS 1 .bag file or ROS 2 bag folder")
-    imp.add_argument("--out", type=Path, required=True, metavar="LOG", help="the log folder")
-    imp.add_argument(
-        "--scan-topic",
-        default=d.scan,
-        metavar="TOPIC",
-        help=f"LaserScan or Range topic (default {d.scan})",
-    )
-    imp.add_argument(
-        "--odom-topic",
-        default=d.odom,
-        metavar="TOPIC",
-        help=f"Odometry or wheel JointState topic (default {d.odom})",
-    )
-    imp.add_argument(
-        "--truth-topic",
-        metavar="TOPIC",
-        help=f"PoseStamped ground truth (default {DEFAULT_TRUTH_TOPIC}, if the bag has it)",
-    )
-    imp.add_argument(
-        "--bearing-topic",
-        default=d.bearing,
-        metavar="TOPIC",
-        help=f"JointState with the transducer's bearing, for Range pings (default {d.bearing})",
-    )
-    imp.add_argument(
-        "--bearing-joint",
-        default=d.bearing_joint,
-        metavar="NAME",
-        help=f"the transducer's joint (default {d.bearing_joint})",
-    )
-    imp.add_argument(
-        "--wheel-joints",
-        type=lambda t: t.split(","),
-        default=list(d.wheel_joints),
-        metavar="LEFT,RIGHT",
-        help=f"wheel joints, for JointState odometry (default {','.join(d.wheel_joints)})",
-    )
-    imp.add_argument(
-        "--wheel-radius",
-        type=_positive_float,
-        default=d.wheel_radius_m,
-        metavar="M",
-        help=f"wheel radius, metres (default {d.wheel_radius_m})",
-    )
-    imp.add_argument(
-        "--wheelbase",
-        type=_positive_float,
-        default=d.wheelbase_m,
-        metavar="M",
-        help=f"distance between the wheels, metres (default {d.wheelbase_m})",
-    )
-    imp.add_argument("--map", type=Path, metavar="MAP", help="the map, copied into the log")
-    imp.add_argument(
-        "--initial-pose",
-        type=_finite_float,
-        nargs=3,
-        metavar=("X", "Y", "THETA"),
-        help="start pose, metres and radians (default: the first true, else odometry, pose)",
-    )
-    imp.add_argument("--quiet", "-q", action="store_true", help="no file list")
-    imp.set_defaults(handler=_cmd_import_bag)
-
-
-def _add_export_bag(sub: Any) -> None:
-    exp = sub.add_parser("export-bag", help="a run folder's estimates as a ROS bag")
-    exp.add_argument("run", type=Path, metavar="RUN", help="a run folder (graphloc run --out)")
-    exp.add_argument("--out", type=Path, required=True, metavar="BAG", help="the bag to write")
-    exp.add_argument(
-        "--ros", type=int, choices=(1, 2), default=2, help="ROS 1 .bag or ROS 2 folder (default 2)"
-    )
-    exp.add_argument("--quiet", "-q", action="store_true", help="no file name")
-    exp.set_defaults(handler=_cmd_export_bag)
-
-
-_BAG_COMMANDS: tuple[Callable[[Any], None], ...] = (_add_import_bag, _add_export_bag)
 
 
 def _fail(message: str, code: int = EXIT_USAGE) -> int:
@@ -715,7 +520,7 @@ def _dispatch(argv: Sequence[str] | None) -> int:
         status = handler(args)
         sys.stdout.flush()  # a closed pipe is found here, not at exit
         return status
-    except _UsageError as err:
+    except UsageError as err:
         return _fail(str(err))
     except GraphlocError as err:
         return _fail(str(err))
@@ -756,7 +561,3 @@ def _quiet_broken_pipe() -> int:
 def _suppress_output_errors() -> contextlib.AbstractContextManager[None]:
     """Swallow the errors of a stream that is gone, and a further interrupt."""
     return contextlib.suppress(OSError, ValueError, KeyboardInterrupt)
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
