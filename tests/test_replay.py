@@ -112,6 +112,17 @@ def test_truncated_recording_is_refused(recording, tmp_path):
     assert not (tmp_path / "x.png").exists()
 
 
+def test_a_recording_cut_between_two_messages_is_refused(recording, tmp_path):
+    # Only the end-of-stream footer is missing: every message left reads whole.
+    cut = tmp_path / "cut.rrd"
+    data = recording.read_bytes()
+    assert data[-12:].startswith(b"RRF2FOOT")
+    cut.write_bytes(data[:-12])
+    with pytest.raises(GraphlocError, match="truncated"):
+        replay(cut, screenshot=tmp_path / "x.png")
+    assert not (tmp_path / "x.png").exists()
+
+
 def test_viewer_without_a_display_says_so(recording, monkeypatch):
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)

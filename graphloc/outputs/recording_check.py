@@ -1,10 +1,11 @@
 """Checking a Rerun recording file before it is replayed.
 
 A run's ``.rrd`` file is usable when it exists, starts with the magic bytes
-:data:`RRD_MAGIC`, every message in it can be read to the end (a file cut short fails
-with a "payload exceeds file size" frame error), and it holds at least one recording
-(not only blueprints). :func:`check_recording` tests all of that and raises
-:class:`~graphloc.errors.GraphlocError` naming the file otherwise; the replay and the
+:data:`RRD_MAGIC`, ends with the end-of-stream footer :data:`RRD_FOOTER_MAGIC` (a file
+cut short, even between two messages, has none), every message in it can be read to the
+end (a cut inside a message fails with a "payload exceeds file size" frame error), and
+it holds at least one recording (not only blueprints). :func:`check_recording` tests all
+of that and raises :class:`~graphloc.errors.GraphlocError` naming the file otherwise; the replay and the
 screenshot are :mod:`graphloc.outputs.replay`, the viewer process :mod:`graphloc.outputs.viewer`.
 """
 
@@ -15,10 +16,12 @@ from pathlib import Path
 
 from graphloc.errors import GraphlocError
 
-__all__ = ["RRD_MAGIC", "check_recording"]
+__all__ = ["RRD_FOOTER_MAGIC", "RRD_MAGIC", "check_recording"]
 
 RRD_MAGIC = b"RRF2"
 """The first four bytes of every Rerun 0.41 ``.rrd`` file."""
+RRD_FOOTER_MAGIC = b"RRF2FOOT"
+"""What the last 12 bytes of a whole Rerun 0.41 ``.rrd`` file start with (then a version)."""
 
 
 def check_recording(rrd_path: str | Path) -> Path:
@@ -51,6 +54,9 @@ def check_recording(rrd_path: str | Path) -> Path:
     try:
         with path.open("rb") as f:
             head = f.read(len(RRD_MAGIC))
+            f.seek(0, 2)
+            f.seek(max(0, f.tell() - 12))
+            tail = f.read(12)
     except OSError as err:
         raise GraphlocError(
             f"cannot read the recording ({err.strerror or err})", path=path
@@ -59,13 +65,17 @@ def check_recording(rrd_path: str | Path) -> Path:
         raise GraphlocError("empty file, not a Rerun recording (.rrd)", path=path)
     if head != RRD_MAGIC:
         raise GraphlocError("not a Rerun recording (.rrd): wrong magic bytes", path=path)
+    if not tail.startswith(RRD_FOOTER_MAGIC):
+        # graphloc writes every recording whole, so only a cut can lose the footer.
+        raise GraphlocError(
+            "truncated Rerun recording (no end-of-stream footer: the file was cut short)",
+            path=path,
+        )
 
     from rerun.chunk import RrdReader
 
     try:
         with warnings.catch_warnings():
-            # A recording whose writer was killed has no footer; it still plays, and a
-            # cut inside a message is caught by the full read below.
             warnings.simplefilter("ignore")
             reader = RrdReader(path)
             recordings = reader.recordings()
