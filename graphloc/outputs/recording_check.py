@@ -5,8 +5,9 @@ A run's ``.rrd`` file is usable when it exists, starts with the magic bytes
 cut short, even between two messages, has none), every message in it can be read to the
 end (a cut inside a message fails with a "payload exceeds file size" frame error), and
 it holds at least one recording (not only blueprints). :func:`check_recording` tests all
-of that and raises :class:`~graphloc.errors.GraphlocError` naming the file otherwise; the replay and the
-screenshot are :mod:`graphloc.outputs.replay`, the viewer process :mod:`graphloc.outputs.viewer`.
+of that and raises :class:`~graphloc.errors.GraphlocError` naming the file otherwise;
+the replay and the screenshot are :mod:`graphloc.outputs.replay`, the viewer process
+:mod:`graphloc.outputs.viewer`.
 """
 
 from __future__ import annotations
