@@ -1,9 +1,9 @@
 """The typed configuration tree: one frozen dataclass per scenario-file table.
 
 A scenario file holds top-level keys (``name``, ``map``, ``seed``) and the tables
-``[path]``, ``[sonar]``, ``[odometry]``, ``[estimators]`` and ``[faults]``; each table
-maps onto one frozen dataclass below, whose defaults are the documented defaults. Degrees
-appear only here, at the edge (fields ending ``_deg``); every section exposes radians.
+``[path]``, ``[sonar]``, ``[odometry]``, ``[estimators]``, ``[faults]`` and ``[start]``;
+each table maps onto one frozen dataclass below, whose defaults are the documented
+defaults. Degrees appear only here (fields ending ``_deg``); every section exposes radians.
 
 Every numeric setting has a range, stated beside it (``field`` in ``[lo, hi]``; round
 brackets are open ends) and checked in its section's ``__post_init__`` (raising
@@ -28,6 +28,7 @@ __all__ = [
     "OdometryConfig",
     "PathConfig",
     "SonarConfig",
+    "StartConfig",
 ]
 
 #: Most bearings a sweep may have (0.01° steps).
@@ -575,3 +576,22 @@ class FaultsConfig:
             or (self.slip_step > 0 and (self.slip_m != 0 or self.slip_rad != 0))
             or self.kidnap_step > 0
         )
+
+
+@dataclasses.dataclass(frozen=True)
+class StartConfig:
+    """What the estimators know of the start pose (the ``[start]`` table).
+
+    Attributes
+    ----------
+    known
+        ``true`` (default): from the true pose perturbed by the prior; ``false``: the map only.
+    declare_weight
+        Share of the weight that declares a hypothesis the pose, in ``[0.5, 1)``.
+    """
+
+    known: bool = True
+    declare_weight: float = 0.99
+
+    def __post_init__(self) -> None:
+        _in("declare_weight", self.declare_weight, 0.5, 1.0, hi_open=True)

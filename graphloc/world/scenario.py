@@ -3,8 +3,8 @@
 A scenario file (TOML) holds ``name`` (optional, default: the file's stem), ``map`` (the
 map file, relative to the scenario file), ``seed`` (a non-negative integer), an optional
 ``description``, the ``[path]`` table (``waypoints``, ``step_m``, ``laps``) and the
-optional tables ``[sonar]``, ``[odometry]``, ``[estimators]`` and ``[faults]`` whose keys
-override the defaults of :mod:`graphloc.config`.
+optional tables ``[sonar]``, ``[odometry]``, ``[estimators]``, ``[faults]`` and
+``[start]`` whose keys override the defaults of :mod:`graphloc.config`.
 
 Besides each section's own checks, the loader checks the path against the map: every
 waypoint inside the map's bounding box and no leg (the leg closing a lap included)
@@ -32,6 +32,7 @@ from graphloc.config import (
     OdometryConfig,
     PathConfig,
     SonarConfig,
+    StartConfig,
 )
 from graphloc.config_loader import section_from_table
 from graphloc.errors import FieldError, GraphlocError, shown, toml_type
@@ -56,6 +57,7 @@ _SECTIONS: dict[str, type] = {
     "odometry": OdometryConfig,
     "estimators": EstimatorsConfig,
     "faults": FaultsConfig,
+    "start": StartConfig,
 }
 _TOP_KEYS = ("name", "description", "map", "seed", *_SECTIONS)
 _BBOX_TOL_M = 1e-9
@@ -85,6 +87,8 @@ class Scenario:
         The loaded map.
     description
         Free text from the file.
+    start
+        What the estimators know of the start pose.
     """
 
     name: str
@@ -98,6 +102,7 @@ class Scenario:
     faults: FaultsConfig
     world_map: LineMap
     description: str = ""
+    start: StartConfig = dataclasses.field(default_factory=StartConfig)
 
     def __post_init__(self) -> None:
         check_name(self.name, self.file)

@@ -1,0 +1,348 @@
+r"""Global localization: track pose hypotheses until one holds the weight, then run as usual.
+
+Each hypothesis is an EKF of its own (:class:`~graphloc.estimators.ekf.EkfEstimator`)
+started at a pose from :func:`~graphloc.association.hypotheses.sweep_hypotheses`. At every
+step each filter predicts, associates and updates, and its log-weight grows by the step's
+log-likelihood
+
+.. math::
+
+    \ln ℓ = −½ τ Σ_{matched} \min(d², γ) + n_{unexplained} \ln p_c,
+
+``γ`` the gate, ``τ`` a tempering factor (< 1: the as-built walls differ from the map, so
+two places the map makes alike differ by chance in their ``d²``; the tempered sum keeps
+that chance from deciding) and ``ln p_c`` the clutter penalty. The weights are the
+normalized ``exp`` of the log-weights. While no hypothesis is declared, every sweep also
+proposes hypotheses; one that no tracked hypothesis is near joins with the best log-weight
+less its sweep log-likelihood deficit and a birth penalty. Hypotheses within the merge
+radius of a heavier one are merged (weights added), those more than the prune ratio below
+the best are dropped, and at most :data:`MAX_HYPOTHESES` are kept.
+
+A hypothesis holding at least ``declare_weight`` of the weight, tracked for at least
+:data:`MIN_STEPS` steps, is declared the pose: the chosen estimator starts from it and runs as
+it does with a known start. When that estimator declares a kidnapping, tracking starts
+again from the sweeps (relocalization).
+
+The lost score of a step is the probability that the estimate is wrong: ``1 − w_best``
+while hypotheses are tracked; once declared, the probability that the step's nearest
+``d²`` statistic exceeds χ²₂'s quantile by chance is folded in (see :func:`lost_score`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from factors.lines import wrap_angle
+from graphloc.association.gate import gate_threshold
+from graphloc.association.hypotheses import HypothesisSettings, sweep_hypotheses
+from graphloc.config import EstimatorsConfig, SonarConfig, StartConfig
+from graphloc.estimators.base import Estimator, StepEstimate, Trajectory
+from graphloc.estimators.ekf import EkfEstimator
+from graphloc.measurements import StepData
+from graphloc.world.linemap import LineMap
+
+__all__ = ["GlobalLocalizer", "HypothesisTracker", "Kidnap", "TrackerStep", "lost_score"]
+
+_TEMPER = 0.25
+_BIRTH_LOG_PENALTY = 6.0
+_PRUNE_LOG_RATIO = 14.0
+#: Most hypotheses tracked at once.
+MAX_HYPOTHESES = 20
+#: Steps a hypothesis is tracked before it may be declared.
+MIN_STEPS = 3
+
+
+@dataclass(frozen=True)
+class TrackerStep:
+    """The hypotheses after one step.
+
+    Attributes
+    ----------
+    index
+        The step's index.
+    poses
+        ``(k, 3)`` ``[x_m, y_m, θ_rad]`` world frame, heaviest first.
+    weights
+        ``(k,)`` their normalized weights.
+    pose, covariance
+        The heaviest hypothesis and the mixture's covariance about it (Pose2 body tangent).
+    declared
+        Whether the heaviest hypothesis is declared the pose at this step.
+    """
+
+    index: int
+    poses: np.ndarray
+    weights: np.ndarray
+    pose: np.ndarray
+    covariance: np.ndarray
+    declared: bool = False
+
+
+class _Hypothesis:
+    __slots__ = ("age", "cov", "ekf", "log_w", "pose")
+
+    def __init__(self, ekf: EkfEstimator, log_w: float, pose: np.ndarray, cov: np.ndarray):
+        self.ekf, self.log_w, self.pose, self.cov, self.age = ekf, log_w, pose, cov, 0
+
+
+def _step_log_likelihood(s: StepEstimate, n_features: int, gate: float, clutter: float) -> float:
+    d2 = np.minimum(np.asarray(s.nis, dtype=float), gate)
+    return -0.5 * _TEMPER * float(d2.sum()) + (n_features - s.n_accepted) * clutter
+
+
+def _mixture_covariance(poses: np.ndarray, weights: np.ndarray, covs: np.ndarray) -> np.ndarray:
+    """The mixture's covariance about the heaviest pose, in that pose's body tangent."""
+    ref = poses[0]
+    d = poses - ref
+    d[:, 2] = wrap_angle(d[:, 2])
+    c, s = math.cos(ref[2]), math.sin(ref[2])
+    rot = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # world → body of ref
+    d = d @ rot.T
+    spread = np.einsum("k,ki,kj->ij", weights, d, d)
+    cov = np.einsum("k,kij->ij", weights, covs) + spread
+    return 0.5 * (cov + cov.T)
+
+
+class HypothesisTracker:
+    """A bank of EKFs, one per pose hypothesis, weighed by their measurement likelihoods.
+
+    Parameters
+    ----------
+    world_map, config, sonar
+        As for :func:`graphloc.estimators.create`.
+    start
+        The declaration threshold.
+    settings
+        Hypothesis generation settings.
+    """
+
+    def __init__(
+        self,
+        world_map: LineMap,
+        config: EstimatorsConfig,
+        sonar: SonarConfig,
+        start: StartConfig,
+        settings: HypothesisSettings | None = None,
+    ):
+        self.world_map, self.config, self.sonar, self.start = world_map, config, sonar, start
+        self.settings = settings or HypothesisSettings(max_hypotheses=MAX_HYPOTHESES)
+        self.gate = gate_threshold(config.gate_probability)
+        self.hyps: list[_Hypothesis] = []
+
+    def reset(self) -> None:
+        """Forget every hypothesis."""
+        self.hyps = []
+
+    def _births(self, data: StepData) -> None:
+        s = self.settings
+        found = sweep_hypotheses(
+            data.features, self.world_map, max_range_m=self.sonar.max_range_m, settings=s
+        )
+        if not found.hypotheses:
+            return
+        best_ll = found.hypotheses[0].log_likelihood
+        top = max((h.log_w for h in self.hyps), default=None)
+        first = dataclasses.replace(data, odometry=None)
+        cov0 = np.diag(
+            [s.verify_sigma_xy_m**2, s.verify_sigma_xy_m**2, s.verify_sigma_theta_rad**2]
+        )
+        for h in found.hypotheses:
+            if self._near(h.pose_world):
+                continue
+            ekf = EkfEstimator(self.world_map, self.config, self.sonar)
+            ekf.initialize(h.pose_world, cov0)
+            est = ekf.step(first)
+            deficit = h.log_likelihood - best_ll
+            log_w = deficit if top is None else top + deficit - _BIRTH_LOG_PENALTY
+            self.hyps.append(_Hypothesis(ekf, log_w, est.pose, est.covariance))
+
+    def _near(self, pose: np.ndarray) -> bool:
+        s = self.settings
+        return any(
+            math.hypot(h.pose[0] - pose[0], h.pose[1] - pose[1]) < s.merge_xy_m
+            and abs(wrap_angle(h.pose[2] - pose[2])) < s.merge_theta_rad
+            for h in self.hyps
+        )
+
+    def _merge_and_prune(self) -> None:
+        s = self.settings
+        self.hyps.sort(key=lambda h: -h.log_w)
+        kept: list[_Hypothesis] = []
+        for h in self.hyps:
+            twin = next(
+                (
+                    k
+                    for k in kept
+                    if math.hypot(k.pose[0] - h.pose[0], k.pose[1] - h.pose[1]) < s.merge_xy_m
+                    and abs(wrap_angle(k.pose[2] - h.pose[2])) < s.merge_theta_rad
+                ),
+                None,
+            )
+            if twin is not None:
+                twin.log_w = float(np.logaddexp(twin.log_w, h.log_w))
+            elif not kept or h.log_w > kept[0].log_w - _PRUNE_LOG_RATIO:
+                kept.append(h)
+        self.hyps = kept[:MAX_HYPOTHESES]
+
+    def step(self, data: StepData) -> TrackerStep | None:
+        """Track the hypotheses through one step; ``None`` while there are none."""
+        n_features = len(data.features)
+        if data.odometry is not None:
+            for h in self.hyps:
+                est = h.ekf.step(data)
+                h.pose, h.cov, h.age = est.pose, est.covariance, h.age + 1
+                h.log_w += _step_log_likelihood(
+                    est, n_features, self.gate, self.settings.clutter_log_penalty
+                )
+        else:
+            self.hyps = []
+        self._births(data)
+        if not self.hyps:
+            return None
+        self._merge_and_prune()
+        log_w = np.array([h.log_w for h in self.hyps])
+        w = np.exp(log_w - log_w.max())
+        w /= w.sum()
+        poses = np.array([h.pose for h in self.hyps])
+        covs = np.array([h.cov for h in self.hyps])
+        cov = _mixture_covariance(poses, w, covs)
+        declared = bool(w[0] >= self.start.declare_weight and self.hyps[0].age >= MIN_STEPS)
+        return TrackerStep(data.index, poses, w, poses[0].copy(), cov, declared)
+
+
+@dataclass(frozen=True)
+class Kidnap:
+    """A declared kidnapping and the step the pose was declared again (``None``: never)."""
+
+    declared_step: int
+    relocalized_step: int | None = None
+
+
+def lost_score(weight_best: float, innovation_stat: float, threshold: float) -> float:
+    """The probability that a step's estimate is wrong.
+
+    Parameters
+    ----------
+    weight_best
+        The declared hypothesis's weight (1 once an estimator runs from it).
+    innovation_stat
+        The step's median nearest-candidate ``d²`` (``nan`` with too few features).
+    threshold
+        The kidnap test's threshold on that statistic.
+
+    Returns
+    -------
+    float
+        ``1 − weight_best`` raised to ``min(1, stat / (2 threshold))`` once the statistic
+        exceeds the threshold: a step the χ² test finds far off is likely wrong.
+    """
+    score = 1.0 - weight_best
+    if math.isfinite(innovation_stat) and innovation_stat > threshold:
+        score = max(score, min(1.0, innovation_stat / (2.0 * threshold)))
+    return float(min(1.0, max(0.0, score)))
+
+
+@dataclass
+class _Segment:
+    estimator: Estimator
+    first_step: int
+    rows: list[int] = field(default_factory=list)
+
+
+class GlobalLocalizer:
+    """An estimator that starts without a pose: it tracks hypotheses, then runs ``inner``.
+
+    Parameters
+    ----------
+    inner
+        The name of the estimator to run once a hypothesis is declared.
+    world_map, config, sonar, start
+        As for :class:`HypothesisTracker`.
+    factory
+        ``factory(name)`` builds a fresh ``inner`` estimator.
+    """
+
+    def __init__(self, inner, world_map, config, sonar, start, factory):
+        self.name = inner
+        self.tracker = HypothesisTracker(world_map, config, sonar, start)
+        self.factory = factory
+        self.threshold = config.kidnap_nis_threshold
+        self._reset()
+
+    def _reset(self) -> None:
+        self.tracker.reset()
+        self.active: Estimator | None = None
+        self.localized_step: int | None = None
+        self.kidnaps: list[Kidnap] = []
+        self.lost_scores: list[float] = []
+        self.n_hypotheses: list[int] = []
+        self._poses: list[np.ndarray] = []
+        self._covs: list[np.ndarray] = []
+        self._indices: list[int] = []
+        self._segments: list[_Segment] = []
+
+    def initialize(self, pose_world: np.ndarray, covariance: np.ndarray) -> None:
+        """Start a run; the start pose is not used (the start is unknown)."""
+        del pose_world, covariance
+        self._reset()
+
+    def _tracked(self, data: StepData) -> StepEstimate:
+        ts = self.tracker.step(data)
+        last = self._poses[-1] if self._poses else np.zeros(3)
+        if ts is None:  # nothing to go on: keep the last pose, say it is lost
+            cov = np.diag([1e4, 1e4, math.pi**2])
+            self.lost_scores.append(1.0)
+            self.n_hypotheses.append(0)
+            return StepEstimate(data.index, last.copy(), cov)
+        self.n_hypotheses.append(int(ts.weights.size))
+        if not ts.declared:
+            self.lost_scores.append(float(1.0 - ts.weights[0]))
+            return StepEstimate(data.index, ts.pose, ts.covariance)
+        est = self.factory(self.name)
+        est.initialize(ts.pose, ts.covariance)
+        self.active = est
+        self._segments.append(_Segment(est, len(self._indices)))
+        if self.localized_step is None:
+            self.localized_step = data.index
+        elif self.kidnaps and self.kidnaps[-1].relocalized_step is None:
+            self.kidnaps[-1] = Kidnap(self.kidnaps[-1].declared_step, data.index)
+        self.tracker.reset()
+        s = est.step(dataclasses.replace(data, odometry=None))
+        self.lost_scores.append(float(1.0 - ts.weights[0]))
+        return s
+
+    def step(self, data: StepData) -> StepEstimate:
+        """One step: track hypotheses, or run the declared estimator."""
+        if self.active is None:
+            s = self._tracked(data)
+        else:
+            s = self.active.step(data)
+            self.n_hypotheses.append(1)
+            self.lost_scores.append(lost_score(1.0, s.innovation_stat, self.threshold))
+            if s.kidnap_detected:
+                self.kidnaps.append(Kidnap(data.index))
+                self.active = None
+        self._indices.append(data.index)
+        self._poses.append(np.asarray(s.pose, dtype=float))
+        self._covs.append(np.asarray(s.covariance, dtype=float))
+        return s
+
+    def finish(self) -> Trajectory:
+        """Every step: the tracked estimates, and each declared estimator's own trajectory."""
+        poses, covs = np.array(self._poses).reshape(-1, 3), np.array(self._covs).reshape(-1, 3, 3)
+        for seg in self._segments:
+            traj = seg.estimator.finish()
+            n = len(traj.indices)
+            poses[seg.first_step : seg.first_step + n] = traj.poses
+            covs[seg.first_step : seg.first_step + n] = traj.covariances
+        return Trajectory(
+            self.name,
+            np.asarray(self._indices, dtype=int),
+            poses,
+            covs,
+            tuple(k.declared_step for k in self.kidnaps),
+        )
