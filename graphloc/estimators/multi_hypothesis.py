@@ -11,7 +11,9 @@ log-likelihood
 
 ``γ`` the gate, ``τ`` a tempering factor (< 1: the as-built walls differ from the map, so
 two places the map makes alike differ by chance in their ``d²``; the tempered sum keeps
-that chance from deciding) and ``ln p_c`` the clutter penalty. The weights are the
+that chance from deciding) and ``ln p_c`` the clutter penalty; a step costs a hypothesis at
+most a fixed floor against the step's best, so that only evidence repeated over steps
+separates two places. The weights are the
 normalized ``exp`` of the log-weights. While no hypothesis is declared, every sweep also
 proposes hypotheses; one that no tracked hypothesis is near joins with the best log-weight
 less its sweep log-likelihood deficit and a birth penalty. Hypotheses within the merge
@@ -48,10 +50,11 @@ from graphloc.world.linemap import LineMap
 __all__ = ["GlobalLocalizer", "HypothesisTracker", "Kidnap", "TrackerStep", "lost_score"]
 
 _TEMPER = 0.25
-_BIRTH_LOG_PENALTY = 6.0
+_BIRTH_LOG_PENALTY = 4.0
 _PRUNE_LOG_RATIO = 14.0
+_STEP_LOG_FLOOR = 3.0
 #: Most hypotheses tracked at once.
-MAX_HYPOTHESES = 20
+MAX_HYPOTHESES = 50
 #: Steps a hypothesis is tracked before it may be declared.
 MIN_STEPS = 3
 
@@ -91,7 +94,9 @@ class _Hypothesis:
 
 def _step_log_likelihood(s: StepEstimate, n_features: int, gate: float, clutter: float) -> float:
     d2 = np.minimum(np.asarray(s.nis, dtype=float), gate)
-    return -0.5 * _TEMPER * float(d2.sum()) + (n_features - s.n_accepted) * clutter
+    # An ambiguous feature is explained (by two lines alike), so only gated ones count.
+    del n_features
+    return -0.5 * _TEMPER * float(d2.sum()) + s.n_gated * clutter
 
 
 def _mixture_covariance(poses: np.ndarray, weights: np.ndarray, covs: np.ndarray) -> np.ndarray:
@@ -191,13 +196,19 @@ class HypothesisTracker:
     def step(self, data: StepData) -> TrackerStep | None:
         """Track the hypotheses through one step; ``None`` while there are none."""
         n_features = len(data.features)
-        if data.odometry is not None:
-            for h in self.hyps:
+        if data.odometry is not None and self.hyps:
+            lls = np.empty(len(self.hyps))
+            for i, h in enumerate(self.hyps):
                 est = h.ekf.step(data)
                 h.pose, h.cov, h.age = est.pose, est.covariance, h.age + 1
-                h.log_w += _step_log_likelihood(
+                lls[i] = _step_log_likelihood(
                     est, n_features, self.gate, self.settings.clutter_log_penalty
                 )
+            # One step can cost a hypothesis at most _STEP_LOG_FLOOR against the step's best:
+            # a filter that drifted once, or two features gated by chance, do not decide.
+            lls = np.maximum(lls, lls.max() - _STEP_LOG_FLOOR)
+            for h, ll in zip(self.hyps, lls.tolist(), strict=True):
+                h.log_w += ll
         else:
             self.hyps = []
         self._births(data)
