@@ -31,6 +31,7 @@ from graphloc.config import EstimatorsConfig
 from graphloc.errors import FieldError, GraphlocError
 from graphloc.estimators.base import Estimator, StepEstimate
 from graphloc.estimators.localization import Localization
+from graphloc.estimators.multi_hypothesis import GlobalLocalizer
 from graphloc.evaluation import metrics
 from graphloc.evaluation.run_summary import RunSummary, summarize_run
 from graphloc.measurements import StepData
@@ -280,7 +281,7 @@ def localize_many(
     log = logger if logger is not None else NullLogger()
     sc, file = run.scenario, run.scenario.file
     cfg = _estimator_config(run, config)
-    ests = {n: estimators.create(n, sc.world_map, cfg, sonar=sc.sonar) for n in names}
+    ests = _create_estimators(sc, names, cfg)
     suspects = suspect_settings(dataclasses.replace(sc, estimators=cfg))
     for name, e in ests.items():
         _solver_guard(
@@ -305,8 +306,22 @@ def localize_many(
     for name, est in ests.items():
         t0 = time.perf_counter()
         traj = _solver_guard(est.finish, name=name, file=file, step=None, suspects=suspects)
-        out[name] = tracks[name].localization(name, traj, time.perf_counter() - t0)
+        loc = tracks[name].localization(name, traj, time.perf_counter() - t0)
+        if isinstance(est, GlobalLocalizer):
+            loc = dataclasses.replace(loc, global_start=est.record())
+        out[name] = loc
     return out
+
+
+def _create_estimators(sc: Scenario, names: Sequence[str], cfg: EstimatorsConfig) -> dict[str, Any]:
+    """One estimator per name; behind a :class:`GlobalLocalizer` when the start is unknown."""
+
+    def make(name: str) -> Estimator:
+        return estimators.create(name, sc.world_map, cfg, sonar=sc.sonar)
+
+    if sc.start.known:
+        return {n: make(n) for n in names}
+    return {n: GlobalLocalizer(n, sc.world_map, cfg, sc.sonar, sc.start, make) for n in names}
 
 
 def localize(

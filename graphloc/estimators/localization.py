@@ -14,7 +14,30 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Localization"]
+__all__ = ["GlobalStart", "Localization"]
+
+
+@dataclass(frozen=True, eq=False)
+class GlobalStart:
+    """How an estimator that started without a pose found it (and found it again).
+
+    Attributes
+    ----------
+    localized_step
+        The first step a hypothesis was declared the pose (``None``: never).
+    kidnaps
+        ``(declared_step, relocalized_step)`` of each declared kidnapping
+        (``relocalized_step`` ``None``: not relocalized by the end).
+    lost_score
+        ``(n,)`` per step, the probability that the estimate is wrong.
+    n_hypotheses
+        ``(n,)`` hypotheses tracked at each step (1 once declared, 0 with none).
+    """
+
+    localized_step: int | None
+    kidnaps: tuple[tuple[int, int | None], ...]
+    lost_score: np.ndarray
+    n_hypotheses: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
@@ -41,6 +64,8 @@ class Localization:
         ``(n,)`` mean NIS of the step's matches (``nan`` without a match).
     kidnap_steps
         Steps at which a kidnapping was declared.
+    global_start
+        For a run whose start was unknown, how the pose was found; ``None`` otherwise.
     """
 
     name: str
@@ -55,6 +80,7 @@ class Localization:
     n_ambiguous: np.ndarray
     nis_mean: np.ndarray
     kidnap_steps: tuple[int, ...] = ()
+    global_start: GlobalStart | None = None
 
     @property
     def smoothed(self) -> bool:

@@ -44,6 +44,7 @@ from graphloc.association.hypotheses import HypothesisSettings, sweep_hypotheses
 from graphloc.config import EstimatorsConfig, SonarConfig, StartConfig
 from graphloc.estimators.base import Estimator, StepEstimate, Trajectory
 from graphloc.estimators.ekf import EkfEstimator
+from graphloc.estimators.localization import GlobalStart
 from graphloc.measurements import StepData
 from graphloc.world.linemap import LineMap
 
@@ -341,6 +342,15 @@ class GlobalLocalizer:
         self._poses.append(np.asarray(s.pose, dtype=float))
         self._covs.append(np.asarray(s.covariance, dtype=float))
         return s
+
+    def record(self) -> GlobalStart:
+        """How the pose was found over the run so far."""
+        return GlobalStart(
+            self.localized_step,
+            tuple((k.declared_step, k.relocalized_step) for k in self.kidnaps),
+            np.asarray(self.lost_scores, dtype=float),
+            np.asarray(self.n_hypotheses, dtype=int),
+        )
 
     def finish(self) -> Trajectory:
         """Every step: the tracked estimates, and each declared estimator's own trajectory."""

@@ -25,6 +25,7 @@ import numpy as np
 from graphloc.errors import GraphlocError
 from graphloc.estimators.localization import Localization
 from graphloc.evaluation import metrics
+from graphloc.evaluation.global_localization import GlobalSummary
 from graphloc.measurements import FeatureKind, StepData
 from graphloc.sensing.faults import FaultEvent
 from graphloc.sensing.simulation import SimulatedRun
@@ -129,6 +130,8 @@ class EstimatorSummary(TrajectoryAccuracy):
         (the smoothers); ``None`` otherwise.
     kidnap_steps
         Steps at which it declared a kidnapping.
+    global_localization
+        How it found its pose when the start was unknown (``None`` otherwise).
     """
 
     name: str = ""
@@ -137,6 +140,7 @@ class EstimatorSummary(TrajectoryAccuracy):
     finish_ms: float | None = None
     online: TrajectoryAccuracy | None = None
     kidnap_steps: tuple[int, ...] = ()
+    global_localization: GlobalSummary | None = None
 
     @classmethod
     def of_localization(cls, loc: Localization, poses_true: np.ndarray) -> EstimatorSummary:
@@ -156,6 +160,9 @@ class EstimatorSummary(TrajectoryAccuracy):
             finish_ms=round_significant(loc.finish_s * 1e3, 4),
             online=online,
             kidnap_steps=tuple(loc.kidnap_steps),
+            global_localization=None
+            if loc.global_start is None
+            else GlobalSummary.of(loc.global_start, loc.online_poses, poses_true),
         )
 
     @classmethod
@@ -171,6 +178,9 @@ class EstimatorSummary(TrajectoryAccuracy):
             finish_ms=doc.get("finish_ms"),
             online=None if online is None else TrajectoryAccuracy.from_dict(online),
             kidnap_steps=tuple(doc.get("kidnap_steps", ())),
+            global_localization=None
+            if doc.get("global") is None
+            else GlobalSummary.from_dict(doc["global"]),
         )
 
     def to_dict(self, timing: bool = True) -> dict[str, Any]:
@@ -183,6 +193,8 @@ class EstimatorSummary(TrajectoryAccuracy):
             block["online"] = self.online.to_dict()
         if self.kidnap_steps:
             block["kidnap_steps"] = list(self.kidnap_steps)
+        if self.global_localization is not None:
+            block["global"] = self.global_localization.to_dict()
         return block
 
 

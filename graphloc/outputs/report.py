@@ -109,7 +109,25 @@ def _run_notes(summary: RunSummary) -> list[str]:
         if est.kidnap_steps:
             steps = ", ".join(str(k) for k in est.kidnap_steps)
             notes.append(f"{_label(name)} declared a kidnapping at step {steps}")
+        notes += _global_notes(_label(name), est.global_localization)
     return notes
+
+
+def _global_notes(label: str, g: Any) -> list[str]:
+    """How an estimator that started without a pose found it, as report notes."""
+    if g is None:
+        return []
+    if g.localized_step is None:
+        out = [f"{label} never declared itself localized"]
+    else:
+        out = [
+            f"{label} localized at step {g.localized_step} "
+            f"(error {g.error_at_localized_m:.3f} m)" + (", a false lock" if g.false_lock else "")
+        ]
+    for a, b in g.kidnaps:
+        again = "not relocalized" if b is None else f"relocalized at step {b}"
+        out.append(f"{label} lost at step {a}, {again}")
+    return out
 
 
 def _md_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:

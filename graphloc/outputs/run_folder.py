@@ -57,6 +57,9 @@ def scenario_config(scenario: Any, **settings: Any) -> dict[str, Any]:
         value = getattr(scenario, section, None)
         if value is not None:
             cfg[section] = config_to_dict(value)
+    start = getattr(scenario, "start", None)
+    if start is not None and start != type(start)():  # the default start leaves no trace
+        cfg["start"] = config_to_dict(start)
     cfg["run"] = settings
     return cfg
 

@@ -1,0 +1,174 @@
+"""Figures of global localization: when the pose was found, whether it was right, the lost score.
+
+A run is *wrong* at a step when the online position error exceeds ``WRONG_M`` (0.5 m).
+``false_lock`` is a declaration made while wrong, or a wrong step after the declaration
+that no declared kidnapping follows within ``KIDNAP_GRACE_STEPS`` steps (a kidnapping is
+seen a few steps after it happens: those steps are wrong and excused).
+
+The lost score is calibrated when, over many steps, the steps it scores at most ``p`` are
+wrong at most a fraction ``p`` of the time; :func:`calibration_table` counts the steps and
+the wrong ones in score bins.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from graphloc.estimators.localization import GlobalStart
+
+__all__ = [
+    "CALIBRATION_EDGES",
+    "KIDNAP_GRACE_STEPS",
+    "WRONG_M",
+    "CalibrationBin",
+    "GlobalSummary",
+    "calibration_table",
+    "wrong_steps",
+]
+
+#: Position error above which an estimate is wrong, metres.
+WRONG_M = 0.5
+#: Steps before a declared kidnapping whose errors the kidnapping excuses.
+KIDNAP_GRACE_STEPS = 5
+#: Upper edges of the lost-score bins of the calibration table.
+CALIBRATION_EDGES = (0.01, 0.1, 0.5, 1.0)
+
+
+def wrong_steps(poses: np.ndarray, poses_true: np.ndarray) -> np.ndarray:
+    """``(n,)`` bool: position error above :data:`WRONG_M`."""
+    d = np.asarray(poses, dtype=float)[:, :2] - np.asarray(poses_true, dtype=float)[:, :2]
+    return np.hypot(d[:, 0], d[:, 1]) > WRONG_M
+
+
+@dataclass(frozen=True)
+class GlobalSummary:
+    """One estimator's global-localization figures over a run.
+
+    Attributes
+    ----------
+    localized_step
+        The first step declared localized (``None``: never).
+    error_at_localized_m
+        Position error at that step, metres (``None`` if never localized).
+    false_lock
+        See the module notes.
+    kidnaps
+        ``(declared_step, relocalized_step)`` per declared kidnapping.
+    lost_score
+        Per step, the probability that the estimate is wrong.
+    """
+
+    localized_step: int | None
+    error_at_localized_m: float | None
+    false_lock: bool
+    kidnaps: tuple[tuple[int, int | None], ...]
+    lost_score: tuple[float, ...]
+
+    @classmethod
+    def of(
+        cls, start: GlobalStart, online_poses: np.ndarray, poses_true: np.ndarray
+    ) -> GlobalSummary:
+        """The figures of a run's :class:`GlobalStart` record against the truth."""
+        wrong = wrong_steps(online_poses, poses_true)
+        step = start.localized_step
+        err = None
+        false_lock = False
+        if step is not None:
+            d = online_poses[step, :2] - poses_true[step, :2]
+            err = float(f"{float(np.hypot(d[0], d[1])):.10g}")
+            declared = np.array([k[0] for k in start.kidnaps], dtype=int)
+            for k in np.nonzero(wrong)[0].tolist():
+                if k < step:
+                    continue
+                lost = any(a <= k and (b is None or k < b) for a, b in start.kidnaps)
+                excused = bool(np.any((declared >= k) & (declared <= k + KIDNAP_GRACE_STEPS)))
+                if not lost and not excused:
+                    false_lock = True
+                    break
+        return cls(
+            step,
+            err,
+            false_lock,
+            tuple(start.kidnaps),
+            tuple(float(f"{x:.4g}") for x in np.asarray(start.lost_score).tolist()),
+        )
+
+    @classmethod
+    def from_dict(cls, doc: Mapping[str, Any]) -> GlobalSummary:
+        """Read a block written by :meth:`to_dict` back."""
+        return cls(
+            doc["localized_step"],
+            doc["error_at_localized_m"],
+            bool(doc["false_lock"]),
+            tuple((k["declared_step"], k["relocalized_step"]) for k in doc["kidnaps"]),
+            tuple(doc.get("lost_score", ())),
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``global`` block of an estimator in ``summary.json``."""
+        return {
+            "localized_step": self.localized_step,
+            "error_at_localized_m": self.error_at_localized_m,
+            "false_lock": self.false_lock,
+            "kidnaps": [{"declared_step": a, "relocalized_step": b} for a, b in self.kidnaps],
+            "lost_score": list(self.lost_score),
+        }
+
+
+@dataclass(frozen=True)
+class CalibrationBin:
+    """Steps whose lost score fell in ``(lo, hi]`` (``[0, hi]`` for the first bin).
+
+    Attributes
+    ----------
+    lo, hi
+        The bin's edges.
+    steps, wrong
+        Steps in the bin, and how many of them were wrong.
+    """
+
+    lo: float
+    hi: float
+    steps: int
+    wrong: int
+
+    @property
+    def wrong_fraction(self) -> float | None:
+        """``wrong / steps`` (``None`` for an empty bin)."""
+        return self.wrong / self.steps if self.steps else None
+
+    def to_dict(self) -> dict[str, Any]:
+        """``{lo, hi, steps, wrong, wrong_fraction}``."""
+        frac = self.wrong_fraction
+        return {
+            "lo": self.lo,
+            "hi": self.hi,
+            "steps": self.steps,
+            "wrong": self.wrong,
+            "wrong_fraction": None if frac is None else float(f"{frac:.4g}"),
+        }
+
+
+def calibration_table(
+    scores: Sequence[np.ndarray], wrong: Sequence[np.ndarray]
+) -> tuple[CalibrationBin, ...]:
+    """Count steps and wrong steps per lost-score bin, over many runs.
+
+    Parameters
+    ----------
+    scores, wrong
+        Per run, ``(n,)`` lost scores and ``(n,)`` bool wrong flags.
+    """
+    s = np.concatenate([np.asarray(x, dtype=float) for x in scores]) if scores else np.zeros(0)
+    w = np.concatenate([np.asarray(x, dtype=bool) for x in wrong]) if wrong else np.zeros(0, bool)
+    out = []
+    lo = 0.0
+    for i, hi in enumerate(CALIBRATION_EDGES):
+        inside = (s <= hi) if i == 0 else ((s > lo) & (s <= hi))
+        out.append(CalibrationBin(lo, hi, int(inside.sum()), int((inside & w).sum())))
+        lo = hi
+    return tuple(out)
