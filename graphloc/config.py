@@ -588,10 +588,13 @@ class StartConfig:
         ``true`` (default): from the true pose perturbed by the prior; ``false``: the map only.
     declare_weight
         Share of the weight that declares a hypothesis the pose, in ``[0.5, 1)``.
+    relocalize
+        After a declared kidnapping, find the pose again from the sweeps (``false``: stay lost).
     """
 
     known: bool = True
     declare_weight: float = 0.99
+    relocalize: bool = False
 
     def __post_init__(self) -> None:
         _in("declare_weight", self.declare_weight, 0.5, 1.0, hi_open=True)

@@ -314,12 +314,12 @@ def localize_many(
 
 
 def _create_estimators(sc: Scenario, names: Sequence[str], cfg: EstimatorsConfig) -> dict[str, Any]:
-    """One estimator per name; behind a :class:`GlobalLocalizer` when the start is unknown."""
+    """One estimator per name; behind a :class:`GlobalLocalizer` to find or re-find the pose."""
 
     def make(name: str) -> Estimator:
         return estimators.create(name, sc.world_map, cfg, sonar=sc.sonar)
 
-    if sc.start.known:
+    if sc.start.known and not sc.start.relocalize:
         return {n: make(n) for n in names}
     return {n: GlobalLocalizer(n, sc.world_map, cfg, sc.sonar, sc.start, make) for n in names}
 

@@ -234,6 +234,16 @@ CASES = [
     scn("dropout-after-a-kidnap", "dropout_steps = 0",
         "kidnap_step = 2\nkidnap_skip_steps = 3\ndropout_start_step = 6\ndropout_steps = 2",
         "faults.dropout_start_step", "its stops are 0..4"),
+    # ---- start
+    scn("declare-weight-of-one", "dropout_steps = 0",
+        "dropout_steps = 0\n[start]\ndeclare_weight = 1.0",
+        "start.declare_weight", "[0.5, 1)"),
+    scn("known-not-a-boolean", "dropout_steps = 0",
+        'dropout_steps = 0\n[start]\nknown = "no"',
+        "start.known"),
+    scn("start-unknown-key", "dropout_steps = 0",
+        "dropout_steps = 0\n[start]\nknwon = false",
+        "start.knwon", "known"),
     # ---- files
     scn("map-file-missing", 'map = "map.toml"', 'map = "nowhere.toml"', "map", "nowhere.toml",
         "not found"),

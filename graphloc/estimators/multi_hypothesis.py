@@ -268,6 +268,9 @@ class _Segment:
 class GlobalLocalizer:
     """An estimator that starts without a pose: it tracks hypotheses, then runs ``inner``.
 
+    With a known start it runs ``inner`` from the given pose at once, and tracks hypotheses
+    only after a declared kidnapping.
+
     Parameters
     ----------
     inner
@@ -283,6 +286,7 @@ class GlobalLocalizer:
         self.tracker = HypothesisTracker(world_map, config, sonar, start)
         self.factory = factory
         self.threshold = config.kidnap_nis_threshold
+        self.known = start.known
         self._reset()
 
     def _reset(self) -> None:
@@ -298,9 +302,13 @@ class GlobalLocalizer:
         self._segments: list[_Segment] = []
 
     def initialize(self, pose_world: np.ndarray, covariance: np.ndarray) -> None:
-        """Start a run; the start pose is not used (the start is unknown)."""
-        del pose_world, covariance
+        """Start a run: from the pose when the start is known, else from the sweeps alone."""
         self._reset()
+        if self.known:
+            est = self.factory(self.name)
+            est.initialize(pose_world, covariance)
+            self.active, self.localized_step = est, 0
+            self._segments.append(_Segment(est, 0))
 
     def _tracked(self, data: StepData) -> StepEstimate:
         ts = self.tracker.step(data)
