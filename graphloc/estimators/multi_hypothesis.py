@@ -13,12 +13,12 @@ log-likelihood
 two places the map makes alike differ by chance in their ``d²``; the tempered sum keeps
 that chance from deciding) and ``ln p_c`` the clutter penalty; a step costs a hypothesis at
 most a fixed floor against the step's best, so that only evidence repeated over steps
-separates two places. The weights are the
-normalized ``exp`` of the log-weights. While no hypothesis is declared, every sweep also
-proposes hypotheses; one that no tracked hypothesis is near joins with the best log-weight
-less its sweep log-likelihood deficit and a birth penalty. Hypotheses within the merge
-radius of a heavier one are merged (weights added), those more than the prune ratio below
-the best are dropped, and at most :data:`MAX_HYPOTHESES` are kept.
+separates two places. The weights are the normalized ``exp`` of the log-weights. While no
+hypothesis is declared, every sweep also proposes hypotheses; one that no tracked
+hypothesis is near joins with the best log-weight less its sweep log-likelihood deficit and
+a birth penalty. Of hypotheses within the merge radius of each other the heaviest is kept
+(one place found twice counts once), those more than the prune ratio below the best are
+dropped, and at most :data:`MAX_HYPOTHESES` are kept.
 
 A hypothesis holding at least ``declare_weight`` of the weight, tracked for at least
 :data:`MIN_STEPS` steps, is declared the pose: the chosen estimator starts from it and runs as
@@ -150,21 +150,33 @@ class HypothesisTracker:
         )
         if not found.hypotheses:
             return
-        best_ll = found.hypotheses[0].log_likelihood
         top = max((h.log_w for h in self.hyps), default=None)
         first = dataclasses.replace(data, odometry=None)
         cov0 = np.diag(
             [s.verify_sigma_xy_m**2, s.verify_sigma_xy_m**2, s.verify_sigma_theta_rad**2]
         )
+        born: list[tuple[_Hypothesis, float]] = []
         for h in found.hypotheses:
             if self._near(h.pose_world):
                 continue
             ekf = EkfEstimator(self.world_map, self.config, self.sonar)
             ekf.initialize(h.pose_world, cov0)
             est = ekf.step(first)
-            deficit = h.log_likelihood - best_ll
-            log_w = deficit if top is None else top + deficit - _BIRTH_LOG_PENALTY
-            self.hyps.append(_Hypothesis(ekf, log_w, est.pose, est.covariance))
+            # The counts from the verification, the d² from the filter's own update: two
+            # candidates of one place drawn from different pairs of features score alike.
+            d2 = np.minimum(np.asarray(est.nis, dtype=float), self.gate)
+            ll = (
+                -0.5 * _TEMPER * float(d2.sum())
+                + h.n_unexplained * s.clutter_log_penalty
+                + h.n_missing * s.miss_log_penalty
+            )
+            born.append((_Hypothesis(ekf, 0.0, est.pose, est.covariance), ll))
+        if not born:
+            return
+        best_ll = max(ll for _, ll in born)
+        for h, ll in born:
+            h.log_w = ll - best_ll if top is None else top + ll - best_ll - _BIRTH_LOG_PENALTY
+            self.hyps.append(h)
 
     def _near(self, pose: np.ndarray) -> bool:
         s = self.settings
@@ -188,9 +200,7 @@ class HypothesisTracker:
                 ),
                 None,
             )
-            if twin is not None:
-                twin.log_w = float(np.logaddexp(twin.log_w, h.log_w))
-            elif not kept or h.log_w > kept[0].log_w - _PRUNE_LOG_RATIO:
+            if twin is None and (not kept or h.log_w > kept[0].log_w - _PRUNE_LOG_RATIO):
                 kept.append(h)
         self.hyps = kept[:MAX_HYPOTHESES]
 

@@ -1,0 +1,141 @@
+"""Global localization: an unknown start found from the sweeps, never declared too early."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from factors.lines import wrap_angle
+from graphloc.config import StartConfig
+from graphloc.evaluation.global_localization import (
+    GlobalSummary,
+    calibration_table,
+    wrong_steps,
+)
+from graphloc.evaluation.run_summary import RunSummary
+from graphloc.runner import localize_many, resolve_scenario, run, simulate
+from graphloc.world.scenario import load_scenario
+
+# A 10 m x 6 m room, empty: a half turn about its centre maps it onto itself, so every pose
+# has a twin that explains every sweep as well.
+ROOM = """name = "box"
+[[walls]]
+start = [0.0, 0.0]
+end = [10.0, 0.0]
+[[walls]]
+start = [10.0, 0.0]
+end = [10.0, 6.0]
+[[walls]]
+start = [10.0, 6.0]
+end = [0.0, 6.0]
+[[walls]]
+start = [0.0, 6.0]
+end = [0.0, 0.0]
+"""
+
+BOX_RUN = """name = "box_run"
+map = "box.toml"
+seed = 5
+[path]
+waypoints = [[2.0, 2.0], [8.0, 2.0], [8.0, 4.0]]
+step_m = 1.0
+[start]
+known = false
+"""
+
+
+def _unknown(name: str):
+    return resolve_scenario(name).with_overrides(start=StartConfig(known=False))
+
+
+def test_office_unknown_start_is_found() -> None:
+    sim = simulate(_unknown("office"), 4)
+    loc = localize_many(sim, ["ekf"])["ekf"]
+    g = GlobalSummary.of(loc.global_start, loc.online_poses, sim.poses_true)
+    assert g.localized_step is not None
+    assert g.error_at_localized_m < 0.5
+    assert not g.false_lock
+    assert len(loc.poses) == len(sim.steps)
+    # Before the declaration the score says the estimate may be wrong; after, that it is not.
+    assert g.lost_score[g.localized_step - 1] > 0.0
+    assert max(g.lost_score[g.localized_step + 1 :]) < 0.5
+
+
+def test_symmetric_room_is_never_declared(tmp_path: Path) -> None:
+    (tmp_path / "box.toml").write_text(ROOM)
+    (tmp_path / "run.toml").write_text(BOX_RUN)
+    sim = simulate(load_scenario(tmp_path / "run.toml"))
+    loc = localize_many(sim, ["ekf"])["ekf"]
+    assert loc.global_start.localized_step is None
+    assert np.all(np.asarray(loc.global_start.lost_score) >= 0.3)
+    assert np.all(np.isfinite(loc.online_poses))
+
+
+def test_tracked_hypotheses_hold_both_twins(tmp_path: Path) -> None:
+    from graphloc.estimators.multi_hypothesis import HypothesisTracker
+
+    (tmp_path / "box.toml").write_text(ROOM)
+    (tmp_path / "run.toml").write_text(BOX_RUN)
+    sim = simulate(load_scenario(tmp_path / "run.toml"))
+    sc = sim.scenario
+    tracker = HypothesisTracker(sc.world_map, sc.estimators, sc.sonar, sc.start)
+    for data in sim.steps[:4]:
+        ts = tracker.step(data)
+    truth = sim.poses_true[3]
+    twin = np.array([10.0 - truth[0], 6.0 - truth[1], wrap_angle(truth[2] + np.pi)])
+
+    def weight_near(p: np.ndarray) -> float:
+        near = (np.hypot(*(ts.poses[:, :2] - p[:2]).T) < 0.5) & (
+            np.abs(wrap_angle(ts.poses[:, 2] - p[2])) < 0.1
+        )
+        return float(ts.weights[near].sum())
+
+    assert weight_near(truth) > 0.2
+    assert weight_near(twin) > 0.2
+
+
+def test_summary_json_carries_the_global_block(tmp_path: Path) -> None:
+    result = run(_unknown("corridor_short"), "ekf", seed=2, record=False)
+    result.write(tmp_path, timing=False)
+    doc = RunSummary.from_dict(__import__("json").loads((tmp_path / "summary.json").read_text()))
+    g = doc.estimators["ekf"].global_localization
+    assert g == result.summary.estimators["ekf"].global_localization
+    assert len(g.lost_score) == result.summary.steps
+    assert all(0.0 <= s <= 1.0 for s in g.lost_score)
+
+
+def test_relocalized_after_a_declared_kidnapping() -> None:
+    sc = resolve_scenario("faults_kidnap").with_overrides(start=StartConfig(relocalize=True))
+    sim = simulate(sc, 1)
+    loc = localize_many(sim, ["ekf"])["ekf"]
+    g = GlobalSummary.of(loc.global_start, loc.online_poses, sim.poses_true)
+    assert g.localized_step == 0
+    assert g.kidnaps and g.kidnaps[0][1] is not None
+    declared, again = g.kidnaps[0]
+    assert again - declared <= 10
+    assert not g.false_lock
+    assert not wrong_steps(loc.online_poses[again:], sim.poses_true[again:]).any()
+
+
+def test_default_start_runs_as_before() -> None:
+    sim = simulate("corridor_short", 3)
+    loc = localize_many(sim, ["ekf"])["ekf"]
+    assert loc.global_start is None
+
+
+def test_calibration_table_counts_each_step_once() -> None:
+    scores = [np.array([0.0, 0.005, 0.05, 0.3, 0.9]), np.array([0.01, 1.0])]
+    wrong = [np.array([False, True, False, True, True]), np.array([False, False])]
+    table = calibration_table(scores, wrong)
+    assert sum(b.steps for b in table) == 7
+    assert [(b.steps, b.wrong) for b in table] == [(3, 1), (1, 0), (1, 1), (2, 1)]
+
+
+@pytest.mark.parametrize("bad", [0.4, 1.0, float("nan")])
+def test_declare_weight_range(bad: float) -> None:
+    from graphloc.errors import FieldError
+
+    with pytest.raises(FieldError):
+        StartConfig(declare_weight=bad)
