@@ -31,6 +31,7 @@ from graphloc.config import EstimatorsConfig
 from graphloc.errors import FieldError, GraphlocError
 from graphloc.estimators.base import Estimator, StepEstimate
 from graphloc.estimators.localization import Localization
+from graphloc.estimators.mcl import MclEstimator
 from graphloc.estimators.multi_hypothesis import GlobalLocalizer
 from graphloc.evaluation import metrics
 from graphloc.evaluation.run_summary import RunSummary, summarize_run
@@ -317,11 +318,19 @@ def _create_estimators(sc: Scenario, names: Sequence[str], cfg: EstimatorsConfig
     """One estimator per name; behind a :class:`GlobalLocalizer` to find or re-find the pose."""
 
     def make(name: str) -> Estimator:
-        return estimators.create(name, sc.world_map, cfg, sonar=sc.sonar)
+        est = estimators.create(name, sc.world_map, cfg, sonar=sc.sonar)
+        if isinstance(est, MclEstimator):  # it localizes globally on its own
+            est.uniform_start = not sc.start.known
+        return est
 
     if sc.start.known and not sc.start.relocalize:
         return {n: make(n) for n in names}
-    return {n: GlobalLocalizer(n, sc.world_map, cfg, sc.sonar, sc.start, make) for n in names}
+    return {
+        n: make(n)
+        if n == MclEstimator.name
+        else GlobalLocalizer(n, sc.world_map, cfg, sc.sonar, sc.start, make)
+        for n in names
+    }
 
 
 def localize(

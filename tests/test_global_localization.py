@@ -139,3 +139,22 @@ def test_declare_weight_range(bad: float) -> None:
 
     with pytest.raises(FieldError):
         StartConfig(declare_weight=bad)
+
+
+@pytest.mark.parametrize("known", [True, False])
+def test_mcl_tracks_and_localizes_globally(known: bool) -> None:
+    sc = resolve_scenario("office").with_overrides(start=StartConfig(known=known))
+    sim = simulate(sc, 2)
+    loc = localize_many(sim, ["mcl"])["mcl"]
+    err = np.hypot(*(loc.online_poses[:, :2] - sim.poses_true[:, :2]).T)
+    assert np.all(np.isfinite(loc.online_poses))
+    assert err[10:].max() < 0.5
+    if not known:  # a uniform start is far off at first
+        assert err[0] > 0.5
+
+
+def test_mcl_is_not_among_the_compared_line_estimators() -> None:
+    from graphloc import estimators
+
+    assert "mcl" not in estimators.ESTIMATOR_NAMES
+    assert estimators.create("mcl", resolve_scenario("office").world_map).name == "mcl"

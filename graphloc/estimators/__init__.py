@@ -15,16 +15,19 @@ from graphloc.estimators.batch import BatchEstimator as BatchEstimator
 from graphloc.estimators.ekf import EkfEstimator as EkfEstimator
 from graphloc.estimators.fixed_lag import FixedLagEstimator as FixedLagEstimator
 from graphloc.estimators.isam2 import Isam2Estimator as Isam2Estimator
+from graphloc.estimators.mcl import MclEstimator
 from graphloc.estimators.odometry import OdometryEstimator as OdometryEstimator
 from graphloc.world.linemap import LineMap
 
 __all__ = [
     "ESTIMATOR_NAMES",
+    "EXTRA_ESTIMATOR_NAMES",
     "BatchEstimator",
     "EkfEstimator",
     "Estimator",
     "FixedLagEstimator",
     "Isam2Estimator",
+    "MclEstimator",
     "OdometryEstimator",
     "StepEstimate",
     "Trajectory",
@@ -45,6 +48,9 @@ _REGISTRY: dict[str, type[Estimator]] = {
 
 #: Estimator names in the order reports list them.
 ESTIMATOR_NAMES: tuple[str, ...] = tuple(_REGISTRY)
+#: Estimators run only when named: the particle-filter baseline on the raw sweep.
+EXTRA_ESTIMATOR_NAMES: tuple[str, ...] = (MclEstimator.name,)
+_REGISTRY[MclEstimator.name] = MclEstimator
 
 
 def check_name(name: str, field: str = "estimators.name") -> str:
@@ -58,10 +64,11 @@ def check_name(name: str, field: str = "estimators.name") -> str:
     if name not in _REGISTRY:
         import difflib
 
-        close = difflib.get_close_matches(name, ESTIMATOR_NAMES, n=1)
+        known = ESTIMATOR_NAMES + EXTRA_ESTIMATOR_NAMES
+        close = difflib.get_close_matches(name, known, n=1)
         hint = f" (did you mean {close[0]!r}?)" if close else ""
         raise GraphlocError(
-            f"unknown estimator {name!r}{hint}; choose from {', '.join(ESTIMATOR_NAMES)}",
+            f"unknown estimator {name!r}{hint}; choose from {', '.join(known)}",
             field=field,
         )
     return name
