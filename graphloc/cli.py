@@ -119,6 +119,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         seed=args.seed,
         progress=not args.quiet,
         resume=args.resume,
+        extra_estimators=("mcl",) if args.with_mcl else (),
     )
     if not args.quiet:
         print(format_comparison_summary(result.comparison, result.out_dir))
@@ -241,6 +242,9 @@ def _add_compare(sub: Any) -> None:
     )
     cmp_.add_argument(
         "--resume", action="store_true", help="keep the finished trials already in DIR"
+    )
+    cmp_.add_argument(
+        "--with-mcl", action="store_true", help="run the particle filter mcl beside the others"
     )
     cmp_.add_argument("--quiet", "-q", action="store_true", help="no progress bar, no summary")
     cmp_.set_defaults(handler=_cmd_compare)

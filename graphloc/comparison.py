@@ -41,10 +41,11 @@ import numpy as np
 
 from graphloc.atomic import ensure_writable_dir, write_text
 from graphloc.errors import GraphlocError
-from graphloc.estimators import ESTIMATOR_NAMES
+from graphloc.estimators import ESTIMATOR_NAMES, check_name
 from graphloc.evaluation import metrics
 from graphloc.evaluation.aggregation import aggregate
 from graphloc.evaluation.comparison_results import ComparisonSummary
+from graphloc.evaluation.global_localization import GlobalSummary, global_record, wrong_steps
 from graphloc.evaluation.run_summary import (
     FeatureStatistics,
     TrajectoryAccuracy,
@@ -119,6 +120,9 @@ def run_trial(
             block["finish_ms"] = _r(r.finish_s * 1e3, 4)
             if r.kidnap_steps:
                 block["kidnap_steps"] = list(r.kidnap_steps)
+            if r.global_start is not None and key == name:
+                g = GlobalSummary.of(r.global_start, r.online_poses, truth)
+                block["global"] = global_record(g, wrong_steps(r.online_poses, truth))
             ests[key] = block
     record["estimators"] = ests
     if "batch" in names:
@@ -232,18 +236,23 @@ class WrittenComparison:
 
 
 def _iter_local(
-    scenario: Scenario, todo: Sequence[tuple[int, int]], jobs: int
+    scenario: Scenario,
+    todo: Sequence[tuple[int, int]],
+    jobs: int,
+    names: Sequence[str] = ESTIMATOR_NAMES,
 ) -> Iterator[dict[str, Any]]:
     if jobs == 1 or len(todo) <= 1:
         for trial, seed in todo:
-            yield run_trial(scenario, trial, seed, keep_paths=trial == 0)
+            yield run_trial(scenario, trial, seed, names, keep_paths=trial == 0)
         return
     from joblib import Parallel, delayed
     from joblib.externals.loky import get_reusable_executor
 
     par = Parallel(n_jobs=jobs, return_as="generator_unordered")
     try:
-        yield from par(delayed(run_trial)(scenario, t, s, keep_paths=t == 0) for t, s in todo)
+        yield from par(
+            delayed(run_trial)(scenario, t, s, names, keep_paths=t == 0) for t, s in todo
+        )
     finally:
         # loky keeps its workers for later calls; a comparison leaves no process behind.
         get_reusable_executor().shutdown(wait=True)
@@ -266,13 +275,17 @@ def _connect(address: str) -> Any:
 
 
 def _iter_dask(
-    scenario: Scenario, todo: Sequence[tuple[int, int]], client: Any
+    scenario: Scenario,
+    todo: Sequence[tuple[int, int]],
+    client: Any,
+    names: Sequence[str] = ESTIMATOR_NAMES,
 ) -> Iterator[dict[str, Any]]:
     from dask.distributed import as_completed
 
     try:
         futures = [
-            client.submit(run_trial, scenario, t, s, keep_paths=t == 0, pure=False) for t, s in todo
+            client.submit(run_trial, scenario, t, s, names, keep_paths=t == 0, pure=False)
+            for t, s in todo
         ]
         for fut in as_completed(futures):
             yield fut.result()
@@ -344,6 +357,7 @@ def compare(
     store: TrialSink | None = None,
     progress: bool = False,
     on_trial: Callable[[dict[str, Any]], None] | None = None,
+    extra_estimators: Sequence[str] = (),
 ) -> ComparisonResult:
     """Run the Monte Carlo comparison; compute only (files go through ``store`` alone).
 
@@ -366,6 +380,8 @@ def compare(
         Progress bar over trials on stderr (only when it is a terminal).
     on_trial
         Called with each finished trial's record (after the store has it).
+    extra_estimators
+        Estimators run beside :data:`~graphloc.estimators.ESTIMATOR_NAMES` (``("mcl",)``).
 
     Returns
     -------
@@ -377,7 +393,10 @@ def compare(
     sc = resolve_scenario(scenario)
     first = int(sc.seed if seed is None else seed)
     client = _connect(scheduler) if scheduler else None  # fail before the store is touched
-    cfg = scenario_config(sc, estimators=list(ESTIMATOR_NAMES), first_seed=first)
+    names = tuple(ESTIMATOR_NAMES) + tuple(
+        check_name(n, field="--with-mcl") for n in extra_estimators
+    )
+    cfg = scenario_config(sc, estimators=list(names), first_seed=first)
     wanted = [(i, first + i) for i in range(trials)]
     finished: dict[int, dict[str, Any]] = {}
     if store is not None:
@@ -385,7 +404,10 @@ def compare(
         trial_config = {k: v for k, v in cfg.items() if k != "run"}
         finished.update(store.start(trial_config, [s for _, s in wanted]))
     todo = [(i, s) for i, s in wanted if i not in finished]
-    source = _iter_dask(sc, todo, client) if client is not None else _iter_local(sc, todo, jobs)
+    if client is not None:
+        source = _iter_dask(sc, todo, client, names)
+    else:
+        source = _iter_local(sc, todo, jobs, names)
     bar = _progress_bar(trials, len(finished), sc.name, progress)
     interrupted = _collect(source, finished, bar, store, on_trial)
     done = tuple(finished[i] for i in sorted(finished))
@@ -404,6 +426,7 @@ def compare_scenario(
     progress: bool = True,
     resume: bool = False,
     on_trial: Callable[[dict[str, Any]], None] | None = None,
+    extra_estimators: Sequence[str] = (),
 ) -> WrittenComparison:
     """Run the comparison with its trials kept in ``trials.jsonl``, then write its files.
 
@@ -413,7 +436,7 @@ def compare_scenario(
 
     Parameters
     ----------
-    scenario, trials, jobs, scheduler, seed, progress, on_trial
+    scenario, trials, jobs, scheduler, seed, progress, on_trial, extra_estimators
         As for :func:`compare`.
     out_dir
         Output folder (default ``runs/<scenario>-compare-<seed>``).
@@ -443,6 +466,7 @@ def compare_scenario(
         store=store,
         progress=progress,
         on_trial=on_trial,
+        extra_estimators=extra_estimators,
     )
     files = {"trials.jsonl": store.path, **result.write(out)}
     return WrittenComparison(comparison=result, out_dir=out, files=files)

@@ -308,7 +308,7 @@ def localize_many(
         t0 = time.perf_counter()
         traj = _solver_guard(est.finish, name=name, file=file, step=None, suspects=suspects)
         loc = tracks[name].localization(name, traj, time.perf_counter() - t0)
-        if isinstance(est, GlobalLocalizer):
+        if isinstance(est, GlobalLocalizer) or getattr(est, "uniform_start", False):
             loc = dataclasses.replace(loc, global_start=est.record())
         out[name] = loc
     return out

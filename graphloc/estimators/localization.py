@@ -31,7 +31,8 @@ class GlobalStart:
     lost_score
         ``(n,)`` per step, the probability that the estimate is wrong.
     n_hypotheses
-        ``(n,)`` hypotheses tracked at each step (1 once declared, 0 with none).
+        ``(n,)`` hypotheses tracked at each step (1 once declared, 0 with none; for the
+        particle filter, its particles).
     """
 
     localized_step: int | None

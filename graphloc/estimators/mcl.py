@@ -21,7 +21,8 @@ particles are replaced by uniform draws (recovery from a kidnapping). A run with
 unknown start begins from uniform draws over the map's free space.
 
 The estimate is the weighted mean (circular in θ) and the covariance the weighted spread
-about it, in the mean's body tangent.
+about it, in the mean's body tangent. The lost score of a step is the weight of the
+particles farther than 0.5 m from the estimate.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ import numpy as np
 
 from factors.lines import wrap_angle
 from graphloc.estimators.base import Estimator, StepUpdate
+from graphloc.estimators.localization import GlobalStart
 from graphloc.estimators.prediction import odometry_covariance
 from graphloc.measurements import StepData
 from graphloc.world.linemap import LineMap
@@ -49,6 +51,8 @@ _KLD_EPS, _KLD_Z = 0.05, 2.326
 _BIN = (0.5, 0.5, math.radians(10.0))
 _ALPHA_SLOW, _ALPHA_FAST = 0.001, 0.1
 _JITTER = (0.03, 0.03, math.radians(1.0))
+_WRONG_M = 0.5
+_DECLARE_WEIGHT = 0.99
 _GRIDS: dict[int, tuple[object, np.ndarray, np.ndarray]] = {}
 
 
@@ -113,6 +117,9 @@ class MclEstimator(Estimator):
             self.particles = _compose(self.pose0, body)
         self.log_w = np.zeros(self.particles.shape[0])
         self.w_slow = self.w_fast = 0.0
+        self.lost_scores: list[float] = []
+        self.counts: list[int] = []
+        self.localized_step: int | None = None
 
     def _uniform(self, n: int) -> np.ndarray:
         x0, y0, x1, y1 = self.world_map.bounds
@@ -201,6 +208,9 @@ class MclEstimator(Estimator):
         c, s = math.cos(th), math.sin(th)
         body = np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]])
         cov = np.einsum("n,ni,nj->ij", w, body, body) + 1e-9 * np.eye(3)
+        # The lost score: the weight of the particles farther than 0.5 m from the estimate.
+        self.lost_scores.append(float(w @ (np.hypot(body[:, 0], body[:, 1]) > _WRONG_M)))
+        self.counts.append(int(p.shape[0]))
         return gtsam.Pose2(*mean.tolist()), 0.5 * (cov + cov.T)
 
     def _step(self, data: StepData) -> StepUpdate:
@@ -208,8 +218,17 @@ class MclEstimator(Estimator):
             self._move(data)
         mean_lik = self._weigh(data)
         pose, cov = self._estimate()
+        if self.localized_step is None and self.lost_scores[-1] <= 1.0 - _DECLARE_WEIGHT:
+            self.localized_step = data.index
         self._resample(mean_lik)
         return StepUpdate(pose, cov, None)
+
+    def record(self) -> GlobalStart:
+        """Global localization as the particle cloud saw it (``localized_step``: the first
+        step with at least 0.99 of the weight within 0.5 m of the estimate)."""
+        return GlobalStart(
+            self.localized_step, (), np.asarray(self.lost_scores), np.asarray(self.counts)
+        )
 
 
 def _compose(pose: gtsam.Pose2, body: np.ndarray) -> np.ndarray:

@@ -41,6 +41,7 @@ from graphloc.evaluation.comparison_results import (
     TrialStats,
 )
 from graphloc.evaluation.consistency import nees_verdict
+from graphloc.evaluation.global_localization import GlobalStats, trial_lost
 from graphloc.evaluation.run_summary import round_significant
 from graphloc.sensing.faults import FaultEvent
 
@@ -132,6 +133,10 @@ def _estimator_stats(
         ),
         finish_ms_median=_r(float(np.median([b["finish_ms"] for b in blocks]))),
         kidnap_trials=sum(1 for b in blocks if b.get("kidnap_steps")),
+        lost_trials=sum(1 for b in blocks if trial_lost(b["end_error"])),
+        global_localization=GlobalStats.of([b["global"] for b in blocks])
+        if blocks and all("global" in b for b in blocks)
+        else None,
     )
 
 

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from graphloc.errors import GraphlocError
+from graphloc.evaluation.global_localization import GlobalStats
 from graphloc.sensing.faults import FaultEvent
 
 __all__ = [
@@ -165,6 +166,10 @@ class EstimatorStats:
     """Median over the trials of the final solve's wall time, ms."""
     kidnap_trials: int
     """Trials in which the estimator declared a kidnapping (a false alarm without one)."""
+    lost_trials: int = 0
+    """Trials whose end error exceeds 0.1 m or 3°."""
+    global_localization: GlobalStats | None = None
+    """Global-localization figures, for a comparison whose start is unknown (or relocalizes)."""
 
     def to_dict(self) -> dict[str, Any]:
         """The estimator's block in ``results.json``."""
@@ -175,6 +180,12 @@ class EstimatorStats:
             "step_ms": self.step_ms.to_dict(),
             "finish_ms": {"median": self.finish_ms_median},
             "kidnap_trials": self.kidnap_trials,
+            "lost_trials": self.lost_trials,
+            **(
+                {}
+                if self.global_localization is None
+                else {"global": self.global_localization.to_dict()}
+            ),
         }
 
     @classmethod
@@ -187,6 +198,10 @@ class EstimatorStats:
             step_ms=StepTimeStats(d["step_ms"]["median"], d["step_ms"]["p99"]),
             finish_ms_median=d["finish_ms"]["median"],
             kidnap_trials=int(d["kidnap_trials"]),
+            lost_trials=int(d.get("lost_trials", 0)),
+            global_localization=None
+            if d.get("global") is None
+            else GlobalStats.from_dict(d["global"]),
         )
 
 

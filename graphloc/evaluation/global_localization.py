@@ -23,10 +23,16 @@ from graphloc.estimators.localization import GlobalStart
 __all__ = [
     "CALIBRATION_EDGES",
     "KIDNAP_GRACE_STEPS",
+    "LOST_END_M",
+    "LOST_END_RAD",
+    "RELOCALIZE_STEPS",
     "WRONG_M",
     "CalibrationBin",
+    "GlobalStats",
     "GlobalSummary",
     "calibration_table",
+    "global_record",
+    "trial_lost",
     "wrong_steps",
 ]
 
@@ -172,3 +178,103 @@ def calibration_table(
         out.append(CalibrationBin(lo, hi, int(inside.sum()), int((inside & w).sum())))
         lo = hi
     return tuple(out)
+
+
+#: End error above which a compared trial counts as lost (position m, heading rad).
+LOST_END_M, LOST_END_RAD = 0.1, float(np.radians(3.0))
+#: Steps from a declared kidnapping within which relocalization counts as prompt.
+RELOCALIZE_STEPS = 10
+
+
+def trial_lost(end_error: Mapping[str, Any]) -> bool:
+    """Whether a trial's end error (``{x_m, y_m, theta_rad}``) exceeds 0.1 m or 3°."""
+    pos = float(np.hypot(end_error["x_m"] or 0.0, end_error["y_m"] or 0.0))
+    return pos > LOST_END_M or abs(end_error["theta_rad"] or 0.0) > LOST_END_RAD
+
+
+def global_record(g: GlobalSummary, wrong: np.ndarray) -> dict[str, Any]:
+    """A compared trial's ``global`` block: the summary and the per-step wrong flags."""
+    return {**g.to_dict(), "wrong": [bool(w) for w in np.asarray(wrong).tolist()]}
+
+
+@dataclass(frozen=True)
+class GlobalStats:
+    """Global-localization figures over a comparison's trials.
+
+    Attributes
+    ----------
+    localized_fraction
+        Trials declared localized at some step, over all trials.
+    steps_to_localize_median, steps_to_localize_p95
+        Of the localized trials, the step of the first declaration.
+    false_locks
+        Trials with a false lock.
+    relocalized_fraction
+        Declared kidnappings relocalized within :data:`RELOCALIZE_STEPS` steps, over all
+        declared kidnappings (``None`` without any).
+    calibration
+        The lost score's calibration table over every step of every trial.
+    """
+
+    localized_fraction: float | None
+    steps_to_localize_median: float | None
+    steps_to_localize_p95: float | None
+    false_locks: int
+    relocalized_fraction: float | None
+    calibration: tuple[CalibrationBin, ...]
+
+    @classmethod
+    def of(cls, blocks: Sequence[Mapping[str, Any]]) -> GlobalStats:
+        """The figures of the trials' ``global`` blocks (:func:`global_record`)."""
+        steps = [b["localized_step"] for b in blocks if b["localized_step"] is not None]
+        kidnaps = [k for b in blocks for k in b["kidnaps"]]
+        prompt = [
+            k
+            for k in kidnaps
+            if k["relocalized_step"] is not None
+            and k["relocalized_step"] - k["declared_step"] <= RELOCALIZE_STEPS
+        ]
+        table = calibration_table(
+            [np.asarray(b["lost_score"], dtype=float) for b in blocks],
+            [np.asarray(b["wrong"], dtype=bool) for b in blocks],
+        )
+
+        def r(x: float) -> float:
+            return float(f"{x:.6g}")
+
+        return cls(
+            r(len(steps) / len(blocks)) if blocks else None,
+            r(float(np.median(steps))) if steps else None,
+            r(float(np.percentile(steps, 95))) if steps else None,
+            sum(1 for b in blocks if b["false_lock"]),
+            r(len(prompt) / len(kidnaps)) if kidnaps else None,
+            table,
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``global`` block of an estimator in ``results.json``."""
+        return {
+            "localized_fraction": self.localized_fraction,
+            "steps_to_localize": {
+                "median": self.steps_to_localize_median,
+                "p95": self.steps_to_localize_p95,
+            },
+            "false_locks": self.false_locks,
+            "relocalized_fraction": self.relocalized_fraction,
+            "lost_score_calibration": [b.to_dict() for b in self.calibration],
+        }
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> GlobalStats:
+        """The inverse of :meth:`to_dict`."""
+        return cls(
+            d["localized_fraction"],
+            d["steps_to_localize"]["median"],
+            d["steps_to_localize"]["p95"],
+            int(d["false_locks"]),
+            d["relocalized_fraction"],
+            tuple(
+                CalibrationBin(b["lo"], b["hi"], b["steps"], b["wrong"])
+                for b in d["lost_score_calibration"]
+            ),
+        )

@@ -301,6 +301,42 @@ def _alarms_section(s: ComparisonSummary) -> list[str]:
     ]
 
 
+def _lost_section(s: ComparisonSummary) -> list[str]:
+    lost = {name: e.lost_trials for name, e in s.estimators.items() if e.lost_trials}
+    if not lost:
+        return []
+    lines = ["", "## Lost trials", "", "Trials whose end error exceeds 0.1 m or 3°:", ""]
+    return lines + [f"- {_label(name)}: {k} of {s.trials_completed}" for name, k in lost.items()]
+
+
+def _global_section(s: ComparisonSummary) -> list[str]:
+    rows = [(n, e.global_localization) for n, e in s.estimators.items()]
+    rows = [(n, g) for n, g in rows if g is not None]
+    if not rows:
+        return []
+    lines = ["", "## Global localization", ""]
+    lines += _md_table(
+        ["estimator", "localized", "steps to localize (median, p95)", "false locks",
+         "relocalized within 10 steps"],
+        [
+            [
+                _label(n),
+                _num(g.localized_fraction, 3),
+                f"{_num(g.steps_to_localize_median, 1)}, {_num(g.steps_to_localize_p95, 1)}",
+                str(g.false_locks),
+                _num(g.relocalized_fraction, 3),
+            ]
+            for n, g in rows
+        ],
+    )  # fmt: skip
+    lines += ["", "Lost score calibration (steps wrong: position error > 0.5 m):", ""]
+    lines += _md_table(
+        ["estimator", *(f"score ≤ {b.hi:g}" for b in rows[0][1].calibration)],
+        [[_label(n), *(f"{b.wrong}/{b.steps}" for b in g.calibration)] for n, g in rows],
+    )
+    return lines
+
+
 def _claims_section(s: ComparisonSummary) -> list[str]:
     if s.checks is None:
         return []
@@ -320,6 +356,8 @@ _SECTIONS: tuple[Callable[[ComparisonSummary], list[str]], ...] = (
     _features_section,
     _faults_section,
     _alarms_section,
+    _lost_section,
+    _global_section,
     _claims_section,
 )
 
