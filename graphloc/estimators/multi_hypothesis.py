@@ -23,11 +23,15 @@ dropped, and at most :data:`MAX_HYPOTHESES` are kept.
 A hypothesis holding at least ``declare_weight`` of the weight, tracked for at least
 :data:`MIN_STEPS` steps, is declared the pose: the chosen estimator starts from it and runs as
 it does with a known start. When that estimator declares a kidnapping, tracking starts
-again from the sweeps (relocalization).
+again from the sweeps (relocalization), each new hypothesis weighed also by a Gaussian
+prior of scale ``_CARRY_M`` about the dead-reckoned pose: the last pose before the kidnap
+test's run of suspicious steps, moved by the odometry since (a carried robot is more likely
+near where it would have been than across the map).
 
 The lost score of a step is the probability that the estimate is wrong: ``1 − w_best``
 while hypotheses are tracked; once declared, the probability that the step's nearest
-``d²`` statistic exceeds χ²₂'s quantile by chance is folded in (see :func:`lost_score`).
+``d²`` statistic exceeds χ²₂'s quantile by chance is folded in (see :func:`lost_score`),
+and half of the previous step's score carries over (doubt outlives one bad step).
 """
 
 from __future__ import annotations
@@ -54,6 +58,10 @@ _TEMPER = 0.25
 _BIRTH_LOG_PENALTY = 4.0
 _PRUNE_LOG_RATIO = 14.0
 _STEP_LOG_FLOOR = 3.0
+#: Scale of how far a robot is carried when kidnapped, metres (the relocalization prior).
+_CARRY_M = 5.0
+#: Share of a step's lost score carried to the next step once declared.
+_DOUBT_DECAY = 0.5
 #: Most hypotheses tracked at once.
 MAX_HYPOTHESES = 50
 #: Steps a hypothesis is tracked before it may be declared.
@@ -138,10 +146,23 @@ class HypothesisTracker:
         self.settings = settings or HypothesisSettings(max_hypotheses=MAX_HYPOTHESES)
         self.gate = gate_threshold(config.gate_probability)
         self.hyps: list[_Hypothesis] = []
+        self.prior: np.ndarray | None = None
 
-    def reset(self) -> None:
-        """Forget every hypothesis."""
+    def reset(self, prior_pose: np.ndarray | None = None) -> None:
+        """Forget every hypothesis; ``prior_pose``: the last pose known good, ``[x, y, θ]``.
+
+        From then on the prior follows the odometry (dead reckoning from that pose).
+        """
         self.hyps = []
+        self.prior = None if prior_pose is None else np.asarray(prior_pose, dtype=float).copy()
+
+    def _dead_reckon(self, data: StepData) -> None:
+        if self.prior is None or data.odometry is None:
+            return
+        d = np.asarray(data.odometry.delta, dtype=float)
+        c, s = math.cos(self.prior[2]), math.sin(self.prior[2])
+        x, y, th = self.prior
+        self.prior = np.array([x + c * d[0] - s * d[1], y + s * d[0] + c * d[1], th + d[2]])
 
     def _births(self, data: StepData) -> None:
         s = self.settings
@@ -170,6 +191,8 @@ class HypothesisTracker:
                 + h.n_unexplained * s.clutter_log_penalty
                 + h.n_missing * s.miss_log_penalty
             )
+            if self.prior is not None:  # carried away from the dead-reckoned pose, not far
+                ll -= 0.5 * float(np.sum((est.pose[:2] - self.prior[:2]) ** 2)) / _CARRY_M**2
             born.append((_Hypothesis(ekf, 0.0, est.pose, est.covariance), ll))
         if not born:
             return
@@ -207,6 +230,7 @@ class HypothesisTracker:
     def step(self, data: StepData) -> TrackerStep | None:
         """Track the hypotheses through one step; ``None`` while there are none."""
         n_features = len(data.features)
+        self._dead_reckon(data)
         if data.odometry is not None and self.hyps:
             lls = np.empty(len(self.hyps))
             for i, h in enumerate(self.hyps):
@@ -296,6 +320,7 @@ class GlobalLocalizer:
         self.tracker = HypothesisTracker(world_map, config, sonar, start)
         self.factory = factory
         self.threshold = config.kidnap_nis_threshold
+        self.kidnap_steps = config.kidnap_steps
         self.known = start.known
         self._reset()
 
@@ -352,10 +377,17 @@ class GlobalLocalizer:
         else:
             s = self.active.step(data)
             self.n_hypotheses.append(1)
-            self.lost_scores.append(lost_score(1.0, s.innovation_stat, self.threshold))
+            now = lost_score(1.0, s.innovation_stat, self.threshold)
+            # A step the χ² test found far off casts doubt on the next few: a filter that
+            # has locked onto a look-alike place matches again at once, and is still wrong.
+            prev = self.lost_scores[-1] if self.lost_scores else 0.0
+            self.lost_scores.append(max(now, _DOUBT_DECAY * prev))
             if s.kidnap_detected:
                 self.kidnaps.append(Kidnap(data.index))
                 self.active = None
+                # The last pose before the kidnap test's run of suspicious steps.
+                back = min(len(self._poses), self.kidnap_steps + 1)
+                self.tracker.reset(self._poses[-back] if back else None)
         self._indices.append(data.index)
         self._poses.append(np.asarray(s.pose, dtype=float))
         self._covs.append(np.asarray(s.covariance, dtype=float))

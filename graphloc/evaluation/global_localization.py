@@ -2,8 +2,8 @@
 
 A run is *wrong* at a step when the online position error exceeds ``WRONG_M`` (0.5 m).
 ``false_lock`` is a declaration made while wrong, or a wrong step after the declaration
-that no declared kidnapping follows within ``KIDNAP_GRACE_STEPS`` steps (a kidnapping is
-seen a few steps after it happens: those steps are wrong and excused).
+that no declared kidnapping follows (a kidnapping is seen a few steps after it happens:
+those steps are wrong and excused by the declaration that ends them).
 
 The lost score is calibrated when, over many steps, the steps it scores at most ``p`` are
 wrong at most a fraction ``p`` of the time; :func:`calibration_table` counts the steps and
@@ -22,7 +22,6 @@ from graphloc.estimators.localization import GlobalStart
 
 __all__ = [
     "CALIBRATION_EDGES",
-    "KIDNAP_GRACE_STEPS",
     "LOST_END_M",
     "LOST_END_RAD",
     "RELOCALIZE_STEPS",
@@ -38,8 +37,6 @@ __all__ = [
 
 #: Position error above which an estimate is wrong, metres.
 WRONG_M = 0.5
-#: Steps before a declared kidnapping whose errors the kidnapping excuses.
-KIDNAP_GRACE_STEPS = 5
 #: Upper edges of the lost-score bins of the calibration table.
 CALIBRATION_EDGES = (0.01, 0.1, 0.5, 1.0)
 
@@ -87,11 +84,15 @@ class GlobalSummary:
             d = online_poses[step, :2] - poses_true[step, :2]
             err = float(f"{float(np.hypot(d[0], d[1])):.10g}")
             declared = np.array([k[0] for k in start.kidnaps], dtype=int)
+            found = [b for _, b in start.kidnaps if b is not None]
             for k in np.nonzero(wrong)[0].tolist():
                 if k < step:
                     continue
                 lost = any(a <= k and (b is None or k < b) for a, b in start.kidnaps)
-                excused = bool(np.any((declared >= k) & (declared <= k + KIDNAP_GRACE_STEPS)))
+                later = declared[declared >= k]
+                # Excused: the next declaration ends this wrong stretch (no relocalization
+                # between them, which would have been a declaration made while wrong).
+                excused = later.size > 0 and not any(k < b <= later.min() for b in found)
                 if not lost and not excused:
                     false_lock = True
                     break
