@@ -109,6 +109,9 @@ class MclEstimator(Estimator):
     def _reset(self) -> None:
         self.rng = np.random.default_rng(0)
         self.origin, self.grid = distance_grid(self.world_map)
+        # Each cell's beam log-likelihood, once: a step then only gathers and sums.
+        field = _Z_HIT * np.exp(-0.5 * (self.grid / _SIGMA_HIT_M) ** 2) + _Z_RAND
+        self.beam_ll = np.log(field / (_Z_HIT + _Z_RAND))
         if self.uniform_start:
             self.particles = self._uniform(N_GLOBAL)
         else:
@@ -167,11 +170,13 @@ class MclEstimator(Estimator):
             b, r = b[keep], r[keep]
         p = self.particles
         ang = p[:, 2:3] + b[None, :]
-        ex = p[:, 0:1] + r[None, :] * np.cos(ang)
-        ey = p[:, 1:2] + r[None, :] * np.sin(ang)
-        d = self._lookup(np.stack([ex.ravel(), ey.ravel()], axis=1)).reshape(ex.shape)
-        ll = np.log(_Z_HIT * np.exp(-0.5 * (d / _SIGMA_HIT_M) ** 2) + _Z_RAND).sum(axis=1)
-        ll -= b.size * math.log(_Z_HIT + _Z_RAND)  # 0 for a perfect fit
+        nx, ny = self.beam_ll.shape
+        # Beyond the grid (a metre past the map) the edge cells stand in: as far from a wall.
+        ix = np.rint((p[:, 0:1] + r * np.cos(ang) - self.origin[0]) / _CELL_M).astype(np.intp)
+        iy = np.rint((p[:, 1:2] + r * np.sin(ang) - self.origin[1]) / _CELL_M).astype(np.intp)
+        np.clip(ix, 0, nx - 1, out=ix)
+        np.clip(iy, 0, ny - 1, out=iy)
+        ll = self.beam_ll[ix, iy].sum(axis=1)  # 0 for a perfect fit
         self.log_w = self.log_w + _TEMPER * ll
         return float(np.mean(np.exp(ll / b.size)))  # per-beam mean likelihood, in (0, 1]
 
