@@ -158,3 +158,45 @@ def test_mcl_is_not_among_the_compared_line_estimators() -> None:
 
     assert "mcl" not in estimators.ESTIMATOR_NAMES
     assert estimators.create("mcl", resolve_scenario("office").world_map).name == "mcl"
+
+
+def test_compare_reports_global_localization(tmp_path: Path) -> None:
+    from graphloc.comparison import compare
+    from graphloc.evaluation.comparison_results import ComparisonSummary
+
+    result = compare(_unknown("corridor_short"), trials=2, seed=11)
+    g = result.estimators["ekf"].global_localization
+    assert g is not None and 0.0 <= g.localized_fraction <= 1.0
+    steps = sum(b.steps for b in g.calibration)
+    assert steps == 2 * result.steps
+    files = result.write(tmp_path)
+    doc = __import__("json").loads((tmp_path / "results.json").read_text())
+    back = ComparisonSummary.from_dict(doc)
+    assert back.estimators["ekf"].global_localization == g
+    assert "## Global localization" in (tmp_path / "report.md").read_text()
+    assert "report.md" in {Path(p).name for p in files.values()}
+
+
+def _record(localized, kidnaps, n=10):
+    from graphloc.estimators.localization import GlobalStart
+
+    return GlobalStart(localized, kidnaps, np.zeros(n), np.ones(n, dtype=int))
+
+
+@pytest.mark.parametrize(
+    ("localized", "kidnaps", "wrong_at", "false_lock"),
+    [
+        (2, (), [], False),
+        (2, (), [2], True),  # declared while wrong
+        (2, (), [5], True),  # wrong later, never declared lost
+        (2, ((7, 9),), [5, 6], False),  # the declaration at 7 ends the wrong stretch
+        (2, ((4, 5),), [6], True),  # relocalized at 5, then wrong with nothing declared
+        (2, ((4, None),), [4, 5, 6], False),  # lost, and says so
+    ],
+)
+def test_false_lock(localized, kidnaps, wrong_at, false_lock) -> None:
+    truth = np.zeros((10, 3))
+    poses = truth.copy()
+    poses[wrong_at, 0] = 1.0
+    g = GlobalSummary.of(_record(localized, kidnaps), poses, truth)
+    assert g.false_lock is false_lock
