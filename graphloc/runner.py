@@ -430,6 +430,8 @@ def _record_run(
             nis=r.nis_mean,
             step_ms=r.step_s * 1e3,
         )
+        if r.global_start is not None:
+            logger.log_series(name, steps_idx, lost_score=r.global_start.lost_score)
 
 
 def _start_recording(run: SimulatedRun, estimator: str, record: bool) -> NullLogger:

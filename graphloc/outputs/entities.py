@@ -27,8 +27,9 @@ Layout (all on the sequence timeline ``step``, except the static map, paths and 
   (extracted features by class), ``sonar/rejected`` (features the gate did not accept,
   labelled why), ``predicted/walls`` and ``predicted/corners`` (the map walls and corners
   a sonar may see from the estimate), ``associations`` (feature → matched map feature);
-- ``metrics/<series>/<name>``: position error, heading error, NEES, NIS and step time,
-  sent in bulk with ``send_columns`` at the end;
+- ``metrics/<series>/<name>``: position error, heading error, NEES, NIS and step time
+  (and the lost score, for a run that localizes globally), sent in bulk with
+  ``send_columns`` at the end;
 - ``events``: a text log of gate rejections and run events;
 - ``run/featured_step`` (static): the step the replay opens on by default, one where
   every kind of thing above is drawn.
@@ -46,6 +47,7 @@ __all__ = [
     "FEATURE_WALLS",
     "FOLLOW",
     "FOLLOW_VIEW_FRAME",
+    "GLOBAL_SERIES",
     "MAP_CORNERS",
     "MAP_VIEW_FRAME",
     "MAP_WALLS",
@@ -95,6 +97,8 @@ METRICS = "metrics"
 FEATURED_STEP = "run/featured_step"
 #: Scalar series logged per estimator, ``metrics/<series>/<estimator>``.
 SERIES = ("position_error_m", "heading_error_rad", "nees", "nis", "step_ms")
+#: Series logged only by runs that localize globally (the per-step lost score).
+GLOBAL_SERIES = ("lost_score",)
 TRUTH_NAME = "truth"
 
 
@@ -120,7 +124,7 @@ def estimator_path(name: str) -> str:
 
 def series_path(series: str, name: str) -> str:
     """Entity of one scalar series of one estimator."""
-    if series not in SERIES:
+    if series not in SERIES + GLOBAL_SERIES:
         raise ValueError(f"unknown series {series!r}")
     return f"{METRICS}/{series}/{name}"
 
