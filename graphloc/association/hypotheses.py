@@ -440,7 +440,7 @@ def sweep_hypotheses(
     # The association alone is cheap; the visibility test behind the missing count is not,
     # so it is computed for the candidates the matches alone leave in contention.
     quick = [_match_score(stack, cand[j], world_map, max_range_m, s) for j in kept.tolist()]
-    top = np.argsort(-np.asarray(quick), kind="stable")[: 2 * s.max_hypotheses]
+    top = np.argsort(-np.asarray(quick), kind="stable")[: s.max_hypotheses]
     verified = [
         pose_log_likelihood(stack, cand[kept[j]], world_map, max_range_m=max_range_m, settings=s)
         for j in top.tolist()
