@@ -172,7 +172,7 @@ def _add_run(sub: Any) -> None:
         "--estimator",
         default="isam2",
         metavar="NAME",
-        help="odometry, ekf, isam2 (default), batch or fixed_lag",
+        help="odometry, ekf, isam2 (default), batch, fixed_lag or mcl",
     )
     run.add_argument(
         "--seed",
