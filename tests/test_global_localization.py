@@ -200,3 +200,18 @@ def test_false_lock(localized, kidnaps, wrong_at, false_lock) -> None:
     poses[wrong_at, 0] = 1.0
     g = GlobalSummary.of(_record(localized, kidnaps), poses, truth)
     assert g.false_lock is false_lock
+
+
+def test_a_wide_prior_is_searched_within() -> None:
+    sc = resolve_scenario("office").with_overrides(
+        estimators={"initial_sigma_xy_m": 1.0, "initial_sigma_theta_deg": 30.0},
+        start=StartConfig(relocalize=True),
+    )
+    sim = simulate(sc, 2)
+    loc = localize_many(sim, ["ekf"])["ekf"]
+    g = GlobalSummary.of(loc.global_start, loc.online_poses, sim.poses_true)
+    assert g.localized_step is not None and g.localized_step > 0  # searched, then declared
+    assert not g.false_lock
+    assert not wrong_steps(
+        loc.online_poses[g.localized_step :], sim.poses_true[g.localized_step :]
+    ).any()

@@ -62,6 +62,10 @@ _STEP_LOG_FLOOR = 3.0
 _CARRY_M = 5.0
 #: Share of a step's lost score carried to the next step once declared.
 _DOUBT_DECAY = 0.5
+#: χ²₃ 0.999 quantile: the region of a wide start prior searched for hypotheses.
+_PRIOR_D2 = 16.27
+#: A start prior wider than this (σ, metres and radians) is searched, not trusted.
+_WIDE_XY_M, _WIDE_THETA_RAD = 0.25, math.radians(5.0)
 #: Most hypotheses tracked at once.
 MAX_HYPOTHESES = 50
 #: Steps a hypothesis is tracked before it may be declared.
@@ -147,14 +151,20 @@ class HypothesisTracker:
         self.gate = gate_threshold(config.gate_probability)
         self.hyps: list[_Hypothesis] = []
         self.prior: np.ndarray | None = None
+        self.prior_cov: np.ndarray | None = None
 
-    def reset(self, prior_pose: np.ndarray | None = None) -> None:
+    def reset(
+        self, prior_pose: np.ndarray | None = None, prior_cov: np.ndarray | None = None
+    ) -> None:
         """Forget every hypothesis; ``prior_pose``: the last pose known good, ``[x, y, θ]``.
 
-        From then on the prior follows the odometry (dead reckoning from that pose).
+        From then on the prior follows the odometry (dead reckoning from that pose). With
+        ``prior_cov`` (world frame, 3x3) new hypotheses are searched only within its χ²₃
+        0.999 region and weighed by it; without, by the isotropic carry prior.
         """
         self.hyps = []
         self.prior = None if prior_pose is None else np.asarray(prior_pose, dtype=float).copy()
+        self.prior_cov = prior_cov
 
     def _dead_reckon(self, data: StepData) -> None:
         if self.prior is None or data.odometry is None:
@@ -166,8 +176,15 @@ class HypothesisTracker:
 
     def _births(self, data: StepData) -> None:
         s = self.settings
+        region = None
+        if self.prior is not None and self.prior_cov is not None:
+            region = (self.prior, self.prior_cov, _PRIOR_D2)
         found = sweep_hypotheses(
-            data.features, self.world_map, max_range_m=self.sonar.max_range_m, settings=s
+            data.features,
+            self.world_map,
+            max_range_m=self.sonar.max_range_m,
+            settings=s,
+            prior=region,
         )
         if not found.hypotheses:
             return
@@ -191,7 +208,11 @@ class HypothesisTracker:
                 + h.n_unexplained * s.clutter_log_penalty
                 + h.n_missing * s.miss_log_penalty
             )
-            if self.prior is not None:  # carried away from the dead-reckoned pose, not far
+            if region is not None:  # the start's own prior
+                dev = est.pose - self.prior
+                dev[2] = wrap_angle(dev[2])
+                ll -= 0.5 * float(dev @ np.linalg.solve(self.prior_cov, dev))
+            elif self.prior is not None:  # carried away from the dead-reckoned pose, not far
                 ll -= 0.5 * float(np.sum((est.pose[:2] - self.prior[:2]) ** 2)) / _CARRY_M**2
             born.append((_Hypothesis(ekf, 0.0, est.pose, est.covariance), ll))
         if not born:
@@ -260,6 +281,11 @@ class HypothesisTracker:
         return TrackerStep(data.index, poses, w, poses[0].copy(), cov, declared)
 
 
+def _wide(cov: np.ndarray) -> bool:
+    sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    return bool(max(sd[0], sd[1]) > _WIDE_XY_M or sd[2] > _WIDE_THETA_RAD)
+
+
 @dataclass(frozen=True)
 class Kidnap:
     """A declared kidnapping and the step the pose was declared again (``None``: never)."""
@@ -302,8 +328,9 @@ class _Segment:
 class GlobalLocalizer:
     """An estimator that starts without a pose: it tracks hypotheses, then runs ``inner``.
 
-    With a known start it runs ``inner`` from the given pose at once, and tracks hypotheses
-    only after a declared kidnapping.
+    With a known start it runs ``inner`` from the given pose at once (unless the prior is
+    wide: then it searches within it), and tracks hypotheses only after a declared
+    kidnapping.
 
     Parameters
     ----------
@@ -337,9 +364,18 @@ class GlobalLocalizer:
         self._segments: list[_Segment] = []
 
     def initialize(self, pose_world: np.ndarray, covariance: np.ndarray) -> None:
-        """Start a run: from the pose when the start is known, else from the sweeps alone."""
+        """Start a run: from the pose when the start is known, else from the sweeps alone.
+
+        A known start whose prior is wider than ``_WIDE_XY_M`` or ``_WIDE_THETA_RAD`` is
+        searched for hypotheses within the prior instead.
+        """
         self._reset()
-        if self.known:
+        cov = np.asarray(covariance, dtype=float)
+        if self.known and _wide(cov):  # nearest-neighbour association cannot bear it
+            c, s = math.cos(float(pose_world[2])), math.sin(float(pose_world[2]))
+            rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])  # body → world
+            self.tracker.reset(np.asarray(pose_world, dtype=float), rot @ cov @ rot.T)
+        elif self.known:
             est = self.factory(self.name)
             est.initialize(pose_world, covariance)
             self.active, self.localized_step = est, 0
