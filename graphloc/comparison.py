@@ -63,10 +63,11 @@ from graphloc.atomic import (
     write_text,
 )
 from graphloc.errors import GraphlocError
-from graphloc.estimators import ESTIMATOR_NAMES
+from graphloc.estimators import ESTIMATOR_NAMES, check_name
 from graphloc.evaluation import metrics
 from graphloc.evaluation.aggregation import aggregate
 from graphloc.evaluation.comparison_results import ComparisonSummary
+from graphloc.evaluation.global_localization import GlobalSummary, global_record, wrong_steps
 from graphloc.evaluation.run_summary import (
     FeatureStatistics,
     OdometryCalibration,
@@ -156,6 +157,9 @@ def run_trial(
                 block["odometry_calibration"] = OdometryCalibration.of(
                     r.calibration, r.calibration_covariance, c_true
                 ).to_dict()
+            if r.global_start is not None and key == name:
+                g = GlobalSummary.of(r.global_start, r.online_poses, truth)
+                block["global"] = global_record(g, wrong_steps(r.online_poses, truth))
             ests[key] = block
     record["estimators"] = _with_paper_row(scenario, seed, ests, truth) if "ekf" in names else ests
     if "batch" in names:
@@ -331,18 +335,22 @@ def _watch_parent() -> None:
 
 
 def _run_trial_in_worker(
-    scenario: Scenario, trial: int, seed: int, keep_paths: bool
+    scenario: Scenario, trial: int, seed: int, names: Sequence[str], keep_paths: bool
 ) -> dict[str, Any]:
     _watch_parent()
-    return run_trial(scenario, trial, seed, keep_paths=keep_paths)
+    return run_trial(scenario, trial, seed, names, keep_paths=keep_paths)
 
 
 def _iter_local(
-    scenario: Scenario, todo: Iterable[tuple[int, int]], count: int, jobs: int
+    scenario: Scenario,
+    todo: Iterable[tuple[int, int]],
+    count: int,
+    jobs: int,
+    names: Sequence[str] = ESTIMATOR_NAMES,
 ) -> Iterator[dict[str, Any]]:
     if jobs == 1 or count <= 1:
         for trial, seed in todo:
-            yield run_trial(scenario, trial, seed, keep_paths=trial == 0)
+            yield run_trial(scenario, trial, seed, names, keep_paths=trial == 0)
         return
     from joblib import Parallel, delayed
     from joblib.externals.loky import get_reusable_executor
@@ -350,7 +358,9 @@ def _iter_local(
     # joblib takes the tasks from the generator a few at a time (pre_dispatch).
     par = Parallel(n_jobs=jobs, return_as="generator_unordered")
     try:
-        yield from par(delayed(_run_trial_in_worker)(scenario, t, s, t == 0) for t, s in todo)
+        yield from par(
+            delayed(_run_trial_in_worker)(scenario, t, s, names, t == 0) for t, s in todo
+        )
     finally:
         # loky keeps its workers for later calls; a comparison leaves no process behind.
         get_reusable_executor().shutdown(wait=True)
@@ -373,7 +383,10 @@ def _connect(address: str) -> Any:
 
 
 def _iter_dask(
-    scenario: Scenario, todo: Iterable[tuple[int, int]], client: Any
+    scenario: Scenario,
+    todo: Iterable[tuple[int, int]],
+    client: Any,
+    names: Sequence[str] = ESTIMATOR_NAMES,
 ) -> Iterator[dict[str, Any]]:
     from dask.distributed import as_completed
 
@@ -384,7 +397,7 @@ def _iter_dask(
 
         def submit(batch: Iterable[tuple[int, int]]) -> list[Any]:
             return [
-                client.submit(run_trial, scenario, t, s, keep_paths=t == 0, pure=False)
+                client.submit(run_trial, scenario, t, s, names, keep_paths=t == 0, pure=False)
                 for t, s in batch
             ]
 
@@ -465,6 +478,7 @@ def compare(
     store: TrialSink | None = None,
     progress: bool = False,
     on_trial: Callable[[dict[str, Any]], None] | None = None,
+    extra_estimators: Sequence[str] = (),
 ) -> ComparisonResult:
     """Run the Monte Carlo comparison; compute only (files go through ``store`` alone).
 
@@ -487,6 +501,8 @@ def compare(
         Progress bar over trials on stderr (only when it is a terminal).
     on_trial
         Called with each finished trial's record (after the store has it).
+    extra_estimators
+        Estimators run beside :data:`~graphloc.estimators.ESTIMATOR_NAMES` (``("mcl",)``).
 
     Returns
     -------
@@ -498,7 +514,10 @@ def compare(
     sc = resolve_scenario(scenario)
     first = int(sc.seed if seed is None else seed)
     client = _connect(scheduler) if scheduler else None  # fail before the store is touched
-    cfg = scenario_config(sc, estimators=list(ESTIMATOR_NAMES), first_seed=first)
+    names = tuple(ESTIMATOR_NAMES) + tuple(
+        check_name(n, field="--with-mcl") for n in extra_estimators
+    )
+    cfg = scenario_config(sc, estimators=list(names), first_seed=first)
     finished: dict[int, dict[str, Any]] = {}
     if store is not None:
         # The run settings (estimators, first seed) do not change a trial's outcome.
@@ -508,9 +527,9 @@ def compare(
     # A generator, not a list: the trials are made as the workers take them.
     todo = ((i, first + i) for i in range(trials) if i not in finished)
     if client is not None:
-        source = _iter_dask(sc, todo, client)
+        source = _iter_dask(sc, todo, client, names)
     else:
-        source = _iter_local(sc, todo, count, jobs)
+        source = _iter_local(sc, todo, count, jobs, names)
     bar = _progress_bar(trials, len(finished), sc.name, progress)
     interrupted = _collect(source, finished, bar, store, on_trial)
     done = tuple(finished[i] for i in sorted(finished))
@@ -529,6 +548,7 @@ def compare_scenario(
     progress: bool = True,
     resume: bool = False,
     on_trial: Callable[[dict[str, Any]], None] | None = None,
+    extra_estimators: Sequence[str] = (),
 ) -> WrittenComparison:
     """Run the comparison with its trials kept in ``trials.jsonl``, then write its files.
 
@@ -538,7 +558,7 @@ def compare_scenario(
 
     Parameters
     ----------
-    scenario, trials, jobs, scheduler, seed, progress, on_trial
+    scenario, trials, jobs, scheduler, seed, progress, on_trial, extra_estimators
         As for :func:`compare`.
     out_dir
         Output folder (default ``runs/<scenario>-compare-<seed>``).
@@ -571,6 +591,7 @@ def compare_scenario(
             store=store,
             progress=progress,
             on_trial=on_trial,
+            extra_estimators=extra_estimators,
         )
         # What finished is written whole: an interrupt now waits for the files.
         with deferred_signals():

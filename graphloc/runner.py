@@ -31,6 +31,8 @@ from graphloc.config import EstimatorsConfig
 from graphloc.errors import FieldError, GraphlocError
 from graphloc.estimators.base import Estimator, StepEstimate
 from graphloc.estimators.localization import Localization
+from graphloc.estimators.mcl import MclEstimator
+from graphloc.estimators.multi_hypothesis import GlobalLocalizer
 from graphloc.evaluation import metrics
 from graphloc.evaluation.run_summary import RunSummary, summarize_run
 from graphloc.measurements import StepData
@@ -288,7 +290,7 @@ def localize_many(
     log = logger if logger is not None else NullLogger()
     sc, file = run.scenario, run.scenario.file
     cfg = _estimator_config(run, config)
-    ests = {n: estimators.create(n, sc.world_map, cfg, sonar=sc.sonar) for n in names}
+    ests = _create_estimators(sc, names, cfg)
     suspects = suspect_settings(dataclasses.replace(sc, estimators=cfg))
     for name, e in ests.items():
         _solver_guard(
@@ -313,8 +315,30 @@ def localize_many(
     for name, est in ests.items():
         t0 = time.perf_counter()
         traj = _solver_guard(est.finish, name=name, file=file, step=None, suspects=suspects)
-        out[name] = tracks[name].localization(name, traj, time.perf_counter() - t0)
+        loc = tracks[name].localization(name, traj, time.perf_counter() - t0)
+        if isinstance(est, GlobalLocalizer) or getattr(est, "uniform_start", False):
+            loc = dataclasses.replace(loc, global_start=est.record())
+        out[name] = loc
     return out
+
+
+def _create_estimators(sc: Scenario, names: Sequence[str], cfg: EstimatorsConfig) -> dict[str, Any]:
+    """One estimator per name; behind a :class:`GlobalLocalizer` to find or re-find the pose."""
+
+    def make(name: str) -> Estimator:
+        est = estimators.create(name, sc.world_map, cfg, sonar=sc.sonar)
+        if isinstance(est, MclEstimator):  # it localizes globally on its own
+            est.uniform_start = not sc.start.known
+        return est
+
+    if sc.start.known and not sc.start.relocalize:
+        return {n: make(n) for n in names}
+    return {
+        n: make(n)
+        if n == MclEstimator.name
+        else GlobalLocalizer(n, sc.world_map, cfg, sc.sonar, sc.start, make)
+        for n in names
+    }
 
 
 def localize(
@@ -414,6 +438,8 @@ def _record_run(
                 "nees": metrics.nees(r.online_poses, r.online_covariances, truth),
             }
         logger.log_series(name, steps_idx, **errors, nis=r.nis_mean, step_ms=r.step_s * 1e3)
+        if r.global_start is not None:
+            logger.log_series(name, steps_idx, lost_score=r.global_start.lost_score)
 
 
 def _start_recording(run: RunLike, estimator: str, record: bool) -> NullLogger:

@@ -1,9 +1,10 @@
 """The typed configuration tree: one frozen dataclass per scenario-file table.
 
 A scenario file holds top-level keys (``name``, ``map``, ``seed``) and the tables
-``[path]``, ``[sonar]``, ``[odometry]``, ``[estimators]`` and ``[faults]``; each table
-maps onto one frozen dataclass below, whose defaults are the documented defaults. Degrees
-appear only here, at the edge (fields ending ``_deg``); every section exposes radians.
+``[path]``, ``[sonar]``, ``[odometry]``, ``[estimators]``, ``[faults]`` and ``[start]``;
+each table maps onto one frozen dataclass (one module each), whose defaults are the
+documented defaults. Degrees appear only here, at the edge (fields ending ``_deg``);
+every section exposes radians.
 
 Every numeric setting has a range, stated beside it (``field`` in ``[lo, hi]``; round
 brackets are open ends) and checked in its section's ``__post_init__`` (raising
@@ -22,6 +23,7 @@ from graphloc.config.ranges import MAX_COORD_M as MAX_COORD_M
 from graphloc.config.ranges import MAX_GHOST_RATE as MAX_GHOST_RATE
 from graphloc.config.ranges import MAX_STOPS as MAX_STOPS
 from graphloc.config.sonar import SonarConfig as SonarConfig
+from graphloc.config.start import StartConfig as StartConfig
 
 __all__ = [
     "MAX_BEARINGS",
@@ -33,5 +35,6 @@ __all__ = [
     "OdometryConfig",
     "PathConfig",
     "SonarConfig",
+    "StartConfig",
     "check_calibration_prior",
 ]

@@ -14,7 +14,31 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Localization"]
+__all__ = ["GlobalStart", "Localization"]
+
+
+@dataclass(frozen=True, eq=False)
+class GlobalStart:
+    """How an estimator that started without a pose found it (and found it again).
+
+    Attributes
+    ----------
+    localized_step
+        The first step a hypothesis was declared the pose (``None``: never).
+    kidnaps
+        ``(declared_step, relocalized_step)`` of each declared kidnapping
+        (``relocalized_step`` ``None``: not relocalized by the end).
+    lost_score
+        ``(n,)`` per step, the probability that the estimate is wrong.
+    n_hypotheses
+        ``(n,)`` hypotheses tracked at each step (1 once declared, 0 with none; for the
+        particle filter, its particles).
+    """
+
+    localized_step: int | None
+    kidnaps: tuple[tuple[int, int | None], ...]
+    lost_score: np.ndarray
+    n_hypotheses: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
@@ -45,6 +69,8 @@ class Localization:
         ``(3,)`` the final estimate of the odometry's scale errors ``c = [e_R, e_L, e_b]``
         (dimensionless) and its ``(3, 3)`` covariance, when the estimator held ``c`` as a
         state (``calibrate_odometry``); ``None`` otherwise.
+    global_start
+        For a run whose start was unknown, how the pose was found; ``None`` otherwise.
     """
 
     name: str
@@ -61,6 +87,7 @@ class Localization:
     kidnap_steps: tuple[int, ...] = ()
     calibration: np.ndarray | None = None
     calibration_covariance: np.ndarray | None = None
+    global_start: GlobalStart | None = None
 
     @property
     def smoothed(self) -> bool:

@@ -49,6 +49,7 @@ from graphloc.evaluation.comparison_results import (
     TrialStats,
 )
 from graphloc.evaluation.consistency import nees_verdict
+from graphloc.evaluation.global_localization import GlobalStats, trial_lost
 from graphloc.evaluation.run_summary import OdometryCalibration, round_significant
 from graphloc.sensing.faults import FaultEvent
 
@@ -161,6 +162,10 @@ def _estimator_stats(
         finish_ms_median=_r(float(np.median(finish))),
         kidnap_trials=sum(1 for b in blocks if b.get("kidnap_steps")),
         odometry_calibration=_calibration_coverage(blocks),
+        lost_trials=sum(1 for b in blocks if trial_lost(b["end_error"])),
+        global_localization=GlobalStats.of([b["global"] for b in blocks])
+        if blocks and all("global" in b for b in blocks)
+        else None,
     )
 
 

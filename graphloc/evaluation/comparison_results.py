@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from graphloc.errors import GraphlocError
+from graphloc.evaluation.global_localization import GlobalStats
 from graphloc.sensing.faults import FaultEvent
 
 __all__ = [
@@ -188,6 +189,10 @@ class EstimatorStats:
     """Trials in which the estimator declared a kidnapping (a false alarm without one)."""
     odometry_calibration: CalibrationCoverage | None = None
     """With ``calibrate_odometry``: the coverage of its calibration estimates."""
+    lost_trials: int = 0
+    """Trials whose end error exceeds 0.1 m or 3°."""
+    global_localization: GlobalStats | None = None
+    """Global-localization figures, for a comparison whose start is unknown (or relocalizes)."""
 
     def to_dict(self) -> dict[str, Any]:
         """The estimator's block in ``results.json``."""
@@ -198,6 +203,12 @@ class EstimatorStats:
             "step_ms": self.step_ms.to_dict(),
             "finish_ms": {"median": self.finish_ms_median},
             "kidnap_trials": self.kidnap_trials,
+            "lost_trials": self.lost_trials,
+            **(
+                {}
+                if self.global_localization is None
+                else {"global": self.global_localization.to_dict()}
+            ),
         }
         if self.odometry_calibration is not None:
             block["odometry_calibration"] = self.odometry_calibration.to_dict()
@@ -218,6 +229,10 @@ class EstimatorStats:
                 if "odometry_calibration" in d
                 else None
             ),
+            lost_trials=int(d.get("lost_trials", 0)),
+            global_localization=None
+            if d.get("global") is None
+            else GlobalStats.from_dict(d["global"]),
         )
 
 

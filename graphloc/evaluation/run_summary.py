@@ -28,6 +28,7 @@ from graphloc.config import OdometryConfig
 from graphloc.errors import GraphlocError
 from graphloc.estimators.localization import Localization
 from graphloc.evaluation import metrics
+from graphloc.evaluation.global_localization import GlobalSummary
 from graphloc.measurements import FeatureKind, StepData
 from graphloc.sensing.faults import FaultEvent
 from graphloc.sensing.log_steps import LoggedRun
@@ -205,6 +206,8 @@ class EstimatorSummary(TrajectoryAccuracy):
     odometry_calibration
         Its final estimate of the odometry's scale errors when it held them as states
         (``calibrate_odometry``), with the truth; ``None`` otherwise.
+    global_localization
+        How it found its pose when the start was unknown (``None`` otherwise).
     """
 
     name: str = ""
@@ -214,6 +217,7 @@ class EstimatorSummary(TrajectoryAccuracy):
     online: TrajectoryAccuracy | None = None
     kidnap_steps: tuple[int, ...] = ()
     odometry_calibration: OdometryCalibration | None = None
+    global_localization: GlobalSummary | None = None
 
     @classmethod
     def of_localization(
@@ -245,6 +249,9 @@ class EstimatorSummary(TrajectoryAccuracy):
             online=online,
             kidnap_steps=tuple(loc.kidnap_steps),
             odometry_calibration=calib,
+            global_localization=None
+            if loc.global_start is None
+            else GlobalSummary.of(loc.global_start, loc.online_poses, poses_true),
         )
 
     @classmethod
@@ -265,6 +272,9 @@ class EstimatorSummary(TrajectoryAccuracy):
                 if "odometry_calibration" in doc
                 else None
             ),
+            global_localization=None
+            if doc.get("global") is None
+            else GlobalSummary.from_dict(doc["global"]),
         )
 
     def to_dict(self, timing: bool = True) -> dict[str, Any]:
@@ -279,6 +289,8 @@ class EstimatorSummary(TrajectoryAccuracy):
             block["kidnap_steps"] = list(self.kidnap_steps)
         if self.odometry_calibration is not None:
             block["odometry_calibration"] = self.odometry_calibration.to_dict()
+        if self.global_localization is not None:
+            block["global"] = self.global_localization.to_dict()
         return block
 
 

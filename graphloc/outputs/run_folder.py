@@ -148,6 +148,9 @@ def scenario_config(scenario: Any, **settings: Any) -> dict[str, Any]:
     noise = getattr(scenario, "estimator_noise", None)
     if noise is not None:  # the noise the features' covariances used, and its source
         cfg["sonar_noise"] = noise.to_dict()
+    start = getattr(scenario, "start", None)
+    if start is not None and start != type(start)():  # the default start leaves no trace
+        cfg["start"] = config_to_dict(start)
     cfg["run"] = settings
     return cfg
 

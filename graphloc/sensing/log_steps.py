@@ -25,14 +25,14 @@ of :mod:`graphloc.world.motion`, composed as above.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import gtsam
 import numpy as np
 
-from graphloc.config import EstimatorsConfig, OdometryConfig, SonarConfig
+from graphloc.config import EstimatorsConfig, OdometryConfig, SonarConfig, StartConfig
 from graphloc.errors import GraphlocError
 from graphloc.measurements import OdometryIncrement, StepData
 from graphloc.sensing.run_log import OdometryRows, Pings, RunLog
@@ -79,6 +79,8 @@ class LogScenario:
         The map.
     path, odometry, faults
         ``None``: a log has no planned path, odometry model or injected faults.
+    start
+        What the estimators know of the start: the log's start pose (the default).
     """
 
     name: str
@@ -92,6 +94,7 @@ class LogScenario:
     path: Any = None
     odometry: Any = None
     faults: Any = None
+    start: StartConfig = field(default_factory=StartConfig)
 
 
 @dataclass(frozen=True, eq=False)

@@ -3,8 +3,8 @@
 A scenario file (TOML) holds ``name`` (optional, default: the file's stem), ``map`` (the
 map file, relative to the scenario file), ``seed`` (a non-negative integer), an optional
 ``description``, the ``[path]`` table (``waypoints``, ``step_m``, ``laps``) and the
-optional tables ``[sonar]``, ``[odometry]``, ``[estimators]`` and ``[faults]`` whose keys
-override the defaults of :mod:`graphloc.config`.
+optional tables ``[sonar]``, ``[odometry]``, ``[estimators]``, ``[faults]`` and
+``[start]`` whose keys override the defaults of :mod:`graphloc.config`.
 
 Besides each section's own checks, the loader checks the path against the map: every
 waypoint inside the map's bounding box and no leg (the leg closing a lap included)
@@ -32,6 +32,7 @@ from graphloc.config import (
     OdometryConfig,
     PathConfig,
     SonarConfig,
+    StartConfig,
     check_calibration_prior,
 )
 from graphloc.config_loader import section_from_table
@@ -59,6 +60,7 @@ _SECTIONS: dict[str, type] = {
     "odometry": OdometryConfig,
     "estimators": EstimatorsConfig,
     "faults": FaultsConfig,
+    "start": StartConfig,
 }
 _TOP_KEYS = ("name", "description", "map", "seed", *_SECTIONS)
 _BBOX_TOL_M = 1e-9
@@ -91,6 +93,8 @@ class Scenario:
     sonar_noise
         The noise the features' covariances use, from ``[estimators] sonar_noise``;
         ``None``: the ``[sonar]`` table's (see :attr:`estimator_noise`).
+    start
+        What the estimators know of the start pose.
     """
 
     name: str
@@ -105,6 +109,7 @@ class Scenario:
     world_map: LineMap
     description: str = ""
     sonar_noise: SonarNoise | None = None
+    start: StartConfig = dataclasses.field(default_factory=StartConfig)
 
     @property
     def estimator_noise(self) -> SonarNoise:

@@ -1,0 +1,455 @@
+r"""Global localization: track pose hypotheses until one holds the weight, then run as usual.
+
+Each hypothesis is an EKF of its own (:class:`~graphloc.estimators.ekf.EkfEstimator`)
+started at a pose from :func:`~graphloc.association.hypotheses.sweep_hypotheses`. At every
+step each filter predicts, associates and updates, and its log-weight grows by the step's
+log-likelihood
+
+.. math::
+
+    \ln ℓ = −½ τ Σ_{matched} \min(d², γ) + n_{unexplained} \ln p_c,
+
+``γ`` the gate, ``τ`` a tempering factor (< 1: the as-built walls differ from the map, so
+two places the map makes alike differ by chance in their ``d²``; the tempered sum keeps
+that chance from deciding) and ``ln p_c`` the clutter penalty; a step costs a hypothesis at
+most a fixed floor against the step's best, so that only evidence repeated over steps
+separates two places. The weights are the normalized ``exp`` of the log-weights. While no
+hypothesis is declared, every sweep also proposes hypotheses; one that no tracked
+hypothesis is near joins with the best log-weight less its sweep log-likelihood deficit and
+a birth penalty. Of hypotheses within the merge radius of each other the heaviest is kept
+(one place found twice counts once), those more than the prune ratio below the best are
+dropped, and at most :data:`MAX_HYPOTHESES` are kept.
+
+A hypothesis holding at least ``declare_weight`` of the weight, tracked for at least
+:data:`MIN_STEPS` steps, is declared the pose: the chosen estimator starts from it and runs as
+it does with a known start. When that estimator declares a kidnapping, tracking starts
+again from the sweeps (relocalization), each new hypothesis weighed also by a Gaussian
+prior of scale ``_CARRY_M`` about the dead-reckoned pose: the last pose before the kidnap
+test's run of suspicious steps, moved by the odometry since (a carried robot is more likely
+near where it would have been than across the map).
+
+The lost score of a step is the probability that the estimate is wrong: ``1 − w_best``
+while hypotheses are tracked; once declared, the probability that the step's nearest
+``d²`` statistic exceeds χ²₂'s quantile by chance is folded in (see :func:`lost_score`),
+and half of the previous step's score carries over (doubt outlives one bad step).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from factors.lines import wrap_angle
+from graphloc.association.gate import gate_threshold
+from graphloc.association.hypotheses import HypothesisSettings, sweep_hypotheses
+from graphloc.config import EstimatorsConfig, SonarConfig, StartConfig
+from graphloc.estimators.base import Estimator, StepEstimate, Trajectory
+from graphloc.estimators.ekf import EkfEstimator
+from graphloc.estimators.localization import GlobalStart
+from graphloc.measurements import StepData
+from graphloc.world.linemap import LineMap
+
+__all__ = ["GlobalLocalizer", "HypothesisTracker", "Kidnap", "TrackerStep", "lost_score"]
+
+_TEMPER = 0.25
+_BIRTH_LOG_PENALTY = 4.0
+_PRUNE_LOG_RATIO = 14.0
+_STEP_LOG_FLOOR = 3.0
+#: Scale of how far a robot is carried when kidnapped, metres (the relocalization prior).
+_CARRY_M = 5.0
+#: Share of a step's lost score carried to the next step once declared.
+_DOUBT_DECAY = 0.5
+#: χ²₃ 0.999 quantile: the region of a wide start prior searched for hypotheses.
+_PRIOR_D2 = 16.27
+#: A start prior wider than this (σ, metres and radians) is searched, not trusted.
+_WIDE_XY_M, _WIDE_THETA_RAD = 0.25, math.radians(5.0)
+#: Most hypotheses tracked at once.
+MAX_HYPOTHESES = 50
+#: Steps a hypothesis is tracked before it may be declared.
+MIN_STEPS = 3
+
+
+@dataclass(frozen=True)
+class TrackerStep:
+    """The hypotheses after one step.
+
+    Attributes
+    ----------
+    index
+        The step's index.
+    poses
+        ``(k, 3)`` ``[x_m, y_m, θ_rad]`` world frame, heaviest first.
+    weights
+        ``(k,)`` their normalized weights.
+    pose, covariance
+        The heaviest hypothesis and the mixture's covariance about it (Pose2 body tangent).
+    declared
+        Whether the heaviest hypothesis is declared the pose at this step.
+    """
+
+    index: int
+    poses: np.ndarray
+    weights: np.ndarray
+    pose: np.ndarray
+    covariance: np.ndarray
+    declared: bool = False
+
+
+class _Hypothesis:
+    __slots__ = ("age", "cov", "ekf", "log_w", "pose")
+
+    def __init__(self, ekf: EkfEstimator, log_w: float, pose: np.ndarray, cov: np.ndarray):
+        self.ekf, self.log_w, self.pose, self.cov, self.age = ekf, log_w, pose, cov, 0
+
+
+def _step_log_likelihood(s: StepEstimate, n_features: int, gate: float, clutter: float) -> float:
+    d2 = np.minimum(np.asarray(s.nis, dtype=float), gate)
+    # An ambiguous feature is explained (by two lines alike), so only gated ones count.
+    del n_features
+    return -0.5 * _TEMPER * float(d2.sum()) + s.n_gated * clutter
+
+
+def _mixture_covariance(poses: np.ndarray, weights: np.ndarray, covs: np.ndarray) -> np.ndarray:
+    """The mixture's covariance about the heaviest pose, in that pose's body tangent."""
+    ref = poses[0]
+    d = poses - ref
+    d[:, 2] = wrap_angle(d[:, 2])
+    c, s = math.cos(ref[2]), math.sin(ref[2])
+    rot = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # world → body of ref
+    d = d @ rot.T
+    spread = np.einsum("k,ki,kj->ij", weights, d, d)
+    cov = np.einsum("k,kij->ij", weights, covs) + spread
+    return 0.5 * (cov + cov.T)
+
+
+class HypothesisTracker:
+    """A bank of EKFs, one per pose hypothesis, weighed by their measurement likelihoods.
+
+    Parameters
+    ----------
+    world_map, config, sonar
+        As for :func:`graphloc.estimators.create`.
+    start
+        The declaration threshold.
+    settings
+        Hypothesis generation settings.
+    """
+
+    def __init__(
+        self,
+        world_map: LineMap,
+        config: EstimatorsConfig,
+        sonar: SonarConfig,
+        start: StartConfig,
+        settings: HypothesisSettings | None = None,
+    ):
+        self.world_map, self.config, self.sonar, self.start = world_map, config, sonar, start
+        self.settings = settings or HypothesisSettings(max_hypotheses=MAX_HYPOTHESES)
+        self.gate = gate_threshold(config.gate_probability)
+        self.hyps: list[_Hypothesis] = []
+        self.prior: np.ndarray | None = None
+        self.prior_cov: np.ndarray | None = None
+
+    def reset(
+        self, prior_pose: np.ndarray | None = None, prior_cov: np.ndarray | None = None
+    ) -> None:
+        """Forget every hypothesis; ``prior_pose``: the last pose known good, ``[x, y, θ]``.
+
+        From then on the prior follows the odometry (dead reckoning from that pose). With
+        ``prior_cov`` (world frame, 3x3) new hypotheses are searched only within its χ²₃
+        0.999 region and weighed by it; without, by the isotropic carry prior.
+        """
+        self.hyps = []
+        self.prior = None if prior_pose is None else np.asarray(prior_pose, dtype=float).copy()
+        self.prior_cov = prior_cov
+
+    def _dead_reckon(self, data: StepData) -> None:
+        if self.prior is None or data.odometry is None:
+            return
+        d = np.asarray(data.odometry.delta, dtype=float)
+        c, s = math.cos(self.prior[2]), math.sin(self.prior[2])
+        x, y, th = self.prior
+        self.prior = np.array([x + c * d[0] - s * d[1], y + s * d[0] + c * d[1], th + d[2]])
+
+    def _births(self, data: StepData) -> None:
+        s = self.settings
+        region = None
+        if self.prior is not None and self.prior_cov is not None:
+            region = (self.prior, self.prior_cov, _PRIOR_D2)
+        found = sweep_hypotheses(
+            data.features,
+            self.world_map,
+            max_range_m=self.sonar.max_range_m,
+            settings=s,
+            prior=region,
+        )
+        if not found.hypotheses:
+            return
+        top = max((h.log_w for h in self.hyps), default=None)
+        first = dataclasses.replace(data, odometry=None)
+        cov0 = np.diag(
+            [s.verify_sigma_xy_m**2, s.verify_sigma_xy_m**2, s.verify_sigma_theta_rad**2]
+        )
+        born: list[tuple[_Hypothesis, float]] = []
+        for h in found.hypotheses:
+            if self._near(h.pose_world):
+                continue
+            ekf = EkfEstimator(self.world_map, self.config, self.sonar)
+            ekf.initialize(h.pose_world, cov0)
+            est = ekf.step(first)
+            # The counts from the verification, the d² from the filter's own update: two
+            # candidates of one place drawn from different pairs of features score alike.
+            d2 = np.minimum(np.asarray(est.nis, dtype=float), self.gate)
+            ll = (
+                -0.5 * _TEMPER * float(d2.sum())
+                + h.n_unexplained * s.clutter_log_penalty
+                + h.n_missing * s.miss_log_penalty
+            )
+            if region is not None:  # the start's own prior
+                dev = est.pose - self.prior
+                dev[2] = wrap_angle(dev[2])
+                ll -= 0.5 * float(dev @ np.linalg.solve(self.prior_cov, dev))
+            elif self.prior is not None:  # carried away from the dead-reckoned pose, not far
+                ll -= 0.5 * float(np.sum((est.pose[:2] - self.prior[:2]) ** 2)) / _CARRY_M**2
+            born.append((_Hypothesis(ekf, 0.0, est.pose, est.covariance), ll))
+        if not born:
+            return
+        best_ll = max(ll for _, ll in born)
+        for h, ll in born:
+            h.log_w = ll - best_ll if top is None else top + ll - best_ll - _BIRTH_LOG_PENALTY
+            self.hyps.append(h)
+
+    def _near(self, pose: np.ndarray) -> bool:
+        s = self.settings
+        return any(
+            math.hypot(h.pose[0] - pose[0], h.pose[1] - pose[1]) < s.merge_xy_m
+            and abs(wrap_angle(h.pose[2] - pose[2])) < s.merge_theta_rad
+            for h in self.hyps
+        )
+
+    def _merge_and_prune(self) -> None:
+        s = self.settings
+        self.hyps.sort(key=lambda h: -h.log_w)
+        kept: list[_Hypothesis] = []
+        for h in self.hyps:
+            twin = next(
+                (
+                    k
+                    for k in kept
+                    if math.hypot(k.pose[0] - h.pose[0], k.pose[1] - h.pose[1]) < s.merge_xy_m
+                    and abs(wrap_angle(k.pose[2] - h.pose[2])) < s.merge_theta_rad
+                ),
+                None,
+            )
+            if twin is None and (not kept or h.log_w > kept[0].log_w - _PRUNE_LOG_RATIO):
+                kept.append(h)
+        self.hyps = kept[:MAX_HYPOTHESES]
+
+    def step(self, data: StepData) -> TrackerStep | None:
+        """Track the hypotheses through one step; ``None`` while there are none."""
+        n_features = len(data.features)
+        self._dead_reckon(data)
+        if data.odometry is not None and self.hyps:
+            lls = np.empty(len(self.hyps))
+            for i, h in enumerate(self.hyps):
+                est = h.ekf.step(data)
+                h.pose, h.cov, h.age = est.pose, est.covariance, h.age + 1
+                lls[i] = _step_log_likelihood(
+                    est, n_features, self.gate, self.settings.clutter_log_penalty
+                )
+            # One step can cost a hypothesis at most _STEP_LOG_FLOOR against the step's best:
+            # a filter that drifted once, or two features gated by chance, do not decide.
+            lls = np.maximum(lls, lls.max() - _STEP_LOG_FLOOR)
+            for h, ll in zip(self.hyps, lls.tolist(), strict=True):
+                h.log_w += ll
+        else:
+            self.hyps = []
+        self._births(data)
+        if not self.hyps:
+            return None
+        self._merge_and_prune()
+        log_w = np.array([h.log_w for h in self.hyps])
+        w = np.exp(log_w - log_w.max())
+        w /= w.sum()
+        poses = np.array([h.pose for h in self.hyps])
+        covs = np.array([h.cov for h in self.hyps])
+        cov = _mixture_covariance(poses, w, covs)
+        declared = bool(w[0] >= self.start.declare_weight and self.hyps[0].age >= MIN_STEPS)
+        return TrackerStep(data.index, poses, w, poses[0].copy(), cov, declared)
+
+
+def _wide(cov: np.ndarray) -> bool:
+    sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    return bool(max(sd[0], sd[1]) > _WIDE_XY_M or sd[2] > _WIDE_THETA_RAD)
+
+
+@dataclass(frozen=True)
+class Kidnap:
+    """A declared kidnapping and the step the pose was declared again (``None``: never)."""
+
+    declared_step: int
+    relocalized_step: int | None = None
+
+
+def lost_score(weight_best: float, innovation_stat: float, threshold: float) -> float:
+    """The probability that a step's estimate is wrong.
+
+    Parameters
+    ----------
+    weight_best
+        The declared hypothesis's weight (1 once an estimator runs from it).
+    innovation_stat
+        The step's median nearest-candidate ``d²`` (``nan`` with too few features).
+    threshold
+        The kidnap test's threshold on that statistic.
+
+    Returns
+    -------
+    float
+        ``1 − weight_best`` raised to ``min(1, stat / (2 threshold))`` once the statistic
+        exceeds the threshold: a step the χ² test finds far off is likely wrong.
+    """
+    score = 1.0 - weight_best
+    if math.isfinite(innovation_stat) and innovation_stat > threshold:
+        score = max(score, min(1.0, innovation_stat / (2.0 * threshold)))
+    return float(min(1.0, max(0.0, score)))
+
+
+@dataclass
+class _Segment:
+    estimator: Estimator
+    first_step: int
+    rows: list[int] = field(default_factory=list)
+
+
+class GlobalLocalizer:
+    """An estimator that starts without a pose: it tracks hypotheses, then runs ``inner``.
+
+    With a known start it runs ``inner`` from the given pose at once (unless the prior is
+    wide: then it searches within it), and tracks hypotheses only after a declared
+    kidnapping.
+
+    Parameters
+    ----------
+    inner
+        The name of the estimator to run once a hypothesis is declared.
+    world_map, config, sonar, start
+        As for :class:`HypothesisTracker`.
+    factory
+        ``factory(name)`` builds a fresh ``inner`` estimator.
+    """
+
+    def __init__(self, inner, world_map, config, sonar, start, factory):
+        self.name = inner
+        self.tracker = HypothesisTracker(world_map, config, sonar, start)
+        self.factory = factory
+        self.threshold = config.kidnap_nis_threshold
+        self.kidnap_steps = config.kidnap_steps
+        self.known = start.known
+        self._reset()
+
+    def _reset(self) -> None:
+        self.tracker.reset()
+        self.active: Estimator | None = None
+        self.localized_step: int | None = None
+        self.kidnaps: list[Kidnap] = []
+        self.lost_scores: list[float] = []
+        self.n_hypotheses: list[int] = []
+        self._poses: list[np.ndarray] = []
+        self._covs: list[np.ndarray] = []
+        self._indices: list[int] = []
+        self._segments: list[_Segment] = []
+
+    def initialize(self, pose_world: np.ndarray, covariance: np.ndarray) -> None:
+        """Start a run: from the pose when the start is known, else from the sweeps alone.
+
+        A known start whose prior is wider than ``_WIDE_XY_M`` or ``_WIDE_THETA_RAD`` is
+        searched for hypotheses within the prior instead.
+        """
+        self._reset()
+        cov = np.asarray(covariance, dtype=float)
+        if self.known and _wide(cov):  # nearest-neighbour association cannot bear it
+            c, s = math.cos(float(pose_world[2])), math.sin(float(pose_world[2]))
+            rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])  # body → world
+            self.tracker.reset(np.asarray(pose_world, dtype=float), rot @ cov @ rot.T)
+        elif self.known:
+            est = self.factory(self.name)
+            est.initialize(pose_world, covariance)
+            self.active, self.localized_step = est, 0
+            self._segments.append(_Segment(est, 0))
+
+    def _tracked(self, data: StepData) -> StepEstimate:
+        ts = self.tracker.step(data)
+        last = self._poses[-1] if self._poses else np.zeros(3)
+        if ts is None:  # nothing to go on: keep the last pose, say it is lost
+            cov = np.diag([1e4, 1e4, math.pi**2])
+            self.lost_scores.append(1.0)
+            self.n_hypotheses.append(0)
+            return StepEstimate(data.index, last.copy(), cov)
+        self.n_hypotheses.append(int(ts.weights.size))
+        if not ts.declared:
+            self.lost_scores.append(float(1.0 - ts.weights[0]))
+            return StepEstimate(data.index, ts.pose, ts.covariance)
+        est = self.factory(self.name)
+        est.initialize(ts.pose, ts.covariance)
+        self.active = est
+        self._segments.append(_Segment(est, len(self._indices)))
+        if self.localized_step is None:
+            self.localized_step = data.index
+        elif self.kidnaps and self.kidnaps[-1].relocalized_step is None:
+            self.kidnaps[-1] = Kidnap(self.kidnaps[-1].declared_step, data.index)
+        self.tracker.reset()
+        s = est.step(dataclasses.replace(data, odometry=None))
+        self.lost_scores.append(float(1.0 - ts.weights[0]))
+        return s
+
+    def step(self, data: StepData) -> StepEstimate:
+        """One step: track hypotheses, or run the declared estimator."""
+        if self.active is None:
+            s = self._tracked(data)
+        else:
+            s = self.active.step(data)
+            self.n_hypotheses.append(1)
+            now = lost_score(1.0, s.innovation_stat, self.threshold)
+            # A step the χ² test found far off casts doubt on the next few: a filter that
+            # has locked onto a look-alike place matches again at once, and is still wrong.
+            prev = self.lost_scores[-1] if self.lost_scores else 0.0
+            self.lost_scores.append(max(now, _DOUBT_DECAY * prev))
+            if s.kidnap_detected:
+                self.kidnaps.append(Kidnap(data.index))
+                self.active = None
+                # The last pose before the kidnap test's run of suspicious steps.
+                back = min(len(self._poses), self.kidnap_steps + 1)
+                self.tracker.reset(self._poses[-back] if back else None)
+        self._indices.append(data.index)
+        self._poses.append(np.asarray(s.pose, dtype=float))
+        self._covs.append(np.asarray(s.covariance, dtype=float))
+        return s
+
+    def record(self) -> GlobalStart:
+        """How the pose was found over the run so far."""
+        return GlobalStart(
+            self.localized_step,
+            tuple((k.declared_step, k.relocalized_step) for k in self.kidnaps),
+            np.asarray(self.lost_scores, dtype=float),
+            np.asarray(self.n_hypotheses, dtype=int),
+        )
+
+    def finish(self) -> Trajectory:
+        """Every step: the tracked estimates, and each declared estimator's own trajectory."""
+        poses, covs = np.array(self._poses).reshape(-1, 3), np.array(self._covs).reshape(-1, 3, 3)
+        for seg in self._segments:
+            traj = seg.estimator.finish()
+            n = len(traj.indices)
+            poses[seg.first_step : seg.first_step + n] = traj.poses
+            covs[seg.first_step : seg.first_step + n] = traj.covariances
+        return Trajectory(
+            self.name,
+            np.asarray(self._indices, dtype=int),
+            poses,
+            covs,
+            tuple(k.declared_step for k in self.kidnaps),
+        )
