@@ -38,6 +38,7 @@ from graphloc.outputs.recording import NullLogger, RerunLogger
 from graphloc.outputs.report import format_run_table
 from graphloc.outputs.run_folder import write_run_folder
 from graphloc.sensing.simulation import SimulatedRun, simulate_run
+from graphloc.world.map_io import map_to_toml
 from graphloc.world.scenario import (
     Scenario,
     bundled_datasets_dir,
@@ -385,7 +386,18 @@ class RunResult:
             estimator=self.estimator,
             recording=self.recording,
             timing=timing,
+            extra_files=self.map_files,
         )
+
+    @property
+    def map_files(self) -> dict[str, str]:
+        """The map files of the run folder, by name: ``world_true.toml`` (the true world,
+        when it differs from the map) and ``refined_map.toml`` (the map the estimator
+        refined, for a refining estimator)."""
+        files: dict[str, str] = {}
+        if self.run.as_built is not None:
+            files["world_true.toml"] = map_to_toml(self.run.as_built.world)
+        return files
 
 
 def _record_run(

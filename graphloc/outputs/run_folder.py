@@ -57,6 +57,9 @@ def scenario_config(scenario: Any, **settings: Any) -> dict[str, Any]:
         value = getattr(scenario, section, None)
         if value is not None:
             cfg[section] = config_to_dict(value)
+    world = getattr(scenario, "world", None)
+    if world is not None and world.active:  # absent when the world is the map, as before
+        cfg["world"] = config_to_dict(world)
     cfg["run"] = settings
     return cfg
 
@@ -96,6 +99,7 @@ def write_run_folder(
     estimator: str,
     recording: bytes | None,
     timing: bool,
+    extra_files: Mapping[str, str] | None = None,
 ) -> dict[str, Path]:
     """Write the run folder: recording, TUM files, summaries, timings, settings.
 
@@ -115,6 +119,8 @@ def write_run_folder(
         The Rerun recording's bytes, written as ``run.rrd``; ``None``: no recording.
     timing
         Put per-step times into ``summary.json`` (they always go to ``timing.json``).
+    extra_files
+        More text files to write, by file name (``world_true.toml``, ``refined_map.toml``).
 
     Returns
     -------
@@ -137,4 +143,6 @@ def write_run_folder(
         run.scenario, estimator=estimator, seed=run.scenario.seed, rerun=recording is not None
     )
     files["config.json"] = write_text(out / "config.json", dumps_json(cfg))
+    for name, text in (extra_files or {}).items():
+        files[name] = write_text(out / name, text)
     return files

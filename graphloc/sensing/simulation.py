@@ -9,7 +9,11 @@
 3. the fault stream: :func:`graphloc.sensing.faults.apply_faults` on the clean run;
 
 and the start pose the estimators are told comes from a fourth,
-``SeedSequence(seed, spawn_key=(3,))`` (:func:`initial_estimate`).
+``SeedSequence(seed, spawn_key=(3,))`` (:func:`initial_estimate`). When the scenario's
+``[world]`` table makes the true building differ from the map, the true world is drawn
+from a fifth, ``SeedSequence(seed, spawn_key=(4,))``
+(:func:`graphloc.world.as_built.as_built_world`); the sonar senses the true world, the
+estimators get the map.
 
 The streams are independent, so changing the sonar's settings leaves the odometry of a
 seed unchanged, and switching a fault on leaves the clean run's draws untouched. Same
@@ -28,6 +32,7 @@ import numpy as np
 from graphloc.config import SonarConfig
 from graphloc.measurements import Feature, StepData
 from graphloc.sensing.faults import FaultEvent, apply_faults
+from graphloc.world.as_built import AsBuiltWorld, as_built_world
 from graphloc.world.linemap import LineMap
 from graphloc.world.motion import plan_stops, simulate_odometry
 from graphloc.world.scenario import Scenario
@@ -74,6 +79,9 @@ class SimulatedRun:
         first pose perturbed by a draw from their prior (:func:`initial_estimate`).
     faults
         The faults injected by the scenario's ``[faults]`` table, in step order.
+    as_built
+        The true world when the scenario's ``[world]`` table makes it differ from the map
+        (``None``: the world is the map).
     """
 
     scenario: Scenario
@@ -81,6 +89,12 @@ class SimulatedRun:
     poses_true: np.ndarray
     initial_pose: np.ndarray
     faults: tuple[FaultEvent, ...] = ()
+    as_built: AsBuiltWorld | None = None
+
+    @property
+    def world_true(self) -> LineMap:
+        """The walls the sonar sensed: the true world, or the map when they are the same."""
+        return self.scenario.world_map if self.as_built is None else self.as_built.world
 
     @property
     def initial_covariance(self) -> np.ndarray:
@@ -144,9 +158,13 @@ def simulate_run(
     poses = plan_stops(scenario.path.waypoints, scenario.path.step_m, scenario.path.laps)
     poses.setflags(write=False)
     odometry = simulate_odometry(poses, scenario.odometry, odo_rng)
+    as_built = None
+    if scenario.world.active:
+        as_built = as_built_world(scenario.world_map, scenario.world, scenario.path, seed)
+    world = scenario.world_map if as_built is None else as_built.world
     steps = []
     for i, pose in enumerate(poses):
-        scan, features = sense(scenario.world_map, pose, scenario.sonar, sonar_rng)
+        scan, features = sense(world, pose, scenario.sonar, sonar_rng)
         steps.append(
             StepData(
                 index=i,
@@ -167,4 +185,4 @@ def simulate_run(
         poses = np.array([s.pose_true for s in faulty])
         poses.setflags(write=False)
     x0 = initial_estimate(poses[0], scenario.estimators.initial_covariance, seed)
-    return SimulatedRun(scenario, faulty, poses, x0, events)
+    return SimulatedRun(scenario, faulty, poses, x0, events, as_built)

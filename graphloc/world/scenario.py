@@ -4,7 +4,8 @@ A scenario file (TOML) holds ``name`` (optional, default: the file's stem), ``ma
 map file, relative to the scenario file), ``seed`` (a non-negative integer), an optional
 ``description``, the ``[path]`` table (``waypoints``, ``step_m``, ``laps``) and the
 optional tables ``[sonar]``, ``[odometry]``, ``[estimators]`` and ``[faults]`` whose keys
-override the defaults of :mod:`graphloc.config`.
+override the defaults of :mod:`graphloc.config`, and ``[world]``
+(:class:`graphloc.world.as_built.WorldConfig`: how the true building differs from the map).
 
 Besides each section's own checks, the loader checks the path against the map: every
 waypoint inside the map's bounding box and no leg (the leg closing a lap included)
@@ -35,6 +36,7 @@ from graphloc.config import (
 )
 from graphloc.config_loader import section_from_table
 from graphloc.errors import FieldError, GraphlocError, shown, toml_type
+from graphloc.world.as_built import WorldConfig
 from graphloc.world.linemap import LineMap
 from graphloc.world.map_io import file_kind, load_map, read_toml
 from graphloc.world.motion import path_legs
@@ -56,6 +58,7 @@ _SECTIONS: dict[str, type] = {
     "odometry": OdometryConfig,
     "estimators": EstimatorsConfig,
     "faults": FaultsConfig,
+    "world": WorldConfig,
 }
 _TOP_KEYS = ("name", "description", "map", "seed", *_SECTIONS)
 _BBOX_TOL_M = 1e-9
@@ -85,6 +88,8 @@ class Scenario:
         The loaded map.
     description
         Free text from the file.
+    world
+        How the true building differs from the map (``[world]``; default: not at all).
     """
 
     name: str
@@ -98,6 +103,7 @@ class Scenario:
     faults: FaultsConfig
     world_map: LineMap
     description: str = ""
+    world: WorldConfig = dataclasses.field(default_factory=WorldConfig)
 
     def __post_init__(self) -> None:
         check_name(self.name, self.file)
