@@ -210,6 +210,9 @@ class LineMap:
         The two wall indices of each corner, shape (m, 2), int.
     corner_dirs
         Unit vectors from each corner along its two walls, shape (m, 2, 2).
+    line_sigma
+        How well the map file says each line is known: ``[σ_α_rad, σ_ρ_m]`` per wall,
+        shape (n, 2), NaN where it says nothing; ``None``: the file says nothing at all.
     """
 
     name: str
@@ -225,6 +228,7 @@ class LineMap:
     corner_dirs: np.ndarray = dataclasses.field(init=False, repr=False)
     _edges: np.ndarray = dataclasses.field(init=False, repr=False)
     _edge_len2: np.ndarray = dataclasses.field(init=False, repr=False)
+    line_sigma: np.ndarray | None = dataclasses.field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         def frozen(a: Any, dtype: Any = float) -> np.ndarray:
@@ -251,6 +255,8 @@ class LineMap:
         set_(self, "corner_dirs", frozen(dirs))
         set_(self, "_edges", frozen(ends - starts))
         set_(self, "_edge_len2", frozen(np.einsum("ij,ij->i", ends - starts, ends - starts)))
+        if self.line_sigma is not None:
+            set_(self, "line_sigma", frozen(self.line_sigma).reshape(-1, 2))
 
     @classmethod
     def from_segments(
@@ -258,6 +264,7 @@ class LineMap:
         name: str,
         segments: Iterable[Sequence[Sequence[float]]],
         reflectivity: Sequence[float | None] | None = None,
+        line_sigma: np.ndarray | None = None,
     ) -> LineMap:
         """Build a map from ``[[x0, y0], [x1, y1]]`` segments (no input validation).
 
@@ -269,6 +276,8 @@ class LineMap:
             Wall endpoints, world frame, metres: ``(n, 2, 2)`` or any nested sequence.
         reflectivity
             Cr per wall (``None`` entries: the sonar's default), or ``None`` for all.
+        line_sigma
+            ``(n, 2)`` ``[σ_α_rad, σ_ρ_m]`` per wall (NaN: not stated), or ``None``.
         """
         seg = np.asarray(segments, dtype=float).reshape(-1, 2, 2)
         starts, ends = seg[:, 0, :].copy(), seg[:, 1, :].copy()
@@ -278,7 +287,9 @@ class LineMap:
             Wall(start=starts[k], end=ends[k], reflectivity=refl[k], line=lines[k])
             for k in range(len(seg))
         )
-        return cls(name=name, walls=walls, corners=_find_corners(starts, ends))
+        return cls(
+            name=name, walls=walls, corners=_find_corners(starts, ends), line_sigma=line_sigma
+        )
 
     # ----------------------------------------------------------------- geometry queries
     @property

@@ -9,6 +9,15 @@ A map file (DESIGN §5) holds an optional ``name`` (default: the file's stem) an
     start = [0.0, 0.0]      # [x_m, y_m], world frame
     end = [10.0, 0.0]
     reflectivity = 0.9      # optional, in (0, 1]
+    sigma_rho_m = 0.05      # optional: how well this wall's line is known (see below)
+    sigma_alpha_deg = 1.0
+
+**How well the map is known.** The top-level ``sigma_rho_m`` and ``sigma_alpha_deg`` give
+the standard deviations of every wall line's ``ρ`` (metres) and ``α`` (degrees); a wall's own
+keys override them. They are the prior of the estimators that refine the map
+(``*_refine``; ``estimators.map_sigma_*`` overrides the file); the known-map estimators
+ignore them. ``sigma_rho_m`` in ``[1e-06, 100]``, ``sigma_alpha_deg`` in ``[1e-06, 90]``.
+A refined map marks a wall that was never seen with ``seen = false``.
 
 :func:`load_map` checks what a user can get wrong (unknown keys, missing or mistyped
 endpoints, NaN, zero-length or duplicate walls, no walls) and raises
@@ -27,6 +36,8 @@ import tomllib
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
+
 from graphloc.config import MAX_COORD_M
 from graphloc.config_loader import section_from_table
 from graphloc.errors import FieldError, GraphlocError, shown
@@ -44,7 +55,8 @@ __all__ = [
 ]
 
 _MIN_WALL_M = 1e-6  # shorter walls are an input error
-_MAP_KEYS = ("name", "walls")
+_MAP_KEYS = ("name", "sigma_rho_m", "sigma_alpha_deg", "walls")
+_SIGMA_RANGES = {"sigma_rho_m": (1e-6, 100.0), "sigma_alpha_deg": (1e-6, 90.0)}
 
 
 def read_toml(path: str | Path, *, field: str | None = None) -> dict[str, Any]:
@@ -150,11 +162,19 @@ class WallSpec:
         ``[-1e6, 1e6]`` metres.
     reflectivity
         Reflection coefficient Cr in (0, 1]; omitted: the sonar's default applies.
+    sigma_rho_m, sigma_alpha_deg
+        How well the wall's line is known (overriding the file's top-level values);
+        ``sigma_rho_m`` in ``[1e-06, 100]``, ``sigma_alpha_deg`` in ``[1e-06, 90]``.
+    seen
+        ``false`` in a refined map: the wall was never seen (informational).
     """
 
     start: tuple[float, float] | None = None
     end: tuple[float, float] | None = None
     reflectivity: float | None = None
+    sigma_rho_m: float | None = None
+    sigma_alpha_deg: float | None = None
+    seen: bool | None = None
 
     def __post_init__(self) -> None:
         if self.start is None:
@@ -171,6 +191,10 @@ class WallSpec:
             raise FieldError("end", f"zero-length wall (end equals start {list(self.start)})")
         if self.reflectivity is not None and not 0.0 < self.reflectivity <= 1.0:
             raise FieldError("reflectivity", f"must lie in (0, 1], got {self.reflectivity}")
+        for name, (lo, hi) in _SIGMA_RANGES.items():
+            value = getattr(self, name)
+            if value is not None and not lo <= value <= hi:
+                raise FieldError(name, f"must lie in [{lo:g}, {hi:g}], got {shown(value)}")
 
 
 def load_map(path: str | Path) -> LineMap:
@@ -201,13 +225,15 @@ def load_map(path: str | Path) -> LineMap:
     for key in doc:
         if key not in _MAP_KEYS:
             close = difflib.get_close_matches(key, _MAP_KEYS, n=1, cutoff=0.5)
-            hint = f" (did you mean {close[0]!r}?)" if close else " (known: name, walls)"
+            known = ", ".join(_MAP_KEYS)
+            hint = f" (did you mean {close[0]!r}?)" if close else f" (known: {known})"
             raise GraphlocError(f"unknown key{hint}", path=path, field=key)
     name = doc.get("name", path.stem)
     if not isinstance(name, str) or not name.strip():
         raise GraphlocError(
             f"must be a non-empty string, got {shown(name)}", path=path, field="name"
         )
+    top_sigma = _top_sigmas(doc, path)
     if "walls" not in doc:
         raise GraphlocError("missing (add [[walls]] tables)", path=path, field="walls")
     walls = doc["walls"]
@@ -235,18 +261,59 @@ def load_map(path: str | Path) -> LineMap:
         name,
         [(s.start, s.end) for s in specs],
         reflectivity=[s.reflectivity for s in specs],
+        line_sigma=_line_sigmas(specs, top_sigma),
     )
 
 
-def map_to_toml(world_map: LineMap) -> str:
-    """The map as TOML text in the format :func:`load_map` reads (full float precision)."""
+def _top_sigmas(doc: dict[str, Any], path: Path) -> dict[str, float]:
+    """The file's top-level ``sigma_rho_m`` / ``sigma_alpha_deg``, range-checked."""
+    out = {}
+    for name, (lo, hi) in _SIGMA_RANGES.items():
+        if name not in doc:
+            continue
+        v = doc[name]
+        if isinstance(v, bool) or not isinstance(v, int | float) or not lo <= v <= hi:
+            raise GraphlocError(
+                f"must be a number in [{lo:g}, {hi:g}], got {shown(v)}", path=path, field=name
+            )
+        out[name] = float(v)
+    return out
+
+
+def _line_sigmas(specs: list[WallSpec], top: dict[str, float]) -> np.ndarray | None:
+    """``(n, 2)`` ``[σ_α_rad, σ_ρ_m]`` per wall (NaN: not stated), ``None`` if none stated."""
+    rows = []
+    for s in specs:
+        rho = s.sigma_rho_m if s.sigma_rho_m is not None else top.get("sigma_rho_m")
+        deg = s.sigma_alpha_deg if s.sigma_alpha_deg is not None else top.get("sigma_alpha_deg")
+        rows.append(
+            [math.nan if deg is None else math.radians(deg), math.nan if rho is None else rho]
+        )
+    out = np.array(rows, dtype=float).reshape(-1, 2)
+    return None if np.isnan(out).all() else out
+
+
+def map_to_toml(world_map: LineMap, *, seen: np.ndarray | None = None) -> str:
+    """The map as TOML text in the format :func:`load_map` reads (full float precision).
+
+    Each wall's ``sigma_rho_m`` / ``sigma_alpha_deg`` are written where
+    ``world_map.line_sigma`` states them; with ``seen`` (``(n,)`` bool), each wall never
+    seen gets ``seen = false``.
+    """
     out = [f"name = {_toml_str(world_map.name)}", ""]
-    for w in world_map.walls:
+    sig = world_map.line_sigma
+    for k, w in enumerate(world_map.walls):
         out.append("[[walls]]")
         out.append(f"start = [{float(w.start[0])!r}, {float(w.start[1])!r}]")
         out.append(f"end = [{float(w.end[0])!r}, {float(w.end[1])!r}]")
         if w.reflectivity is not None:
             out.append(f"reflectivity = {float(w.reflectivity)!r}")
+        if sig is not None and np.isfinite(sig[k, 1]):
+            out.append(f"sigma_rho_m = {float(sig[k, 1])!r}")
+        if sig is not None and np.isfinite(sig[k, 0]):
+            out.append(f"sigma_alpha_deg = {math.degrees(float(sig[k, 0]))!r}")
+        if seen is not None and not seen[k]:
+            out.append("seen = false")
         out.append("")
     return "\n".join(out)
 
