@@ -38,6 +38,7 @@ from graphloc.outputs.recording import NullLogger, RerunLogger
 from graphloc.outputs.report import format_run_table
 from graphloc.outputs.run_folder import write_run_folder
 from graphloc.sensing.simulation import SimulatedRun, simulate_run
+from graphloc.world.as_built import refined_line_map
 from graphloc.world.map_io import map_to_toml
 from graphloc.world.scenario import (
     Scenario,
@@ -187,6 +188,7 @@ class _Track:
     def localization(self, name: str, trajectory: Any, finish_s: float) -> Localization:
         n = len(self.poses)
         counts = np.asarray(self.counts, dtype=int).reshape(n, 3)
+        refined = getattr(trajectory, "map_line_covariances", None) is not None
         return Localization(
             name=name,
             online_poses=np.asarray(self.poses).reshape(n, 3),
@@ -200,6 +202,10 @@ class _Track:
             n_ambiguous=counts[:, 2].copy(),
             nis_mean=np.asarray(self.nis_mean, dtype=float),
             kidnap_steps=tuple(getattr(trajectory, "kidnap_steps", ())),
+            # Only the refining estimators say how well they know the lines.
+            map_lines=trajectory.map_lines if refined else None,
+            map_line_covariances=getattr(trajectory, "map_line_covariances", None),
+            map_sightings=getattr(trajectory, "map_sightings", None),
         )
 
 
@@ -397,6 +403,15 @@ class RunResult:
         files: dict[str, str] = {}
         if self.run.as_built is not None:
             files["world_true.toml"] = map_to_toml(self.run.as_built.world)
+        loc = self.localizations.get(self.estimator)
+        if loc is not None and loc.map_line_covariances is not None:
+            refined, seen = refined_line_map(
+                self.run.scenario.world_map,
+                loc.map_lines,
+                loc.map_line_covariances,
+                loc.map_sightings > 0,
+            )
+            files["refined_map.toml"] = map_to_toml(refined, seen=seen)
         return files
 
 

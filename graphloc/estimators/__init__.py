@@ -1,5 +1,6 @@
 """Localizers over one measurement model: dead reckoning, the paper's EKF, iSAM2, batch
-smoothing and fixed-lag smoothing, behind one interface (:class:`Estimator`).
+smoothing and fixed-lag smoothing, behind one interface (:class:`Estimator`), and the
+smoothers that refine the map (``*_refine``, :mod:`graphloc.estimators.refine`).
 
 ``create(name, world_map, config, sonar)`` builds one by name.
 """
@@ -16,15 +17,22 @@ from graphloc.estimators.ekf import EkfEstimator as EkfEstimator
 from graphloc.estimators.fixed_lag import FixedLagEstimator as FixedLagEstimator
 from graphloc.estimators.isam2 import Isam2Estimator as Isam2Estimator
 from graphloc.estimators.odometry import OdometryEstimator as OdometryEstimator
+from graphloc.estimators.refine import BatchRefineEstimator as BatchRefineEstimator
+from graphloc.estimators.refine import FixedLagRefineEstimator as FixedLagRefineEstimator
+from graphloc.estimators.refine import Isam2RefineEstimator as Isam2RefineEstimator
 from graphloc.world.linemap import LineMap
 
 __all__ = [
     "ESTIMATOR_NAMES",
+    "REFINING_NAMES",
     "BatchEstimator",
+    "BatchRefineEstimator",
     "EkfEstimator",
     "Estimator",
     "FixedLagEstimator",
+    "FixedLagRefineEstimator",
     "Isam2Estimator",
+    "Isam2RefineEstimator",
     "OdometryEstimator",
     "StepEstimate",
     "Trajectory",
@@ -40,11 +48,18 @@ _REGISTRY: dict[str, type[Estimator]] = {
         Isam2Estimator,
         BatchEstimator,
         FixedLagEstimator,
+        Isam2RefineEstimator,
+        BatchRefineEstimator,
+        FixedLagRefineEstimator,
     )
 }
 
 #: Estimator names in the order reports list them.
 ESTIMATOR_NAMES: tuple[str, ...] = tuple(_REGISTRY)
+#: The estimators that refine the map (walls as variables, the map as their prior).
+REFINING_NAMES: tuple[str, ...] = tuple(
+    n for n, cls in _REGISTRY.items() if getattr(cls, "refines_map", False)
+)
 
 
 def check_name(name: str, field: str = "estimators.name") -> str:

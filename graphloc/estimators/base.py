@@ -193,6 +193,12 @@ class Trajectory:
     map_lines
         ``(n_walls, 2)`` ``[α_W, ρ_W]`` of every wall after refinement when the map lines
         were variables (the map's own lines for walls never seen); ``None`` otherwise.
+    map_line_covariances
+        ``(n_walls, 2, 2)`` marginal covariance of each wall's ``[α_rad, ρ_m]`` (the prior
+        for walls never seen), for the estimators that refine the map; ``None`` otherwise.
+    map_sightings
+        ``(n_walls,)`` number of steps that measured each wall, for the estimators that
+        refine the map; ``None`` otherwise.
     """
 
     name: str
@@ -201,6 +207,8 @@ class Trajectory:
     covariances: np.ndarray
     kidnap_steps: tuple[int, ...] = ()
     map_lines: np.ndarray | None = None
+    map_line_covariances: np.ndarray | None = None
+    map_sightings: np.ndarray | None = None
 
 
 def _pose_array(pose_world: ArrayLike, estimator: str) -> np.ndarray:

@@ -99,9 +99,14 @@ class StepGraphBuilder:
         The ``LineMap``.
     config
         Estimator settings (kernel, map-line prior).
+    line_covariances
+        ``(n_walls, 2, 2)`` prior covariance of each wall's ``[α, ρ]`` (uncertain map),
+        in place of ``config.map_line_covariance`` for every wall.
     """
 
-    def __init__(self, world_map, config: EstimatorsConfig):
+    def __init__(
+        self, world_map, config: EstimatorsConfig, line_covariances: np.ndarray | None = None
+    ):
         self.world_map = world_map
         self.config = config
         self.known_map = config.map_line_known
@@ -111,6 +116,9 @@ class StepGraphBuilder:
         )
         self.line_key_of: dict[int, int] = {}  # wall index → key of its live variable
         self.generation: dict[int, int] = {}
+        self.line_covariances = line_covariances
+        #: Number of steps whose wall measurements touched each wall (uncertain map).
+        self.sightings = np.zeros(len(world_map.walls), dtype=int)
 
     def refined_lines(self, values: gtsam.Values) -> np.ndarray | None:
         """Every wall's line, from ``values`` where it is a live variable (``None``: known map)."""
@@ -128,6 +136,11 @@ class StepGraphBuilder:
             if k == key:
                 del self.line_key_of[j]
                 self.generation[j] = self.generation.get(j, 0) + 1
+
+    def _line_prior_noise(self, j: int) -> gtsam.noiseModel.Base:
+        if self.line_covariances is None:
+            return self._line_noise
+        return gtsam.noiseModel.Gaussian.Covariance(np.asarray(self.line_covariances[j]))
 
     def _priors_apply(self, lines: np.ndarray, cov: np.ndarray) -> bool:
         return (
@@ -218,10 +231,11 @@ class StepGraphBuilder:
                         self.line_key_of[int(j)] = lk
                         line0 = np.asarray(self.world_map.lines[j], dtype=float)
                         values.insert(lk, line0)
-                        graph.add(gtsam.PriorFactorPoint2(lk, line0, self._line_noise))
+                        graph.add(gtsam.PriorFactorPoint2(lk, line0, self._line_prior_noise(j)))
                         new_keys.append(lk)
                     line_keys.append(lk)
                     graph.add(pose_line_factor(key, lk, zj, self._sonar_noise(cj)))
+                self.sightings[np.unique(np.asarray(wall_idx, dtype=int))] += 1
                 if len(pts):
                     graph.add(
                         stacked_line_factor(key, None, None, None, pts, zc, covc, kernel, param)

@@ -41,6 +41,10 @@ class Localization:
         ``(n,)`` mean NIS of the step's matches (``nan`` without a match).
     kidnap_steps
         Steps at which a kidnapping was declared.
+    map_lines, map_line_covariances, map_sightings
+        For an estimator that refines the map: every wall's refined ``[α_rad, ρ_m]``
+        ``(n_walls, 2)``, its marginal covariance ``(n_walls, 2, 2)`` and the number of
+        steps that measured it ``(n_walls,)``; ``None`` otherwise.
     """
 
     name: str
@@ -55,6 +59,9 @@ class Localization:
     n_ambiguous: np.ndarray
     nis_mean: np.ndarray
     kidnap_steps: tuple[int, ...] = ()
+    map_lines: np.ndarray | None = None
+    map_line_covariances: np.ndarray | None = None
+    map_sightings: np.ndarray | None = None
 
     @property
     def smoothed(self) -> bool:

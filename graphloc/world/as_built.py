@@ -41,6 +41,8 @@ __all__ = [
     "AsBuiltWorld",
     "WorldConfig",
     "as_built_world",
+    "refined_line_map",
+    "rejoined",
 ]
 
 #: Most unmapped reflectors an as-built world may hold.
@@ -182,8 +184,16 @@ def _moved_segments(
     alpha = np.asarray(world_map.lines)[:, 0]
     shift = d_rho[:, None] * np.stack([np.cos(alpha), np.sin(alpha)], 1)
     starts, ends = turned(s0) + shift, turned(e0) + shift
-    new_alpha = alpha + d_alpha
-    new_rho = np.einsum("ij,ij->i", np.stack([np.cos(new_alpha), np.sin(new_alpha)], 1), starts)
+    return rejoined(world_map, starts, ends, alpha + d_alpha)
+
+
+def rejoined(
+    world_map: LineMap, starts: np.ndarray, ends: np.ndarray, alpha: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Moved segments (on lines of directions ``alpha``) with the map's joined endpoints
+    moved to the joints of the moved walls (see the module notes); arrays changed in place."""
+    s0, e0 = np.asarray(world_map.starts), np.asarray(world_map.ends)
+    rho = np.einsum("ij,ij->i", np.stack([np.cos(alpha), np.sin(alpha)], 1), starts)
     groups: dict[tuple[int, int], list[tuple[int, int]]] = {}
     for end_kind, pts in enumerate((s0, e0)):
         for j, p in enumerate(pts):
@@ -192,10 +202,52 @@ def _moved_segments(
     for members in groups.values():
         if len(members) < 2:
             continue
-        joint = _joint([j for j, _ in members], new_alpha, new_rho, starts, ends, members)
+        joint = _joint([j for j, _ in members], alpha, rho, starts, ends, members)
         for j, end_kind in members:
             (starts if end_kind == 0 else ends)[j] = joint
     return starts, ends
+
+
+def refined_line_map(
+    world_map: LineMap, lines: np.ndarray, covariances: np.ndarray, seen: np.ndarray
+) -> tuple[LineMap, np.ndarray]:
+    """The map with every seen wall on its refined line (for ``refined_map.toml``).
+
+    Each seen wall's endpoints are the map's projected onto its refined line ``[α, ρ]``,
+    then joined endpoints moved to the joints of the refined walls; its ``line_sigma`` is
+    the marginal σ. Unseen walls stay as given (their stated σ, if any).
+
+    Returns
+    -------
+    (LineMap, numpy.ndarray)
+        The refined map and the ``(n,)`` seen mask to write beside it.
+    """
+    seen = np.asarray(seen, dtype=bool)
+    alpha = np.where(seen, lines[:, 0], world_map.lines[:, 0])
+    rho = np.where(seen, lines[:, 1], world_map.lines[:, 1])
+    n = np.stack([np.cos(alpha), np.sin(alpha)], 1)
+
+    def onto(p: np.ndarray) -> np.ndarray:
+        return p - (np.einsum("ij,ij->i", n, p) - rho)[:, None] * n
+
+    starts, ends = rejoined(
+        world_map, onto(np.array(world_map.starts)), onto(np.array(world_map.ends)), alpha
+    )
+    # Unseen walls stay as given, but for an endpoint moved to a refined wall's joint.
+    for moved, given_pts in ((starts, world_map.starts), (ends, world_map.ends)):
+        same = ~seen & (np.hypot(*(moved - given_pts).T) < 1e-9)
+        moved[same] = given_pts[same]
+    given = world_map.line_sigma
+    sigma = np.full((len(seen), 2), np.nan) if given is None else np.array(given, dtype=float)
+    sd = np.sqrt(np.stack([covariances[:, 0, 0], covariances[:, 1, 1]], 1))
+    sigma[seen] = sd[seen]
+    out = LineMap.from_segments(
+        world_map.name,
+        np.stack([starts, ends], 1),
+        [w.reflectivity for w in world_map.walls],
+        line_sigma=None if np.isnan(sigma).all() else sigma,
+    )
+    return out, seen
 
 
 def _joint(

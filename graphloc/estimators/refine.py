@@ -1,0 +1,159 @@
+r"""Estimators that refine the map: the graph estimators with every wall seen a variable.
+
+``isam2_refine``, ``batch_refine`` and ``fixed_lag_refine`` are ``isam2``, ``batch`` and
+``fixed_lag`` with the map's lines uncertain (``graphloc.estimators.graph``): the first
+sighting of wall ``j`` makes a variable ``L(j) = [α_W, ρ_W]`` with the prior
+``N(line_j, C_j)``, each wall measurement is a pose–line factor on ``(X(n), L(j))``.
+
+**The prior** ``C_j = diag(σ_α², σ_ρ²)``: ``estimators.map_sigma_*`` when set (every wall
+alike), else the map file's ``sigma_alpha_deg`` / ``sigma_rho_m`` (per wall where stated,
+see ``graphloc.world.map_io``), else :data:`DEFAULT_MAP_SIGMA_RHO_M` and
+:data:`DEFAULT_MAP_SIGMA_ALPHA_DEG`. The association gate adds the largest of the walls'
+prior covariances to every innovation (conservative where the walls differ).
+
+After ``finish`` the trajectory carries every wall's refined line, its marginal covariance
+(the prior for a wall never seen) and the number of steps that measured it. The fixed-lag
+smoother keeps, for a line that left its window, the estimate and marginal it had then.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import gtsam
+import numpy as np
+
+from graphloc.config import EstimatorsConfig, SonarConfig
+from graphloc.estimators.base import Trajectory
+from graphloc.estimators.batch import BatchEstimator
+from graphloc.estimators.fixed_lag import FixedLagEstimator
+from graphloc.estimators.graph import StepGraphBuilder
+from graphloc.estimators.isam2 import Isam2Estimator
+
+__all__ = [
+    "DEFAULT_MAP_SIGMA_ALPHA_DEG",
+    "DEFAULT_MAP_SIGMA_RHO_M",
+    "BatchRefineEstimator",
+    "FixedLagRefineEstimator",
+    "Isam2RefineEstimator",
+    "map_prior_sigmas",
+]
+
+#: Prior σ of a wall's ρ, metres, when neither the settings nor the map file state it.
+DEFAULT_MAP_SIGMA_RHO_M = 0.05
+#: Prior σ of a wall's α, degrees, when neither the settings nor the map file state it.
+DEFAULT_MAP_SIGMA_ALPHA_DEG = 1.0
+
+
+def map_prior_sigmas(world_map, config: EstimatorsConfig) -> np.ndarray:
+    """``(n_walls, 2)`` prior ``[σ_α_rad, σ_ρ_m]`` of every wall (see the module notes)."""
+    n = len(world_map.walls)
+    if not config.map_line_known:
+        return np.tile([math.radians(config.map_sigma_alpha_deg), config.map_sigma_rho_m], (n, 1))
+    out = np.tile([math.radians(DEFAULT_MAP_SIGMA_ALPHA_DEG), DEFAULT_MAP_SIGMA_RHO_M], (n, 1))
+    stated = getattr(world_map, "line_sigma", None)
+    if stated is not None:
+        out = np.where(np.isfinite(stated), stated, out)
+    return out
+
+
+def _refining_config(config: EstimatorsConfig, sigmas: np.ndarray) -> EstimatorsConfig:
+    """``config`` with the map uncertain: the walls' largest prior σ (gate and default)."""
+    s_alpha, s_rho = np.max(sigmas, axis=0) if len(sigmas) else (1.0, 1.0)
+    return dataclasses.replace(
+        config,
+        map_sigma_alpha_deg=float(min(max(math.degrees(s_alpha), 1e-6), 90.0)),
+        map_sigma_rho_m=float(min(max(s_rho, 1e-6), 100.0)),
+    )
+
+
+class _RefinesMap:
+    """What the three refining estimators add to their known-map parents."""
+
+    refines_map = True
+    builder: StepGraphBuilder
+
+    def __init__(self, world_map, config: EstimatorsConfig, sonar: SonarConfig | None = None):
+        self.prior_sigmas = map_prior_sigmas(world_map, config)
+        cov = np.zeros((len(self.prior_sigmas), 2, 2))
+        cov[:, 0, 0], cov[:, 1, 1] = self.prior_sigmas[:, 0] ** 2, self.prior_sigmas[:, 1] ** 2
+        self.prior_covariances = cov
+        super().__init__(world_map, _refining_config(config, self.prior_sigmas), sonar)
+
+    def _reset(self) -> None:
+        super()._reset()
+        self.builder = StepGraphBuilder(self.world_map, self.config, self.prior_covariances)
+        self._departed: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+    def finish(self) -> Trajectory:
+        traj = super().finish()
+        lines = np.array(self.world_map.lines, dtype=float).reshape(-1, 2)
+        covs = self.prior_covariances.copy()
+        for j, (line, cov) in self._departed.items():
+            lines[j], covs[j] = line, cov
+        for j, key in self.builder.line_key_of.items():
+            est = self._line_estimate(key)
+            if est is not None:
+                lines[j], covs[j] = est
+        return dataclasses.replace(
+            traj,
+            map_lines=lines,
+            map_line_covariances=covs,
+            map_sightings=self.builder.sightings.copy(),
+        )
+
+    def _line_estimate(self, key: int) -> tuple[np.ndarray, np.ndarray] | None:
+        raise NotImplementedError
+
+
+class Isam2RefineEstimator(_RefinesMap, Isam2Estimator):
+    """iSAM2 with the walls seen as variables, the map as their prior."""
+
+    name = "isam2_refine"
+
+    def _line_estimate(self, key: int) -> tuple[np.ndarray, np.ndarray] | None:
+        est = self.isam.calculateBestEstimate()
+        if not est.exists(key):
+            return None
+        return np.asarray(est.atPoint2(key)), np.asarray(self.isam.marginalCovariance(key))
+
+
+class BatchRefineEstimator(_RefinesMap, BatchEstimator):
+    """Batch smoothing with the walls seen as variables, the map as their prior."""
+
+    name = "batch_refine"
+
+    def finish(self) -> Trajectory:
+        self._marginals: gtsam.Marginals | None = None
+        return super().finish()
+
+    def _line_estimate(self, key: int) -> tuple[np.ndarray, np.ndarray] | None:
+        if not self.values.exists(key):
+            return None
+        if self._marginals is None:
+            self._marginals = gtsam.Marginals(self.graph, self.values)
+        return np.asarray(self.values.atPoint2(key)), self._marginals.marginalCovariance(key)
+
+
+class FixedLagRefineEstimator(_RefinesMap, FixedLagEstimator):
+    """Fixed-lag smoothing with the walls seen as variables, the map as their prior."""
+
+    name = "fixed_lag_refine"
+
+    def _line_estimate(self, key: int) -> tuple[np.ndarray, np.ndarray] | None:
+        try:
+            line = np.asarray(self.smoother.calculateEstimatePoint2(key))
+            return line, np.asarray(self.smoother.marginalCovariance(key))
+        except RuntimeError:
+            return None
+
+    def _forget_old_lines(self, n: int) -> None:
+        # Keep what the window knew of a line before the smoother marginalizes it.
+        for lk, t in self._line_stamp.items():
+            if t < n - self.lag:
+                j = next((j for j, k in self.builder.line_key_of.items() if k == lk), None)
+                est = self._line_estimate(lk)
+                if j is not None and est is not None:
+                    self._departed[j] = est
+        super()._forget_old_lines(n)
