@@ -18,7 +18,8 @@ Per step ``n``:
   Uncertain map: one binary ``pose_line_factor`` per wall measurement (noise
   ``Gaussian(R)``, wrapped in ``Robust`` for a kernel), a ``PriorFactorPoint2`` on each line
   the first time it is seen (mean the map's line, covariance ``C_W``), and the corners in a
-  stacked factor.
+  stacked factor — or, with ``corners_on_lines`` (the refining estimators), one ternary
+  ``corner_on_lines_factor`` per corner on the pose and the two walls that make it.
 
 The builder returns only the new factors and the new values: iSAM2 and the fixed-lag
 smoother must be given each factor exactly once.
@@ -31,6 +32,7 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
+from factors.corner_factors import MIN_CORNER_DET, corner_on_lines_factor
 from factors.line_factors import pose_line_factor, stacked_line_factor
 from factors.line_priors import (
     LineCollapse,
@@ -102,10 +104,18 @@ class StepGraphBuilder:
     line_covariances
         ``(n_walls, 2, 2)`` prior covariance of each wall's ``[α, ρ]`` (uncertain map),
         in place of ``config.map_line_covariance`` for every wall.
+    corners_on_lines
+        Uncertain map: a corner measurement constrains the pose and both walls' line
+        variables (``factors.corner_factors.corner_on_lines_factor``) instead of the map's
+        fixed corner point.
     """
 
     def __init__(
-        self, world_map, config: EstimatorsConfig, line_covariances: np.ndarray | None = None
+        self,
+        world_map,
+        config: EstimatorsConfig,
+        line_covariances: np.ndarray | None = None,
+        corners_on_lines: bool = False,
     ):
         self.world_map = world_map
         self.config = config
@@ -117,6 +127,7 @@ class StepGraphBuilder:
         self.line_key_of: dict[int, int] = {}  # wall index → key of its live variable
         self.generation: dict[int, int] = {}
         self.line_covariances = line_covariances
+        self.corners_on_lines = corners_on_lines
         #: Number of steps whose wall measurements touched each wall (uncertain map).
         self.sightings = np.zeros(len(world_map.walls), dtype=int)
 
@@ -136,6 +147,46 @@ class StepGraphBuilder:
             if k == key:
                 del self.line_key_of[j]
                 self.generation[j] = self.generation.get(j, 0) + 1
+
+    def _line_key(
+        self, j: int, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, new_keys: list
+    ) -> int:
+        """Key of wall ``j``'s live variable, created (value and prior) on first sight."""
+        lk = self.line_key_of.get(j)
+        if lk is None:
+            lk = L(j + self.generation.get(j, 0) * LINE_KEY_STRIDE)
+            self.line_key_of[j] = lk
+            line0 = np.asarray(self.world_map.lines[j], dtype=float)
+            values.insert(lk, line0)
+            graph.add(gtsam.PriorFactorPoint2(lk, line0, self._line_prior_noise(j)))
+            new_keys.append(lk)
+        return lk
+
+    def _corners_on_lines(
+        self,
+        key: int,
+        corner_idx: np.ndarray,
+        zc: np.ndarray,
+        covc: np.ndarray,
+        graph: gtsam.NonlinearFactorGraph,
+        values: gtsam.Values,
+        new_keys: list,
+        line_keys: list,
+    ) -> np.ndarray:
+        """Corner measurements as factors on the pose and both walls' lines; the mask of
+        those so placed (a corner of nearly parallel walls stays a known point)."""
+        placed = np.zeros(len(corner_idx), dtype=bool)
+        for k, c in enumerate(corner_idx):
+            i, j = (int(w) for w in self.world_map.corner_walls[c])
+            a_i, a_j = self.world_map.lines[i, 0], self.world_map.lines[j, 0]
+            if abs(np.sin(a_j - a_i)) < MIN_CORNER_DET:
+                continue
+            ki = self._line_key(i, graph, values, new_keys)
+            kj = self._line_key(j, graph, values, new_keys)
+            line_keys += [ki, kj]
+            graph.add(corner_on_lines_factor(key, ki, kj, zc[k], self._sonar_noise(covc[k])))
+            placed[k] = True
+        return placed
 
     def _line_prior_noise(self, j: int) -> gtsam.noiseModel.Base:
         if self.line_covariances is None:
@@ -225,17 +276,16 @@ class StepGraphBuilder:
                 graph.add(stacked_line_factor(key, lines, z, cov, pts, zc, covc, kernel, param))
             else:
                 for j, zj, cj in zip(wall_idx, z, cov, strict=True):
-                    lk = self.line_key_of.get(int(j))
-                    if lk is None:
-                        lk = L(int(j) + self.generation.get(int(j), 0) * LINE_KEY_STRIDE)
-                        self.line_key_of[int(j)] = lk
-                        line0 = np.asarray(self.world_map.lines[j], dtype=float)
-                        values.insert(lk, line0)
-                        graph.add(gtsam.PriorFactorPoint2(lk, line0, self._line_prior_noise(j)))
-                        new_keys.append(lk)
+                    lk = self._line_key(int(j), graph, values, new_keys)
                     line_keys.append(lk)
                     graph.add(pose_line_factor(key, lk, zj, self._sonar_noise(cj)))
                 self.sightings[np.unique(np.asarray(wall_idx, dtype=int))] += 1
+                if len(pts) and self.corners_on_lines:
+                    corner_idx = association.map_index[~association.is_wall]
+                    on_lines = self._corners_on_lines(
+                        key, corner_idx, zc, covc, graph, values, new_keys, line_keys
+                    )
+                    pts, zc, covc = pts[~on_lines], zc[~on_lines], covc[~on_lines]
                 if len(pts):
                     graph.add(
                         stacked_line_factor(key, None, None, None, pts, zc, covc, kernel, param)

@@ -3,7 +3,9 @@ r"""Estimators that refine the map: the graph estimators with every wall seen a 
 ``isam2_refine``, ``batch_refine`` and ``fixed_lag_refine`` are ``isam2``, ``batch`` and
 ``fixed_lag`` with the map's lines uncertain (``graphloc.estimators.graph``): the first
 sighting of wall ``j`` makes a variable ``L(j) = [α_W, ρ_W]`` with the prior
-``N(line_j, C_j)``, each wall measurement is a pose–line factor on ``(X(n), L(j))``.
+``N(line_j, C_j)``, each wall measurement is a pose–line factor on ``(X(n), L(j))``, and
+each corner measurement a factor on the pose and the lines of **both** walls that make the
+corner (their intersection, ``factors.corner_factors.corner_on_lines_factor``).
 
 **The prior** ``C_j = diag(σ_α², σ_ρ²)``: ``estimators.map_sigma_*`` when set (every wall
 alike), else the map file's ``sigma_alpha_deg`` / ``sigma_rho_m`` (per wall where stated,
@@ -83,7 +85,9 @@ class _RefinesMap:
 
     def _reset(self) -> None:
         super()._reset()
-        self.builder = StepGraphBuilder(self.world_map, self.config, self.prior_covariances)
+        self.builder = StepGraphBuilder(
+            self.world_map, self.config, self.prior_covariances, corners_on_lines=True
+        )
         self._departed: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     def finish(self) -> Trajectory:
