@@ -25,6 +25,7 @@ import numpy as np
 from graphloc.errors import GraphlocError
 from graphloc.estimators.localization import Localization
 from graphloc.evaluation import metrics
+from graphloc.evaluation.map_accuracy import MapSummary, summarize_map
 from graphloc.measurements import FeatureKind, StepData
 from graphloc.sensing.faults import FaultEvent
 from graphloc.sensing.simulation import SimulatedRun
@@ -300,6 +301,9 @@ class RunSummary:
         The feature counts of the chosen estimator.
     faults
         The injected faults, in step order.
+    map
+        How good the map was, and each refining estimator's, when the world differs from
+        the map (:mod:`graphloc.evaluation.map_accuracy`); ``None`` otherwise.
     """
 
     scenario: str
@@ -309,6 +313,7 @@ class RunSummary:
     estimators: Mapping[str, EstimatorSummary]
     features: FeatureStatistics
     faults: tuple[FaultEvent, ...] = ()
+    map: MapSummary | None = None
 
     @classmethod
     def from_dict(cls, doc: Mapping[str, Any]) -> RunSummary:
@@ -336,6 +341,7 @@ class RunSummary:
                 FaultEvent(f["step"], f["kind"], f["detail"], f["end_step"])
                 for f in doc.get("faults", ())
             ),
+            map=MapSummary.from_dict(doc["map"]) if "map" in doc else None,
         )
 
     def to_dict(self, timing: bool = True) -> dict[str, Any]:
@@ -354,6 +360,8 @@ class RunSummary:
                 {"step": ev.step, "end_step": ev.end_step, "kind": ev.kind, "detail": ev.detail}
                 for ev in self.faults
             ]
+        if self.map is not None:
+            doc["map"] = self.map.to_dict()
         return doc
 
 
@@ -385,4 +393,5 @@ def summarize_run(
         estimators={n: EstimatorSummary.of_localization(localizations[n], truth) for n in ordered},
         features=FeatureStatistics.of(run.steps, localizations[primary]),
         faults=tuple(run.faults),
+        map=summarize_map(run, localizations),
     )
