@@ -41,10 +41,11 @@ import numpy as np
 
 from graphloc.atomic import ensure_writable_dir, write_text
 from graphloc.errors import GraphlocError
-from graphloc.estimators import ESTIMATOR_NAMES
+from graphloc.estimators import ESTIMATOR_NAMES, REFINING_NAMES
 from graphloc.evaluation import metrics
 from graphloc.evaluation.aggregation import aggregate
 from graphloc.evaluation.comparison_results import ComparisonSummary
+from graphloc.evaluation.map_accuracy import summarize_map
 from graphloc.evaluation.run_summary import (
     FeatureStatistics,
     TrajectoryAccuracy,
@@ -66,6 +67,7 @@ __all__ = [
     "WrittenComparison",
     "compare",
     "compare_scenario",
+    "comparison_names",
     "run_trial",
 ]
 
@@ -82,7 +84,7 @@ def run_trial(
     scenario: Scenario,
     trial: int,
     seed: int,
-    names: Sequence[str] = ESTIMATOR_NAMES,
+    names: Sequence[str] | None = None,
     keep_paths: bool = False,
 ) -> dict[str, Any]:
     """Simulate one run and score every estimator on it; a JSON-ready record.
@@ -96,10 +98,11 @@ def run_trial(
     seed
         The run's seed.
     names
-        The estimators.
+        The estimators; ``None``: :func:`comparison_names` of the scenario.
     keep_paths
         Include the trajectories and position covariances (for the path figures).
     """
+    names = comparison_names(scenario) if names is None else names
     run = simulate(scenario, seed)
     truth = np.asarray(run.poses_true, dtype=float).reshape(-1, 3)
     runs = localize_many(run, list(names), primary=_PRIMARY if _PRIMARY in names else None)
@@ -123,6 +126,11 @@ def run_trial(
     record["estimators"] = ests
     if "batch" in names:
         record["cramer_rao_batch"] = _cramer_rao_record(scenario, run, truth)
+    if "batch_refine" in names:
+        record["cramer_rao_batch_refine"] = _cramer_rao_record(scenario, run, truth, refine=True)
+    map_block = summarize_map(run, runs)
+    if map_block is not None:
+        record["map"] = map_block.to_dict()
     if run.faults:
         record["faults"] = [
             {"step": ev.step, "end_step": ev.end_step, "kind": ev.kind, "detail": ev.detail}
@@ -145,11 +153,23 @@ def run_trial(
     return record
 
 
-def _cramer_rao_record(scenario: Scenario, run: Any, truth: np.ndarray) -> dict[str, float | None]:
-    """The batch CRB of one run: predicted position RMSE over all poses and at the end, m."""
-    from graphloc.estimators.batch import cramer_rao_bound
+def comparison_names(scenario: Scenario) -> tuple[str, ...]:
+    """The estimators a comparison runs: the known-map ones, and the refining ones too when
+    the world differs from the map or the map file states how well it is known."""
+    uncertain = scenario.world.active or scenario.world_map.line_sigma is not None
+    return tuple(n for n in ESTIMATOR_NAMES if uncertain or n not in REFINING_NAMES)
 
-    P = cramer_rao_bound(
+
+def _cramer_rao_record(
+    scenario: Scenario, run: Any, truth: np.ndarray, refine: bool = False
+) -> dict[str, float | None]:
+    """The batch CRB of one run (``refine``: of ``batch_refine``, the map prior included):
+    predicted position RMSE over all poses and at the end, m."""
+    from graphloc.estimators.batch import cramer_rao_bound
+    from graphloc.estimators.refine import cramer_rao_bound_refine
+
+    bound = cramer_rao_bound_refine if refine else cramer_rao_bound
+    P = bound(
         scenario.world_map,
         scenario.estimators,
         run.steps,
@@ -377,7 +397,7 @@ def compare(
     sc = resolve_scenario(scenario)
     first = int(sc.seed if seed is None else seed)
     client = _connect(scheduler) if scheduler else None  # fail before the store is touched
-    cfg = scenario_config(sc, estimators=list(ESTIMATOR_NAMES), first_seed=first)
+    cfg = scenario_config(sc, estimators=list(comparison_names(sc)), first_seed=first)
     wanted = [(i, first + i) for i in range(trials)]
     finished: dict[int, dict[str, Any]] = {}
     if store is not None:

@@ -166,6 +166,7 @@ def cramer_rao_bound(
     poses_true: np.ndarray,
     cov0: np.ndarray,
     sonar: SonarConfig | None = None,
+    line_covariances: np.ndarray | None = None,
 ) -> np.ndarray:
     r"""Cramér–Rao bound of batch smoothing on one run: each pose's covariance at the truth.
 
@@ -193,6 +194,10 @@ def cramer_rao_bound(
         Covariance of the prior on the first pose (body tangent).
     sonar
         Sonar settings (range of the candidate walls).
+    line_covariances
+        ``(n_walls, 2, 2)`` the walls' prior covariances, with the map uncertain in
+        ``config``: the bound of the smoother that refines the map (the line variables and
+        their prior in the information, corners on both walls' lines).
 
     Returns
     -------
@@ -204,7 +209,9 @@ def cramer_rao_bound(
     probe = BatchEstimator(
         world_map, dataclasses.replace(gaussian, gate_probability=BOUND_GATE_PROBABILITY), sonar
     )
-    builder = StepGraphBuilder(world_map, gaussian)
+    builder = StepGraphBuilder(
+        world_map, gaussian, line_covariances, corners_on_lines=line_covariances is not None
+    )
     truth = np.asarray(poses_true, dtype=float).reshape(-1, 3)
     cov0 = np.asarray(cov0, dtype=float).reshape(3, 3)
     exact = np.eye(3) * 1e-12  # the pose is known: the gate sees the sensor noise alone

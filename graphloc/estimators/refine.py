@@ -28,7 +28,7 @@ import numpy as np
 
 from graphloc.config import EstimatorsConfig, SonarConfig
 from graphloc.estimators.base import Trajectory
-from graphloc.estimators.batch import BatchEstimator
+from graphloc.estimators.batch import BatchEstimator, cramer_rao_bound
 from graphloc.estimators.fixed_lag import FixedLagEstimator
 from graphloc.estimators.graph import StepGraphBuilder
 from graphloc.estimators.isam2 import Isam2Estimator
@@ -39,6 +39,7 @@ __all__ = [
     "BatchRefineEstimator",
     "FixedLagRefineEstimator",
     "Isam2RefineEstimator",
+    "cramer_rao_bound_refine",
     "map_prior_sigmas",
 ]
 
@@ -78,9 +79,7 @@ class _RefinesMap:
 
     def __init__(self, world_map, config: EstimatorsConfig, sonar: SonarConfig | None = None):
         self.prior_sigmas = map_prior_sigmas(world_map, config)
-        cov = np.zeros((len(self.prior_sigmas), 2, 2))
-        cov[:, 0, 0], cov[:, 1, 1] = self.prior_sigmas[:, 0] ** 2, self.prior_sigmas[:, 1] ** 2
-        self.prior_covariances = cov
+        self.prior_covariances = _prior_covariances(self.prior_sigmas)
         super().__init__(world_map, _refining_config(config, self.prior_sigmas), sonar)
 
     def _reset(self) -> None:
@@ -161,3 +160,41 @@ class FixedLagRefineEstimator(_RefinesMap, FixedLagEstimator):
                 if j is not None and est is not None:
                     self._departed[j] = est
         super()._forget_old_lines(n)
+
+
+def _prior_covariances(sigmas: np.ndarray) -> np.ndarray:
+    cov = np.zeros((len(sigmas), 2, 2))
+    cov[:, 0, 0], cov[:, 1, 1] = sigmas[:, 0] ** 2, sigmas[:, 1] ** 2
+    return cov
+
+
+def cramer_rao_bound_refine(
+    world_map,
+    config: EstimatorsConfig,
+    steps,
+    poses_true: np.ndarray,
+    cov0: np.ndarray,
+    sonar: SonarConfig | None = None,
+) -> np.ndarray:
+    """Cramér–Rao bound of ``batch_refine`` on one run, the map prior included.
+
+    As :func:`graphloc.estimators.batch.cramer_rao_bound`, with every wall seen a variable
+    with its prior (:func:`map_prior_sigmas`) and the corners on both walls' lines. The
+    line variables are linearized at the map's lines (the truth is not the estimator's to
+    know; the walls differ from it by centimetres).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(n, 3, 3)`` body-tangent covariances of the poses.
+    """
+    sigmas = map_prior_sigmas(world_map, config)
+    return cramer_rao_bound(
+        world_map,
+        _refining_config(config, sigmas),
+        steps,
+        poses_true,
+        cov0,
+        sonar,
+        line_covariances=_prior_covariances(sigmas),
+    )
