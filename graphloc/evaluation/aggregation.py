@@ -41,6 +41,7 @@ from graphloc.evaluation.comparison_results import (
     TrialStats,
 )
 from graphloc.evaluation.consistency import nees_verdict
+from graphloc.evaluation.map_accuracy import ErrorStats, MapSummary, WallErrors
 from graphloc.evaluation.run_summary import round_significant
 from graphloc.sensing.faults import FaultEvent
 
@@ -135,8 +136,42 @@ def _estimator_stats(
     )
 
 
-def _cramer_rao_stats(trials: Sequence[Mapping[str, Any]]) -> CramerRaoStats | None:
-    bounds = [t["cramer_rao_batch"] for t in trials if "cramer_rao_batch" in t]
+def _map_stats(trials: Sequence[Mapping[str, Any]]) -> MapSummary | None:
+    """Each figure of the trials' ``map`` blocks, the median over the trials."""
+    blocks = [MapSummary.from_dict(t["map"]) for t in trials if "map" in t]
+    if not blocks:
+        return None
+
+    def med(values: list[float]) -> float:
+        finite = [v for v in values if not math.isnan(v)]
+        return float(_r(float(np.median(finite)))) if finite else math.nan
+
+    def errors(per_trial: list[WallErrors]) -> WallErrors:
+        return WallErrors(
+            *(
+                ErrorStats(
+                    med([getattr(e, part).median for e in per_trial]),
+                    med([getattr(e, part).p95 for e in per_trial]),
+                )
+                for part in ("normal_m", "angle_deg")
+            )
+        )
+
+    names = list(dict.fromkeys(n for b in blocks for n in b.refined_error))
+    return MapSummary(
+        walls=blocks[0].walls,
+        walls_seen=round(float(np.median([b.walls_seen for b in blocks]))),
+        given_error=errors([b.given_error for b in blocks]),
+        refined_error={
+            n: errors([b.refined_error[n] for b in blocks if n in b.refined_error]) for n in names
+        },
+    )
+
+
+def _cramer_rao_stats(
+    trials: Sequence[Mapping[str, Any]], key: str = "cramer_rao_batch"
+) -> CramerRaoStats | None:
+    bounds = [t[key] for t in trials if key in t]
     if not bounds:
         return None
     return CramerRaoStats(
@@ -254,6 +289,8 @@ def aggregate(
         distance_m=_r(float(np.mean([t["distance_m"] for t in trials]))),
         estimators=estimators,
         cramer_rao_batch=_cramer_rao_stats(trials),
+        cramer_rao_batch_refine=_cramer_rao_stats(trials, "cramer_rao_batch_refine"),
+        map=_map_stats(trials),
         features=_feature_stats(trials),
         faults=_first_faults(trials),
         paper={name: dict(row) for name, row in PAPER_TABLE1.items()},

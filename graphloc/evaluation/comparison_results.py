@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from graphloc.errors import GraphlocError
+from graphloc.evaluation.map_accuracy import MapSummary
 from graphloc.sensing.faults import FaultEvent
 
 __all__ = [
@@ -252,6 +253,14 @@ class Checks:
         }
 
 
+def _crb_from_dict(crb: Mapping[str, Any] | None) -> CramerRaoStats | None:
+    if crb is None:
+        return None
+    return CramerRaoStats(
+        TrialStats.from_dict(crb["ate_rmse_m"]), TrialStats.from_dict(crb["end_m"])
+    )
+
+
 def _fault_dict(ev: FaultEvent) -> dict[str, Any]:
     return {"step": ev.step, "end_step": ev.end_step, "kind": ev.kind, "detail": ev.detail}
 
@@ -263,7 +272,10 @@ class ComparisonSummary:
     ``estimators`` is keyed by estimator name, in the order the trials list them; the
     smoothers' online estimates appear as ``isam2_online`` and ``fixed_lag_online``.
     ``features``, ``paper`` and ``checks`` are ``None`` when no trial finished;
-    ``cramer_rao_batch`` when batch smoothing did not run.
+    ``cramer_rao_batch`` when batch smoothing did not run, ``cramer_rao_batch_refine``
+    when ``batch_refine`` did not; ``map`` when the world was the map (its figures are
+    the medians over the trials of each run's, see
+    :mod:`graphloc.evaluation.map_accuracy`).
     """
 
     scenario: str
@@ -283,6 +295,8 @@ class ComparisonSummary:
     checks: Checks | None = None
     interrupted: bool = False
     """True when an interrupt stopped the trials before all of them finished."""
+    cramer_rao_batch_refine: CramerRaoStats | None = None
+    map: MapSummary | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """The content of ``results.json`` (``schema_version`` first)."""
@@ -298,6 +312,10 @@ class ComparisonSummary:
         }
         if self.cramer_rao_batch is not None:
             out["cramer_rao_batch"] = self.cramer_rao_batch.to_dict()
+        if self.cramer_rao_batch_refine is not None:
+            out["cramer_rao_batch_refine"] = self.cramer_rao_batch_refine.to_dict()
+        if self.map is not None:
+            out["map"] = self.map.to_dict()
         if self.features is not None:
             out["features"] = self.features.to_dict()
         if self.faults:
@@ -332,11 +350,9 @@ class ComparisonSummary:
             steps=d["steps"],
             distance_m=d["distance_m"],
             estimators={n: EstimatorStats.from_dict(e) for n, e in d["estimators"].items()},
-            cramer_rao_batch=None
-            if crb is None
-            else CramerRaoStats(
-                TrialStats.from_dict(crb["ate_rmse_m"]), TrialStats.from_dict(crb["end_m"])
-            ),
+            cramer_rao_batch=_crb_from_dict(crb),
+            cramer_rao_batch_refine=_crb_from_dict(d.get("cramer_rao_batch_refine")),
+            map=MapSummary.from_dict(d["map"]) if "map" in d else None,
             features=None if feats is None else FeatureStats(**feats),
             faults=tuple(FaultEvent(**ev) for ev in d.get("faults", ())),
             paper=d.get("paper"),

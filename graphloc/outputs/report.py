@@ -31,6 +31,9 @@ _LABELS = {
     "fixed_lag": "fixed-lag smoother",
     "isam2_online": "iSAM2 (online)",
     "fixed_lag_online": "fixed-lag (online)",
+    "isam2_refine": "iSAM2, map refined",
+    "batch_refine": "batch, map refined",
+    "fixed_lag_refine": "fixed-lag, map refined",
 }
 
 _CHECKS = {
@@ -167,6 +170,35 @@ def _end_error_section(s: ComparisonSummary) -> list[str]:
     return lines + _md_table(["estimator", "εx [m]", "paper εx [m]", "εy [m]", "εθ [deg]"], rows)
 
 
+def _map_section(s: ComparisonSummary) -> list[str]:
+    """The given and the refined maps against the as-built world (when it differs)."""
+    m = s.map
+    if m is None:
+        return []
+    lines = [
+        "",
+        "## The map against the as-built world",
+        "",
+        f"Over the {m.walls_seen} of {m.walls} map walls seen from at least 5 stops (median "
+        "over the trials): normal error, the larger distance between the true and the "
+        "map's line at the true wall's two ends, in metres; angle error in degrees.",
+        "",
+    ]
+    rows = [
+        [
+            label,
+            _num(e.normal_m.median, 4),
+            _num(e.normal_m.p95, 4),
+            _num(e.angle_deg.median, 2),
+            _num(e.angle_deg.p95, 2),
+        ]
+        for label, e in [("given map", m.given_error)]
+        + [(_label(n), e) for n, e in m.refined_error.items()]
+    ]
+    header = ["map", "normal median", "normal p95", "angle median", "angle p95"]
+    return lines + _md_table(header, rows)
+
+
 def _accuracy_section(s: ComparisonSummary) -> list[str]:
     lines = [
         "",
@@ -181,9 +213,10 @@ def _accuracy_section(s: ComparisonSummary) -> list[str]:
         for name, e in s.estimators.items()
     ]
     crb = s.cramer_rao_batch
-    if crb is not None:
-        cells = [*_stats_cells(crb.end_m, 3), *_stats_cells(crb.ate_rmse_m, 4)]
-        rows.append(["Cramér–Rao bound (batch)", *cells])
+    for label, bound in (("batch", crb), ("batch_refine", s.cramer_rao_batch_refine)):
+        if bound is not None:
+            cells = [*_stats_cells(bound.end_m, 3), *_stats_cells(bound.ate_rmse_m, 4)]
+            rows.append([f"Cramér–Rao bound ({label})", *cells])
     lines += _md_table(
         ["estimator", "end median", "end mean", "end p95", "ATE median", "ATE mean", "ATE p95"],
         rows,
@@ -296,6 +329,7 @@ def _claims_section(s: ComparisonSummary) -> list[str]:
 _SECTIONS: tuple[Callable[[ComparisonSummary], list[str]], ...] = (
     _report_head,
     _end_error_section,
+    _map_section,
     _accuracy_section,
     _consistency_section,
     _time_section,
