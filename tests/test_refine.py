@@ -167,3 +167,20 @@ def test_the_refining_bound_counts_the_map_prior(office_asbuilt):
     assert np.all(tr(refined) >= tr(known) - 1e-12)
     tighter = dataclasses.replace(sc.estimators, map_sigma_alpha_deg=0.05, map_sigma_rho_m=0.003)
     assert np.mean(tr(cramer_rao_bound_refine(sc.world_map, tighter, *args))) < np.mean(tr(refined))
+
+
+def test_ekf_refine_with_a_map_known_to_a_micrometre_is_the_ekf(office_asbuilt):
+    sim = simulate(office_asbuilt.with_overrides(world=WorldConfig()), seed=2)
+    tight = EstimatorsConfig(map_sigma_alpha_deg=1e-4, map_sigma_rho_m=1e-6)
+    ekf = localize_many(sim, ["ekf"])["ekf"]
+    slam = localize_many(sim, ["ekf_refine"], config=tight)["ekf_refine"]
+    np.testing.assert_allclose(slam.poses[:, :2], ekf.poses[:, :2], atol=1e-4)
+
+
+def test_ekf_refine_learns_the_walls_it_sees(office_asbuilt):
+    loc = localize_many(simulate(office_asbuilt, seed=4), ["ekf_refine"])["ekf_refine"]
+    seen = loc.map_sightings > 0
+    assert seen.any() and not seen.all()
+    prior_var = 0.03**2
+    assert np.all(loc.map_line_covariances[seen, 1, 1] < prior_var)
+    assert np.all(loc.map_line_covariances[~seen, 1, 1] == pytest.approx(prior_var))

@@ -14,6 +14,7 @@ from graphloc.estimators.base import StepEstimate as StepEstimate
 from graphloc.estimators.base import Trajectory as Trajectory
 from graphloc.estimators.batch import BatchEstimator as BatchEstimator
 from graphloc.estimators.ekf import EkfEstimator as EkfEstimator
+from graphloc.estimators.ekf_refine import EkfRefineEstimator as EkfRefineEstimator
 from graphloc.estimators.fixed_lag import FixedLagEstimator as FixedLagEstimator
 from graphloc.estimators.isam2 import Isam2Estimator as Isam2Estimator
 from graphloc.estimators.odometry import OdometryEstimator as OdometryEstimator
@@ -28,6 +29,7 @@ __all__ = [
     "BatchEstimator",
     "BatchRefineEstimator",
     "EkfEstimator",
+    "EkfRefineEstimator",
     "Estimator",
     "FixedLagEstimator",
     "FixedLagRefineEstimator",
@@ -48,6 +50,7 @@ _REGISTRY: dict[str, type[Estimator]] = {
         Isam2Estimator,
         BatchEstimator,
         FixedLagEstimator,
+        EkfRefineEstimator,
         Isam2RefineEstimator,
         BatchRefineEstimator,
         FixedLagRefineEstimator,

@@ -197,7 +197,8 @@ class Trajectory:
         ``(n_walls, 2, 2)`` marginal covariance of each wall's ``[α_rad, ρ_m]`` (the prior
         for walls never seen), for the estimators that refine the map; ``None`` otherwise.
     map_sightings
-        ``(n_walls,)`` number of steps that measured each wall, for the estimators that
+        ``(n_walls,)`` number of steps that measured each wall (directly or at one of its
+        corners), for the estimators that
         refine the map; ``None`` otherwise.
     """
 

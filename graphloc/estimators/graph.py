@@ -128,7 +128,8 @@ class StepGraphBuilder:
         self.generation: dict[int, int] = {}
         self.line_covariances = line_covariances
         self.corners_on_lines = corners_on_lines
-        #: Number of steps whose wall measurements touched each wall (uncertain map).
+        #: Number of steps that measured each wall, directly or at one of its corners
+        #: (uncertain map).
         self.sightings = np.zeros(len(world_map.walls), dtype=int)
 
     def refined_lines(self, values: gtsam.Values) -> np.ndarray | None:
@@ -279,13 +280,17 @@ class StepGraphBuilder:
                     lk = self._line_key(int(j), graph, values, new_keys)
                     line_keys.append(lk)
                     graph.add(pose_line_factor(key, lk, zj, self._sonar_noise(cj)))
-                self.sightings[np.unique(np.asarray(wall_idx, dtype=int))] += 1
+                measured = set(np.asarray(wall_idx, dtype=int).tolist())
                 if len(pts) and self.corners_on_lines:
                     corner_idx = association.map_index[~association.is_wall]
                     on_lines = self._corners_on_lines(
                         key, corner_idx, zc, covc, graph, values, new_keys, line_keys
                     )
+                    measured |= set(
+                        self.world_map.corner_walls[corner_idx[on_lines]].ravel().tolist()
+                    )
                     pts, zc, covc = pts[~on_lines], zc[~on_lines], covc[~on_lines]
+                self.sightings[sorted(measured)] += 1
                 if len(pts):
                     graph.add(
                         stacked_line_factor(key, None, None, None, pts, zc, covc, kernel, param)

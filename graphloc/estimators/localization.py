@@ -44,7 +44,7 @@ class Localization:
     map_lines, map_line_covariances, map_sightings
         For an estimator that refines the map: every wall's refined ``[α_rad, ρ_m]``
         ``(n_walls, 2)``, its marginal covariance ``(n_walls, 2, 2)`` and the number of
-        steps that measured it ``(n_walls,)``; ``None`` otherwise.
+        steps that measured it, directly or at a corner ``(n_walls,)``; ``None`` otherwise.
     """
 
     name: str
