@@ -171,7 +171,8 @@ def _add_run(sub: Any) -> None:
         "--estimator",
         default="isam2",
         metavar="NAME",
-        help="odometry, ekf, isam2 (default), batch or fixed_lag",
+        help="odometry, ekf, isam2 (default), batch, fixed_lag, or one that refines the map: "
+        "ekf_refine, isam2_refine, batch_refine, fixed_lag_refine",
     )
     run.add_argument(
         "--seed",
