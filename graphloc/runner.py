@@ -31,6 +31,7 @@ from graphloc.config import EstimatorsConfig
 from graphloc.errors import FieldError, GraphlocError
 from graphloc.estimators.base import Estimator, StepEstimate
 from graphloc.estimators.localization import Localization
+from graphloc.estimators.refine import midpoint_sigmas
 from graphloc.evaluation import metrics
 from graphloc.evaluation.run_summary import RunSummary, summarize_run
 from graphloc.measurements import StepData
@@ -405,10 +406,11 @@ class RunResult:
             files["world_true.toml"] = map_to_toml(self.run.as_built.world)
         loc = self.localizations.get(self.estimator)
         if loc is not None and loc.map_line_covariances is not None:
+            given = self.run.scenario.world_map
             refined, seen = refined_line_map(
-                self.run.scenario.world_map,
+                given,
                 loc.map_lines,
-                loc.map_line_covariances,
+                midpoint_sigmas(given, loc.map_line_covariances),
                 loc.map_sightings > 0,
             )
             files["refined_map.toml"] = map_to_toml(refined, seen=seen)

@@ -19,6 +19,8 @@ from graphloc.estimators.refine import (
     DEFAULT_MAP_SIGMA_RHO_M,
     cramer_rao_bound_refine,
     map_prior_sigmas,
+    midpoint_sigmas,
+    prior_covariances,
 )
 from graphloc.evaluation.map_accuracy import wall_errors
 from graphloc.runner import localize_many, run, simulate
@@ -181,6 +183,20 @@ def test_ekf_refine_learns_the_walls_it_sees(office_asbuilt):
     loc = localize_many(simulate(office_asbuilt, seed=4), ["ekf_refine"])["ekf_refine"]
     seen = loc.map_sightings > 0
     assert seen.any() and not seen.all()
-    prior_var = 0.03**2
-    assert np.all(loc.map_line_covariances[seen, 1, 1] < prior_var)
-    assert np.all(loc.map_line_covariances[~seen, 1, 1] == pytest.approx(prior_var))
+    prior = prior_covariances(
+        office_asbuilt.world_map, map_prior_sigmas(office_asbuilt.world_map, EstimatorsConfig())
+    )
+    cov = loc.map_line_covariances
+    assert np.all(np.linalg.det(cov[seen]) < np.linalg.det(prior[seen]))
+    np.testing.assert_array_equal(cov[~seen], prior[~seen])
+
+
+def test_the_prior_is_sigma_about_the_midpoint_and_round_trips():
+    """A wall turned about its midpoint: ρ of its line moves by (m · midpoint) δα."""
+    from graphloc.world.linemap import LineMap
+
+    wall = LineMap.from_segments("w", [[[10.0, 1.0], [14.0, 1.0]]])  # α = 90°, midpoint x = 12
+    C = prior_covariances(wall, np.array([[0.01, 0.03]]))[0]
+    s = -12.0  # m = [−sin α, cos α] = [−1, 0]
+    np.testing.assert_allclose(C, [[1e-4, s * 1e-4], [s * 1e-4, 0.03**2 + s**2 * 1e-4]])
+    np.testing.assert_allclose(midpoint_sigmas(wall, C[None]), [[0.01, 0.03]])

@@ -32,7 +32,7 @@ from graphloc.config import EstimatorsConfig, SonarConfig
 from graphloc.estimators.base import StepUpdate, Trajectory
 from graphloc.estimators.ekf import EkfEstimator
 from graphloc.estimators.matched import measurement_arrays
-from graphloc.estimators.refine import _prior_covariances, _refining_config, map_prior_sigmas
+from graphloc.estimators.refine import _refining_config, map_prior_sigmas, prior_covariances
 from graphloc.measurements import StepData
 
 __all__ = ["EkfRefineEstimator"]
@@ -46,7 +46,7 @@ class EkfRefineEstimator(EkfEstimator):
 
     def __init__(self, world_map, config: EstimatorsConfig, sonar: SonarConfig | None = None):
         self.prior_sigmas = map_prior_sigmas(world_map, config)
-        self.prior_covariances = _prior_covariances(self.prior_sigmas)
+        self.prior_covariances = prior_covariances(world_map, self.prior_sigmas)
         super().__init__(world_map, _refining_config(config, self.prior_sigmas), sonar)
 
     def _reset(self) -> None:

@@ -7,9 +7,11 @@ sighting of wall ``j`` makes a variable ``L(j) = [α_W, ρ_W]`` with the prior
 each corner measurement a factor on the pose and the lines of **both** walls that make the
 corner (their intersection, ``factors.corner_factors.corner_on_lines_factor``).
 
-**The prior** ``C_j = diag(σ_α², σ_ρ²)``: ``estimators.map_sigma_*`` when set (every wall
-alike), else the map file's ``sigma_alpha_deg`` / ``sigma_rho_m`` (per wall where stated,
-see ``graphloc.world.map_io``), else :data:`DEFAULT_MAP_SIGMA_RHO_M` and
+**The prior.** ``σ_α``, ``σ_ρ`` of each wall, about its midpoint (as the as-built world
+turns and moves it; :func:`prior_covariances` turns them into the ``[α, ρ]`` covariance
+``C_j``, correlated through the midpoint's lever): ``estimators.map_sigma_*`` when set
+(every wall alike), else the map file's ``sigma_alpha_deg`` / ``sigma_rho_m`` (per wall
+where stated, see ``graphloc.world.map_io``), else :data:`DEFAULT_MAP_SIGMA_RHO_M` and
 :data:`DEFAULT_MAP_SIGMA_ALPHA_DEG`. The association gate adds the largest of the walls'
 prior covariances to every innovation (conservative where the walls differ).
 
@@ -41,6 +43,8 @@ __all__ = [
     "Isam2RefineEstimator",
     "cramer_rao_bound_refine",
     "map_prior_sigmas",
+    "midpoint_sigmas",
+    "prior_covariances",
 ]
 
 #: Prior σ of a wall's ρ, metres, when neither the settings nor the map file state it.
@@ -79,7 +83,7 @@ class _RefinesMap:
 
     def __init__(self, world_map, config: EstimatorsConfig, sonar: SonarConfig | None = None):
         self.prior_sigmas = map_prior_sigmas(world_map, config)
-        self.prior_covariances = _prior_covariances(self.prior_sigmas)
+        self.prior_covariances = prior_covariances(world_map, self.prior_sigmas)
         super().__init__(world_map, _refining_config(config, self.prior_sigmas), sonar)
 
     def _reset(self) -> None:
@@ -162,10 +166,37 @@ class FixedLagRefineEstimator(_RefinesMap, FixedLagEstimator):
         super()._forget_old_lines(n)
 
 
-def _prior_covariances(sigmas: np.ndarray) -> np.ndarray:
-    cov = np.zeros((len(sigmas), 2, 2))
-    cov[:, 0, 0], cov[:, 1, 1] = sigmas[:, 0] ** 2, sigmas[:, 1] ** 2
-    return cov
+def _lever_m(world_map) -> np.ndarray:
+    """``(n,)`` ``s = ∂ρ/∂α`` of each wall turned about its midpoint: ``m · midpoint``."""
+    alpha = np.asarray(world_map.lines, dtype=float).reshape(-1, 2)[:, 0]
+    mid = 0.5 * (np.asarray(world_map.starts) + np.asarray(world_map.ends)).reshape(-1, 2)
+    return -np.sin(alpha) * mid[:, 0] + np.cos(alpha) * mid[:, 1]
+
+
+def prior_covariances(world_map, sigmas: np.ndarray) -> np.ndarray:
+    """``(n, 2, 2)`` prior covariance of each wall's ``[α, ρ]`` from its σ about its midpoint.
+
+    A wall known to ``σ_ρ`` along its normal and ``σ_α`` in direction, both at its
+    midpoint (as the as-built world moves it), has ``δρ_line = δρ + s δα`` with the lever
+    ``s = m · midpoint`` (``m = [−sin α, cos α]``): ``C = J diag(σ_α², σ_ρ²) Jᵀ``,
+    ``J = [[1, 0], [s, 1]]``.
+    """
+    s = _lever_m(world_map)
+    J = np.zeros((len(sigmas), 2, 2))
+    J[:, 0, 0], J[:, 1, 0], J[:, 1, 1] = 1.0, s, 1.0
+    D = np.zeros_like(J)
+    D[:, 0, 0], D[:, 1, 1] = sigmas[:, 0] ** 2, sigmas[:, 1] ** 2
+    return J @ D @ J.transpose(0, 2, 1)
+
+
+def midpoint_sigmas(world_map, covariances: np.ndarray) -> np.ndarray:
+    """``(n, 2)`` ``[σ_α_rad, σ_ρ_m]`` about each wall's midpoint from ``[α, ρ]`` covariances
+    (the inverse of :func:`prior_covariances`, for the map file)."""
+    s = _lever_m(world_map)
+    Ji = np.zeros((len(s), 2, 2))
+    Ji[:, 0, 0], Ji[:, 1, 0], Ji[:, 1, 1] = 1.0, -s, 1.0
+    C = Ji @ np.asarray(covariances) @ Ji.transpose(0, 2, 1)
+    return np.sqrt(np.stack([C[:, 0, 0], C[:, 1, 1]], axis=1))
 
 
 def cramer_rao_bound_refine(
@@ -196,5 +227,5 @@ def cramer_rao_bound_refine(
         poses_true,
         cov0,
         sonar,
-        line_covariances=_prior_covariances(sigmas),
+        line_covariances=prior_covariances(world_map, sigmas),
     )

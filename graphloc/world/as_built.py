@@ -209,13 +209,14 @@ def rejoined(
 
 
 def refined_line_map(
-    world_map: LineMap, lines: np.ndarray, covariances: np.ndarray, seen: np.ndarray
+    world_map: LineMap, lines: np.ndarray, sigmas: np.ndarray, seen: np.ndarray
 ) -> tuple[LineMap, np.ndarray]:
     """The map with every seen wall on its refined line (for ``refined_map.toml``).
 
     Each seen wall's endpoints are the map's projected onto its refined line ``[α, ρ]``,
     then joined endpoints moved to the joints of the refined walls; its ``line_sigma`` is
-    the marginal σ. Unseen walls stay as given (their stated σ, if any).
+    ``sigmas`` (``(n, 2)`` ``[σ_α_rad, σ_ρ_m]``, the marginal σ about the wall's midpoint).
+    Unseen walls stay as given (their stated σ, if any).
 
     Returns
     -------
@@ -239,8 +240,7 @@ def refined_line_map(
         moved[same] = given_pts[same]
     given = world_map.line_sigma
     sigma = np.full((len(seen), 2), np.nan) if given is None else np.array(given, dtype=float)
-    sd = np.sqrt(np.stack([covariances[:, 0, 0], covariances[:, 1, 1]], 1))
-    sigma[seen] = sd[seen]
+    sigma[seen] = np.asarray(sigmas, dtype=float)[seen]
     out = LineMap.from_segments(
         world_map.name,
         np.stack([starts, ends], 1),
