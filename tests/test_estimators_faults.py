@@ -178,7 +178,9 @@ def test_create_takes_map_config_and_sonar_in_that_order_with_defaults():
     assert (est.lag, est.sonar, est.world_map) == (7.0, sonar, world)
     default = estimators.create("ekf", world)
     assert (default.config, default.sonar) == (EstimatorsConfig(), SonarConfig())
-    assert set(NAMES) == {"odometry", "ekf", "isam2", "batch", "fixed_lag"}
+    assert set(NAMES) == {"odometry", "ekf", "isam2", "batch", "fixed_lag"} | {
+        f"{n}_refine" for n in ("ekf", "isam2", "batch", "fixed_lag")
+    }
 
 
 def test_create_refuses_arguments_of_the_wrong_type_naming_them():

@@ -173,9 +173,11 @@ class StepGraphBuilder:
         values: gtsam.Values,
         new_keys: list,
         line_keys: list,
+        measured: set,
     ) -> np.ndarray:
-        """Corner measurements as factors on the pose and both walls' lines; the mask of
-        those so placed (a corner of nearly parallel walls stays a known point)."""
+        """Corner measurements as factors on the pose and both walls' lines (their walls
+        join ``measured``); the mask of those so placed (a corner of nearly parallel walls
+        stays a known point)."""
         placed = np.zeros(len(corner_idx), dtype=bool)
         for k, c in enumerate(corner_idx):
             i, j = (int(w) for w in self.world_map.corner_walls[c])
@@ -185,6 +187,7 @@ class StepGraphBuilder:
             ki = self._line_key(i, graph, values, new_keys)
             kj = self._line_key(j, graph, values, new_keys)
             line_keys += [ki, kj]
+            measured |= {i, j}
             graph.add(corner_on_lines_factor(key, ki, kj, zc[k], self._sonar_noise(covc[k])))
             placed[k] = True
         return placed
@@ -284,10 +287,7 @@ class StepGraphBuilder:
                 if len(pts) and self.corners_on_lines:
                     corner_idx = association.map_index[~association.is_wall]
                     on_lines = self._corners_on_lines(
-                        key, corner_idx, zc, covc, graph, values, new_keys, line_keys
-                    )
-                    measured |= set(
-                        self.world_map.corner_walls[corner_idx[on_lines]].ravel().tolist()
+                        key, corner_idx, zc, covc, graph, values, new_keys, line_keys, measured
                     )
                     pts, zc, covc = pts[~on_lines], zc[~on_lines], covc[~on_lines]
                 self.sightings[sorted(measured)] += 1
