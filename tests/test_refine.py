@@ -174,7 +174,7 @@ def test_the_refining_bound_counts_the_map_prior(office_asbuilt):
 def test_ekf_refine_with_a_map_known_to_a_micrometre_is_the_ekf(office_asbuilt):
     sim = simulate(office_asbuilt.with_overrides(world=WorldConfig()), seed=2)
     tight = EstimatorsConfig(map_sigma_alpha_deg=1e-4, map_sigma_rho_m=1e-6)
-    ekf = localize_many(sim, ["ekf"])["ekf"]
+    ekf = localize_many(sim, ["ekf"], config=EstimatorsConfig())["ekf"]
     slam = localize_many(sim, ["ekf_refine"], config=tight)["ekf_refine"]
     np.testing.assert_allclose(slam.poses[:, :2], ekf.poses[:, :2], atol=1e-4)
 
