@@ -42,7 +42,6 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
-import math
 import os
 import sys
 import threading
@@ -53,8 +52,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
-import numpy as np
-
 from graphloc.atomic import (
     deferred_signals,
     ensure_writable_dir,
@@ -64,23 +61,14 @@ from graphloc.atomic import (
 )
 from graphloc.errors import GraphlocError
 from graphloc.estimators import ESTIMATOR_NAMES, check_name
-from graphloc.evaluation import metrics
 from graphloc.evaluation.aggregation import aggregate
 from graphloc.evaluation.comparison_results import ComparisonSummary
-from graphloc.evaluation.global_localization import GlobalSummary, global_record, wrong_steps
-from graphloc.evaluation.run_summary import (
-    FeatureStatistics,
-    OdometryCalibration,
-    TrajectoryAccuracy,
-    calibration_truth,
-    round_significant,
-)
 from graphloc.outputs.figures import comparison_figures
 from graphloc.outputs.report import markdown_report
 from graphloc.outputs.run_folder import dumps_json, scenario_config
 from graphloc.outputs.trial_store import TrialStore
-from graphloc.runner import localize, localize_many, resolve_scenario, simulate
-from graphloc.world.scenario import paper_model
+from graphloc.runner import resolve_scenario
+from graphloc.trial import comparison_names, run_trial
 
 if TYPE_CHECKING:
     from graphloc.world.linemap import LineMap
@@ -93,6 +81,7 @@ __all__ = [
     "WrittenComparison",
     "compare",
     "compare_scenario",
+    "comparison_names",
     "run_trial",
 ]
 
@@ -106,135 +95,6 @@ COMPARISON_FILES = (
     "error_vs_step.png",
     "nees_vs_step.png",
 )
-
-_ONLINE = ("isam2", "fixed_lag")
-_PRIMARY = "isam2"
-#: The EKF with the paper's model (walls only, eq. 7, world-frame equations), in Table 1.
-PAPER_ROW = "ekf_paper"
-
-
-def _r(x: float, digits: int = 8) -> float | None:
-    # The comparison's records keep 8 significant digits (a run's outputs keep 10).
-    return round_significant(x, digits)
-
-
-def run_trial(
-    scenario: Scenario,
-    trial: int,
-    seed: int,
-    names: Sequence[str] = ESTIMATOR_NAMES,
-    keep_paths: bool = False,
-) -> dict[str, Any]:
-    """Simulate one run and score every estimator on it; a JSON-ready record.
-
-    Parameters
-    ----------
-    scenario
-        The scenario.
-    trial
-        The trial's index (for the record).
-    seed
-        The run's seed.
-    names
-        The estimators.
-    keep_paths
-        Include the trajectories and position covariances (for the path figures).
-    """
-    run = simulate(scenario, seed)
-    truth = np.asarray(run.poses_true, dtype=float).reshape(-1, 3)
-    runs = localize_many(run, list(names), primary=_PRIMARY if _PRIMARY in names else None)
-    record: dict[str, Any] = {"trial": trial, "seed": seed, "steps": len(run.steps)}
-    record["distance_m"] = _r(float(np.sum(np.hypot(*np.diff(truth[:, :2], axis=0).T))))
-    ests: dict[str, Any] = {}
-    c_true = calibration_truth(scenario.odometry)
-    for name, r in runs.items():
-        variants = [(name, r.poses, r.covariances)]
-        if name in _ONLINE and not np.array_equal(r.poses, r.online_poses):
-            variants.append((f"{name}_online", r.online_poses, r.online_covariances))
-        for key, poses, covs in variants:
-            block = _estimator_block(r, poses, covs, truth)
-            if r.calibration is not None and key == name:
-                block["odometry_calibration"] = OdometryCalibration.of(
-                    r.calibration, r.calibration_covariance, c_true
-                ).to_dict()
-            if r.global_start is not None and key == name:
-                g = GlobalSummary.of(r.global_start, r.online_poses, truth)
-                block["global"] = global_record(g, wrong_steps(r.online_poses, truth))
-            ests[key] = block
-    record["estimators"] = _with_paper_row(scenario, seed, ests, truth) if "ekf" in names else ests
-    if "batch" in names:
-        record["cramer_rao_batch"] = _cramer_rao_record(scenario, run, truth)
-    if run.faults:
-        record["faults"] = [
-            {"step": ev.step, "end_step": ev.end_step, "kind": ev.kind, "detail": ev.detail}
-            for ev in run.faults
-        ]
-    record["features"] = FeatureStatistics.of(
-        run.steps, runs.get(_PRIMARY) or next(iter(runs.values()))
-    ).to_dict()
-    if keep_paths:
-        record["paths"] = {
-            "truth": truth.round(6).tolist(),
-            **{
-                name: {
-                    "poses": r.poses.round(6).tolist(),
-                    "covariances": r.covariances.round(12).tolist(),
-                }
-                for name, r in runs.items()
-            },
-        }
-    return record
-
-
-def _estimator_block(r: Any, poses: np.ndarray, covs: np.ndarray, truth: np.ndarray) -> dict:
-    """One estimator's figures in a trial's record."""
-    block = TrajectoryAccuracy.of(poses, covs, truth).to_dict()
-    block["position_error_m"] = [_r(v, 6) for v in metrics.position_errors(poses, truth)]
-    block["nees"] = [_r(v, 6) for v in metrics.nees(poses, covs, truth)]
-    t = metrics.timing_stats(r.step_s)
-    block["step_ms"] = {"median": _r(t.median_ms, 4), "p99": _r(t.p99_ms, 4)}
-    block["finish_ms"] = _r(r.finish_s * 1e3, 4)
-    if r.kidnap_steps:
-        block["kidnap_steps"] = list(r.kidnap_steps)
-    return block
-
-
-def _with_paper_row(
-    scenario: Scenario, seed: int, ests: dict[str, Any], truth: np.ndarray
-) -> dict[str, Any]:
-    """The estimators' figures with the paper's model of the EKF after ``ekf`` (Table 1).
-
-    On a scenario with ``preset = "paper"`` its ``ekf`` is that row (renamed). Otherwise
-    the same seed is simulated with the paper's model (the eq. 7 classifier changes the
-    features' kinds, not the draws: the same stops, odometry and sweeps) and its EKF
-    (walls only, world-frame equations) scored against the same truth.
-    """
-    if scenario.estimators.preset == "paper":
-        return {PAPER_ROW if k == "ekf" else k: v for k, v in ests.items()}
-    run = simulate(paper_model(scenario), seed)
-    r = localize(run, "ekf")
-    out: dict[str, Any] = {}
-    for key, block in ests.items():
-        out[key] = block
-        if key == "ekf":
-            out[PAPER_ROW] = _estimator_block(r, r.poses, r.covariances, truth)
-    return out
-
-
-def _cramer_rao_record(scenario: Scenario, run: Any, truth: np.ndarray) -> dict[str, float | None]:
-    """The batch CRB of one run: predicted position RMSE over all poses and at the end, m."""
-    from graphloc.estimators.batch import cramer_rao_bound
-
-    P = cramer_rao_bound(
-        scenario.world_map,
-        scenario.estimators,
-        run.steps,
-        truth,
-        scenario.estimators.initial_covariance,
-        scenario.sonar,
-    )
-    tr = np.trace(P[:, :2, :2], axis1=1, axis2=2)  # rotation-invariant: body = world
-    return {"ate_rmse_m": _r(math.sqrt(float(np.mean(tr)))), "end_m": _r(math.sqrt(tr[-1]))}
 
 
 class TrialSink(Protocol):
@@ -514,7 +374,7 @@ def compare(
     sc = resolve_scenario(scenario)
     first = int(sc.seed if seed is None else seed)
     client = _connect(scheduler) if scheduler else None  # fail before the store is touched
-    names = tuple(ESTIMATOR_NAMES) + tuple(
+    names = comparison_names(sc) + tuple(
         check_name(n, field="--with-mcl") for n in extra_estimators
     )
     cfg = scenario_config(sc, estimators=list(names), first_seed=first)

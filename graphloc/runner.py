@@ -8,10 +8,8 @@ beside it, records the run for the Rerun viewer, and computes its figures. Nothi
 writes a file: :meth:`RunResult.write` writes the run folder
 (:mod:`graphloc.outputs.run_folder`).
 
-The estimators start from :attr:`SimulatedRun.initial_pose`, the true start perturbed by
-a draw from their own prior, so that their start is as uncertain as they are told. The
-runner, not the estimators, times each ``step`` call and sends what it returns to the
-logger.
+The estimators start from :attr:`SimulatedRun.initial_pose` (the truth perturbed by their
+own prior); the runner, not the estimators, times each ``step`` and logs what it returns.
 """
 
 from __future__ import annotations
@@ -33,6 +31,7 @@ from graphloc.estimators.base import Estimator, StepEstimate
 from graphloc.estimators.localization import Localization
 from graphloc.estimators.mcl import MclEstimator
 from graphloc.estimators.multi_hypothesis import GlobalLocalizer
+from graphloc.estimators.refine import midpoint_sigmas
 from graphloc.evaluation import metrics
 from graphloc.evaluation.run_summary import RunSummary, summarize_run
 from graphloc.measurements import StepData
@@ -42,6 +41,8 @@ from graphloc.outputs.run_folder import write_run_folder
 from graphloc.sensing.log_steps import LoggedRun, build_run
 from graphloc.sensing.run_log import RunLog, read_run_log
 from graphloc.sensing.simulation import SimulatedRun, simulate_run
+from graphloc.world.as_built import refined_line_map
+from graphloc.world.map_io import map_to_toml
 from graphloc.world.scenario import (
     Scenario,
     bundled_datasets_dir,
@@ -147,12 +148,10 @@ def _solver_guard(
 ):
     """Call an estimator; a graph GTSAM cannot solve becomes the project's error.
 
-    GTSAM raises ``RuntimeError`` ("Indeterminate linear system") when the graph is too
-    poorly conditioned to solve, e.g. with a start prior of metres against odometry of
-    millimetres: a consequence of the settings, so the user is told which, not shown a
-    solver failure. The estimators' own refusals (a state gone non-finite, a covariance
-    no longer positive definite) name their field; here they gain the scenario's file.
-    Both come out as ``file: estimators.<name>: ...``.
+    GTSAM raises ``RuntimeError`` ("Indeterminate linear system") on a graph too poorly
+    conditioned to solve (a start prior of metres against odometry of millimetres): the
+    user is told which settings, not shown a solver failure. The estimators' own refusals
+    name their field and gain the scenario's file: ``file: estimators.<name>: ...``.
     """
     try:
         return call(*args)
@@ -194,6 +193,7 @@ class _Track:
     def localization(self, name: str, trajectory: Any, finish_s: float) -> Localization:
         n = len(self.poses)
         counts = np.asarray(self.counts, dtype=int).reshape(n, 3)
+        refined = getattr(trajectory, "map_line_covariances", None) is not None
         return Localization(
             name=name,
             online_poses=np.asarray(self.poses).reshape(n, 3),
@@ -209,6 +209,10 @@ class _Track:
             kidnap_steps=tuple(getattr(trajectory, "kidnap_steps", ())),
             calibration=getattr(trajectory, "calibration", None),
             calibration_covariance=getattr(trajectory, "calibration_covariance", None),
+            # Only the refining estimators say how well they know the lines.
+            map_lines=trajectory.map_lines if refined else None,
+            map_line_covariances=getattr(trajectory, "map_line_covariances", None),
+            map_sightings=getattr(trajectory, "map_sightings", None),
         )
 
 
@@ -416,7 +420,28 @@ class RunResult:
             estimator=self.estimator,
             recording=self.recording,
             timing=timing,
+            extra_files=self.map_files,
         )
+
+    @property
+    def map_files(self) -> dict[str, str]:
+        """The map files of the run folder, by name: ``world_true.toml`` (the true world,
+        when it differs from the map) and ``refined_map.toml`` (the map the estimator
+        refined, for a refining estimator)."""
+        files: dict[str, str] = {}
+        if getattr(self.run, "as_built", None) is not None:
+            files["world_true.toml"] = map_to_toml(self.run.as_built.world)
+        loc = self.localizations.get(self.estimator)
+        if loc is not None and loc.map_line_covariances is not None:
+            given = self.run.scenario.world_map
+            refined, seen = refined_line_map(
+                given,
+                loc.map_lines,
+                midpoint_sigmas(given, loc.map_line_covariances),
+                loc.map_sightings > 0,
+            )
+            files["refined_map.toml"] = map_to_toml(refined, seen=seen)
+        return files
 
 
 def _record_run(

@@ -34,7 +34,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("graphloc.estimators",),
     ("graphloc.evaluation",),
     ("graphloc.outputs",),
-    ("graphloc.runner", "graphloc.comparison", "graphloc.bench"),
+    ("graphloc.runner", "graphloc.trial", "graphloc.comparison", "graphloc.bench"),
     ("graphloc.cli", "graphloc"),
 )
 

@@ -195,11 +195,11 @@ def test_not_a_dxf(tmp_path, capsys):
 
 def test_map_file_sigma_keys_are_checked(tmp_path):
     path = tmp_path / "m.toml"
+    # One of the two alone states that one (a wall may state the other).
     path.write_text("sigma_rho_m = 0.01\n[[walls]]\nstart = [0.0, 0.0]\nend = [1.0, 0.0]\n")
-    with pytest.raises(GraphlocError, match=r"sigma_alpha_deg: .*both be 0 \(exact walls\)"):
-        load_map(path)
+    assert load_map_uncertainty(path) == (0.01, 0.0)
     path.write_text("sigma_rho_m = -1.0\n[[walls]]\nstart = [0.0, 0.0]\nend = [1.0, 0.0]\n")
-    with pytest.raises(GraphlocError, match="sigma_rho_m: must be a finite number >= 0"):
+    with pytest.raises(GraphlocError, match=r"sigma_rho_m: must be a number in \[1e-06, 100\]"):
         load_map(path)
 
 

@@ -1,5 +1,6 @@
 """Localizers over one measurement model: dead reckoning, the paper's EKF, iSAM2, batch
-smoothing and fixed-lag smoothing, behind one interface (:class:`Estimator`).
+smoothing and fixed-lag smoothing, behind one interface (:class:`Estimator`), and the
+smoothers that refine the map (``*_refine``, :mod:`graphloc.estimators.refine`).
 
 ``create(name, world_map, config, sonar)`` builds one by name.
 """
@@ -13,20 +14,29 @@ from graphloc.estimators.base import StepEstimate as StepEstimate
 from graphloc.estimators.base import Trajectory as Trajectory
 from graphloc.estimators.batch import BatchEstimator as BatchEstimator
 from graphloc.estimators.ekf import EkfEstimator as EkfEstimator
+from graphloc.estimators.ekf_refine import EkfRefineEstimator as EkfRefineEstimator
 from graphloc.estimators.fixed_lag import FixedLagEstimator as FixedLagEstimator
 from graphloc.estimators.isam2 import Isam2Estimator as Isam2Estimator
 from graphloc.estimators.mcl import MclEstimator
 from graphloc.estimators.odometry import OdometryEstimator as OdometryEstimator
+from graphloc.estimators.refine import BatchRefineEstimator as BatchRefineEstimator
+from graphloc.estimators.refine import FixedLagRefineEstimator as FixedLagRefineEstimator
+from graphloc.estimators.refine import Isam2RefineEstimator as Isam2RefineEstimator
 from graphloc.world.linemap import LineMap
 
 __all__ = [
     "ESTIMATOR_NAMES",
     "EXTRA_ESTIMATOR_NAMES",
+    "REFINING_NAMES",
     "BatchEstimator",
+    "BatchRefineEstimator",
     "EkfEstimator",
+    "EkfRefineEstimator",
     "Estimator",
     "FixedLagEstimator",
+    "FixedLagRefineEstimator",
     "Isam2Estimator",
+    "Isam2RefineEstimator",
     "MclEstimator",
     "OdometryEstimator",
     "StepEstimate",
@@ -43,6 +53,10 @@ _REGISTRY: dict[str, type[Estimator]] = {
         Isam2Estimator,
         BatchEstimator,
         FixedLagEstimator,
+        EkfRefineEstimator,
+        Isam2RefineEstimator,
+        BatchRefineEstimator,
+        FixedLagRefineEstimator,
     )
 }
 
@@ -51,6 +65,10 @@ ESTIMATOR_NAMES: tuple[str, ...] = tuple(_REGISTRY)
 #: Estimators run only when named: the particle-filter baseline on the raw sweep.
 EXTRA_ESTIMATOR_NAMES: tuple[str, ...] = (MclEstimator.name,)
 _REGISTRY[MclEstimator.name] = MclEstimator
+#: The estimators that refine the map (walls as variables, the map as their prior).
+REFINING_NAMES: tuple[str, ...] = tuple(
+    n for n, cls in _REGISTRY.items() if getattr(cls, "refines_map", False)
+)
 
 
 def check_name(name: str, field: str = "estimators.name") -> str:

@@ -204,6 +204,13 @@ class Trajectory:
         ``(3,)`` the estimate of the odometry's scale errors ``c = [e_R, e_L, e_b]`` and
         its ``(3, 3)`` covariance when they were states (``calibrate_odometry``), at the
         end of the run (smoothed for the smoothers); ``None`` otherwise.
+    map_line_covariances
+        ``(n_walls, 2, 2)`` marginal covariance of each wall's ``[α_rad, ρ_m]`` (the prior
+        for walls never seen), for the estimators that refine the map; ``None`` otherwise.
+    map_sightings
+        ``(n_walls,)`` number of steps that measured each wall (directly or at one of its
+        corners), for the estimators that
+        refine the map; ``None`` otherwise.
     """
 
     name: str
@@ -214,6 +221,8 @@ class Trajectory:
     map_lines: np.ndarray | None = None
     calibration: np.ndarray | None = None
     calibration_covariance: np.ndarray | None = None
+    map_line_covariances: np.ndarray | None = None
+    map_sightings: np.ndarray | None = None
 
 
 def _pose_array(pose_world: ArrayLike, estimator: str) -> np.ndarray:

@@ -71,6 +71,10 @@ class Localization:
         state (``calibrate_odometry``); ``None`` otherwise.
     global_start
         For a run whose start was unknown, how the pose was found; ``None`` otherwise.
+    map_lines, map_line_covariances, map_sightings
+        For an estimator that refines the map: every wall's refined ``[α_rad, ρ_m]``
+        ``(n_walls, 2)``, its marginal covariance ``(n_walls, 2, 2)`` and the number of
+        steps that measured it, directly or at a corner ``(n_walls,)``; ``None`` otherwise.
     """
 
     name: str
@@ -88,6 +92,9 @@ class Localization:
     calibration: np.ndarray | None = None
     calibration_covariance: np.ndarray | None = None
     global_start: GlobalStart | None = None
+    map_lines: np.ndarray | None = None
+    map_line_covariances: np.ndarray | None = None
+    map_sightings: np.ndarray | None = None
 
     @property
     def smoothed(self) -> bool:

@@ -151,6 +151,9 @@ def scenario_config(scenario: Any, **settings: Any) -> dict[str, Any]:
     start = getattr(scenario, "start", None)
     if start is not None and start != type(start)():  # the default start leaves no trace
         cfg["start"] = config_to_dict(start)
+    world = getattr(scenario, "world", None)
+    if world is not None and world.active:  # absent when the world is the map, as before
+        cfg["world"] = config_to_dict(world)
     cfg["run"] = settings
     return cfg
 
@@ -190,6 +193,7 @@ def write_run_folder(
     estimator: str,
     recording: bytes | None,
     timing: bool,
+    extra_files: Mapping[str, str] | None = None,
 ) -> dict[str, Path]:
     """Write the run folder: recording, TUM files, summaries, timings, settings.
 
@@ -209,6 +213,8 @@ def write_run_folder(
         The Rerun recording's bytes, written as ``run.rrd``; ``None``: no recording.
     timing
         Put per-step times into ``summary.json`` (they always go to ``timing.json``).
+    extra_files
+        More text files to write, by file name (``world_true.toml``, ``refined_map.toml``).
 
     Returns
     -------
@@ -227,7 +233,9 @@ def write_run_folder(
         remove_stale_temporaries(target)
         remove_stale_temporaries(target.resolve().parent, prefix=f"{target.resolve().name}.")
         with staged_folder(target) as stage:
-            names = _write_files(stage, run, localizations, summary, estimator, recording, timing)
+            names = _write_files(
+                stage, run, localizations, summary, estimator, recording, timing, extra_files
+            )
     return {name: target / name for name in names}
 
 
@@ -239,6 +247,7 @@ def _write_files(
     estimator: str,
     recording: bytes | None,
     timing: bool,
+    extra_files: Mapping[str, str] | None = None,
 ) -> list[str]:
     """Write a run's files into ``out``; their names, in the order written."""
     files: dict[str, Path] = {}
@@ -258,4 +267,6 @@ def _write_files(
         run.scenario, estimator=estimator, seed=run.scenario.seed, rerun=recording is not None
     )
     files["config.json"] = write_text(out / "config.json", dumps_json(cfg))
+    for name, text in (extra_files or {}).items():
+        files[name] = write_text(out / name, text)
     return list(files)

@@ -30,7 +30,7 @@ from typing import Any
 from graphloc._version import __version__
 from graphloc.atomic import deferred_signals, write_text
 from graphloc.errors import GraphlocError
-from graphloc.estimators import ESTIMATOR_NAMES
+from graphloc.estimators import ESTIMATOR_NAMES, REFINING_NAMES
 
 __all__ = ["RECORD_SCHEMA", "TrialStore", "append", "check_record", "fingerprint", "load_finished"]
 
@@ -73,7 +73,8 @@ RECORD_SCHEMA: dict[str, Any] = _object(
         "distance_m": _NUMBER,
         "estimators": {
             "type": "object",
-            "required": list(ESTIMATOR_NAMES),
+            # The known-map estimators; the refining ones only run where the map is uncertain.
+            "required": [n for n in ESTIMATOR_NAMES if n not in REFINING_NAMES],
             "additionalProperties": _ESTIMATOR_BLOCK,
         },
         "cramer_rao_batch": _object({"ate_rmse_m": _NUMBER, "end_m": _NUMBER}),

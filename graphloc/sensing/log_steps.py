@@ -38,6 +38,7 @@ from graphloc.measurements import OdometryIncrement, StepData
 from graphloc.sensing.run_log import OdometryRows, Pings, RunLog
 from graphloc.sensing.scan import Scan
 from graphloc.sensing.simulation import SimulatedRun
+from graphloc.world.as_built import WorldConfig
 from graphloc.world.linemap import LineMap
 from graphloc.world.motion import wheel_arc
 
@@ -81,6 +82,8 @@ class LogScenario:
         ``None``: a log has no planned path, odometry model or injected faults.
     start
         What the estimators know of the start: the log's start pose (the default).
+    world
+        The world as the map has it (a log records what was sensed, not how it differs).
     """
 
     name: str
@@ -95,6 +98,7 @@ class LogScenario:
     odometry: Any = None
     faults: Any = None
     start: StartConfig = field(default_factory=StartConfig)
+    world: WorldConfig = field(default_factory=WorldConfig)
 
 
 @dataclass(frozen=True, eq=False)
@@ -123,6 +127,7 @@ class LoggedRun:
     initial_pose: np.ndarray
     initial_covariance: np.ndarray
     faults: tuple = ()
+    as_built: None = None  # a log records what was sensed, not how the world differs
 
     @property
     def distance_m(self) -> float:

@@ -19,6 +19,11 @@ The features' covariances are the estimators' noise model: the simulator's ``[so
 σφ, σr, or the calibration file ``[estimators] sonar_noise`` names
 (:func:`with_noise_model`), while the sweeps keep the
 simulator's own noise.
+When the scenario's
+``[world]`` table makes the true building differ from the map, the true world is drawn
+from a sixth, ``SeedSequence(seed, spawn_key=(5,))``
+(:func:`graphloc.world.as_built.as_built_world`); the sonar senses the true world, the
+estimators get the map.
 
 The streams are independent, so changing the sonar's settings leaves the odometry of a
 seed unchanged, and switching a fault on leaves the clean run's draws untouched. Same
@@ -40,6 +45,7 @@ from factors import corner_covariances_from_polar
 from graphloc.config import SonarConfig
 from graphloc.measurements import Feature, FeatureKind, StepData
 from graphloc.sensing.faults import FaultEvent, apply_faults
+from graphloc.world.as_built import AsBuiltWorld, as_built_world
 from graphloc.world.linemap import LineMap
 from graphloc.world.motion import plan_stops, simulate_odometry
 from graphloc.world.scenario import Scenario
@@ -128,6 +134,9 @@ class SimulatedRun:
         first pose perturbed by a draw from their prior (:func:`initial_estimate`).
     faults
         The faults injected by the scenario's ``[faults]`` table, in step order.
+    as_built
+        The true world when the scenario's ``[world]`` table makes it differ from the map
+        (``None``: the world is the map).
     """
 
     scenario: Scenario
@@ -135,6 +144,12 @@ class SimulatedRun:
     poses_true: np.ndarray
     initial_pose: np.ndarray
     faults: tuple[FaultEvent, ...] = ()
+    as_built: AsBuiltWorld | None = None
+
+    @property
+    def world_true(self) -> LineMap:
+        """The walls the sonar sensed: the true world, or the map when they are the same."""
+        return self.scenario.world_map if self.as_built is None else self.as_built.world
 
     @property
     def initial_covariance(self) -> np.ndarray:
@@ -242,19 +257,19 @@ def simulate_run(
     if scenario.sonar.surface_offset_sigma_m > 0 or scenario.sonar.surface_ar_sigma_m > 0:
         surface_rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(4,)))
         surface = SurfaceErrors(len(scenario.world_map.walls), scenario.sonar, surface_rng)
+    as_built = None
+    if scenario.world.active:
+        as_built = as_built_world(scenario.world_map, scenario.world, scenario.path, seed)
+    world = scenario.world_map if as_built is None else as_built.world
     steps = []
     for i, pose in enumerate(poses):
         if scenario.path.continuous:
             scan, features = _sense_moving(scenario, poses, odometry, i, sonar_rng)
         elif surface is None:
-            scan, features = sense(scenario.world_map, pose, scenario.sonar, sonar_rng)
+            scan, features = sense(world, pose, scenario.sonar, sonar_rng)
         else:
             scan, features = sense(
-                scenario.world_map,
-                pose,
-                scenario.sonar,
-                sonar_rng,
-                wall_offset_m=surface.next_stop(),
+                world, pose, scenario.sonar, sonar_rng, wall_offset_m=surface.next_stop()
             )
         steps.append(
             StepData(
@@ -278,4 +293,4 @@ def simulate_run(
         poses = np.array([s.pose_true for s in faulty])
         poses.setflags(write=False)
     x0 = initial_estimate(poses[0], scenario.estimators.initial_covariance, seed)
-    return SimulatedRun(scenario, faulty, poses, x0, events)
+    return SimulatedRun(scenario, faulty, poses, x0, events, as_built)

@@ -4,7 +4,8 @@ A scenario file (TOML) holds ``name`` (optional, default: the file's stem), ``ma
 map file, relative to the scenario file), ``seed`` (a non-negative integer), an optional
 ``description``, the ``[path]`` table (``waypoints``, ``step_m``, ``laps``) and the
 optional tables ``[sonar]``, ``[odometry]``, ``[estimators]``, ``[faults]`` and
-``[start]`` whose keys override the defaults of :mod:`graphloc.config`.
+``[start]`` whose keys override the defaults of :mod:`graphloc.config`, and ``[world]``
+(:class:`graphloc.world.as_built.WorldConfig`: how the true building differs from the map).
 
 Besides each section's own checks, the loader checks the path against the map: every
 waypoint inside the map's bounding box and no leg (the leg closing a lap included)
@@ -37,6 +38,7 @@ from graphloc.config import (
 )
 from graphloc.config_loader import section_from_table
 from graphloc.errors import FieldError, GraphlocError, shown, toml_type
+from graphloc.world.as_built import WorldConfig
 from graphloc.world.linemap import LineMap
 from graphloc.world.map_io import file_kind, load_map, read_toml
 from graphloc.world.motion import path_legs
@@ -61,6 +63,7 @@ _SECTIONS: dict[str, type] = {
     "estimators": EstimatorsConfig,
     "faults": FaultsConfig,
     "start": StartConfig,
+    "world": WorldConfig,
 }
 _TOP_KEYS = ("name", "description", "map", "seed", *_SECTIONS)
 _BBOX_TOL_M = 1e-9
@@ -95,6 +98,8 @@ class Scenario:
         ``None``: the ``[sonar]`` table's (see :attr:`estimator_noise`).
     start
         What the estimators know of the start pose.
+    world
+        How the true building differs from the map (``[world]``; default: not at all).
     """
 
     name: str
@@ -110,6 +115,7 @@ class Scenario:
     description: str = ""
     sonar_noise: SonarNoise | None = None
     start: StartConfig = dataclasses.field(default_factory=StartConfig)
+    world: WorldConfig = dataclasses.field(default_factory=WorldConfig)
 
     @property
     def estimator_noise(self) -> SonarNoise:
