@@ -24,6 +24,7 @@ import numpy as np
 from factors import wrap_angle
 from graphloc.atomic import write_text
 from graphloc.errors import GraphlocError
+from graphloc.sensing.log_tables import tum_rows
 
 __all__ = ["HEADER", "format_tum", "read_tum", "write_tum"]
 
@@ -101,25 +102,7 @@ def read_tum(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
         raise GraphlocError(f"cannot read the trajectory ({err})", path=p) from None
     times: list[float] = []
     poses: list[tuple[float, float, float]] = []
-    for number, line in enumerate(text.splitlines(), start=1):
-        body = line.split("#", 1)[0].strip()
-        if not body:
-            continue
-        parts = body.replace(",", " ").split()
-        try:
-            values = [float(v) for v in parts]
-        except ValueError:
-            raise GraphlocError(
-                "not a number in a TUM line", path=p, field=f"line {number}"
-            ) from None
-        if len(values) != 8:
-            raise GraphlocError(
-                f"expected 8 values 't x y z qx qy qz qw', got {len(values)}",
-                path=p,
-                field=f"line {number}",
-            )
-        if not all(math.isfinite(v) for v in values):
-            raise GraphlocError("NaN or infinity in a TUM line", path=p, field=f"line {number}")
+    for _, values in tum_rows(text, p, commas=True):
         t, x, y, _z, _qx, _qy, qz, qw = values
         times.append(t)
         poses.append((x, y, float(wrap_angle(2.0 * math.atan2(qz, qw)))))

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import csv
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +39,7 @@ __all__ = [
     "format_truth",
     "read_csv_table",
     "read_truth",
+    "tum_rows",
 ]
 
 #: Units a manifest may declare, and the factor to the internal unit (s, m, rad).
@@ -241,6 +242,37 @@ def format_truth(times_s: np.ndarray, poses_world: np.ndarray) -> str:
     return "\n".join(lines) + "\n"
 
 
+def tum_rows(text: str, path: Path, *, commas: bool = False) -> Iterator[tuple[int, list[float]]]:
+    """The data lines of a TUM file: ``(line number, [t, x, y, z, qx, qy, qz, qw])``.
+
+    Blank lines and ``#`` comments are skipped; ``commas`` also takes ``,`` as a separator.
+
+    Raises
+    ------
+    GraphlocError
+        A line that is not 8 finite numbers, naming the file and the line.
+    """
+    for number, line in enumerate(text.splitlines(), start=1):
+        body = line.split("#", 1)[0].strip()
+        if not body:
+            continue
+        try:
+            values = [float(v) for v in (body.replace(",", " ") if commas else body).split()]
+        except ValueError:
+            raise GraphlocError(
+                "not a number in a TUM line", path=path, field=f"line {number}"
+            ) from None
+        if len(values) != 8:
+            raise GraphlocError(
+                f"expected 8 values 't x y z qx qy qz qw', got {len(values)}",
+                path=path,
+                field=f"line {number}",
+            )
+        if not all(math.isfinite(v) for v in values):
+            raise GraphlocError("NaN or infinity in a TUM line", path=path, field=f"line {number}")
+        yield number, values
+
+
 def read_truth(path: Path, time_factor: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """Read ``truth.tum``: ``(n,)`` times (s) and ``(n, 3)`` poses ``[x_m, y_m, θ_rad]``.
 
@@ -255,24 +287,7 @@ def read_truth(path: Path, time_factor: float = 1.0) -> tuple[np.ndarray, np.nda
         raise GraphlocError(f"cannot read the file ({err})", path=path) from None
     times: list[float] = []
     poses: list[tuple[float, float, float]] = []
-    for number, line in enumerate(text.splitlines(), start=1):
-        body = line.split("#", 1)[0].strip()
-        if not body:
-            continue
-        try:
-            values = [float(v) for v in body.split()]
-        except ValueError:
-            raise GraphlocError(
-                "not a number in a TUM line", path=path, field=f"line {number}"
-            ) from None
-        if len(values) != 8:
-            raise GraphlocError(
-                f"expected 8 values 't x y z qx qy qz qw', got {len(values)}",
-                path=path,
-                field=f"line {number}",
-            )
-        if not all(math.isfinite(v) for v in values):
-            raise GraphlocError("NaN or infinity in a TUM line", path=path, field=f"line {number}")
+    for number, values in tum_rows(text, path):
         t = values[0] * time_factor
         if times and t < times[-1]:
             raise GraphlocError(
