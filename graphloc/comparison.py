@@ -174,17 +174,18 @@ _PARENT_POLL_S = 0.2
 _watching_parent = False
 
 
-def _watch_parent() -> None:
-    """In a worker process: end it as soon as the process that started it is gone.
+def _watch_parent(parent: int) -> None:
+    """In a worker process: end it as soon as the process ``parent`` is gone.
 
     The parent may die of any signal, SIGKILL included, without a word to its workers;
-    a worker then finds itself adopted by another process and exits.
+    a worker then finds itself adopted by another process and exits. The parent's pid
+    comes with the task, not from ``os.getppid()`` at the task's start: a worker whose
+    first task arrives after the parent died would otherwise watch its adopter.
     """
     global _watching_parent
     if _watching_parent:
         return
     _watching_parent = True
-    parent = os.getppid()
 
     def watch() -> None:
         while os.getppid() == parent:
@@ -195,9 +196,14 @@ def _watch_parent() -> None:
 
 
 def _run_trial_in_worker(
-    scenario: Scenario, trial: int, seed: int, names: Sequence[str], keep_paths: bool
+    scenario: Scenario,
+    trial: int,
+    seed: int,
+    names: Sequence[str],
+    keep_paths: bool,
+    parent: int,
 ) -> dict[str, Any]:
-    _watch_parent()
+    _watch_parent(parent)
     return run_trial(scenario, trial, seed, names, keep_paths=keep_paths)
 
 
@@ -219,7 +225,8 @@ def _iter_local(
     par = Parallel(n_jobs=jobs, return_as="generator_unordered")
     try:
         yield from par(
-            delayed(_run_trial_in_worker)(scenario, t, s, names, t == 0) for t, s in todo
+            delayed(_run_trial_in_worker)(scenario, t, s, names, t == 0, os.getpid())
+            for t, s in todo
         )
     finally:
         # loky keeps its workers for later calls; a comparison leaves no process behind.
