@@ -175,8 +175,7 @@ def _cramer_rao_record(
     from graphloc.estimators.batch import cramer_rao_bound
     from graphloc.estimators.refine import cramer_rao_bound_refine
 
-    bound = cramer_rao_bound_refine if refine else cramer_rao_bound
-    P = bound(
+    args = (
         scenario.world_map,
         scenario.estimators,
         run.steps,
@@ -184,5 +183,9 @@ def _cramer_rao_record(
         scenario.estimators.initial_covariance,
         scenario.sonar,
     )
+    if refine:
+        P = cramer_rao_bound_refine(*args)
+    else:  # with calibrate_odometry, c linearized at the run's true scale errors
+        P = cramer_rao_bound(*args, calibration_true=calibration_truth(scenario.odometry))
     tr = np.trace(P[:, :2, :2], axis1=1, axis2=2)  # rotation-invariant: body = world
     return {"ate_rmse_m": _r(math.sqrt(float(np.mean(tr)))), "end_m": _r(math.sqrt(tr[-1]))}

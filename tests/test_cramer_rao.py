@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import gtsam
@@ -13,8 +14,10 @@ from graphloc.comparison import run_trial
 from graphloc.config import EstimatorsConfig, SonarConfig
 from graphloc.estimators.batch import cramer_rao_bound
 from graphloc.evaluation.aggregation import aggregate
+from graphloc.evaluation.run_summary import calibration_truth
 from graphloc.measurements import FeatureKind
 from graphloc.outputs.report import markdown_report
+from graphloc.runner import simulate
 from graphloc.sensing.synthetic import room_map, synthetic_run
 from graphloc.world.scenario import bundled_datasets_dir, load_scenario
 
@@ -95,3 +98,67 @@ def test_compare_reports_the_bound_beside_batch():
     assert 0.0 < crb.median < 0.05
     assert 0.3 * crb.median < batch.median < 3.0 * crb.median
     assert "| Cramér–Rao bound (batch) |" in markdown_report(results)
+
+
+def _bounds_with_and_without_c(odometry: dict) -> tuple[np.ndarray, np.ndarray]:
+    """The bound of a calibrating smoother on a seeded corridor_short run, and the bound of
+    the same graph without ``c`` (odometry factors on the poses, the random error's
+    covariance): ``(with_c, without_c)``, each ``(n, 3, 3)``."""
+    sc = load_scenario(bundled_datasets_dir() / "scenarios" / "corridor_short.toml")
+    sc = sc.with_overrides(odometry=odometry, estimators={"calibrate_odometry": True})
+    run = simulate(sc, sc.seed)
+    truth = np.asarray(run.poses_true)
+    cov0 = sc.estimators.initial_covariance
+    c_true = calibration_truth(sc.odometry)
+    with_c = cramer_rao_bound(
+        sc.world_map, sc.estimators, run.steps, truth, cov0, sc.sonar, calibration_true=c_true
+    )
+    random_only = [
+        s
+        if s.odometry is None
+        else dataclasses.replace(
+            s, odometry=dataclasses.replace(s.odometry, covariance=s.odometry.random_covariance)
+        )
+        for s in run.steps
+    ]
+    plain = dataclasses.replace(sc.estimators, calibrate_odometry=False)
+    without_c = cramer_rao_bound(sc.world_map, plain, random_only, truth, cov0, sc.sonar)
+    return with_c, without_c
+
+
+def _position_variance(P: np.ndarray) -> np.ndarray:
+    return np.trace(P[:, :2, :2], axis1=1, axis2=2)
+
+
+def test_bound_with_calibration_has_more_unknowns():
+    """With c a variable every pose's bound is at least the bound without it."""
+    odometry = {
+        "radius_error_right": 1e-4,
+        "radius_error_left": -1e-4,
+        "wheelbase_error": 3e-4,
+        "calibration_sigma_radius": 1e-4,
+        "calibration_sigma_wheelbase": 1e-3,
+    }
+    with_c, without_c = _bounds_with_and_without_c(odometry)
+    assert np.all(_position_variance(with_c) >= _position_variance(without_c))
+    assert _position_variance(with_c).mean() > _position_variance(without_c).mean()
+
+
+def test_bound_with_calibration_tends_to_the_bound_without_it():
+    r"""Marginalizing ``c`` (prior ``σ² S``) out of ``[[A, B], [Bᵀ, D + S⁻¹/σ²]]`` adds
+    ``σ² G (I + σ² K S)⁻¹ S Gᵀ`` to the poses' bound without ``c`` (``G = A⁻¹B``,
+    ``K = D − BᵀA⁻¹B``): the excess ratio ``r(σ) − 1`` of the mean position variance is
+    ``σ² g (1 + O(σ²‖KS‖))``. ``‖KS‖`` is ``1/σ_post²``, ``σ_post`` what the run itself tells
+    of ``c`` (order 1e-4 on this path), so at ``σ ≤ 1e-6`` the correction is below 1e-3:
+    ``(r(σ) − 1)/σ²`` at ``σ`` and ``σ/10`` agree to 1 %, and the bound tends to the
+    bound without ``c`` as ``σ²``. True c = 0: both graphs are linearized at the same point.
+    """
+    excess = []
+    for sigma in (1e-6, 1e-7):
+        with_c, without_c = _bounds_with_and_without_c(
+            {"calibration_sigma_radius": sigma, "calibration_sigma_wheelbase": 10 * sigma}
+        )
+        r = _position_variance(with_c).mean() / _position_variance(without_c).mean()
+        assert r >= 1.0
+        excess.append((r - 1.0) / sigma**2)
+    np.testing.assert_allclose(excess[1], excess[0], rtol=0.01)

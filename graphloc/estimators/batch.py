@@ -175,6 +175,7 @@ def cramer_rao_bound(
     cov0: np.ndarray,
     sonar: SonarConfig | None = None,
     line_covariances: np.ndarray | None = None,
+    calibration_true: np.ndarray | None = None,
 ) -> np.ndarray:
     r"""Cramér–Rao bound of batch smoothing on one run: each pose's covariance at the truth.
 
@@ -187,6 +188,15 @@ def cramer_rao_bound(
     odometry factors carry the increments' own covariances, and robust kernels are left
     out: the bound is that of the Gaussian model (a kernel only lowers the information).
     No unbiased estimator beats it: ``E‖p̂_k − p_k‖² ≥ tr P_k^{xy}``.
+
+    With ``config.calibrate_odometry`` the graph is the one the estimators solve then: the
+    calibration ``c`` a variable with its prior ``Σ_c`` (from the first increment that
+    carries one), the odometry factors on ``(X(n−1), X(n), c)`` with the random error's
+    covariance alone, linearized at the true ``c``. Marginalizing ``c`` out of the
+    information ``[[A, B], [Bᵀ, D + Σ_c⁻¹]]`` gives the poses
+    ``A⁻¹ + A⁻¹B (Σ_c⁻¹ + D − BᵀA⁻¹B)⁻¹ BᵀA⁻¹``: the bound without ``c`` (the same graph,
+    odometry factors on the poses alone) plus a positive semi-definite term at most
+    ``A⁻¹B Σ_c BᵀA⁻¹``, which vanishes with ``Σ_c``.
 
     Parameters
     ----------
@@ -206,6 +216,9 @@ def cramer_rao_bound(
         ``(n_walls, 2, 2)`` the walls' prior covariances, with the map uncertain in
         ``config``: the bound of the smoother that refines the map (the line variables and
         their prior in the information, corners on both walls' lines).
+    calibration_true
+        ``(3,)`` the true ``c = [e_R, e_L, e_b]`` (dimensionless scale errors), the
+        linearization point of ``c`` with ``config.calibrate_odometry``; default 0.
 
     Returns
     -------
@@ -223,13 +236,28 @@ def cramer_rao_bound(
     truth = np.asarray(poses_true, dtype=float).reshape(-1, 3)
     cov0 = np.asarray(cov0, dtype=float).reshape(3, 3)
     exact = np.eye(3) * 1e-12  # the pose is known: the gate sees the sensor noise alone
+    calibrated = bool(config.calibrate_odometry)
+    c_true = np.zeros(3) if calibration_true is None else np.asarray(calibration_true, float)
     graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
     for n, (data, xyt) in enumerate(zip(steps, truth, strict=True)):
         pose = gtsam.Pose2(*xyt)
         assoc = probe._associate(data, pose, exact)
-        sf = builder.build(n, data, assoc, pose, prior=(pose, cov0))
+        c_prior = None
+        if calibrated and not values.exists(CALIBRATION_KEY):
+            c_prior = _calibration_prior(data)
+        sf = builder.build(
+            n,
+            data,
+            assoc,
+            pose,
+            prior=(pose, cov0),
+            calibrated=calibrated,
+            calibration_prior=c_prior,
+        )
         graph.push_back(sf.graph)
         values.insert(sf.values)
+        if c_prior is not None:
+            values.update(CALIBRATION_KEY, c_true.reshape(3))
     try:
         marginals = gtsam.Marginals(graph, values)
         return np.array([marginals.marginalCovariance(X(i)) for i in range(len(truth))])
@@ -237,3 +265,13 @@ def cramer_rao_bound(
         raise GraphlocError(
             f"Cramér–Rao bound: information matrix singular ({exc})", field="estimators"
         ) from None
+
+
+def _calibration_prior(data: StepData) -> np.ndarray | None:
+    """``Σ_c`` of the step's increment (symmetrized) when it carries a calibration
+    Jacobian and prior, else ``None``: where the estimators create ``c``."""
+    odo = data.odometry
+    if odo is None or odo.calibration_jacobian is None or odo.calibration_covariance is None:
+        return None
+    prior = np.asarray(odo.calibration_covariance, dtype=float).reshape(3, 3)
+    return 0.5 * (prior + prior.T)
