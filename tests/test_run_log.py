@@ -198,3 +198,94 @@ def test_a_log_in_other_declared_units_reads_the_same(tmp_path, log_dir):
     deg, rad = read_run_log(log), read_run_log(log_dir)
     np.testing.assert_allclose(deg.pings.bearing_rad, rad.pings.bearing_rad, atol=1e-12)
     np.testing.assert_allclose(deg.odometry.delta, rad.odometry.delta, atol=1e-12)
+
+
+def test_calibrating_a_simulated_log_equals_calibrating_the_run(tmp_path, log_dir):
+    """The log's pings give the run's features again, its truth the run's poses: the same
+    ML fit, the same file, byte for byte."""
+    direct, logged = tmp_path / "direct.toml", tmp_path / "logged.toml"
+    base = ["calibrate", "-q"]
+    assert (
+        main([*base, str(SHORT), "--trials", "1", "--seed", str(SEED), "--out", str(direct)]) == 0
+    )
+    assert main([*base, "--log", str(log_dir), "--out", str(logged)]) == 0
+    assert logged.read_bytes() == direct.read_bytes()
+
+
+def test_calibrating_two_logs_pools_their_features(tmp_path, log_dir):
+    from graphloc.sensing.calibration import calibrate
+    from graphloc.sensing.log_calibration import calibrate_logs
+    from graphloc.world.scenario import load_scenario
+
+    second = tmp_path / "second"
+    assert main(["simulate", str(SHORT), "--seed", str(SEED + 1), "--out", str(second), "-q"]) == 0
+    pooled = calibrate_logs([log_dir, second])
+    direct = calibrate(load_scenario(SHORT), trials=2, first_seed=SEED)
+    assert pooled.walls == direct.walls and pooled.corners == direct.corners
+    assert pooled.trials == 2 and pooled.n_stops == direct.n_stops
+
+
+def _calibrate_error(capsys, argv: list[str]) -> str:
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("graphloc: error: ")
+    return err
+
+
+def test_calibrating_a_log_without_truth_is_refused(tmp_path, log_dir, capsys):
+    log = tmp_path / "log"
+    shutil.copytree(log_dir, log)
+    (log / "truth.tum").unlink()
+    out = tmp_path / "noise.toml"
+    err = _calibrate_error(capsys, ["calibrate", "--log", str(log), "--out", str(out)])
+    assert str(log / "truth.tum") in err and "true poses" in err
+    assert not out.exists()
+
+
+def test_calibrating_a_log_without_a_map_needs_one(tmp_path, log_dir, capsys):
+    log = tmp_path / "log"
+    shutil.copytree(log_dir, log)
+    manifest = log / "log.toml"
+    manifest.write_text(
+        "".join(ln for ln in manifest.read_text().splitlines(True) if not ln.startswith("map ="))
+    )
+    (log / "map.toml").unlink()
+    out = tmp_path / "noise.toml"
+    err = _calibrate_error(capsys, ["calibrate", "--log", str(log), "--out", str(out)])
+    assert f"{manifest}: map: " in err and "--map" in err
+    assert not out.exists()
+    with_map = tmp_path / "with_map.toml"
+    corridor_map = bundled_datasets_dir() / "maps" / "corridor.toml"
+    assert (
+        main(
+            [
+                "calibrate",
+                "-q",
+                "--log",
+                str(log),
+                "--map",
+                str(corridor_map),
+                "--out",
+                str(with_map),
+            ]
+        )
+        == 0
+    )
+    direct = tmp_path / "direct.toml"
+    assert (
+        main(
+            [
+                "calibrate",
+                "-q",
+                str(SHORT),
+                "--trials",
+                "1",
+                "--seed",
+                str(SEED),
+                "--out",
+                str(direct),
+            ]
+        )
+        == 0
+    )
+    assert with_map.read_bytes() == direct.read_bytes()

@@ -14,7 +14,8 @@ Subcommands (each a thin wrapper over one library function):
 - ``graphloc replay RUN.rrd``: :func:`graphloc.outputs.replay.replay`;
 - ``graphloc bench [--quick] [--out FILE]``: :func:`graphloc.bench.run_benchmark`;
 - ``graphloc calibrate [SCENARIO] [--trials N] [--out FILE]``:
-  :func:`graphloc.sensing.calibration.calibrate`, then
+  :func:`graphloc.sensing.calibration.calibrate` (``--log LOG [--map MAP]``:
+  :func:`graphloc.sensing.log_calibration.calibrate_logs`), then
   :meth:`~graphloc.sensing.calibration.SonarCalibration.write`.
 - ``graphloc map import|show|export``: :func:`graphloc.world.map_import.import_map`,
   :func:`graphloc.outputs.map_render.draw_map_png`,
@@ -293,15 +294,13 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
     from graphloc.atomic import ensure_writable_dir
-    from graphloc.runner import resolve_scenario
-    from graphloc.sensing.calibration import calibrate
+    from graphloc.cli.data import calibration_of_arguments
 
-    scenario = resolve_scenario(args.scenario)
-    out = args.out or Path(f"{scenario.name}-sonar-noise.toml")
+    cal, simulated = calibration_of_arguments(args)
+    out = args.out or Path(f"{cal.scenario.split(', ')[0]}-sonar-noise.toml")
     if out.is_dir():
         raise GraphlocError("the output path is a folder, not a file", path=out, field="--out")
     ensure_writable_dir(out.parent if str(out.parent) else Path("."), field="--out")
-    cal = calibrate(scenario, args.trials, args.seed)
     cal.write(out)
     for label, fit in (("walls", cal.walls), ("corners", cal.corners)):
         print(
@@ -310,11 +309,15 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
             f"outliers {100 * fit.outlier_fraction:.1f} %)"
         )
     if not args.quiet:
-        print(
-            f"\n{scenario.name}: {cal.trials} runs, {cal.n_stops} stops; "
-            f"simulated with sigma_phi = {scenario.sonar.sigma_bearing_deg:g} deg, "
-            f"sigma_r = {scenario.sonar.sigma_range_m:g} m\nwrote {out}"
-        )
+        if simulated is not None:
+            source = (
+                f"{cal.scenario}: {cal.trials} runs, {cal.n_stops} stops; simulated with "
+                f"sigma_phi = {simulated.sonar.sigma_bearing_deg:g} deg, "
+                f"sigma_r = {simulated.sonar.sigma_range_m:g} m"
+            )
+        else:
+            source = f"{cal.trials} run log(s) ({cal.scenario}), {cal.n_stops} stops"
+        print(f"\n{source}\nwrote {out}")
     return EXIT_OK
 
 
@@ -323,8 +326,17 @@ def _add_calibrate(sub: Any) -> None:
         "calibrate", help="fit the sonar noise (walls, corners) by maximum likelihood, write TOML"
     )
     add_scenario(cal)
+    cal.add_argument("--trials", type=positive_int, metavar="N", help="simulated runs (default 10)")
     cal.add_argument(
-        "--trials", type=positive_int, default=10, metavar="N", help="simulated runs (default 10)"
+        "--log",
+        type=Path,
+        action="append",
+        metavar="LOG",
+        help="fit from a run log folder with truth.tum instead of simulated runs "
+        "(repeat for several)",
+    )
+    cal.add_argument(
+        "--map", type=Path, metavar="MAP", help="with --log: the map file (default: the log's)"
     )
     cal.add_argument(
         "--seed",

@@ -4,7 +4,9 @@
 - ``graphloc export-bag RUN --out BAG``: :func:`graphloc.outputs.bag_export.export_run_folder`;
 - ``graphloc map import|show|export``: :func:`graphloc.world.map_import.import_map`,
   :func:`graphloc.outputs.map_render.draw_map_png`,
-  :func:`graphloc.outputs.map_render.rasterize_map`.
+  :func:`graphloc.outputs.map_render.rasterize_map`;
+- the sources of ``graphloc calibrate``: simulated runs of a scenario, or run logs with
+  truth (:func:`calibration_of_arguments`).
 """
 
 from __future__ import annotations
@@ -233,4 +235,25 @@ def _add_export_bag(sub: Any) -> None:
 
 
 #: The subcommands' parser builders, in the order ``graphloc --help`` lists them.
+def calibration_of_arguments(args: argparse.Namespace) -> tuple[Any, Any]:
+    """``graphloc calibrate``: the calibration the arguments ask for (simulated runs of a
+    SCENARIO, or ``--log`` folders), and the scenario simulated (``None``: logs)."""
+    from graphloc.runner import resolve_scenario
+    from graphloc.sensing.calibration import calibrate
+    from graphloc.sensing.log_calibration import calibrate_logs
+
+    if args.log:
+        if args.scenario is not None:
+            raise GraphlocError("give a SCENARIO or --log LOG, not both", field="--log")
+        for option, value in (("--trials", args.trials), ("--seed", args.seed)):
+            if value is not None:
+                raise GraphlocError("goes with a SCENARIO, not with --log", field=option)
+        return calibrate_logs(args.log, args.map), None
+    if args.map is not None:
+        raise GraphlocError("--map goes with --log (a scenario names its own map)", field="--map")
+    scenario = resolve_scenario(args.scenario)
+    trials = 10 if args.trials is None else args.trials
+    return calibrate(scenario, trials, args.seed), scenario
+
+
 DATA_COMMANDS: tuple[Callable[[Any], None], ...] = (_add_import_bag, _add_export_bag, _add_map)

@@ -23,7 +23,9 @@ against the map corner ``p`` seen from the true pose, ``[φ(q) − φ(R(θ)ᵀ(p
 (the Jacobian's determinant ``r`` does not depend on σ), so the same EM fits ``σφ, σr``
 of corners from them (:func:`corner_residuals`).
 
-:func:`calibrate` does both over simulated runs with truth; a scenario's
+:func:`calibrate` does both over simulated runs with truth
+(:func:`graphloc.sensing.log_calibration.calibrate_logs` over run logs with truth); a
+scenario's
 ``[estimators] sonar_noise`` gives the result to the estimators
 (:func:`graphloc.sensing.simulation.with_noise_model`).
 
@@ -38,7 +40,7 @@ from __future__ import annotations
 import io
 import math
 import zipfile
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -56,6 +58,7 @@ __all__ = [
     "SonarCalibration",
     "calibrate",
     "corner_residuals",
+    "fit_runs",
     "fit_wall_noise",
     "load_feature_log",
     "save_feature_log",
@@ -429,16 +432,39 @@ def calibrate(scenario: Any, trials: int = 10, first_seed: int | None = None) ->
     steps: list[StepData] = []
     for i in range(trials):
         steps.extend(simulate_run(scenario, seed=first + i).steps)
-    max_range_m = scenario.sonar.max_range_m
-    fits = [
-        fit_wall_noise(residuals(steps, scenario.world_map, max_range_m), kind=kind)
-        for residuals, kind in ((wall_residuals, "wall"), (corner_residuals, "corner"))
-    ]
+    walls, corners = fit_runs([(steps, scenario.world_map, scenario.sonar.max_range_m)])
     return SonarCalibration(
-        walls=fits[0],
-        corners=fits[1],
+        walls=walls,
+        corners=corners,
         scenario=scenario.name,
         trials=trials,
         first_seed=first,
         n_stops=sum(1 for s in steps if s.pose_true is not None),
     )
+
+
+def fit_runs(runs: Iterable[tuple[Sequence[Any], Any, float]]) -> tuple[NoiseFit, NoiseFit]:
+    """Fit walls and corners apart over runs, each against its own map.
+
+    Parameters
+    ----------
+    runs
+        ``(steps, world_map, max_range_m)`` per run: steps with ``pose_true``, the map
+        they were taken in, the sonar's maximum range (metres). The residuals of all runs
+        are pooled, in order, into one fit per kind.
+
+    Returns
+    -------
+    walls, corners : NoiseFit
+
+    Raises
+    ------
+    GraphlocError
+        When fewer than 10 features of a kind could be associated with the truth.
+    """
+    runs = list(runs)
+    fits = []
+    for residuals, kind in ((wall_residuals, "wall"), (corner_residuals, "corner")):
+        parts = [residuals(steps, world_map, r_max) for steps, world_map, r_max in runs]
+        fits.append(fit_wall_noise(np.concatenate(parts) if parts else np.zeros((0, 2)), kind=kind))
+    return fits[0], fits[1]
