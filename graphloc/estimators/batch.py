@@ -235,9 +235,30 @@ def cramer_rao_bound(
     )
     truth = np.asarray(poses_true, dtype=float).reshape(-1, 3)
     cov0 = np.asarray(cov0, dtype=float).reshape(3, 3)
-    exact = np.eye(3) * 1e-12  # the pose is known: the gate sees the sensor noise alone
-    calibrated = bool(config.calibrate_odometry)
     c_true = np.zeros(3) if calibration_true is None else np.asarray(calibration_true, float)
+    graph, values = _bound_graph(
+        probe, builder, steps, truth, cov0, bool(config.calibrate_odometry), c_true
+    )
+    try:
+        marginals = gtsam.Marginals(graph, values)
+        return np.array([marginals.marginalCovariance(X(i)) for i in range(len(truth))])
+    except RuntimeError as exc:
+        raise GraphlocError(
+            f"Cramér–Rao bound: information matrix singular ({exc})", field="estimators"
+        ) from None
+
+
+def _bound_graph(
+    probe: BatchEstimator,
+    builder: StepGraphBuilder,
+    steps: Sequence[StepData],
+    truth: np.ndarray,
+    cov0: np.ndarray,
+    calibrated: bool,
+    c_true: np.ndarray,
+) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
+    """The bound's graph and its values at the truth (see :func:`cramer_rao_bound`)."""
+    exact = np.eye(3) * 1e-12  # the pose is known: the gate sees the sensor noise alone
     graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
     for n, (data, xyt) in enumerate(zip(steps, truth, strict=True)):
         pose = gtsam.Pose2(*xyt)
@@ -258,13 +279,7 @@ def cramer_rao_bound(
         values.insert(sf.values)
         if c_prior is not None:
             values.update(CALIBRATION_KEY, c_true.reshape(3))
-    try:
-        marginals = gtsam.Marginals(graph, values)
-        return np.array([marginals.marginalCovariance(X(i)) for i in range(len(truth))])
-    except RuntimeError as exc:
-        raise GraphlocError(
-            f"Cramér–Rao bound: information matrix singular ({exc})", field="estimators"
-        ) from None
+    return graph, values
 
 
 def _calibration_prior(data: StepData) -> np.ndarray | None:
