@@ -34,7 +34,10 @@ smoothing on the run (``cramer_rao_batch``: the predicted position RMSE over all
 :func:`graphloc.estimators.batch.cramer_rao_bound`); per-step wall time (median, p99) and
 the final solve's time. Beside ``ekf``, ``ekf_paper`` is the paper's own filter on the same
 run (walls only, the eq. 7 classifier, its world-frame equations: ``preset = "paper"``),
-the like-for-like row of Table 1. The aggregates over the trials are described in
+the like-for-like row of Table 1; on a scenario with that preset (``corridor_paper``),
+``ekf`` is graphloc's EKF (walls and corners) on the same run instead, so Table 1 holds
+both rows either way. With ``calibrate_odometry`` the bound holds the calibration ``c``
+too. The aggregates over the trials are described in
 :mod:`graphloc.evaluation.aggregation`.
 """
 

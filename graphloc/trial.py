@@ -28,7 +28,7 @@ from graphloc.evaluation.run_summary import (
     round_significant,
 )
 from graphloc.runner import localize, localize_many, simulate
-from graphloc.world.scenario import paper_model
+from graphloc.world.scenario import graphloc_model, paper_model
 
 if TYPE_CHECKING:
     from graphloc.world.scenario import Scenario
@@ -143,20 +143,24 @@ def _with_paper_row(
 ) -> dict[str, Any]:
     """The estimators' figures with the paper's model of the EKF after ``ekf`` (Table 1).
 
-    On a scenario with ``preset = "paper"`` its ``ekf`` is that row (renamed). Otherwise
-    the same seed is simulated with the paper's model (the eq. 7 classifier changes the
-    features' kinds, not the draws: the same stops, odometry and sweeps) and its EKF
-    (walls only, world-frame equations) scored against the same truth.
+    Otherwise the same seed is simulated with the paper's model (the eq. 7 classifier
+    changes the features' kinds, not the draws: the same stops, odometry and sweeps) and
+    its EKF (walls only, world-frame equations) scored against the same truth. On a
+    scenario with ``preset = "paper"`` its ``ekf`` is that row (renamed), and ``ekf`` is
+    graphloc's EKF (walls and corners) on the same seed with the preset's settings back at
+    their defaults: Table 1 has both rows either way.
     """
-    if scenario.estimators.preset == "paper":
-        return {PAPER_ROW if k == "ekf" else k: v for k, v in ests.items()}
-    run = simulate(paper_model(scenario), seed)
-    r = localize(run, "ekf")
+    paper = scenario.estimators.preset == "paper"
+    other = graphloc_model(scenario) if paper else paper_model(scenario)
+    r = localize(simulate(other, seed), "ekf")
+    extra = _estimator_block(r, r.poses, r.covariances, truth)
     out: dict[str, Any] = {}
     for key, block in ests.items():
-        out[key] = block
         if key == "ekf":
-            out[PAPER_ROW] = _estimator_block(r, r.poses, r.covariances, truth)
+            out["ekf"] = extra if paper else block
+            out[PAPER_ROW] = block if paper else extra
+        else:
+            out[key] = block
     return out
 
 

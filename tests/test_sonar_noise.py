@@ -182,3 +182,25 @@ def test_the_paper_preset_fuses_walls_only_with_eq7_and_the_world_frame():
     assert any(f.kind is FeatureKind.CORNER for s in run.steps for f in s.features)
     with pytest.raises(GraphlocError, match="use_corners"):
         sc.with_overrides(estimators={"use_corners": True})
+
+
+def test_a_comparison_of_the_paper_preset_scores_both_table_1_rows():
+    """A scenario with ``preset = "paper"`` gets graphloc's EKF as ``ekf`` beside its own
+    (``ekf_paper``): the same two rows, figure for figure, as its plain scenario's."""
+    from graphloc.trial import PAPER_ROW, run_trial
+    from graphloc.world.scenario import graphloc_model
+
+    plain = resolve_scenario("corridor_short")
+    paper = paper_model(plain)
+    assert graphloc_model(paper).estimators == plain.estimators
+    assert graphloc_model(paper).sonar == plain.sonar
+
+    def rows(sc):
+        record = run_trial(sc, 0, sc.seed, names=("odometry", "ekf"))["estimators"]
+        timing = ("step_ms", "finish_ms")
+        return {k: {f: v for f, v in b.items() if f not in timing} for k, b in record.items()}
+
+    a, b = rows(plain), rows(paper)
+    assert list(b) == ["odometry", "ekf", PAPER_ROW]
+    assert a == b
+    assert a["ekf"]["ate_rmse_m"] != a[PAPER_ROW]["ate_rmse_m"]

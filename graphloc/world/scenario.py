@@ -51,6 +51,7 @@ __all__ = [
     "bundled_datasets_dir",
     "check_name",
     "default_scenario_path",
+    "graphloc_model",
     "load_scenario",
     "paper_model",
     "suspect_settings",
@@ -352,6 +353,21 @@ def paper_model(scenario: Scenario) -> Scenario:
     """The scenario with the paper's model (``preset = "paper"``): same world, seeds, physics."""
     return scenario.with_overrides(
         sonar=_PAPER_PRESET["sonar"], estimators={**_PAPER_PRESET["estimators"], "preset": "paper"}
+    )
+
+
+def graphloc_model(scenario: Scenario) -> Scenario:
+    """The scenario with graphloc's own model in place of the paper's (``preset = "none"``):
+    what :data:`_PAPER_PRESET` sets back at its defaults, walls and corners fused, the
+    body-frame EKF, the default classifier; same world, seeds, physics."""
+    sonar_defaults = SonarConfig()
+    est_defaults = EstimatorsConfig()
+    return scenario.with_overrides(
+        sonar={key: getattr(sonar_defaults, key) for key in _PAPER_PRESET["sonar"]},
+        estimators={
+            **{key: getattr(est_defaults, key) for key in _PAPER_PRESET["estimators"]},
+            "preset": "none",
+        },
     )
 
 
