@@ -159,3 +159,23 @@ def test_graphloc_bench_refuses_a_bad_output_path_before_measuring(tmp_path, cap
     blocker.write_text("x")
     assert main(["bench", "--out", str(blocker / "bench.json")]) == 2
     assert "--out" in capsys.readouterr().err
+
+
+def test_the_calibrating_row_stands_beside_the_plain_step_of_the_same_run_length():
+    rows = (
+        RowMeasurement("corridor_isam2", 0, 5, {**_online(0.6, 9.0, 0.8, 0.7), "steps": 103}),
+        RowMeasurement(
+            "corridor_isam2_calibrating", 1, 5, {**_online(1.2, 9.5, 1.0, 1.1), "steps": 103}
+        ),
+        RowMeasurement("corridor_isam2_laps", 10, 1, {**_online(0.5, 17, 0.5, 0.6), "steps": 1021}),
+        RowMeasurement(
+            "corridor_isam2_calibrating", 10, 1, {**_online(2.0, 19, 0.9, 6.9), "steps": 1021}
+        ),
+    )
+    lines = {(t.what.split(" ")[0], t.size): t.what for t in report.table_lines(rows)}
+    assert "2.00x the plain step" in lines[("corridor_isam2_calibrating", 103)]
+    assert "4.00x the plain step" in lines[("corridor_isam2_calibrating", 1021)]
+    assert "one tree" in lines[("corridor_isam2_calibrating", 1021)]
+    plan = dict(((row, size), reps) for row, size, reps in bench.benchmark_plan().entries)
+    assert ("corridor_isam2_laps", 10) in plan and ("corridor_isam2_calibrating", 10) in plan
+    assert set(row for row, _ in plan) <= set(bench.ROWS)

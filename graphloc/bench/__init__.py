@@ -37,6 +37,7 @@ from graphloc.bench.rows import (
     row_batch,
     row_breakdown,
     row_corridor,
+    row_corridor_laps,
     row_linearize,
     row_map_steps,
     row_online,
@@ -77,6 +78,8 @@ ROWS: dict[str, Callable[[int, int], dict[str, Any]]] = {
     "corridor_ekf": lambda n, r: row_corridor("ekf", r),
     "corridor_isam2": lambda n, r: row_corridor("isam2", r),
     "corridor_fixed_lag": lambda n, r: row_corridor("fixed_lag", r),
+    "corridor_isam2_laps": lambda n, r: row_corridor_laps("isam2", n, r),
+    "corridor_isam2_calibrating": lambda n, r: row_corridor_laps("isam2", n, r, calibrate=True),
     "office_isam2": lambda n, r: row_map_steps("office", "isam2", r),
     "large_map_isam2": lambda n, r: row_map_steps("large_map", "isam2", r),
     "ekf": lambda n, r: _median_of(lambda: row_online("ekf", n), r),
@@ -146,6 +149,7 @@ def benchmark_plan(quick: bool = False) -> BenchPlan:
             ("corridor_ekf", 0, 3),
             ("corridor_isam2", 0, 3),
             ("corridor_fixed_lag", 0, 3),
+            ("corridor_isam2_calibrating", 1, 3),
             ("office_isam2", 0, 3),
             ("large_map_isam2", 0, 3),
             ("ekf", 1000, 1),
@@ -167,6 +171,9 @@ def benchmark_plan(quick: bool = False) -> BenchPlan:
         ("corridor_ekf", 0, 5),
         ("corridor_isam2", 0, 5),
         ("corridor_fixed_lag", 0, 5),
+        ("corridor_isam2_calibrating", 1, 5),
+        ("corridor_isam2_laps", 10, 1),
+        ("corridor_isam2_calibrating", 10, 1),
         ("office_isam2", 0, 5),
         ("large_map_isam2", 0, 5),
         ("run", 0, 5),
@@ -185,6 +192,9 @@ def benchmark_plan(quick: bool = False) -> BenchPlan:
     notes = (
         "isam2 keeps its Bayes tree to isam2_segment_steps poses (gtsam 4.3's update walks "
         "the whole tree); isam2_one_tree is the same estimator with one tree, for scale",
+        "corridor_isam2_calibrating: the corridor (size: laps) with calibrate_odometry on; c "
+        "links every odometry factor, the graph is not a chain and iSAM2 keeps one tree "
+        "(isam2_segment_steps does not apply); corridor_isam2_laps: the same laps without it",
     )
     return BenchPlan(tuple(entries), notes)
 

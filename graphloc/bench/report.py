@@ -34,10 +34,21 @@ def _large_map_label(raw: tuple[RowMeasurement, ...], r: RowMeasurement) -> str:
     return f"{r.row} (load {r['load_s']:.2f} s, {r['load_rss_mb']:.0f} MB{vs})"
 
 
+def _calibrating_label(raw: tuple[RowMeasurement, ...], r: RowMeasurement) -> str:
+    """The calibrating corridor row, with the plain step of the same run length beside it."""
+    plain = find_row(raw, "corridor_isam2_laps", r.size)
+    if plain is None and r.size == 1:
+        plain = find_row(raw, "corridor_isam2", 0)
+    vs = f", {r['median_ms'] / plain['median_ms']:.2f}x the plain step" if plain else ""
+    return f"{r.row} (one tree, no segments{vs})"
+
+
 def _table_line(raw: tuple[RowMeasurement, ...], r: RowMeasurement) -> TableLine:
     row = r.row
     size = int(r.figures.get("steps", r.size))
     what = _large_map_label(raw, r) if row == "large_map_isam2" else row
+    if row == "corridor_isam2_calibrating":
+        what = _calibrating_label(raw, r)
     common: dict[str, Any] = {"what": what, "size": size, "rss_mb": r["rss_mb"]}
     fl = floor_of(raw, r)
     if row == "sonar":

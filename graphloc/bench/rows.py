@@ -8,7 +8,8 @@ Rows: the sonar sweep and extraction; the linearization of one step's line measu
 (stacked custom factor, built-in priors, and built-in ``PriorFactorPose2`` per measurement
 as the floor); the EKF, iSAM2 and fixed-lag step (median, 99th percentile, medians of the
 first and last 10 % of steps); batch smoothing (its causal iSAM2 pass plus the final
-solve); ``graphloc run`` end to end; and where an online step's time goes. GTSAM's floor
+solve); ``graphloc run`` end to end; where an online step's time goes; and the corridor
+driven several laps, with and without the odometry's calibration as a state. GTSAM's floor
 beside them is :mod:`graphloc.bench.floor`.
 """
 
@@ -34,6 +35,7 @@ __all__ = [
     "row_batch",
     "row_breakdown",
     "row_corridor",
+    "row_corridor_laps",
     "row_linearize",
     "row_map_steps",
     "row_online",
@@ -224,6 +226,44 @@ def _corridor():
 def row_corridor(estimator: str, repeats: int) -> dict[str, Any]:
     """Per-step time of an estimator on the corridor (full pipeline's features)."""
     sc, run = _corridor()
+    stats = []
+    for _ in range(repeats):
+        t, _ = _time_estimator(
+            estimator, sc.world_map, run.steps, sc.estimators, sc.sonar, run.poses_true[0]
+        )
+        stats.append(step_stats(t))
+    out = {k: statistics.median(s[k] for s in stats) for k in stats[0]}
+    out["steps"] = len(run.steps)
+    return out
+
+
+#: The calibration prior of the calibrating corridor rows: wheel radius, wheelbase
+#: (dimensionless scale errors), the figures the README's calibration table uses.
+CALIBRATION_SIGMAS = (1e-4, 1e-3)
+
+
+def row_corridor_laps(
+    estimator: str, laps: int, repeats: int, calibrate: bool = False
+) -> dict[str, Any]:
+    """Per-step time on the corridor driven ``laps`` times (full pipeline's features).
+
+    ``calibrate``: ``estimators.calibrate_odometry`` on, with :data:`CALIBRATION_SIGMAS`
+    as the prior of ``c``. The calibration links every odometry factor to one variable, so
+    the graph is not a chain: iSAM2 keeps one Bayes tree (``isam2_segment_steps`` does
+    not apply) and the fixed-lag smoother keeps ``c`` in its window.
+    """
+    from graphloc.sensing.simulation import simulate_run
+    from graphloc.world.scenario import default_scenario_path, load_scenario
+
+    sc = load_scenario(default_scenario_path())
+    sc = sc.with_overrides(path={"laps": max(1, laps)})
+    if calibrate:
+        sigma_r, sigma_b = CALIBRATION_SIGMAS
+        sc = sc.with_overrides(
+            odometry={"calibration_sigma_radius": sigma_r, "calibration_sigma_wheelbase": sigma_b},
+            estimators={"calibrate_odometry": True},
+        )
+    run = simulate_run(sc)
     stats = []
     for _ in range(repeats):
         t, _ = _time_estimator(
