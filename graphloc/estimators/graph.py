@@ -37,14 +37,15 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
-from factors.corner_factors import MIN_CORNER_DET, corner_on_lines_factor
-from factors.line_factors import pose_line_factor, stacked_line_factor
+from factors.corner_factors import MIN_CORNER_DET
+from factors.line_factors import stacked_line_factor
 from factors.line_priors import (
     LineCollapse,
     collapse_line_measurements,
     collapsed_prior_factors,
     separable_covariances,
 )
+from factors.line_variable_factors import stacked_line_variable_factor
 from factors.odometry_factors import calibrated_odometry_factor
 from graphloc.association.gate import Association
 from graphloc.config import EstimatorsConfig
@@ -198,20 +199,18 @@ class StepGraphBuilder:
 
     def _corners_on_lines(
         self,
-        key: int,
         corner_idx: np.ndarray,
-        zc: np.ndarray,
-        covc: np.ndarray,
         graph: gtsam.NonlinearFactorGraph,
         values: gtsam.Values,
         new_keys: list,
         line_keys: list,
         measured: set,
-    ) -> np.ndarray:
-        """Corner measurements as factors on the pose and both walls' lines (their walls
-        join ``measured``); the mask of those so placed (a corner of nearly parallel walls
-        stays a known point)."""
+    ) -> tuple[np.ndarray, list[tuple[int, int]]]:
+        """The corner measurements that constrain both walls' line variables (their walls
+        join ``measured``): their mask (a corner of nearly parallel walls stays a known
+        point) and, for each, the keys of its two lines."""
         placed = np.zeros(len(corner_idx), dtype=bool)
+        pairs: list[tuple[int, int]] = []
         for k, c in enumerate(corner_idx):
             i, j = (int(w) for w in self.world_map.corner_walls[c])
             a_i, a_j = self.world_map.lines[i, 0], self.world_map.lines[j, 0]
@@ -221,9 +220,57 @@ class StepGraphBuilder:
             kj = self._line_key(j, graph, values, new_keys)
             line_keys += [ki, kj]
             measured |= {i, j}
-            graph.add(corner_on_lines_factor(key, ki, kj, zc[k], self._sonar_noise(covc[k])))
+            pairs.append((ki, kj))
             placed[k] = True
-        return placed
+        return placed, pairs
+
+    def _line_variable_factors(
+        self,
+        key: int,
+        association: Association,
+        wall_idx: np.ndarray,
+        z: np.ndarray,
+        cov: np.ndarray,
+        pts: np.ndarray,
+        zc: np.ndarray,
+        covc: np.ndarray,
+        graph: gtsam.NonlinearFactorGraph,
+        values: gtsam.Values,
+        new_keys: list,
+        line_keys: list,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Uncertain map: the step's wall (and, with ``corners_on_lines``, corner)
+        measurements as one stacked factor on the pose and their line variables; returns
+        the corners left to the map's fixed points."""
+        walls = [int(j) for j in np.asarray(wall_idx, dtype=int)]
+        keys = [self._line_key(j, graph, values, new_keys) for j in walls]
+        line_keys += keys
+        measured = set(walls)
+        pairs: list[tuple[int, int]] = []
+        zc_lines, covc_lines = np.zeros((0, 2)), np.zeros((0, 2, 2))
+        if len(pts) and self.corners_on_lines:
+            corner_idx = association.map_index[~association.is_wall]
+            on_lines, pairs = self._corners_on_lines(
+                corner_idx, graph, values, new_keys, line_keys, measured
+            )
+            zc_lines, covc_lines = zc[on_lines], covc[on_lines]
+            pts, zc, covc = pts[~on_lines], zc[~on_lines], covc[~on_lines]
+        self.sightings[sorted(measured)] += 1
+        if keys or pairs:
+            graph.add(
+                stacked_line_variable_factor(
+                    key,
+                    np.asarray(keys, dtype=np.int64),
+                    z,
+                    cov,
+                    np.asarray(pairs, dtype=np.int64).reshape(-1, 2),
+                    zc_lines,
+                    covc_lines,
+                    self.config.robust_kernel,
+                    self.config.robust_kernel_param,
+                )
+            )
+        return pts, zc, covc
 
     def _line_prior_noise(self, j: int) -> gtsam.noiseModel.Base:
         if self.line_covariances is None:
@@ -237,19 +284,6 @@ class StepGraphBuilder:
             and len(lines) > 0
             and separable_covariances(cov)
         )
-
-    def _sonar_noise(self, cov: np.ndarray) -> gtsam.noiseModel.Base:
-        gauss = gtsam.noiseModel.Gaussian.Covariance(np.asarray(cov, dtype=float))
-        kernel = self.config.robust_kernel
-        if kernel == "none":
-            return gauss
-        k = self.config.robust_kernel_param
-        est = (
-            gtsam.noiseModel.mEstimator.Huber.Create(k)
-            if kernel == "huber"
-            else gtsam.noiseModel.mEstimator.Cauchy.Create(k)
-        )
-        return gtsam.noiseModel.Robust.Create(est, gauss)
 
     def build(
         self,
@@ -313,18 +347,20 @@ class StepGraphBuilder:
             elif self.known_map:
                 graph.add(stacked_line_factor(key, lines, z, cov, pts, zc, covc, kernel, param))
             else:
-                for j, zj, cj in zip(wall_idx, z, cov, strict=True):
-                    lk = self._line_key(int(j), graph, values, new_keys)
-                    line_keys.append(lk)
-                    graph.add(pose_line_factor(key, lk, zj, self._sonar_noise(cj)))
-                measured = set(np.asarray(wall_idx, dtype=int).tolist())
-                if len(pts) and self.corners_on_lines:
-                    corner_idx = association.map_index[~association.is_wall]
-                    on_lines = self._corners_on_lines(
-                        key, corner_idx, zc, covc, graph, values, new_keys, line_keys, measured
-                    )
-                    pts, zc, covc = pts[~on_lines], zc[~on_lines], covc[~on_lines]
-                self.sightings[sorted(measured)] += 1
+                pts, zc, covc = self._line_variable_factors(
+                    key,
+                    association,
+                    wall_idx,
+                    z,
+                    cov,
+                    pts,
+                    zc,
+                    covc,
+                    graph,
+                    values,
+                    new_keys,
+                    line_keys,
+                )
                 if len(pts):
                     graph.add(
                         stacked_line_factor(key, None, None, None, pts, zc, covc, kernel, param)
