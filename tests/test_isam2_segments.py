@@ -22,6 +22,7 @@ from graphloc.cli import main
 from graphloc.config import EstimatorsConfig
 from graphloc.config_loader import section_from_table
 from graphloc.errors import FieldError, GraphlocError
+from graphloc.estimators.isam2 import FINAL_FLOOR
 from graphloc.runner import simulate
 from graphloc.sensing.synthetic import (
     OCTAGON_SONAR,
@@ -217,20 +218,47 @@ def test_a_new_segment_every_step_works():
     assert pose_diff(again.poses, first.poses) < 1e-8  # iSAM2 converge() noise: 1.5e-9
 
 
-def test_uncertain_map_ignores_the_segments():
-    steps, _, pose0, cov0 = synthetic_run(40, np.random.default_rng(21), corners=True)
-    cfg = EstimatorsConfig(map_sigma_alpha_deg=1.0, map_sigma_rho_m=0.05)
-    w = Workload(room_map(), cfg, None, tuple(steps), pose0, cov0)
-    _, on0, tr0, live0 = run(w, S=0)
-    est3, on3, tr3, live3 = run(w, S=3)
-    assert est3.segment_steps == 0 and est3.config.isam2_segment_steps == 3
-    assert live3 == live0 and live3[-1] > len(steps)  # poses and line variables, one tree
-    for a, b in zip(on3, on0, strict=True):
-        np.testing.assert_array_equal(a.pose, b.pose)
-        np.testing.assert_array_equal(a.covariance, b.covariance)
-    np.testing.assert_array_equal(tr3.poses, tr0.poses)
-    np.testing.assert_array_equal(tr3.covariances, tr0.covariances)
-    np.testing.assert_array_equal(tr3.map_lines, tr0.map_lines)
+def _refining(n_steps: int, seed: int, **overrides) -> Workload:
+    steps, _, pose0, cov0 = synthetic_run(n_steps, np.random.default_rng(seed), corners=True)
+    cfg = EstimatorsConfig(map_sigma_alpha_deg=1.0, map_sigma_rho_m=0.05, **overrides)
+    return Workload(room_map(), cfg, None, tuple(steps), pose0, cov0)
+
+
+@pytest.mark.parametrize("name", ["isam2", "isam2_refine"])
+@pytest.mark.parametrize("S", [3, 7])
+def test_segments_with_line_variables_equal_one_tree(name, S):
+    # Relinearization off: every factor stays at its first linearization point, where the
+    # handoff's joint marginal of the last pose and the live lines is exact, so the online
+    # estimates and marginals are one tree's to rounding.
+    w = _refining(40, 21, relinearize_threshold=1e3)
+    est0, on0, tr0, _ = run(w, name, S=0)
+    est3, on3, tr3, _ = run(w, name, S=S)
+    assert est3.segment_steps == S and est0.segment_steps == 0
+    assert [e.n_accepted for e in on3] == [e.n_accepted for e in on0]
+    assert max(pose_diff(a.pose, b.pose) for a, b in zip(on3, on0, strict=True)) < 1e-9
+    assert max(cov_diff(a.covariance, b.covariance) for a, b in zip(on3, on0, strict=True)) < 1e-8
+    # The final solve is of the whole graph either way: the same optimum, to the level at
+    # which the final relinearization updates stop (FINAL_FLOOR).
+    assert pose_diff(tr3.poses, tr0.poses) < FINAL_FLOOR
+    np.testing.assert_allclose(tr3.map_lines, tr0.map_lines, atol=FINAL_FLOOR)
+
+
+def test_segments_bound_the_live_tree_with_line_variables():
+    w = _refining(40, 21)
+    est = estimators.create(
+        "isam2_refine", w.world, dataclasses.replace(w.config, isam2_segment_steps=5)
+    )
+    est.initialize(w.pose0, w.cov0)
+    live = []
+    for data in w.steps:
+        est.step(data)
+        size = est.isam.getLinearizationPoint().size()
+        live.append(size - len(est.builder.line_key_of))
+    assert max(live) <= 6  # S + 1 poses, besides the lines
+    tr = est.finish()
+    _, _, one, _ = run(w, "isam2_refine", S=0)
+    assert pose_diff(tr.poses, one.poses) < FINAL_FLOOR
+    np.testing.assert_array_equal(tr.map_sightings, one.map_sightings)
 
 
 def test_zero_is_one_tree():

@@ -33,12 +33,23 @@ freeing the old tree) is in ``S``, never in ``N``.
 Every step's factors (never the handoff priors) are kept, and
 :meth:`Isam2Estimator.finish` solves them in one fresh ISAM2 started from each pose's
 latest estimate: the final trajectory is the full-smoothing optimum, as with one tree.
-``S = 0``: one tree for the whole run. With map lines as variables the graph is not a
-chain (a line links poses far apart) and a prior on one pose does not summarize the past:
-segments do not apply, one tree as before. So too with the odometry's calibration as a
-state (``calibrate_odometry``): the variable ``c`` links every odometry factor of the run,
-and the online state handed from step to step is the joint marginal of the newest pose and
-``c`` (``jointMarginalCovariance``), which the next prediction propagates.
+``S = 0``: one tree for the whole run.
+
+Shared variables. With map lines as variables (a line links poses far apart) or the
+odometry's calibration ``c`` as a state (``calibrate_odometry``: ``c`` is in every odometry
+factor) the graph is not a chain, and a prior on one pose does not summarize the past. The
+old poses are then linked to the future only through the separator ``{X(n−1)}`` ∪ the live
+lines ∪ ``c``, so the new segment starts from the old tree's **joint** marginal of those
+keys: ``N(δ̂, Σ)`` on the tangent at their linearization point ``θ₀`` (``δ̂`` iSAM2's
+delta, ``Σ`` from ``jointMarginalCovariance``), one ``HessianFactor`` of information
+``Σ⁻¹`` held at ``θ₀`` by a ``LinearContainerFactor``, the variables starting again at
+``θ₀``. At ``θ₀`` the new tree holds the one tree's linear system with the older poses
+eliminated, so without relinearization the online estimates and marginals are the one
+tree's to rounding; where the one tree would later relinearize an older factor (a line
+moving far after the handoff) the segments keep its old linearization (lines and ``c``
+are vector spaces: the held factor is exact in them at any point; the pose part is first
+order). With ``c`` the online state handed from step to step is the joint marginal of the
+newest pose and ``c`` (``jointMarginalCovariance``), which the next prediction propagates.
 
 Relinearization: a variable is relinearized when its tangent update exceeds
 ``relinearize_threshold``, checked every ``relinearize_skip`` updates. :meth:`finish` sets
@@ -109,8 +120,7 @@ class Isam2Estimator(Estimator):
     def __init__(self, world_map, config: EstimatorsConfig, sonar: SonarConfig | None = None):
         super().__init__(world_map, config, sonar)
         self.params = isam2_params(config)
-        chain = config.map_line_known and not config.calibrate_odometry
-        self.segment_steps = config.isam2_segment_steps if chain else 0
+        self.segment_steps = config.isam2_segment_steps
 
     def _reset(self) -> None:
         self._new_isam()
@@ -183,28 +193,77 @@ class Isam2Estimator(Estimator):
             The step's new factors and the initial value of ``X(n)`` (the builder's).
         """
         key = X(n - 1)
+        shared = self._shared_keys()
         # The old tree's linear system holds X(n−1) as δ in the tangent at its
         # linearization point θ₀, with marginal N(δ̂, P) (δ̂ = Local(θ₀, x̂), P = self.P).
         theta0 = self._lp.atPose2(key)
-        est = self.isam.calculateEstimate()
-        est.erase(key)  # the new segment owns the boundary pose
-        self._archived.append(est)  # merged at finish(): no insert into a growing map now
-        self._new_isam()
-        # PriorFactorPose2(x̂, Σ) linearized at θ₀ is ‖J δ − δ̂‖²_Σ, J = dLog at x̂⁻¹θ₀ (and
-        # J δ̂ = δ̂): Σ = J P Jᵀ makes it ‖δ − δ̂‖²_P, the old tree's marginal exactly, so the
-        # new tree starts from the same linearized system as the single tree would hold.
-        J = gtsam.Pose2.LogmapDerivative(self.pose.between(theta0))
         seeded = gtsam.NonlinearFactorGraph()
-        seeded.add(
-            gtsam.PriorFactorPose2(
-                key, self.pose, gtsam.noiseModel.Gaussian.Covariance(J @ self.P @ J.T)
-            )
-        )
-        seeded.push_back(graph)
         init = gtsam.Values()
+        if shared:
+            seeded.add(self._joint_marginal_factor([key, *shared]))
+            for k in shared:
+                init.insert(k, self._lp.atVector(k))
+        est = self.isam.calculateEstimate()
+        for k in (key, *shared):
+            est.erase(k)  # the new segment owns the boundary pose and the shared variables
+        self._archived.append(est)  # merged at finish(): no insert into a growing map now
+        if not shared:
+            # PriorFactorPose2(x̂, Σ) linearized at θ₀ is ‖J δ − δ̂‖²_Σ, J = dLog at x̂⁻¹θ₀
+            # (and J δ̂ = δ̂): Σ = J P Jᵀ makes it ‖δ − δ̂‖²_P, the old tree's marginal
+            # exactly, so the new tree starts from the same linearized system as one tree.
+            J = gtsam.Pose2.LogmapDerivative(self.pose.between(theta0))
+            noise = gtsam.noiseModel.Gaussian.Covariance(J @ self.P @ J.T)
+            seeded.add(gtsam.PriorFactorPose2(key, self.pose, noise))
+        self._new_isam()
+        seeded.push_back(graph)
         init.insert(key, theta0)
         init.insert(values)
         self.isam.update(seeded, init)
+
+    def _shared_keys(self) -> list[int]:
+        """The old tree's variables other than poses: the live line variables and ``c``."""
+        keys = [k for k in self.builder.line_key_of.values() if self._lp.exists(k)]
+        if self._lp.exists(CALIBRATION_KEY):
+            keys.append(CALIBRATION_KEY)
+        return keys
+
+    def _joint_marginal_factor(self, keys: list[int]) -> gtsam.LinearContainerFactor:
+        """The old tree's joint marginal of ``keys`` as one Gaussian factor at ``θ₀``.
+
+        ``N(δ̂, Σ)`` on the tangent at the linearization point (``δ̂`` iSAM2's delta, ``Σ``
+        its joint marginal covariance): the information form ``½ δᵀΛδ − ηᵀδ``, ``Λ = Σ⁻¹``,
+        ``η = Λ δ̂``, in one ``HessianFactor`` on all keys (summed from per-key and per-pair
+        blocks), held at ``θ₀`` by a ``LinearContainerFactor``: at ``θ₀`` the new tree's
+        linear system is the old one's with the older poses eliminated, exactly.
+        """
+        jm = self.isam.jointMarginalCovariance(keys)
+        cov = np.block([[jm.at(a, b) for b in keys] for a in keys])
+        delta = self.isam.getDelta()
+        mean = np.concatenate([delta.at(k) for k in keys])
+        info = np.linalg.inv(0.5 * (cov + cov.T))
+        info = 0.5 * (info + info.T)
+        eta = info @ mean
+        edges = np.cumsum([0, *(delta.at(k).size for k in keys)])
+        blocks = gtsam.GaussianFactorGraph()
+        for i, a in enumerate(keys):
+            si = slice(edges[i], edges[i + 1])
+            f_i = float(mean @ eta) if i == 0 else 0.0  # error 0 at the mean
+            blocks.add(gtsam.HessianFactor(a, info[si, si], eta[si], f_i))
+            for j in range(i + 1, len(keys)):
+                sj = slice(edges[j], edges[j + 1])
+                zi, zj = np.zeros((si.stop - si.start,) * 2), np.zeros((sj.stop - sj.start,) * 2)
+                blocks.add(
+                    gtsam.HessianFactor(
+                        a, keys[j], zi, info[si, sj], np.zeros(len(zi)), zj, np.zeros(len(zj)), 0.0
+                    )
+                )
+        point = gtsam.Values()
+        for k in keys:
+            if k == keys[0]:
+                point.insert(k, self._lp.atPose2(k))
+            else:
+                point.insert(k, self._lp.atVector(k))
+        return gtsam.LinearContainerFactor(gtsam.HessianFactor(blocks), point)
 
     def converge(self) -> int:
         """Forced-relinearization updates until the poses stop moving; returns how many."""
