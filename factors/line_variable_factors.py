@@ -36,8 +36,13 @@ from factors.line_factors import (
     sqrt_information,
 )
 from factors.lines import line_residual, predict_lines
+from graphloc.native import COMPILED
+
+#: Kernel codes of ``graphloc._kernels.line_variable_error``.
+_KERNEL_CODE = {"none": 0, "huber": 1, "cauchy": 2}
 
 __all__ = [
+    "compiled_line_variable_error",
     "corners_from_lines",
     "stacked_line_variable_error",
     "stacked_line_variable_factor",
@@ -155,6 +160,59 @@ def stacked_line_variable_error(
     return e.reshape(n), (S @ Jp).reshape(n, 3), H_lines.reshape(q, n, 2)
 
 
+def compiled_line_variable_error(
+    pose: np.ndarray,
+    line_values: np.ndarray,
+    line_index: np.ndarray,
+    z: np.ndarray,
+    sqrt_info: np.ndarray,
+    corner_index: np.ndarray,
+    z_corners: np.ndarray,
+    sqrt_info_c: np.ndarray,
+    kernel: str = "none",
+    param: float | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`stacked_line_variable_error` in ``graphloc._kernels`` (same arguments, same
+    results); the reference itself where this install has no compiled path.
+
+    The index arrays must be ``int64`` and the others ``float64``, all C-contiguous.
+    """
+    if COMPILED is None:
+        return stacked_line_variable_error(
+            pose,
+            line_values,
+            line_index,
+            z,
+            sqrt_info,
+            corner_index,
+            z_corners,
+            sqrt_info_c,
+            kernel,
+            param,
+        )
+    q, n = len(line_values), 2 * (len(line_index) + len(corner_index))
+    e, H_pose, H_lines = np.empty(n), np.empty((n, 3)), np.empty((q, n, 2))
+    k = ROBUST_KERNEL_THRESHOLDS[kernel] if param is None else float(param)
+    COMPILED.line_variable_error(
+        float(pose[0]),
+        float(pose[1]),
+        float(pose[2]),
+        line_values,
+        line_index,
+        z,
+        sqrt_info,
+        corner_index,
+        z_corners,
+        sqrt_info_c,
+        _KERNEL_CODE[kernel],
+        k,
+        e,
+        H_pose,
+        H_lines,
+    )
+    return e, H_pose, H_lines
+
+
 def stacked_line_variable_factor(
     pose_key: int,
     line_keys: np.ndarray,
@@ -214,17 +272,18 @@ def stacked_line_variable_factor(
         raise ValueError("line variable factor: as many covariances as measurements are needed")
     distinct = list(dict.fromkeys([*lk.tolist(), *ck.reshape(-1).tolist()]))
     row_of = {key: i for i, key in enumerate(distinct)}
-    line_index = np.array([row_of[key] for key in lk.tolist()], dtype=np.intp)
-    corner_index = np.array([row_of[key] for key in ck.reshape(-1).tolist()], dtype=np.intp)
+    line_index = np.array([row_of[key] for key in lk.tolist()], dtype=np.int64)
+    corner_index = np.array([row_of[key] for key in ck.reshape(-1).tolist()], dtype=np.int64)
     corner_index = corner_index.reshape(-1, 2)
+    z, zc, S, Sc = (np.ascontiguousarray(a) for a in (z, zc, S, Sc))
     pk = int(pose_key)
     n = 2 * (len(lk) + len(ck))
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list | None) -> np.ndarray:
         pose = values.atPose2(pk)
-        lines = np.array([values.atPoint2(key) for key in distinct])
-        e, H_pose, H_lines = stacked_line_variable_error(
-            np.array([pose.x(), pose.y(), pose.theta()]),
+        lines = np.array([values.atPoint2(key) for key in distinct], dtype=float)
+        e, H_pose, H_lines = compiled_line_variable_error(
+            (pose.x(), pose.y(), pose.theta()),
             lines,
             line_index,
             z,

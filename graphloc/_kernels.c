@@ -5,6 +5,7 @@
  * - check_features: graphloc.measurements.stack_features's validity test;
  * - multipath: graphloc.estimators.kidnap.multipath_candidates on a FeatureStack;
  * - collapse_lines: factors.line_priors.collapse_line_measurements;
+ * - line_variable_error: factors.line_variable_factors.stacked_line_variable_error;
  * - associate: graphloc.association.associate, one call per step.
  *
  * associate follows the NumPy reference loop for loop (graphloc/candidates.py, then
@@ -462,6 +463,125 @@ release:
     return result;
 }
 
+/* -------------------------------------------------------------- line_variable_error */
+#define MIN_CORNER_DET 0.05 /* factors.corner_factors.MIN_CORNER_DET */
+
+/* Whitened rows of one measurement block: e = sw S r, H = sw S J (J with cols columns). */
+static void whiten(const double *S, double sw, const double r[2], const double *J0,
+                   const double *J1, int cols, double *e, double *H0, double *H1) {
+    const double a = sw * S[0], b = sw * S[1], c = sw * S[2], d = sw * S[3];
+    e[0] = a * r[0] + b * r[1];
+    e[1] = c * r[0] + d * r[1];
+    for (int j = 0; j < cols; j++) {
+        H0[j] = a * J0[j] + b * J1[j];
+        H1[j] = c * J0[j] + d * J1[j];
+    }
+}
+
+/* sqrt of the kernel's IRLS weight at the unweighted whitened block S r. */
+static double kernel_sqrt_weight(const double *S, const double r[2], int kernel, double k) {
+    if (kernel == 0) return 1.0;
+    const double e0 = S[0] * r[0] + S[1] * r[1], e1 = S[2] * r[0] + S[3] * r[1];
+    const double sq = e0 * e0 + e1 * e1;
+    const double w = kernel == 1 ? k / fmax(sqrt(sq), k) : 1.0 / (1.0 + sq * (1.0 / (k * k)));
+    return sqrt(w);
+}
+
+static PyObject *line_variable_error(PyObject *self, PyObject *args) {
+    double x, y, th, param;
+    int kernel;
+    Py_buffer lines, li, z, S, ci, zc, Sc, e_out, hp_out, hl_out;
+    if (!PyArg_ParseTuple(args, "dddy*y*y*y*y*y*y*idw*w*w*", &x, &y, &th, &lines, &li, &z, &S,
+                          &ci, &zc, &Sc, &kernel, &param, &e_out, &hp_out, &hl_out))
+        return NULL;
+    Py_buffer *bufs[] = {&lines, &li, &z, &S, &ci, &zc, &Sc, &e_out, &hp_out, &hl_out};
+    const Py_ssize_t q = lines.len / 16, k = li.len / 8, m = ci.len / 16, n = 2 * (k + m);
+    PyObject *result = NULL;
+    if (!(need_in("line_variable_error", &z, 2 * k, 8, "z") &&
+          need_in("line_variable_error", &S, 4 * k, 8, "sqrt_info") &&
+          need_in("line_variable_error", &zc, 2 * m, 8, "z_corners") &&
+          need_in("line_variable_error", &Sc, 4 * m, 8, "sqrt_info_c") &&
+          need_in("line_variable_error", &e_out, n, 8, "out_e") &&
+          need_in("line_variable_error", &hp_out, 3 * n, 8, "out_H_pose") &&
+          need_in("line_variable_error", &hl_out, 2 * n * q, 8, "out_H_lines")))
+        goto release;
+    const double *L = lines.buf, *Z = z.buf, *SI = S.buf, *ZC = zc.buf, *SC = Sc.buf;
+    const int64_t *LI = li.buf, *CI = ci.buf;
+    double *E = e_out.buf, *HP = hp_out.buf, *HL = hl_out.buf;
+    for (Py_ssize_t i = 0; i < k; i++) {
+        if (LI[i] < 0 || LI[i] >= q) goto bad_index;
+    }
+    for (Py_ssize_t i = 0; i < 2 * m; i++) {
+        if (CI[i] < 0 || CI[i] >= q) goto bad_index;
+    }
+    memset(HL, 0, (size_t)(2 * n * q) * sizeof(double));
+    /* Lines: factors.lines.predict_lines and line_residual. */
+    for (Py_ssize_t i = 0; i < k; i++) {
+        const Py_ssize_t j = LI[i];
+        const double a_w = L[2 * j], ca = cos(a_w), sa = sin(a_w);
+        const double rho = L[2 * j + 1] - x * ca - y * sa;
+        const double sign = copysign(1.0, rho);
+        const double rel = a_w - th, c = sign * cos(rel), s = sign * sin(rel);
+        double alpha = atan2(s, c);
+        if (alpha <= -PI) alpha = PI;
+        const double r[2] = {wrap(alpha - Z[2 * i]), sign * rho - Z[2 * i + 1]};
+        const double jp0[3] = {0.0, 0.0, -1.0}, jp1[3] = {-c, -s, 0.0};
+        const double jl0[2] = {1.0, 0.0}, jl1[2] = {sign * (x * sa - y * ca), sign};
+        const double sw = kernel_sqrt_weight(SI + 4 * i, r, kernel, param);
+        double *hl = HL + (j * n + 2 * i) * 2;
+        whiten(SI + 4 * i, sw, r, jp0, jp1, 3, E + 2 * i, HP + 6 * i, HP + 6 * i + 3);
+        double e_dummy[2];
+        whiten(SI + 4 * i, sw, r, jl0, jl1, 2, e_dummy, hl, hl + 2);
+    }
+    /* Corners: corners_from_lines, then factors.corners.predict_corners. */
+    const double ct = cos(th), st = sin(th);
+    for (Py_ssize_t i = 0; i < m; i++) {
+        const Py_ssize_t ja = CI[2 * i], jb = CI[2 * i + 1], row = 2 * (k + i);
+        const double a1 = L[2 * ja], r1 = L[2 * ja + 1], a2 = L[2 * jb], r2 = L[2 * jb + 1];
+        const double c1 = cos(a1), s1 = sin(a1), c2 = cos(a2), s2 = sin(a2);
+        const double det = c1 * s2 - s1 * c2;
+        double r[2] = {0.0, 0.0}, jp0[3] = {0.0, 0.0, 0.0}, jp1[3] = {0.0, 0.0, 0.0};
+        double ja0[2] = {0.0, 0.0}, ja1[2] = {0.0, 0.0}, jb0[2] = {0.0, 0.0}, jb1[2] = {0.0, 0.0};
+        if (fabs(det) >= MIN_CORNER_DET) { /* else: parallel in this iterate, no information */
+            const double inv_det = 1.0 / det;
+            const double u0 = s2 * inv_det, u1 = -c2 * inv_det; /* A^-1 e1 */
+            const double v0 = -s1 * inv_det, v1 = c1 * inv_det; /* A^-1 e2 */
+            const double p0 = u0 * r1 + v0 * r2, p1 = u1 * r1 + v1 * r2;
+            const double m1p = -s1 * p0 + c1 * p1, m2p = -s2 * p0 + c2 * p1;
+            const double dx = p0 - x, dy = p1 - y;
+            const double z0 = ct * dx + st * dy, z1 = -st * dx + ct * dy;
+            r[0] = z0 - ZC[2 * i];
+            r[1] = z1 - ZC[2 * i + 1];
+            jp0[0] = -1.0, jp0[2] = z1;
+            jp1[1] = -1.0, jp1[2] = -z0;
+            /* J_point = R(th)^T times dp/d[alpha, rho] of each line. */
+            const double P1[2][2] = {{-u0 * m1p, u0}, {-u1 * m1p, u1}};
+            const double P2[2][2] = {{-v0 * m2p, v0}, {-v1 * m2p, v1}};
+            for (int col = 0; col < 2; col++) {
+                ja0[col] = ct * P1[0][col] + st * P1[1][col];
+                ja1[col] = -st * P1[0][col] + ct * P1[1][col];
+                jb0[col] = ct * P2[0][col] + st * P2[1][col];
+                jb1[col] = -st * P2[0][col] + ct * P2[1][col];
+            }
+        }
+        const double *Si = SC + 4 * i;
+        const double sw = kernel_sqrt_weight(Si, r, kernel, param);
+        double e_dummy[2];
+        whiten(Si, sw, r, jp0, jp1, 3, E + row, HP + 3 * row, HP + 3 * row + 3);
+        double *ha = HL + (ja * n + row) * 2, *hb = HL + (jb * n + row) * 2;
+        whiten(Si, sw, r, ja0, ja1, 2, e_dummy, ha, ha + 2);
+        whiten(Si, sw, r, jb0, jb1, 2, e_dummy, hb, hb + 2);
+    }
+    result = Py_None;
+    Py_INCREF(result);
+    goto release;
+bad_index:
+    PyErr_SetString(PyExc_ValueError, "line_variable_error: a line index is out of range");
+release:
+    for (size_t b = 0; b < sizeof(bufs) / sizeof(bufs[0]); b++) PyBuffer_Release(bufs[b]);
+    return result;
+}
+
 static PyMethodDef methods[] = {
     {"associate", associate, METH_VARARGS,
      "associate(x, y, th, P, z, R, invalid, n_wall_rows, starts, edges, len2, lines, rep, "
@@ -473,13 +593,16 @@ static PyMethodDef methods[] = {
      "multipath(z, R, invalid, n_wall_rows, min_extra_m, out): rows with a nearer echo"},
     {"collapse_lines", collapse_lines, METH_VARARGS,
      "collapse_lines(x, y, lines, z, cov) -> (M00, M01, M11, r0, r1, theta_bar, w_sum)"},
+    {"line_variable_error", line_variable_error, METH_VARARGS,
+     "line_variable_error(x, y, th, lines, line_index, z, S, corner_index, z_corners, S_c, "
+     "kernel, param, out_e, out_H_pose, out_H_lines): the stacked factor of line variables"},
     {NULL, NULL, 0, NULL}};
 
 static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_kernels",
                                     "Compiled fast paths of graphloc's per-step work.", -1, methods};
 
 /* graphloc.native refuses a build whose API differs from the Python side's (a stale .so). */
-#define API_VERSION 1
+#define API_VERSION 2
 
 PyMODINIT_FUNC PyInit__kernels(void) {
     PyObject *m = PyModule_Create(&module);

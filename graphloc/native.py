@@ -6,6 +6,7 @@ its functions mirrors a Python/NumPy reference in the module that owns the step:
 - ``check_features``: :func:`graphloc.measurements.stack_features`'s validity test;
 - ``multipath``: :func:`graphloc.estimators.kidnap.multipath_candidates`;
 - ``collapse_lines``: :func:`factors.line_priors.collapse_line_measurements`;
+- ``line_variable_error``: :func:`factors.line_variable_factors.stacked_line_variable_error`;
 - ``associate``: :func:`graphloc.association.gate.associate`.
 
 Callers take ``COMPILED`` when it is not ``None`` and the reference otherwise; the tests
@@ -22,7 +23,7 @@ from types import ModuleType
 __all__ = ["API_VERSION", "COMPILED", "available"]
 
 #: The interface the Python side calls; a build reporting another is stale and not used.
-API_VERSION = 1
+API_VERSION = 2
 
 
 def _load() -> ModuleType | None:

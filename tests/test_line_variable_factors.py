@@ -15,17 +15,19 @@ from gtsam.utils.numerical_derivative import numericalDerivative21, numericalDer
 from factors.corner_factors import corner_from_lines, corner_on_lines_factor
 from factors.line_factors import kernel_weights, pose_line_factor, sqrt_information
 from factors.line_variable_factors import (
+    compiled_line_variable_error,
     corners_from_lines,
     stacked_line_variable_error,
     stacked_line_variable_factor,
 )
+from graphloc.native import COMPILED
 
 X = gtsam.symbol("x", 0)
 KEYS = [gtsam.symbol("l", j) for j in range(4)]
 LINES = np.array([[0.1, 3.0], [1.7, 2.0], [np.pi - 0.2, 4.0], [-1.5, 1.0]])
 #: Which line each wall measurement sees (one twice), and each corner's two lines.
-LINE_INDEX = np.array([0, 1, 2, 3, 1])
-CORNER_INDEX = np.array([[0, 1], [2, 3], [1, 2]])
+LINE_INDEX = np.array([0, 1, 2, 3, 1], dtype=np.int64)
+CORNER_INDEX = np.array([[0, 1], [2, 3], [1, 2]], dtype=np.int64)
 
 
 def _case(seed: int) -> dict:
@@ -189,3 +191,27 @@ def test_bad_input_is_refused() -> None:
             np.zeros((0, 2, 2)),
             "tukey",
         )
+
+
+@pytest.mark.skipif(COMPILED is None, reason="no compiled fast path in this install")
+@pytest.mark.parametrize("kernel", ["none", "huber", "cauchy"])
+@pytest.mark.parametrize("seed", range(4))
+def test_compiled_error_equals_the_numpy_reference(kernel: str, seed: int) -> None:
+    c = _case(seed)
+    lines = c["lines"].copy()
+    if seed == 3:
+        lines[1] = lines[0] + np.array([0.01, 1.0])  # a corner of parallel lines
+    S = np.ascontiguousarray(sqrt_information(c["cov"]))
+    Sc = np.ascontiguousarray(sqrt_information(c["covc"]))
+    xyt = np.array([c["pose"].x(), c["pose"].y(), c["pose"].theta()])
+    for rows, corners in ((LINE_INDEX, CORNER_INDEX), (LINE_INDEX[:0], CORNER_INDEX)):
+        args = (xyt, lines, rows, c["z"][: len(rows)], S[: len(rows)], corners, c["zc"], Sc)
+        ref = stacked_line_variable_error(*args, kernel=kernel, param=1.0)
+        fast = compiled_line_variable_error(*args, kernel=kernel, param=1.0)
+        for a, b in zip(fast, ref, strict=True):
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12 * np.abs(b).max())
+    empty = np.zeros((0, 2), dtype=np.int64)
+    args = (xyt, lines, LINE_INDEX, c["z"], S, empty, np.zeros((0, 2)), np.zeros((0, 2, 2)))
+    fast, ref = compiled_line_variable_error(*args), stacked_line_variable_error(*args)
+    for a, b in zip(fast, ref, strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12 * np.abs(b).max())

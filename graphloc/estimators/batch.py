@@ -55,6 +55,7 @@ def gauss_newton(
     values: gtsam.Values,
     max_iterations: int = MAX_ITERATIONS,
     tolerance: float = TOLERANCE,
+    floor: float = FLOOR,
 ) -> tuple[gtsam.Values, int]:
     """Gauss–Newton with backtracking on a Python-held ``Values``.
 
@@ -68,7 +69,9 @@ def gauss_newton(
         Iteration cap.
     tolerance
         Stop when the largest tangent update component is below this, or when the error
-        stops decreasing (relative ``1e-12``) with updates below ``FLOOR`` (rounding).
+        stops decreasing (relative ``1e-12``) with updates below ``floor`` (rounding).
+    floor
+        Largest update that counts as rounding once the error has stopped decreasing.
 
     Returns
     -------
@@ -96,7 +99,7 @@ def gauss_newton(
         decrease = err - trial_err
         values, lin, err = trial, trial_lin, trial_err
         moved = step * scale
-        if moved < tolerance or (moved < FLOOR and decrease <= 1e-12 * max(err, 1.0)):
+        if moved < tolerance or (moved < floor and decrease <= 1e-12 * max(err, 1.0)):
             return values, it
         delta = lin.optimize(ordering)
     return values, max_iterations
@@ -114,13 +117,18 @@ class BatchEstimator(Isam2Estimator):
         its map line.
     iterations
         Gauss–Newton iterations of the last :meth:`finish`.
+    marginals
+        ``gtsam.Marginals`` at the optimum of the last :meth:`finish` (``None`` before).
     """
 
     name = "batch"
+    #: Updates that count as rounding once the error stops decreasing (``gauss_newton``).
+    floor = FLOOR
 
     def __init__(self, world_map, config: EstimatorsConfig, sonar: SonarConfig | None = None):
         super().__init__(world_map, config, sonar)
         self.iterations = 0
+        self.marginals: gtsam.Marginals | None = None
 
     def _reset(self) -> None:
         super()._reset()
@@ -145,10 +153,10 @@ class BatchEstimator(Isam2Estimator):
         return with_deep_stack(self._smooth)
 
     def _smooth(self) -> Trajectory:
-        self.values, self.iterations = gauss_newton(self.graph, self.values)
+        self.values, self.iterations = gauss_newton(self.graph, self.values, floor=self.floor)
         calibration = None
         try:
-            marginals = gtsam.Marginals(self.graph, self.values)
+            marginals = self.marginals = gtsam.Marginals(self.graph, self.values)
             covs = np.array([marginals.marginalCovariance(X(i)) for i in range(self._n)])
             if self.values.exists(CALIBRATION_KEY):
                 calibration = (

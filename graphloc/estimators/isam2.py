@@ -111,8 +111,7 @@ class Isam2Estimator(Estimator):
     Attributes
     ----------
     segment_steps
-        Steps per segment (``config.isam2_segment_steps``; 0 with map lines as variables,
-        where segments do not apply): 0 is one tree for the whole run.
+        Steps per segment (``config.isam2_segment_steps``): 0 is one tree for the whole run.
     """
 
     name = "isam2"

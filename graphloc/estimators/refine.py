@@ -25,7 +25,6 @@ from __future__ import annotations
 import dataclasses
 import math
 
-import gtsam
 import numpy as np
 
 from graphloc.config import EstimatorsConfig, SonarConfig
@@ -47,6 +46,8 @@ __all__ = [
     "prior_covariances",
 ]
 
+#: ``batch_refine``'s :attr:`BatchEstimator.floor`: see :class:`BatchRefineEstimator`.
+REFINE_FLOOR = 1e-4
 #: Prior σ of a wall's ρ, metres, when neither the settings nor the map file state it.
 DEFAULT_MAP_SIGMA_RHO_M = 0.05
 #: Prior σ of a wall's α, degrees, when neither the settings nor the map file state it.
@@ -130,17 +131,17 @@ class BatchRefineEstimator(_RefinesMap, BatchEstimator):
     """Batch smoothing with the walls seen as variables, the map as their prior."""
 
     name = "batch_refine"
-
-    def finish(self) -> Trajectory:
-        self._marginals: gtsam.Marginals | None = None
-        return super().finish()
+    #: With the lines as variables the system is far less well conditioned (lines and
+    #: poses move together, held by the priors alone): its Gauss–Newton updates are
+    #: rounding up to a few 1e-6 (measured on the loop: 4e-6 at 1,000 steps with the
+    #: error unchanged to 1e-12), so updates below this that do not lower the error stop it.
+    floor = REFINE_FLOOR
 
     def _line_estimate(self, key: int) -> tuple[np.ndarray, np.ndarray] | None:
         if not self.values.exists(key):
             return None
-        if self._marginals is None:
-            self._marginals = gtsam.Marginals(self.graph, self.values)
-        return np.asarray(self.values.atPoint2(key)), self._marginals.marginalCovariance(key)
+        # The final solve's marginals (one factorization for the poses and the lines).
+        return np.asarray(self.values.atPoint2(key)), self.marginals.marginalCovariance(key)
 
 
 class FixedLagRefineEstimator(_RefinesMap, FixedLagEstimator):
