@@ -159,3 +159,23 @@ def test_graphloc_bench_refuses_a_bad_output_path_before_measuring(tmp_path, cap
     blocker.write_text("x")
     assert main(["bench", "--out", str(blocker / "bench.json")]) == 2
     assert "--out" in capsys.readouterr().err
+
+
+def test_the_refining_rows_are_judged_against_their_floors():
+    rows = [
+        # 0.9 ms against a 0.2 ms floor: 4.5x, met; its p99 is shown, not judged.
+        ("office_isam2_refine", 0, {**_online(0.9, 9.0, 0.8, 1.0), "associate_us": 40.0}),
+        ("floor_office_isam2_refine", 0, _online(0.2, 0.5, 0.2, 0.2)),
+        # A 10,000-step solve 9x its floor's: missed, the causal pass beside it.
+        ("batch_refine", 10_000, {"solve_s": 4.5, "pass_s": 20.0, "total_s": 24.5}),
+        ("floor_batch_refine", 10_000, {"solve_s": 0.5}),
+    ]
+    raw = (*_raw(), *(RowMeasurement(r, n, 1, {"rss_mb": 90.0, **f}) for r, n, f in rows))
+    checks = targets.check_targets(raw)
+    assert checks[9].ok is True and "4.50x" in checks[9].value
+    assert checks[10].ok is False and "9.00x" in checks[10].value and "20.00 s" in checks[10].value
+    assert targets.check_targets(_raw())[9].ok is None  # not measured
+    lines = {t.what: t for t in report.table_lines(raw)}
+    assert lines["batch_refine"].kind == "batch" and lines["batch_refine"].floor == 0.5
+    assert lines["office_isam2_refine"].floor == 0.2
+    assert [t.ok for t in targets.check_targets(_slower(raw, 3.0))] == [t.ok for t in checks]

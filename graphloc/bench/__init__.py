@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from graphloc.bench.floor import row_floor_batch, row_floor_ekf, row_floor_online
+from graphloc.bench.floor_refine import row_floor_batch_refine, row_floor_office_isam2_refine
 from graphloc.bench.report import assemble_result, format_markdown, format_table
 from graphloc.bench.result import BenchResult, LoadAverage, MachineInfo, RowMeasurement
 from graphloc.bench.rows import (
@@ -92,6 +93,12 @@ ROWS: dict[str, Callable[[int, int], dict[str, Any]]] = {
     "floor_isam2_one_tree": lambda n, r: _median_of(lambda: row_floor_online("isam2", n, 0), r),
     "floor_fixed_lag": lambda n, r: _median_of(lambda: row_floor_online("fixed_lag", n), r),
     "floor_batch": lambda n, r: _median_of(lambda: row_floor_batch(n), r),
+    "office_isam2_refine": lambda n, r: row_map_steps("office", "isam2_refine", r),
+    "floor_office_isam2_refine": lambda n, r: row_floor_office_isam2_refine(r),
+    "isam2_refine": lambda n, r: _median_of(lambda: row_online("isam2_refine", n), r),
+    "fixed_lag_refine": lambda n, r: _median_of(lambda: row_online("fixed_lag_refine", n), r),
+    "batch_refine": lambda n, r: _median_of(lambda: row_batch(n, estimator="batch_refine"), r),
+    "floor_batch_refine": lambda n, r: _median_of(lambda: row_floor_batch_refine(n), r),
 }
 
 
@@ -158,6 +165,11 @@ def benchmark_plan(quick: bool = False) -> BenchPlan:
             ("floor_batch", 1000, 1),
             ("breakdown_isam2", 1000, 1),
             ("breakdown_fixed_lag", 1000, 1),
+            ("office_isam2_refine", 0, 3),
+            ("floor_office_isam2_refine", 0, 3),
+            ("fixed_lag_refine", 1000, 1),
+            ("batch_refine", 1000, 1),
+            ("floor_batch_refine", 1000, 1),
             ("run", 0, 1),
         ]
         return BenchPlan(tuple(entries), ("quick: 1,000-step loop rows only",))
@@ -182,6 +194,9 @@ def benchmark_plan(quick: bool = False) -> BenchPlan:
     for n in (1000, 10_000):
         entries += [("batch", n, 3 if n == 1000 else 1), ("floor_batch", n, 1)]
     entries += [("breakdown_isam2", 1000, 3), ("breakdown_fixed_lag", 1000, 3)]
+    entries += [("office_isam2_refine", 0, 5), ("floor_office_isam2_refine", 0, 5)]
+    entries += [("isam2_refine", 10_000, 1), ("fixed_lag_refine", 1000, 1)]
+    entries += [("batch_refine", 10_000, 1), ("floor_batch_refine", 10_000, 1)]
     notes = (
         "isam2 keeps its Bayes tree to isam2_segment_steps poses (gtsam 4.3's update walks "
         "the whole tree); isam2_one_tree is the same estimator with one tree, for scale",

@@ -60,7 +60,7 @@ def _table_line(raw: tuple[RowMeasurement, ...], r: RowMeasurement) -> TableLine
         return TableLine(
             **common, kind="breakdown", unit="ms/step", median=r["total_ms"], parts=parts
         )
-    if row == "batch":
+    if row in ("batch", "batch_refine"):
         return TableLine(
             **common,
             kind="batch",

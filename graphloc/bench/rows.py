@@ -149,11 +149,16 @@ def row_breakdown(estimator: str, n_steps: int) -> dict[str, Any]:
     return {f"{k}_ms": float(np.median(v)) * 1e3 for k, v in parts.items()}
 
 
-def row_batch(n_steps: int, line_factor_form: str = "auto") -> dict[str, Any]:
-    """Batch smoothing of ``n_steps`` loop poses: the causal pass, then the final solve."""
+def row_batch(
+    n_steps: int, line_factor_form: str = "auto", estimator: str = "batch"
+) -> dict[str, Any]:
+    """Batch smoothing of ``n_steps`` loop poses: the causal pass, then the final solve.
+
+    ``estimator``: ``"batch"``, or ``"batch_refine"`` (the loop's 8 walls as variables).
+    """
     config, sonar = loop_config(line_factor_form)
     t, est = _time_estimator(
-        "batch", octagon_map(), octagon_loop_steps(n_steps), config, sonar, octagon_loop_poses(0)
+        estimator, octagon_map(), octagon_loop_steps(n_steps), config, sonar, octagon_loop_poses(0)
     )
     t0 = time.perf_counter()
     est.finish()
@@ -307,8 +312,8 @@ def row_map_steps(which: str, estimator: str, repeats: int) -> dict[str, Any]:
     stats = []
     for _ in range(max(1, repeats)):
         est = estimators.create(estimator, sc.world_map, sc.estimators, sonar=sc.sonar)
-        est.initialize(gtsam.Pose2(*run.poses_true[0]), sc.estimators.initial_covariance)
-        associate, spent = est.associate, []
+        est.initialize(np.asarray(run.poses_true[0]), sc.estimators.initial_covariance)
+        associate, spent = est._associate, []
 
         def timed(*args: Any, _associate: Any = associate, _spent: list = spent) -> Any:
             t0 = time.perf_counter()

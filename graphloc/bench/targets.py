@@ -95,6 +95,14 @@ TARGETS: tuple[tuple[str, str], ...] = (
         f"median < {LARGE_MAP_MAX_VS_OFFICE:g}x; load < {LARGE_MAP_LOAD_MAX_YARDSTICKS:,} "
         f"yardstick steps and < {LARGE_MAP_LOAD_MAX_RSS_MB:g} MB",
     ),
+    (
+        "isam2_refine office step (walls as variables)",
+        f"median < {ONLINE_MEDIAN_MAX_VS_FLOOR:g}x its floor",
+    ),
+    (
+        "batch_refine, 10,000 poses and their walls, to convergence",
+        f"solve < {BATCH_MAX_VS_FLOOR:g}x the floor's",
+    ),
 )
 _LIMITS = dict(TARGETS)
 
@@ -106,6 +114,8 @@ _FLOOR_OF = {
     "isam2_one_tree": "floor_isam2_one_tree",
     "fixed_lag": "floor_fixed_lag",
     "batch": "floor_batch",
+    "office_isam2_refine": "floor_office_isam2_refine",
+    "batch_refine": "floor_batch_refine",
 }
 
 
@@ -227,8 +237,8 @@ def _growth(raw: Raw) -> TargetCheck:
     return _check(name, value, r["growth"] < FIXED_LAG_MAX_GROWTH if r.size >= 100_000 else None)
 
 
-def _batch(raw: Raw) -> TargetCheck:
-    name, r = TARGETS[6][0], find_row(raw, "batch", 10_000)
+def _batch(raw: Raw, index: int = 6, row: str = "batch") -> TargetCheck:
+    name, r = TARGETS[index][0], find_row(raw, row, 10_000)
     if r is None:
         return _check(name, "-", None)
     fl = floor_of(raw, r)
@@ -267,6 +277,23 @@ def _large_map(raw: Raw) -> TargetCheck:
     return _check(name, value, _all(oks))
 
 
+def _office_refine(raw: Raw) -> TargetCheck:
+    name, r = TARGETS[9][0], find_row(raw, "office_isam2_refine")
+    if r is None:
+        return _check(name, "-", None)
+    fl = floor_of(raw, r)
+    ms = f"{r['median_ms']:.3f}/{r['p99_ms']:.3f} ms"
+    if fl is None:
+        return _check(name, f"no floor ({ms})", None)
+    ratio = r["median_ms"] / fl["median_ms"]
+    value = f"{ratio:.2f}x ({ms}, floor {fl['median_ms']:.3f})"
+    return _check(name, value, ratio < ONLINE_MEDIAN_MAX_VS_FLOOR)
+
+
+def _batch_refine(raw: Raw) -> TargetCheck:
+    return _batch(raw, 10, "batch_refine")
+
+
 #: One function per target, in the order of :data:`TARGETS`.
 _CHECKS: tuple[Callable[[Raw], TargetCheck], ...] = (
     _run,
@@ -278,6 +305,8 @@ _CHECKS: tuple[Callable[[Raw], TargetCheck], ...] = (
     _batch,
     _rss,
     _large_map,
+    _office_refine,
+    _batch_refine,
 )
 
 
