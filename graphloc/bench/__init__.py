@@ -95,6 +95,7 @@ ROWS: dict[str, Callable[[int, int], dict[str, Any]]] = {
     "floor_batch": lambda n, r: _median_of(lambda: row_floor_batch(n), r),
     "office_isam2_refine": lambda n, r: row_map_steps("office", "isam2_refine", r),
     "floor_office_isam2_refine": lambda n, r: row_floor_office_isam2_refine(r),
+    "office_fixed_lag_refine": lambda n, r: row_map_steps("office", "fixed_lag_refine", r),
     "isam2_refine": lambda n, r: _median_of(lambda: row_online("isam2_refine", n), r),
     "fixed_lag_refine": lambda n, r: _median_of(lambda: row_online("fixed_lag_refine", n), r),
     "batch_refine": lambda n, r: _median_of(lambda: row_batch(n, estimator="batch_refine"), r),
@@ -195,6 +196,7 @@ def benchmark_plan(quick: bool = False) -> BenchPlan:
         entries += [("batch", n, 3 if n == 1000 else 1), ("floor_batch", n, 1)]
     entries += [("breakdown_isam2", 1000, 3), ("breakdown_fixed_lag", 1000, 3)]
     entries += [("office_isam2_refine", 0, 5), ("floor_office_isam2_refine", 0, 5)]
+    entries += [("office_fixed_lag_refine", 0, 5)]
     entries += [("isam2_refine", 10_000, 1), ("fixed_lag_refine", 1000, 1)]
     entries += [("batch_refine", 10_000, 1), ("floor_batch_refine", 10_000, 1)]
     notes = (

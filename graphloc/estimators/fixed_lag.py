@@ -22,6 +22,13 @@ refinement the old variable had). The odometry's calibration ``c`` (``calibrate_
 is constant over the run and linked to every odometry factor: its timestamp is renewed at
 every step, so it never leaves the window, and the online state is the joint marginal of
 the newest pose and ``c``.
+
+With line variables each measurement is its own factor
+(``StepGraphBuilder(one_factor_per_step=False)``), not one stacked factor per step as in
+iSAM2 and batch: the smoother's results depend on which measurements share a factor (its
+relinearization and marginalization work factor by factor; on office_asbuilt one factor
+per step moved the smoothed poses by up to 0.9 mm), and per measurement they stay those of
+the single factors.
 """
 
 from __future__ import annotations
@@ -54,7 +61,7 @@ class FixedLagEstimator(Estimator):
 
     def _reset(self) -> None:
         self.smoother = gtsam.IncrementalFixedLagSmoother(self.lag, isam2_params(self.config))
-        self.builder = StepGraphBuilder(self.world_map, self.config)
+        self.builder = StepGraphBuilder(self.world_map, self.config, one_factor_per_step=False)
         self._line_stamp: dict[int, int] = {}
         self._smoothed = RowBuffer(12)  # pose (3) and covariance (9) of each departed pose
         self.pose = self.pose0

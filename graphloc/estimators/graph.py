@@ -142,6 +142,10 @@ class StepGraphBuilder:
         Uncertain map: a corner measurement constrains the pose and both walls' line
         variables (``factors.corner_factors.corner_on_lines_factor``) instead of the map's
         fixed corner point.
+    one_factor_per_step
+        Uncertain map: the step's measurements of line variables in one stacked factor;
+        ``False``: one (stacked) factor per measurement, as the fixed-lag smoother needs
+        (see :mod:`graphloc.estimators.fixed_lag`).
     """
 
     def __init__(
@@ -150,6 +154,7 @@ class StepGraphBuilder:
         config: EstimatorsConfig,
         line_covariances: np.ndarray | None = None,
         corners_on_lines: bool = False,
+        one_factor_per_step: bool = True,
     ):
         self.world_map = world_map
         self.config = config
@@ -162,6 +167,7 @@ class StepGraphBuilder:
         self.generation: dict[int, int] = {}
         self.line_covariances = line_covariances
         self.corners_on_lines = corners_on_lines
+        self.one_factor_per_step = one_factor_per_step
         #: Number of steps that measured each wall, directly or at one of its corners
         #: (uncertain map).
         self.sightings = np.zeros(len(world_map.walls), dtype=int)
@@ -256,20 +262,43 @@ class StepGraphBuilder:
             zc_lines, covc_lines = zc[on_lines], covc[on_lines]
             pts, zc, covc = pts[~on_lines], zc[~on_lines], covc[~on_lines]
         self.sightings[sorted(measured)] += 1
-        if keys or pairs:
+        kernel, param = self.config.robust_kernel, self.config.robust_kernel_param
+        lk = np.asarray(keys, dtype=np.int64)
+        ck = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+        if self.one_factor_per_step and (keys or pairs):
             graph.add(
                 stacked_line_variable_factor(
-                    key,
-                    np.asarray(keys, dtype=np.int64),
-                    z,
-                    cov,
-                    np.asarray(pairs, dtype=np.int64).reshape(-1, 2),
-                    zc_lines,
-                    covc_lines,
-                    self.config.robust_kernel,
-                    self.config.robust_kernel_param,
+                    key, lk, z, cov, ck, zc_lines, covc_lines, kernel, param
                 )
             )
+        elif not self.one_factor_per_step:
+            no_keys, no_z, no_cov = (
+                np.zeros((0, 2), np.int64),
+                np.zeros((0, 2)),
+                np.zeros((0, 2, 2)),
+            )
+            for i in range(len(lk)):
+                one = slice(i, i + 1)
+                graph.add(
+                    stacked_line_variable_factor(
+                        key, lk[one], z[one], cov[one], no_keys, no_z, no_cov, kernel, param
+                    )
+                )
+            for i in range(len(ck)):
+                one = slice(i, i + 1)
+                graph.add(
+                    stacked_line_variable_factor(
+                        key,
+                        lk[:0],
+                        no_z,
+                        no_cov,
+                        ck[one],
+                        zc_lines[one],
+                        covc_lines[one],
+                        kernel,
+                        param,
+                    )
+                )
         return pts, zc, covc
 
     def _line_prior_noise(self, j: int) -> gtsam.noiseModel.Base:

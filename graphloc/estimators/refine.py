@@ -90,7 +90,11 @@ class _RefinesMap:
     def _reset(self) -> None:
         super()._reset()
         self.builder = StepGraphBuilder(
-            self.world_map, self.config, self.prior_covariances, corners_on_lines=True
+            self.world_map,
+            self.config,
+            self.prior_covariances,
+            corners_on_lines=True,
+            one_factor_per_step=not isinstance(self, FixedLagEstimator),
         )
         self._departed: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
@@ -131,11 +135,18 @@ class BatchRefineEstimator(_RefinesMap, BatchEstimator):
     """Batch smoothing with the walls seen as variables, the map as their prior."""
 
     name = "batch_refine"
-    #: With the lines as variables the system is far less well conditioned (lines and
-    #: poses move together, held by the priors alone): its Gauss–Newton updates are
-    #: rounding up to a few 1e-6 (measured on the loop: 4e-6 at 1,000 steps with the
-    #: error unchanged to 1e-12), so updates below this that do not lower the error stop it.
-    floor = REFINE_FLOOR
+
+    @property
+    def floor(self) -> float:  # type: ignore[override]
+        """Updates that count as rounding once the error stops decreasing.
+
+        With the lines as variables the system is far less well conditioned (lines and
+        poses move together, held by the priors alone): its Gauss–Newton updates are
+        rounding up to a few 1e-6 (the loop at 1,000 steps: 4e-6 with the error unchanged
+        to 1e-12), so :data:`REFINE_FLOOR`. With a robust kernel the surrogate error is no
+        merit function of the updates (its weights move with them): the known map's floor.
+        """
+        return REFINE_FLOOR if self.config.robust_kernel == "none" else super().floor
 
     def _line_estimate(self, key: int) -> tuple[np.ndarray, np.ndarray] | None:
         if not self.values.exists(key):
