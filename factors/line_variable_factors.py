@@ -213,6 +213,36 @@ def compiled_line_variable_error(
     return e, H_pose, H_lines
 
 
+def _checked(
+    line_keys, z_meas, covariances, corner_line_keys, z_corners, corner_covariances, kernel
+) -> tuple[list[int], np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The factor's inputs checked: distinct keys, row indices, measurements, sqrt-info."""
+    if kernel not in ROBUST_KERNEL_THRESHOLDS:
+        raise ValueError(
+            f"unknown robust kernel {kernel!r}; expected one of {sorted(ROBUST_KERNEL_THRESHOLDS)}"
+        )
+    lk = np.asarray(line_keys, dtype=np.int64).reshape(-1)
+    ck = np.asarray(corner_line_keys, dtype=np.int64).reshape(-1, 2)
+    z = np.asarray(z_meas, dtype=float).reshape(-1, 2)
+    zc = np.asarray(z_corners, dtype=float).reshape(-1, 2)
+    if len(z) != len(lk) or len(zc) != len(ck):
+        raise ValueError("line variable factor: as many keys as measurements are needed")
+    if len(lk) + len(ck) == 0:
+        raise ValueError("a stacked factor needs at least one measurement")
+    if np.any(ck[:, 0] == ck[:, 1]):
+        raise ValueError("a corner joins two distinct line variables")
+    S = sqrt_information(np.asarray(covariances, dtype=float).reshape(-1, 2, 2))
+    Sc = sqrt_information(np.asarray(corner_covariances, dtype=float).reshape(-1, 2, 2))
+    if len(S) != len(lk) or len(Sc) != len(ck):
+        raise ValueError("line variable factor: as many covariances as measurements are needed")
+    distinct = list(dict.fromkeys([*lk.tolist(), *ck.reshape(-1).tolist()]))
+    row_of = {key: i for i, key in enumerate(distinct)}
+    line_index = np.array([row_of[key] for key in lk.tolist()], dtype=np.int64)
+    corner_index = np.array([row_of[key] for key in ck.reshape(-1).tolist()], dtype=np.int64)
+    z, zc, S, Sc = (np.ascontiguousarray(a) for a in (z, zc, S, Sc))
+    return distinct, line_index, corner_index.reshape(-1, 2), z, S, zc, Sc
+
+
 def stacked_line_variable_factor(
     pose_key: int,
     line_keys: np.ndarray,
@@ -252,32 +282,11 @@ def stacked_line_variable_factor(
         On no measurements, mismatched shapes, a corner of one line twice, a
         non-positive-definite covariance or an unknown kernel.
     """
-    if kernel not in ROBUST_KERNEL_THRESHOLDS:
-        raise ValueError(
-            f"unknown robust kernel {kernel!r}; expected one of {sorted(ROBUST_KERNEL_THRESHOLDS)}"
-        )
-    lk = np.asarray(line_keys, dtype=np.int64).reshape(-1)
-    ck = np.asarray(corner_line_keys, dtype=np.int64).reshape(-1, 2)
-    z = np.asarray(z_meas, dtype=float).reshape(-1, 2)
-    zc = np.asarray(z_corners, dtype=float).reshape(-1, 2)
-    if len(z) != len(lk) or len(zc) != len(ck):
-        raise ValueError("line variable factor: as many keys as measurements are needed")
-    if len(lk) + len(ck) == 0:
-        raise ValueError("a stacked factor needs at least one measurement")
-    if np.any(ck[:, 0] == ck[:, 1]):
-        raise ValueError("a corner joins two distinct line variables")
-    S = sqrt_information(np.asarray(covariances, dtype=float).reshape(-1, 2, 2))
-    Sc = sqrt_information(np.asarray(corner_covariances, dtype=float).reshape(-1, 2, 2))
-    if len(S) != len(lk) or len(Sc) != len(ck):
-        raise ValueError("line variable factor: as many covariances as measurements are needed")
-    distinct = list(dict.fromkeys([*lk.tolist(), *ck.reshape(-1).tolist()]))
-    row_of = {key: i for i, key in enumerate(distinct)}
-    line_index = np.array([row_of[key] for key in lk.tolist()], dtype=np.int64)
-    corner_index = np.array([row_of[key] for key in ck.reshape(-1).tolist()], dtype=np.int64)
-    corner_index = corner_index.reshape(-1, 2)
-    z, zc, S, Sc = (np.ascontiguousarray(a) for a in (z, zc, S, Sc))
+    distinct, line_index, corner_index, z, S, zc, Sc = _checked(
+        line_keys, z_meas, covariances, corner_line_keys, z_corners, corner_covariances, kernel
+    )
+    n = 2 * (len(line_index) + len(corner_index))
     pk = int(pose_key)
-    n = 2 * (len(lk) + len(ck))
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list | None) -> np.ndarray:
         pose = values.atPose2(pk)

@@ -231,23 +231,18 @@ class StepGraphBuilder:
         return placed, pairs
 
     def _line_variable_factors(
-        self,
-        key: int,
-        association: Association,
-        wall_idx: np.ndarray,
-        z: np.ndarray,
-        cov: np.ndarray,
-        pts: np.ndarray,
-        zc: np.ndarray,
-        covc: np.ndarray,
-        graph: gtsam.NonlinearFactorGraph,
-        values: gtsam.Values,
-        new_keys: list,
-        line_keys: list,
+        self, key: int, association: Association, arrays: tuple, built: tuple
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Uncertain map: the step's wall (and, with ``corners_on_lines``, corner)
-        measurements as one stacked factor on the pose and their line variables; returns
-        the corners left to the map's fixed points."""
+        measurements as stacked factors on the pose and their line variables; returns
+        the corners left to the map's fixed points.
+
+        ``arrays``: ``measurement_arrays``'s wall indices, ``z``, ``cov`` and the corners'
+        points, ``z`` and ``cov``; ``built``: the step's graph, values, new keys and line
+        keys, added to here.
+        """
+        wall_idx, z, cov, pts, zc, covc = arrays
+        graph, values, new_keys, line_keys = built
         walls = [int(j) for j in np.asarray(wall_idx, dtype=int)]
         keys = [self._line_key(j, graph, values, new_keys) for j in walls]
         line_keys += keys
@@ -262,44 +257,59 @@ class StepGraphBuilder:
             zc_lines, covc_lines = zc[on_lines], covc[on_lines]
             pts, zc, covc = pts[~on_lines], zc[~on_lines], covc[~on_lines]
         self.sightings[sorted(measured)] += 1
-        kernel, param = self.config.robust_kernel, self.config.robust_kernel_param
         lk = np.asarray(keys, dtype=np.int64)
         ck = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
-        if self.one_factor_per_step and (keys or pairs):
-            graph.add(
-                stacked_line_variable_factor(
-                    key, lk, z, cov, ck, zc_lines, covc_lines, kernel, param
-                )
-            )
-        elif not self.one_factor_per_step:
-            no_keys, no_z, no_cov = (
-                np.zeros((0, 2), np.int64),
-                np.zeros((0, 2)),
-                np.zeros((0, 2, 2)),
-            )
-            for i in range(len(lk)):
-                one = slice(i, i + 1)
-                graph.add(
-                    stacked_line_variable_factor(
-                        key, lk[one], z[one], cov[one], no_keys, no_z, no_cov, kernel, param
-                    )
-                )
-            for i in range(len(ck)):
-                one = slice(i, i + 1)
-                graph.add(
-                    stacked_line_variable_factor(
-                        key,
-                        lk[:0],
-                        no_z,
-                        no_cov,
-                        ck[one],
-                        zc_lines[one],
-                        covc_lines[one],
-                        kernel,
-                        param,
-                    )
-                )
+        for f in self._line_variable_factor_list(key, lk, z, cov, ck, zc_lines, covc_lines):
+            graph.add(f)
         return pts, zc, covc
+
+    def _line_variable_factor_list(
+        self,
+        key: int,
+        lk: np.ndarray,
+        z: np.ndarray,
+        cov: np.ndarray,
+        ck: np.ndarray,
+        zc: np.ndarray,
+        covc: np.ndarray,
+    ) -> list[gtsam.CustomFactor]:
+        """The stacked factor(s) of the wall (keys ``lk``) and corner (key pairs ``ck``)
+        measurements: one, or one per measurement (``one_factor_per_step = False``)."""
+        kernel, param = self.config.robust_kernel, self.config.robust_kernel_param
+        if self.one_factor_per_step:
+            if not len(lk) + len(ck):
+                return []
+            return [stacked_line_variable_factor(key, lk, z, cov, ck, zc, covc, kernel, param)]
+        none2, none22 = np.zeros((0, 2)), np.zeros((0, 2, 2))
+        out = [
+            stacked_line_variable_factor(
+                key,
+                lk[i : i + 1],
+                z[i : i + 1],
+                cov[i : i + 1],
+                ck[:0],
+                none2,
+                none22,
+                kernel,
+                param,
+            )
+            for i in range(len(lk))
+        ]
+        out += [
+            stacked_line_variable_factor(
+                key,
+                lk[:0],
+                none2,
+                none22,
+                ck[i : i + 1],
+                zc[i : i + 1],
+                covc[i : i + 1],
+                kernel,
+                param,
+            )
+            for i in range(len(ck))
+        ]
+        return out
 
     def _line_prior_noise(self, j: int) -> gtsam.noiseModel.Base:
         if self.line_covariances is None:
@@ -376,20 +386,9 @@ class StepGraphBuilder:
             elif self.known_map:
                 graph.add(stacked_line_factor(key, lines, z, cov, pts, zc, covc, kernel, param))
             else:
-                pts, zc, covc = self._line_variable_factors(
-                    key,
-                    association,
-                    wall_idx,
-                    z,
-                    cov,
-                    pts,
-                    zc,
-                    covc,
-                    graph,
-                    values,
-                    new_keys,
-                    line_keys,
-                )
+                arrays = (wall_idx, z, cov, pts, zc, covc)
+                built = (graph, values, new_keys, line_keys)
+                pts, zc, covc = self._line_variable_factors(key, association, arrays, built)
                 if len(pts):
                     graph.add(
                         stacked_line_factor(key, None, None, None, pts, zc, covc, kernel, param)
