@@ -316,3 +316,28 @@ def test_a_bad_value_in_a_scenario_file_is_one_line_and_exit_2(tmp_path, capsys,
     assert code == 2 and len(err) == 1, err
     assert "scenario.toml" in err[0] and FIELD in err[0]
     assert not out.exists()
+
+
+def test_segments_with_the_odometry_calibration_equal_one_tree():
+    # c is in every odometry factor: each segment starts from the joint marginal of the
+    # last pose and c, exact at the linearization point.
+    from graphloc import runner
+
+    sc = runner.resolve_scenario("corridor_short").with_overrides(
+        odometry={"calibration_sigma_radius": 1e-3, "calibration_sigma_wheelbase": 2e-3},
+        estimators={"calibrate_odometry": True},
+    )
+    sim = simulate(sc, 3)
+    out = {}
+    for S in (0, 4):
+        cfg = dataclasses.replace(sc.estimators, isam2_segment_steps=S)
+        est = estimators.create("isam2", sc.world_map, cfg, sonar=sc.sonar)
+        est.initialize(sim.initial_pose, sim.initial_covariance)
+        online = [est.step(d) for d in sim.steps]
+        out[S] = (est, online, est.finish())
+    (e0, on0, tr0), (e4, on4, tr4) = out[0], out[4]
+    assert e4.segment_steps == 4 and len(sim.steps) > 8
+    assert max(pose_diff(a.pose, b.pose) for a, b in zip(on4, on0, strict=True)) < 1e-9
+    assert max(cov_diff(a.covariance, b.covariance) for a, b in zip(on4, on0, strict=True)) < 1e-8
+    assert np.abs(e4.calibration - e0.calibration).max() < 1e-9
+    assert pose_diff(tr4.poses, tr0.poses) < FINAL_FLOOR
