@@ -1,7 +1,8 @@
 """Custom GTSAM factors and the measurement models behind them (numpy, scipy, gtsam only).
 
 Models (pure functions returning value and Jacobians): :mod:`factors.lines`,
-:mod:`factors.corners`. Factors: :mod:`factors.line_factors`, :mod:`factors.corner_factors`;
+:mod:`factors.corners`. Factors: :mod:`factors.line_factors`, :mod:`factors.corner_factors`,
+:mod:`factors.line_variable_factors` (a step's measurements of line variables in one factor);
 the line measurements as GTSAM's built-in pose priors (no Python callback):
 :mod:`factors.line_priors`.
 Pose Jacobians and pose covariances are in GTSAM's Pose2 body tangent throughout.

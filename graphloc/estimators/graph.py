@@ -20,11 +20,16 @@ Per step ``n``:
   one ``PoseRotationPrior2D`` (``factors.line_prior_factors``, sides chosen at the
   predicted pose): the same linearization at every pose, evaluated in C++; the corners
   stay on a stacked factor.
-  Uncertain map: one binary ``pose_line_factor`` per wall measurement (noise
-  ``Gaussian(R)``, wrapped in ``Robust`` for a kernel), a ``PriorFactorPoint2`` on each line
-  the first time it is seen (mean the map's line, covariance ``C_W``), and the corners in a
-  stacked factor — or, with ``corners_on_lines`` (the refining estimators), one ternary
-  ``corner_on_lines_factor`` per corner on the pose and the two walls that make it.
+  Uncertain map: the step's wall measurements (each the model of one binary
+  ``pose_line_factor``) and, with ``corners_on_lines`` (the refining estimators), its
+  corner measurements (each the model of one ternary ``corner_on_lines_factor`` on the pose
+  and the two walls that make it) in ONE stacked factor on the pose and the lines they
+  see (``factors.line_variable_factors``: whitened inside, the robust kernel per
+  measurement, the same linearization as the single factors); ``one_factor_per_step =
+  False`` (the fixed-lag smoother) makes one such factor per measurement. A
+  ``PriorFactorPoint2`` goes on each line the first time it is seen (mean the map's line,
+  covariance ``C_W``); corners not on two line variables stay in a stacked factor on the
+  map's points.
 
 The builder returns only the new factors and the new values: iSAM2 and the fixed-lag
 smoother must be given each factor exactly once.
