@@ -1,4 +1,5 @@
-"""Custom GTSAM factors and the measurement models behind them (numpy, scipy, gtsam only).
+"""Custom GTSAM factors and the measurement models behind them (numpy, scipy, gtsam; the
+stacked factor of line variables also takes the compiled path of :mod:`graphloc.native`).
 
 Models (pure functions returning value and Jacobians): :mod:`factors.lines`,
 :mod:`factors.corners`. Factors: :mod:`factors.line_factors`, :mod:`factors.corner_factors`,
