@@ -175,7 +175,27 @@ def test_the_calibrating_row_stands_beside_the_plain_step_of_the_same_run_length
     lines = {(t.what.split(" ")[0], t.size): t.what for t in report.table_lines(rows)}
     assert "2.00x the plain step" in lines[("corridor_isam2_calibrating", 103)]
     assert "4.00x the plain step" in lines[("corridor_isam2_calibrating", 1021)]
-    assert "one tree" in lines[("corridor_isam2_calibrating", 1021)]
+    assert "carried across segments" in lines[("corridor_isam2_calibrating", 1021)]
     plan = dict(((row, size), reps) for row, size, reps in bench.benchmark_plan().entries)
     assert ("corridor_isam2_laps", 10) in plan and ("corridor_isam2_calibrating", 10) in plan
     assert set(row for row, _ in plan) <= set(bench.ROWS)
+
+
+def test_the_refining_rows_are_judged_against_their_floors():
+    rows = [
+        # 0.9 ms against a 0.2 ms floor: 4.5x, met; its p99 is shown, not judged.
+        ("office_isam2_refine", 0, {**_online(0.9, 9.0, 0.8, 1.0), "associate_us": 40.0}),
+        ("floor_office_isam2_refine", 0, _online(0.2, 0.5, 0.2, 0.2)),
+        # A 10,000-step solve 9x its floor's: missed, the causal pass beside it.
+        ("batch_refine", 10_000, {"solve_s": 4.5, "pass_s": 20.0, "total_s": 24.5}),
+        ("floor_batch_refine", 10_000, {"solve_s": 0.5}),
+    ]
+    raw = (*_raw(), *(RowMeasurement(r, n, 1, {"rss_mb": 90.0, **f}) for r, n, f in rows))
+    checks = targets.check_targets(raw)
+    assert checks[9].ok is True and "4.50x" in checks[9].value
+    assert checks[10].ok is False and "9.00x" in checks[10].value and "20.00 s" in checks[10].value
+    assert targets.check_targets(_raw())[9].ok is None  # not measured
+    lines = {t.what: t for t in report.table_lines(raw)}
+    assert lines["batch_refine"].kind == "batch" and lines["batch_refine"].floor == 0.5
+    assert lines["office_isam2_refine"].floor == 0.2
+    assert [t.ok for t in targets.check_targets(_slower(raw, 3.0))] == [t.ok for t in checks]

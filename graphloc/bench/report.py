@@ -40,7 +40,7 @@ def _calibrating_label(raw: tuple[RowMeasurement, ...], r: RowMeasurement) -> st
     if plain is None and r.size == 1:
         plain = find_row(raw, "corridor_isam2", 0)
     vs = f", {r['median_ms'] / plain['median_ms']:.2f}x the plain step" if plain else ""
-    return f"{r.row} (one tree, no segments{vs})"
+    return f"{r.row} (c carried across segments{vs})"
 
 
 def _table_line(raw: tuple[RowMeasurement, ...], r: RowMeasurement) -> TableLine:
@@ -71,7 +71,7 @@ def _table_line(raw: tuple[RowMeasurement, ...], r: RowMeasurement) -> TableLine
         return TableLine(
             **common, kind="breakdown", unit="ms/step", median=r["total_ms"], parts=parts
         )
-    if row == "batch":
+    if row in ("batch", "batch_refine"):
         return TableLine(
             **common,
             kind="batch",

@@ -20,11 +20,16 @@ Per step ``n``:
   one ``PoseRotationPrior2D`` (``factors.line_prior_factors``, sides chosen at the
   predicted pose): the same linearization at every pose, evaluated in C++; the corners
   stay on a stacked factor.
-  Uncertain map: one binary ``pose_line_factor`` per wall measurement (noise
-  ``Gaussian(R)``, wrapped in ``Robust`` for a kernel), a ``PriorFactorPoint2`` on each line
-  the first time it is seen (mean the map's line, covariance ``C_W``), and the corners in a
-  stacked factor — or, with ``corners_on_lines`` (the refining estimators), one ternary
-  ``corner_on_lines_factor`` per corner on the pose and the two walls that make it.
+  Uncertain map: the step's wall measurements (each the model of one binary
+  ``pose_line_factor``) and, with ``corners_on_lines`` (the refining estimators), its
+  corner measurements (each the model of one ternary ``corner_on_lines_factor`` on the pose
+  and the two walls that make it) in ONE stacked factor on the pose and the lines they
+  see (``factors.line_variable_factors``: whitened inside, the robust kernel per
+  measurement, the same linearization as the single factors); ``one_factor_per_step =
+  False`` (the fixed-lag smoother) makes one such factor per measurement. A
+  ``PriorFactorPoint2`` goes on each line the first time it is seen (mean the map's line,
+  covariance ``C_W``); corners not on two line variables stay in a stacked factor on the
+  map's points.
 
 The builder returns only the new factors and the new values: iSAM2 and the fixed-lag
 smoother must be given each factor exactly once.
@@ -37,14 +42,15 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
-from factors.corner_factors import MIN_CORNER_DET, corner_on_lines_factor
-from factors.line_factors import pose_line_factor, stacked_line_factor
+from factors.corner_factors import MIN_CORNER_DET
+from factors.line_factors import stacked_line_factor
 from factors.line_priors import (
     LineCollapse,
     collapse_line_measurements,
     collapsed_prior_factors,
     separable_covariances,
 )
+from factors.line_variable_factors import stacked_line_variable_factor
 from factors.odometry_factors import calibrated_odometry_factor
 from graphloc.association.gate import Association
 from graphloc.config import EstimatorsConfig
@@ -141,6 +147,10 @@ class StepGraphBuilder:
         Uncertain map: a corner measurement constrains the pose and both walls' line
         variables (``factors.corner_factors.corner_on_lines_factor``) instead of the map's
         fixed corner point.
+    one_factor_per_step
+        Uncertain map: the step's measurements of line variables in one stacked factor;
+        ``False``: one (stacked) factor per measurement, as the fixed-lag smoother needs
+        (see :mod:`graphloc.estimators.fixed_lag`).
     """
 
     def __init__(
@@ -149,6 +159,7 @@ class StepGraphBuilder:
         config: EstimatorsConfig,
         line_covariances: np.ndarray | None = None,
         corners_on_lines: bool = False,
+        one_factor_per_step: bool = True,
     ):
         self.world_map = world_map
         self.config = config
@@ -161,6 +172,7 @@ class StepGraphBuilder:
         self.generation: dict[int, int] = {}
         self.line_covariances = line_covariances
         self.corners_on_lines = corners_on_lines
+        self.one_factor_per_step = one_factor_per_step
         #: Number of steps that measured each wall, directly or at one of its corners
         #: (uncertain map).
         self.sightings = np.zeros(len(world_map.walls), dtype=int)
@@ -198,20 +210,18 @@ class StepGraphBuilder:
 
     def _corners_on_lines(
         self,
-        key: int,
         corner_idx: np.ndarray,
-        zc: np.ndarray,
-        covc: np.ndarray,
         graph: gtsam.NonlinearFactorGraph,
         values: gtsam.Values,
         new_keys: list,
         line_keys: list,
         measured: set,
-    ) -> np.ndarray:
-        """Corner measurements as factors on the pose and both walls' lines (their walls
-        join ``measured``); the mask of those so placed (a corner of nearly parallel walls
-        stays a known point)."""
+    ) -> tuple[np.ndarray, list[tuple[int, int]]]:
+        """The corner measurements that constrain both walls' line variables (their walls
+        join ``measured``): their mask (a corner of nearly parallel walls stays a known
+        point) and, for each, the keys of its two lines."""
         placed = np.zeros(len(corner_idx), dtype=bool)
+        pairs: list[tuple[int, int]] = []
         for k, c in enumerate(corner_idx):
             i, j = (int(w) for w in self.world_map.corner_walls[c])
             a_i, a_j = self.world_map.lines[i, 0], self.world_map.lines[j, 0]
@@ -221,9 +231,90 @@ class StepGraphBuilder:
             kj = self._line_key(j, graph, values, new_keys)
             line_keys += [ki, kj]
             measured |= {i, j}
-            graph.add(corner_on_lines_factor(key, ki, kj, zc[k], self._sonar_noise(covc[k])))
+            pairs.append((ki, kj))
             placed[k] = True
-        return placed
+        return placed, pairs
+
+    def _line_variable_factors(
+        self, key: int, association: Association, arrays: tuple, built: tuple
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Uncertain map: the step's wall (and, with ``corners_on_lines``, corner)
+        measurements as stacked factors on the pose and their line variables; returns
+        the corners left to the map's fixed points.
+
+        ``arrays``: ``measurement_arrays``'s wall indices, ``z``, ``cov`` and the corners'
+        points, ``z`` and ``cov``; ``built``: the step's graph, values, new keys and line
+        keys, added to here.
+        """
+        wall_idx, z, cov, pts, zc, covc = arrays
+        graph, values, new_keys, line_keys = built
+        walls = [int(j) for j in np.asarray(wall_idx, dtype=int)]
+        keys = [self._line_key(j, graph, values, new_keys) for j in walls]
+        line_keys += keys
+        measured = set(walls)
+        pairs: list[tuple[int, int]] = []
+        zc_lines, covc_lines = np.zeros((0, 2)), np.zeros((0, 2, 2))
+        if len(pts) and self.corners_on_lines:
+            corner_idx = association.map_index[~association.is_wall]
+            on_lines, pairs = self._corners_on_lines(
+                corner_idx, graph, values, new_keys, line_keys, measured
+            )
+            zc_lines, covc_lines = zc[on_lines], covc[on_lines]
+            pts, zc, covc = pts[~on_lines], zc[~on_lines], covc[~on_lines]
+        self.sightings[sorted(measured)] += 1
+        lk = np.asarray(keys, dtype=np.int64)
+        ck = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+        for f in self._line_variable_factor_list(key, lk, z, cov, ck, zc_lines, covc_lines):
+            graph.add(f)
+        return pts, zc, covc
+
+    def _line_variable_factor_list(
+        self,
+        key: int,
+        lk: np.ndarray,
+        z: np.ndarray,
+        cov: np.ndarray,
+        ck: np.ndarray,
+        zc: np.ndarray,
+        covc: np.ndarray,
+    ) -> list[gtsam.CustomFactor]:
+        """The stacked factor(s) of the wall (keys ``lk``) and corner (key pairs ``ck``)
+        measurements: one, or one per measurement (``one_factor_per_step = False``)."""
+        kernel, param = self.config.robust_kernel, self.config.robust_kernel_param
+        if self.one_factor_per_step:
+            if not len(lk) + len(ck):
+                return []
+            return [stacked_line_variable_factor(key, lk, z, cov, ck, zc, covc, kernel, param)]
+        none2, none22 = np.zeros((0, 2)), np.zeros((0, 2, 2))
+        out = [
+            stacked_line_variable_factor(
+                key,
+                lk[i : i + 1],
+                z[i : i + 1],
+                cov[i : i + 1],
+                ck[:0],
+                none2,
+                none22,
+                kernel,
+                param,
+            )
+            for i in range(len(lk))
+        ]
+        out += [
+            stacked_line_variable_factor(
+                key,
+                lk[:0],
+                none2,
+                none22,
+                ck[i : i + 1],
+                zc[i : i + 1],
+                covc[i : i + 1],
+                kernel,
+                param,
+            )
+            for i in range(len(ck))
+        ]
+        return out
 
     def _line_prior_noise(self, j: int) -> gtsam.noiseModel.Base:
         if self.line_covariances is None:
@@ -237,19 +328,6 @@ class StepGraphBuilder:
             and len(lines) > 0
             and separable_covariances(cov)
         )
-
-    def _sonar_noise(self, cov: np.ndarray) -> gtsam.noiseModel.Base:
-        gauss = gtsam.noiseModel.Gaussian.Covariance(np.asarray(cov, dtype=float))
-        kernel = self.config.robust_kernel
-        if kernel == "none":
-            return gauss
-        k = self.config.robust_kernel_param
-        est = (
-            gtsam.noiseModel.mEstimator.Huber.Create(k)
-            if kernel == "huber"
-            else gtsam.noiseModel.mEstimator.Cauchy.Create(k)
-        )
-        return gtsam.noiseModel.Robust.Create(est, gauss)
 
     def build(
         self,
@@ -313,18 +391,9 @@ class StepGraphBuilder:
             elif self.known_map:
                 graph.add(stacked_line_factor(key, lines, z, cov, pts, zc, covc, kernel, param))
             else:
-                for j, zj, cj in zip(wall_idx, z, cov, strict=True):
-                    lk = self._line_key(int(j), graph, values, new_keys)
-                    line_keys.append(lk)
-                    graph.add(pose_line_factor(key, lk, zj, self._sonar_noise(cj)))
-                measured = set(np.asarray(wall_idx, dtype=int).tolist())
-                if len(pts) and self.corners_on_lines:
-                    corner_idx = association.map_index[~association.is_wall]
-                    on_lines = self._corners_on_lines(
-                        key, corner_idx, zc, covc, graph, values, new_keys, line_keys, measured
-                    )
-                    pts, zc, covc = pts[~on_lines], zc[~on_lines], covc[~on_lines]
-                self.sightings[sorted(measured)] += 1
+                arrays = (wall_idx, z, cov, pts, zc, covc)
+                built = (graph, values, new_keys, line_keys)
+                pts, zc, covc = self._line_variable_factors(key, association, arrays, built)
                 if len(pts):
                     graph.add(
                         stacked_line_factor(key, None, None, None, pts, zc, covc, kernel, param)

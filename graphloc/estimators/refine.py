@@ -25,7 +25,6 @@ from __future__ import annotations
 import dataclasses
 import math
 
-import gtsam
 import numpy as np
 
 from graphloc.config import EstimatorsConfig, SonarConfig
@@ -47,6 +46,8 @@ __all__ = [
     "prior_covariances",
 ]
 
+#: ``batch_refine``'s :attr:`BatchEstimator.floor`: see :class:`BatchRefineEstimator`.
+REFINE_FLOOR = 1e-4
 #: Prior σ of a wall's ρ, metres, when neither the settings nor the map file state it.
 DEFAULT_MAP_SIGMA_RHO_M = 0.05
 #: Prior σ of a wall's α, degrees, when neither the settings nor the map file state it.
@@ -89,7 +90,11 @@ class _RefinesMap:
     def _reset(self) -> None:
         super()._reset()
         self.builder = StepGraphBuilder(
-            self.world_map, self.config, self.prior_covariances, corners_on_lines=True
+            self.world_map,
+            self.config,
+            self.prior_covariances,
+            corners_on_lines=True,
+            one_factor_per_step=not isinstance(self, FixedLagEstimator),
         )
         self._departed: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
@@ -131,16 +136,23 @@ class BatchRefineEstimator(_RefinesMap, BatchEstimator):
 
     name = "batch_refine"
 
-    def finish(self) -> Trajectory:
-        self._marginals: gtsam.Marginals | None = None
-        return super().finish()
+    @property
+    def floor(self) -> float:  # type: ignore[override]
+        """Updates that count as rounding once the error stops decreasing.
+
+        With the lines as variables the system is far less well conditioned (lines and
+        poses move together, held by the priors alone): its Gauss–Newton updates are
+        rounding up to a few 1e-6 (the loop at 1,000 steps: 4e-6 with the error unchanged
+        to 1e-12), so :data:`REFINE_FLOOR`. With a robust kernel the surrogate error is no
+        merit function of the updates (its weights move with them): the known map's floor.
+        """
+        return REFINE_FLOOR if self.config.robust_kernel == "none" else super().floor
 
     def _line_estimate(self, key: int) -> tuple[np.ndarray, np.ndarray] | None:
         if not self.values.exists(key):
             return None
-        if self._marginals is None:
-            self._marginals = gtsam.Marginals(self.graph, self.values)
-        return np.asarray(self.values.atPoint2(key)), self._marginals.marginalCovariance(key)
+        # The final solve's marginals (one factorization for the poses and the lines).
+        return np.asarray(self.values.atPoint2(key)), self.marginals.marginalCovariance(key)
 
 
 class FixedLagRefineEstimator(_RefinesMap, FixedLagEstimator):
