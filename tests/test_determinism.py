@@ -91,8 +91,11 @@ def test_the_reproducible_run_had_faults_and_no_timings(runs):
 
 
 def _recording_content(path: Path) -> dict[tuple[str, str], str]:
-    """Every decoded column of every chunk except row ids, keyed by entity and column.
+    """Every logged value except row ids, keyed by entity and column.
 
+    Per column the values of all its rows, as a sorted multiset: the logger's batcher
+    groups rows into chunks by wall-clock time, so two equal recordings may be chunked
+    differently (and a row absent from a merged chunk's column reads as null there).
     Values are compared through their ``repr`` so that NaN equals NaN.
     """
     out: dict[tuple[str, str], list[str]] = {}
@@ -101,8 +104,9 @@ def _recording_content(path: Path) -> dict[tuple[str, str], str]:
         for i, name in enumerate(batch.schema.names):
             if name == "rerun.controls.RowId":  # time-based ids, unique by design
                 continue
+            values = batch.column(i).to_pylist()
             key = (chunk.entity_path, name)
-            out.setdefault(key, []).append(repr(batch.column(i).to_pylist()))
+            out.setdefault(key, []).extend(repr(v) for v in values if v is not None)
     return {k: "\n".join(sorted(v)) for k, v in out.items()}
 
 
