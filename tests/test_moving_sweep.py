@@ -12,8 +12,12 @@ import graphloc
 from factors import wrap_angle
 from graphloc.config import PathConfig
 from graphloc.errors import GraphlocError
+from graphloc.measurements import FeatureKind
 from graphloc.runner import resolve_scenario
-from graphloc.sensing.moving import ping_times, sweep_motion
+from graphloc.sensing.features import extract_features
+from graphloc.sensing.moving import _compose, ping_times, simulate_moving_scan, sweep_motion
+from graphloc.sensing.scan import SOURCE_WALL
+from graphloc.world.motion import plan_stops
 
 SHORT = "corridor_short"
 
@@ -97,3 +101,76 @@ def test_correction_puts_corners_where_the_middle_pose_sees_them():
     assert np.median(raw) > 0.1 * sweep_m  # a corner at the side: a quarter sweep away
     assert np.median(corrected) < 0.1 * np.median(raw)
     assert np.median(still) < 0.1 * np.median(raw)
+
+
+def _true_motion(poses: np.ndarray, i: int, times: np.ndarray, speed_mps: float) -> np.ndarray:
+    """Each ping's true pose in the middle frame around interior stop ``i``."""
+
+    def between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        c, s = math.cos(a[2]), math.sin(a[2])
+        d = b[:2] - a[:2]
+        return np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1], wrap_angle(b[2] - a[2])])
+
+    return sweep_motion(
+        between(poses[i], poses[i - 1]), between(poses[i], poses[i + 1]), times, speed_mps
+    )
+
+
+def test_moving_profiles_are_classified_with_the_reflector_drift():
+    """A noise-free sweep while driving: a corner's direction drifts across the pings, which
+    stretches or squeezes its amplitude profile; fitted against the beam's angle off the
+    drifting reflector every corner is a corner, fitted as if the robot stood some are not."""
+    config = exact_sonar_config()
+    scenario = resolve_scenario(SHORT)
+    poses = plan_stops(scenario.path.waypoints, scenario.path.step_m)
+    times = ping_times(config.n_bearings, 2.0)
+    rng = np.random.default_rng(0)
+    wrong_fixed, wrong_drift, n_corners = 0, 0, 0
+    for i in range(1, len(poses) - 1):
+        motion = _true_motion(poses, i, times, 0.3)
+        pings = _compose(poses[i], motion)
+        scan = simulate_moving_scan(scenario.world_map, pings, config.n_bearings // 2, config, rng)
+        fixed = extract_features(scan, config).features
+        drift = extract_features(scan, config, ping_poses=motion).features
+        n_corners += sum(f.true_kind == FeatureKind.CORNER for f in drift)
+        wrong_fixed += sum(f.true_kind is not None and f.kind != f.true_kind for f in fixed)
+        wrong_drift += sum(f.true_kind is not None and f.kind != f.true_kind for f in drift)
+    assert n_corners > 20
+    assert wrong_drift == 0
+    assert wrong_fixed > 0
+
+
+def test_moving_sweeps_sense_the_true_world():
+    """With ``[world]`` on, every ping's wall echo is at the true (moved) wall's distance
+    from the ping's true pose, and the unmapped clutter is sensed too."""
+    scenario = resolve_scenario(SHORT).with_overrides(
+        sonar=exact_sonar_config(),
+        path={"continuous": True, "speed_mps": 0.3, "sweep_s": 2.0},
+        world={"wall_sigma_rho_m": 0.05, "clutter": 10},
+    )
+    run = graphloc.simulate(scenario, seed=5)
+    true_lines = np.asarray(run.world_true.lines, dtype=float)
+    map_wall = run.as_built.map_wall
+    times = ping_times(scenario.sonar.n_bearings, 2.0)
+    n_wall, n_clutter, max_err, max_map_err = 0, 0, 0.0, 0.0
+    map_lines = np.asarray(scenario.world_map.lines, dtype=float)
+    for i in range(1, len(run.steps) - 1):
+        scan = run.steps[i].scan
+        pings = _compose(run.poses_true[i], _true_motion(run.poses_true, i, times, 0.3))
+        hit = scan.source_kind == SOURCE_WALL
+        idx = scan.source_index[hit]
+        p = pings[hit, :2]
+        line = true_lines[idx]
+        d_true = np.abs(line[:, 1] - p[:, 0] * np.cos(line[:, 0]) - p[:, 1] * np.sin(line[:, 0]))
+        max_err = max(max_err, float(np.max(np.abs(scan.range_m[hit] - d_true), initial=0.0)))
+        mapped = map_wall[idx] >= 0
+        ml = map_lines[map_wall[idx][mapped]]
+        pm = p[mapped]
+        d_map = np.abs(ml[:, 1] - pm[:, 0] * np.cos(ml[:, 0]) - pm[:, 1] * np.sin(ml[:, 0]))
+        diff = np.abs(scan.range_m[hit][mapped] - d_map)
+        max_map_err = max(max_map_err, float(np.max(diff, initial=0.0)))
+        n_wall += int(mapped.sum())
+        n_clutter += int((~mapped).sum())
+    assert n_wall > 100 and n_clutter > 0
+    assert max_err < 1e-5  # the exact sonar's σr is 1e-6 m
+    assert max_map_err > 0.01  # the map's walls are not where the echoes came from

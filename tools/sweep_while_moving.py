@@ -17,7 +17,7 @@ import graphloc
 from graphloc.evaluation.metrics import ate_rmse
 from graphloc.runner import resolve_scenario
 
-ESTIMATORS = ("ekf", "isam2", "batch")
+ESTIMATORS = ("ekf", "isam2", "batch", "fixed_lag")
 
 
 def main() -> None:
@@ -61,7 +61,7 @@ def main() -> None:
         for e in ESTIMATORS:
             med, mean = statistics.median(ates[mode][e]), statistics.fmean(ates[mode][e])
             ratio = med / statistics.median(ates["stop-and-go"][e])
-            cells.append(f"{med:.4f} / {mean:.4f} ({ratio:.2f}x)")
+            cells.append(f" {med:.4f} / {mean:.4f} ({ratio:.2f}x)")
         print(f"{mode:26}" + "".join(f"{c:>22}" for c in cells))
 
 

@@ -105,7 +105,11 @@ def model_log_peak(range_m: Any, n_reflections: int, config: SonarConfig) -> np.
 
 
 def profile_log_likelihood_ratio(
-    log_peak: Any, log_peak_var: Any, range_m: Any, config: SonarConfig
+    log_peak: Any,
+    log_peak_var: Any,
+    range_m: Any,
+    config: SonarConfig,
+    corner_fit: tuple[Any, Any] | None = None,
 ) -> np.ndarray:
     """Log-likelihood ratio of corner (N = 2) against wall (N = 1) for fitted echo peaks.
 
@@ -119,6 +123,10 @@ def profile_log_likelihood_ratio(
         Range of each region, metres.
     config
         Uses ``a0``, ``attenuation_per_m``, ``reflectivity`` and ``reflectivity_jitter``.
+    corner_fit
+        ``(ĉ, v)`` of the profile fitted under the corner's geometry when it differs from
+        the wall's (a sweep taken while moving: the two reflectors drift differently
+        across the bearings); ``None``: one fit serves both.
 
     Returns
     -------
@@ -127,11 +135,12 @@ def profile_log_likelihood_ratio(
     """
     c = np.asarray(log_peak, dtype=float)
     v = np.asarray(log_peak_var, dtype=float)
+    c2, v2 = (c, v) if corner_fit is None else (np.asarray(x, dtype=float) for x in corner_fit)
     sj2 = config.reflectivity_jitter**2
     ln_cr = math.log(config.reflectivity)
     base = model_log_peak(range_m, 0, config)
-    var1, var2 = v + sj2, v + 2.0 * sj2
-    d1, d2 = c - (base + ln_cr), c - (base + 2.0 * ln_cr)
+    var1, var2 = v + sj2, v2 + 2.0 * sj2
+    d1, d2 = c - (base + ln_cr), c2 - (base + 2.0 * ln_cr)
     return 0.5 * (d1 * d1 / var1 - d2 * d2 / var2) + 0.5 * np.log(var1 / var2)
 
 

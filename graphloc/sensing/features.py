@@ -331,6 +331,7 @@ def _refine_peaks(
     b_all: np.ndarray,
     n: int,
     config: SonarConfig,
+    drift_rad: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Refine each region's peak by the parabola fit of ``ln A`` around it (step 3).
 
@@ -346,6 +347,10 @@ def _refine_peaks(
         Bearings per sweep.
     config
         ``peak_fit_half_width``, the beam width and the amplitude noise model.
+    drift_rad
+        ``(m,)`` how far the reflector's direction in each echo's ping frame has moved
+        from its direction at the peak ping (a sweep taken while moving), radians;
+        ``None``: no drift (one pose for the whole sweep).
 
     Returns
     -------
@@ -358,6 +363,9 @@ def _refine_peaks(
     win = np.abs(off_steps) <= config.peak_fit_half_width
     lw = label[win]
     delta = wrap_angle(b_all[idx[win]] - b_all[peak_idx[lw]])
+    if drift_rad is not None:
+        # The beam's angle off the reflector, not off the peak ping's direction to it.
+        delta = delta - drift_rad[win]
     a_w = aa[win]
     k2 = (4.0 / config.beam_width_rad) ** 2
     y = la[win] + k2 * delta * delta
@@ -372,6 +380,52 @@ def _refine_peaks(
     range_m = np.bincount(lw, weights=rr[win], minlength=g) / np.bincount(lw, minlength=g)
     bearing = wrap_angle(b_all[peak_idx] + shift_rad)
     return bearing, range_m, log_peak, log_peak_var
+
+
+def _drifts(
+    idx: np.ndarray,
+    rr: np.ndarray,
+    label: np.ndarray,
+    peak_idx: np.ndarray,
+    b_all: np.ndarray,
+    ping_poses: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each echo's reflector drift ``ψ_j − ψ_p`` under the wall and the corner geometry.
+
+    ``ψ_j`` is the reflector's direction in the frame of echo ``j``'s ping, ``p`` the
+    region's peak ping. A wall's normal is fixed in the world, so only the heading moves
+    it: ``ψ_j − ψ_p = −(dθ_j − dθ_p)``. A corner is a point ``q`` (placed at the peak's
+    bearing and range, in the sweep's middle frame) seen from each ping's position.
+
+    Parameters
+    ----------
+    idx, rr, label
+        ``(m,)`` bearing index, range (metres) and region of each echo.
+    peak_idx
+        ``(g,)`` bearing index of each region's peak echo.
+    b_all
+        ``(n,)`` bearing of every index, sensor frame, radians.
+    ping_poses
+        ``(n, 3)`` each ping's pose ``[dx_m, dy_m, dθ_rad]`` in the middle frame.
+
+    Returns
+    -------
+    wall_rad, corner_rad
+        ``(m,)`` each, radians.
+    """
+    own, peak = ping_poses[idx], ping_poses[peak_idx[label]]
+    wall = -(own[:, 2] - peak[:, 2])
+    r_peak = np.zeros(peak_idx.shape[0])
+    r_peak[label] = rr  # any echo's range of the region; the peak's overwrites below
+    r_peak[label[idx == peak_idx[label]]] = rr[idx == peak_idx[label]]
+    b_p = b_all[peak_idx[label]]
+    r_p = r_peak[label]
+    hp = peak[:, 2] + b_p
+    qx = peak[:, 0] + r_p * np.cos(hp)
+    qy = peak[:, 1] + r_p * np.sin(hp)
+    psi = np.arctan2(qy - own[:, 1], qx - own[:, 0]) - own[:, 2]
+    corner = wrap_angle(psi - b_p)
+    return wall, np.asarray(corner, dtype=float)
 
 
 def _true_kinds(scan: Scan, peak_idx: np.ndarray) -> np.ndarray:
@@ -452,7 +506,9 @@ def _make_features(
     return tuple(features)
 
 
-def extract_features(scan: Scan, config: SonarConfig) -> Extraction:
+def extract_features(
+    scan: Scan, config: SonarConfig, ping_poses: np.ndarray | None = None
+) -> Extraction:
     """Extract wall and corner features from one sweep.
 
     Parameters
@@ -461,6 +517,12 @@ def extract_features(scan: Scan, config: SonarConfig) -> Extraction:
         The sweep (simulated, or real data through :meth:`Scan.from_arrays`, or raw).
     config
         Extraction settings and the sensor noise model (``graphloc.config.SonarConfig``).
+    ping_poses
+        ``(n, 3)`` each ping's pose ``[dx_m, dy_m, dθ_rad]`` in one frame, for a sweep
+        taken while moving: each region's profile is then fitted against the angle
+        between the beam and the reflector as it drifts across the pings, once under the
+        wall's geometry and once under the corner's, and the classifier compares the two
+        fits. Each feature stays in the frame of its peak ping. ``None``: one pose.
 
     Returns
     -------
@@ -487,13 +549,21 @@ def extract_features(scan: Scan, config: SonarConfig) -> Extraction:
         return Extraction((), n_bad, m, n_dropped)
     peak_idx = idx[peak_pos]
     b_all = np.asarray(scan.bearings_rad, dtype=float)
-    bearing, range_m, log_peak, log_peak_var = _refine_peaks(
-        idx, rr, aa, la, label, peak_idx, b_all, n, config
-    )
+    fit = (idx, rr, aa, la, label, peak_idx, b_all, n, config)
+    if ping_poses is None:
+        bearing, range_m, log_peak, log_peak_var = _refine_peaks(*fit)
+        corner_fit = None
+    else:
+        wall_drift, corner_drift = _drifts(idx, rr, label, peak_idx, b_all, ping_poses)
+        bearing, range_m, log_peak, log_peak_var = _refine_peaks(*fit, wall_drift)
+        c_bearing, _, c_peak, c_var = _refine_peaks(*fit, corner_drift)
+        corner_fit = (c_peak, c_var)
     amplitude = a_all[peak_idx]
     eq7_n = eq7_reflections(amplitude, range_m, config)
-    llr = profile_log_likelihood_ratio(log_peak, log_peak_var, range_m, config)
+    llr = profile_log_likelihood_ratio(log_peak, log_peak_var, range_m, config, corner_fit)
     corner = eq7_is_corner(eq7_n) if config.classifier == "eq7" else profile_is_corner(llr)
+    if ping_poses is not None:
+        bearing = np.where(corner, c_bearing, bearing)
     kept = np.flatnonzero(keep)
     features = _make_features(
         kept, corner, bearing, range_m, amplitude, eq7_n, _true_kinds(scan, peak_idx), config

@@ -20,6 +20,15 @@ neighbours at constant twist: with ``Δ₊ = x_i⁻¹ x_{i+1}`` (after the middl
 increment has no length). The true pings use the true increments; the correction uses the
 odometry's, which is the odometry interpolated at the ping's time.
 
+**Extraction.** While the sonar steps through its bearings a reflector's direction in the
+sensor frame drifts: a wall's normal only with the heading, a corner with the position too.
+Its amplitude profile over the bearings is then stretched or squeezed, and the profile
+classifier, which reads the peak log-amplitude from a parabola of the beam's fixed
+curvature, would take a stretched corner for a wall (its fitted peak rises by more than the
+``|ln C_r|`` that separates the classes). With the odometry's ping poses the extractor fits
+each profile against the beam's angle off the drifting reflector, under each class's
+geometry (:func:`graphloc.sensing.features.extract_features`, ``ping_poses``).
+
 **Correction.** A feature is measured in the frame of the ping at its amplitude peak
 (``k`` nearest its bearing). With that ping's odometry pose ``δ = (dx, dy, dθ)`` in the
 middle frame, a wall ``[φ, r]`` becomes ``α = φ + dθ``, ``ρ = r + dx cos α + dy sin α``
@@ -311,10 +320,10 @@ def sense_while_moving(
         scan.source_index,
         time_s=times,
     )
-    features = tuple(extract_features(scan, config).features)
     if not path.deskew:
-        return scan, features
+        return scan, tuple(extract_features(scan, config).features)
     odo_before = inverse(odometry[stop - 1].delta) if stop > 0 else None
     odo_after = odometry[stop].delta if stop + 1 < m else None
     motion = sweep_motion(odo_before, odo_after, times, path.speed_mps)
+    features = tuple(extract_features(scan, config, ping_poses=motion).features)
     return scan, deskew_features(features, motion, config.bearing_step_rad)
