@@ -212,17 +212,16 @@ def initial_estimate(pose_true: np.ndarray, cov0: np.ndarray, seed: int) -> np.n
 
 def _sense_moving(
     scenario: Scenario,
+    world: LineMap,
     poses: np.ndarray,
     odometry: list[Any],
     stop: int,
     rng: np.random.Generator,
 ) -> tuple[Any, tuple[Feature, ...]]:
-    """The sweep around a stop taken while driving (``[path] continuous``)."""
+    """The sweep around a stop taken while driving (``[path] continuous``), of ``world``."""
     from graphloc.sensing.moving import sense_while_moving
 
-    return sense_while_moving(
-        scenario.world_map, poses, odometry, stop, scenario.path, scenario.sonar, rng
-    )
+    return sense_while_moving(world, poses, odometry, stop, scenario.path, scenario.sonar, rng)
 
 
 def simulate_run(
@@ -264,7 +263,7 @@ def simulate_run(
     steps = []
     for i, pose in enumerate(poses):
         if scenario.path.continuous:
-            scan, features = _sense_moving(scenario, poses, odometry, i, sonar_rng)
+            scan, features = _sense_moving(scenario, world, poses, odometry, i, sonar_rng)
         elif surface is None:
             scan, features = sense(world, pose, scenario.sonar, sonar_rng)
         else:
