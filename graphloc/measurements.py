@@ -62,6 +62,11 @@ class OdometryIncrement:
         3x3 covariance of the random error alone: ``covariance`` without the term the
         calibration sigmas add to it (``J_e Σ_c J_eᵀ``), the noise of an odometry factor
         that estimates ``c``. ``None``: the same as ``covariance``.
+    wheel_rolls_m
+        ``(3, 2)`` the encoders' readings ``[[d̃_R, d̃_L]] × (turn, straight, turn)``,
+        metres, when the odometry reports how it drove the step (simulated runs): what a
+        sweep taken while driving interpolates (``graphloc.sensing.moving``). ``None``:
+        unknown.
     """
 
     delta: np.ndarray
@@ -70,6 +75,7 @@ class OdometryIncrement:
     calibration_jacobian: np.ndarray | None = None
     calibration_covariance: np.ndarray | None = None
     random_covariance: np.ndarray | None = None
+    wheel_rolls_m: np.ndarray | None = None
 
     @cached_property
     def pose(self) -> gtsam.Pose2:

@@ -2,24 +2,41 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
+import gtsam
 import numpy as np
 import pytest
 from conftest import exact_sonar_config
+from gtsam.utils.numerical_derivative import numericalDerivative11
 
 import graphloc
 from factors import wrap_angle
 from graphloc.config import PathConfig
 from graphloc.errors import GraphlocError
-from graphloc.measurements import FeatureKind
+from graphloc.measurements import Feature, FeatureKind
 from graphloc.runner import resolve_scenario
 from graphloc.sensing.features import extract_features
-from graphloc.sensing.moving import _compose, ping_times, simulate_moving_scan, sweep_motion
+from graphloc.sensing.moving import (
+    StepDrive,
+    _compose,
+    deskew_features,
+    deskew_jacobian,
+    deskew_z,
+    drive_along,
+    motion_covariance,
+    ping_times,
+    simulate_moving_scan,
+    split_step,
+    sweep_motion,
+)
 from graphloc.sensing.scan import SOURCE_WALL
-from graphloc.world.motion import plan_stops
+from graphloc.world.motion import DiffDriveOdometry, plan_stops
 
 SHORT = "corridor_short"
+ODOMETRY = resolve_scenario(SHORT).odometry
+TRUE_B = ODOMETRY.wheelbase_m * (1.0 + ODOMETRY.wheelbase_error)
 
 
 def test_ping_times_are_centred_on_the_middle():
@@ -28,14 +45,42 @@ def test_ping_times_are_centred_on_the_middle():
     assert np.diff(t) == pytest.approx(np.full(199, 0.01))
 
 
+def _straight(length_m: float) -> StepDrive:
+    return StepDrive(
+        split_step(np.array([length_m, 0.0, 0.0]), 0.4), 0.4, np.array([length_m, 0.0, 0.0])
+    )
+
+
 def test_sweep_motion_drives_at_the_speed_along_a_straight_step():
     t = ping_times(200, 2.0)
-    motion = sweep_motion(np.array([-1.5, 0.0, 0.0]), np.array([1.5, 0.0, 0.0]), t, 0.3)
+    motion = sweep_motion(_straight(1.5), _straight(1.5), t, 0.3)
     assert motion[:, 0] == pytest.approx(0.3 * t)
     assert motion[:, 1:] == pytest.approx(np.zeros((200, 2)))
     # No neighbour (the first stop, before the middle): the robot stands.
-    first = sweep_motion(None, np.array([1.5, 0.0, 0.0]), t, 0.3)
+    first = sweep_motion(None, _straight(1.5), t, 0.3)
     assert np.all(first[t < 0] == 0.0)
+
+
+def test_sweep_motion_turns_in_place_at_a_waypoint_the_way_the_wheels_did():
+    """After a waypoint the robot first turns in place, at 2v/b, in the direction its
+    wheels rolled; a turn of −(π − ε) and one of π − ε end alike, not on the way."""
+    t = ping_times(200, 2.0)
+    wheelbase_m, speed = 0.4, 0.3
+    for phi in (-(math.pi - 0.01), math.pi - 0.01):
+        delta = np.array([1.45 * math.cos(phi), 1.45 * math.sin(phi), phi])
+        drive = StepDrive(split_step(delta, wheelbase_m), wheelbase_m, delta)
+        after = sweep_motion(None, drive, t, speed)[t > 0]
+        turn_s = abs(phi) * wheelbase_m / 2 / speed
+        assert turn_s > 1.0  # the half sweep is all turn
+        assert after[:, :2] == pytest.approx(np.zeros((100, 2)), abs=1e-12)
+        expected = np.sign(phi) * 2 * speed / wheelbase_m * t[t > 0]
+        assert after[:, 2] == pytest.approx(expected)
+    # Along the whole step the pose ends at the increment, skid included.
+    delta = np.array([1.2, 0.3, 0.4])
+    rolls = split_step(delta, wheelbase_m) * 1.01
+    drive = StepDrive(rolls, wheelbase_m, delta)
+    end = drive_along(drive, np.array([1e3]))[0]
+    assert end == pytest.approx(delta)
 
 
 def test_path_checks_its_new_fields():
@@ -106,14 +151,12 @@ def test_correction_puts_corners_where_the_middle_pose_sees_them():
 def _true_motion(poses: np.ndarray, i: int, times: np.ndarray, speed_mps: float) -> np.ndarray:
     """Each ping's true pose in the middle frame around interior stop ``i``."""
 
-    def between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        c, s = math.cos(a[2]), math.sin(a[2])
-        d = b[:2] - a[:2]
-        return np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1], wrap_angle(b[2] - a[2])])
+    def drive(a: int) -> StepDrive:
+        d = gtsam.Pose2(*poses[a]).between(gtsam.Pose2(*poses[a + 1]))
+        delta = np.array([d.x(), d.y(), d.theta()])
+        return StepDrive(DiffDriveOdometry(ODOMETRY).wheel_rolls(delta), TRUE_B, delta)
 
-    return sweep_motion(
-        between(poses[i], poses[i - 1]), between(poses[i], poses[i + 1]), times, speed_mps
-    )
+    return sweep_motion(drive(i - 1), drive(i), times, speed_mps)
 
 
 def test_moving_profiles_are_classified_with_the_reflector_drift():
@@ -174,3 +217,44 @@ def test_moving_sweeps_sense_the_true_world():
     assert n_wall > 100 and n_clutter > 0
     assert max_err < 1e-5  # the exact sonar's σr is 1e-6 m
     assert max_map_err > 0.01  # the map's walls are not where the echoes came from
+
+
+@pytest.mark.parametrize(
+    ("kind", "z"),
+    [
+        (FeatureKind.WALL, np.array([0.4, 1.2])),
+        (FeatureKind.WALL, np.array([math.pi - 1e-3, 0.05])),  # near the ρ < 0 flip
+        (FeatureKind.CORNER, np.array([1.1, -0.7])),
+    ],
+)
+@pytest.mark.parametrize("dth", [0.0, 0.3, -(math.pi - 1e-3)])
+def test_deskew_jacobian_matches_the_numerical_derivative(kind, z, dth):
+    delta = np.array([0.12, -0.04, dth])
+    ping = gtsam.Pose2(*delta)
+
+    def moved(xi: np.ndarray) -> np.ndarray:
+        p = ping.compose(gtsam.Pose2.Expmap(xi))
+        out = deskew_z(kind, z, np.array([p.x(), p.y(), p.theta()]))
+        if kind == FeatureKind.WALL:  # the residual convention: wrapped angle differences
+            out[0] = wrap_angle(out[0] - deskew_z(kind, z, delta)[0])
+        return out
+
+    numeric = numericalDerivative11(moved, np.zeros(3))
+    np.testing.assert_allclose(deskew_jacobian(kind, z, delta), numeric, atol=1e-7)
+
+
+def test_deskewed_covariance_adds_the_odometry_error_of_the_ping():
+    """``J Σ Jᵀ`` on top of the sonar's covariance, with ``Σ`` the ping's share."""
+    times = ping_times(200, 2.0)
+    drive = _straight(1.5)
+    sigma = np.diag([1e-4, 4e-4, 1e-5])
+    motion = sweep_motion(drive, drive, times, 0.3)
+    cov = motion_covariance((drive, sigma), (drive, sigma), motion, times, 0.3)
+    k = 180  # after the middle: 0.3 m/s × 0.805 s of a 1.5 m step
+    assert cov[k] == pytest.approx(0.3 * times[k] / 1.5 * sigma)
+    assert np.all(cov[100:] >= 0) and np.all(np.diagonal(cov, axis1=1, axis2=2) > 0)
+    wall = Feature(kind=FeatureKind.WALL, z=np.array([0.5, 1.0]), covariance=np.eye(2) * 1e-3)
+    wall = dataclasses.replace(wall, bearing_rad=k * 2 * math.pi / 200 - 2 * math.pi)
+    (out,) = deskew_features((wall,), motion, 2 * math.pi / 200, cov)
+    J = deskew_jacobian(FeatureKind.WALL, wall.z, motion[k])
+    np.testing.assert_allclose(out.covariance, wall.covariance + J @ cov[k] @ J.T)

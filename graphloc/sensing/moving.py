@@ -10,15 +10,23 @@ seconds from the sweep's middle (``t = 0``), which is the stop of the stop-and-g
 step's pose, odometry and ground truth stay those of the stops, and every feature is
 expressed at the middle, as lidar odometry deskews a scan to one instant.
 
-**Motion within a sweep.** Around stop ``i`` the robot moves along the increments to its
-neighbours at constant twist: with ``Δ₊ = x_i⁻¹ x_{i+1}`` (after the middle) and
-``Δ₋ = x_i⁻¹ x_{i−1}`` (before it), the ping's pose in the middle's frame is
-
-    δ(t) = Exp(f · Log(Δ±)),   f = min(speed · |t| / |Δ±|_xy, 1),
-
-(``|Δ|_xy`` the increment's length; the robot stands where there is no neighbour or the
-increment has no length). The true pings use the true increments; the correction uses the
-odometry's, which is the odometry interpolated at the ping's time.
+**Motion within a sweep.** The robot drives each step as the simulator's odometry does
+(:mod:`graphloc.world.motion`): turn ``φ1`` in place, straight ``s``, turn ``φ2``, its
+wheels rolling at ``speed_mps`` throughout (a turn in place rolls each wheel ``b φ / 2``,
+so it turns at ``2 v / b``). A ping ``|t|`` seconds after the middle lies ``u = v |t|`` of
+wheel travel into the step to the next stop; one before it, ``u`` short of the end of the
+step from the previous stop (the robot stands at a neighbour stop it reaches, and where
+there is none). Along a step with wheel rolls ``(d_R, d_L)`` per portion the pose after
+travel ``u`` composes the portions done with the fraction ``g`` of the current one,
+``wheel_arc(g d_R, g d_L, b)``, and the part of the step's end not explained by the rolls
+(the skid), ``Exp(G Log(skid))`` with ``G`` the fraction of the whole travel, so the
+step ends exactly at its increment. The true pings use the true rolls and wheelbase; the
+correction uses the rolls the encoders reported (``OdometryIncrement.wheel_rolls_m``) and
+the nominal wheelbase: the odometry interpolated at the ping's time. That keeps the way
+the robot turned at a waypoint, which the increment alone cannot tell for a turn of
+about ``π`` (``π − ε`` and ``−π + ε`` end alike and pass through opposite headings).
+An increment without its rolls is split into ``φ1 = atan2(dy, dx)``, ``s``, ``φ2`` as
+the simulator splits the true motion.
 
 **Extraction.** While the sonar steps through its bearings a reflector's direction in the
 sensor frame drifts: a wall's normal only with the heading, a corner with the position too.
@@ -33,8 +41,10 @@ geometry (:func:`graphloc.sensing.features.extract_features`, ``ping_poses``).
 (``k`` nearest its bearing). With that ping's odometry pose ``δ = (dx, dy, dθ)`` in the
 middle frame, a wall ``[φ, r]`` becomes ``α = φ + dθ``, ``ρ = r + dx cos α + dy sin α``
 (normalised to ``ρ ≥ 0``), a corner ``q`` becomes ``R(dθ) q + [dx, dy]`` with its
-covariance ``R C Rᵀ``. The odometry's own error over half a sweep is left out of the
-covariances (a few millimetres at the defaults).
+covariance ``R C Rᵀ``. The odometry's own error between the ping and the middle is added
+to the feature's covariance as ``J Σ_δ Jᵀ`` (:func:`deskew_jacobian`, the derivative in
+the ping pose's Pose2 tangent), with ``Σ_δ`` the share of the step's increment
+covariance that the travel between them carries (:func:`motion_covariance`).
 
 **Simulation.** The reflectors are those visible from the middle pose; each keeps its
 per-sweep apparent error (``δφ, δr``, the ``ln C_r`` jitter, as at a stop) while its
@@ -44,12 +54,12 @@ range and direction are recomputed from every ping's pose, over all bearings.
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from factors import wrap_angle
-from graphloc.config import PathConfig, SonarConfig
+from graphloc.config import OdometryConfig, PathConfig, SonarConfig
 from graphloc.measurements import Feature, FeatureKind, OdometryIncrement
 from graphloc.sensing.scan import SOURCE_CORNER, SOURCE_WALL, Scan
 from graphloc.sensing.sonar import (
@@ -60,10 +70,16 @@ from graphloc.sensing.sonar import (
 )
 
 __all__ = [
+    "StepDrive",
     "deskew_features",
+    "deskew_jacobian",
+    "deskew_z",
+    "drive_along",
+    "motion_covariance",
     "ping_times",
     "sense_while_moving",
     "simulate_moving_scan",
+    "split_step",
     "sweep_motion",
 ]
 
@@ -92,9 +108,77 @@ def _exp(xi: np.ndarray) -> np.ndarray:
     return np.column_stack((a * vx - b * vy, b * vx + a * vy, w))
 
 
+class StepDrive(NamedTuple):
+    """How the robot drove one step: what :func:`sweep_motion` interpolates.
+
+    Attributes
+    ----------
+    rolls_m
+        ``(3, 2)`` wheel rolls ``[[d_R, d_L]] × (turn, straight, turn)``, metres.
+    wheelbase_m
+        The wheelbase the rolls are integrated with, metres.
+    delta
+        ``(3,)`` the step's end ``[dx_m, dy_m, dθ_rad]`` in the frame of its start.
+    """
+
+    rolls_m: np.ndarray
+    wheelbase_m: float
+    delta: np.ndarray
+
+
+def split_step(delta: np.ndarray, wheelbase_m: float) -> np.ndarray:
+    """``(3, 2)`` the wheel rolls of ``delta`` driven as turn, straight, turn (no errors)."""
+    dx, dy, dth = (float(v) for v in delta)
+    s = math.hypot(dx, dy)
+    if s > 1e-12:
+        phi1 = math.atan2(dy, dx)
+        phi2 = wrap_angle(dth - phi1)
+    else:
+        s, phi1, phi2 = 0.0, wrap_angle(dth), 0.0
+    hb = 0.5 * wheelbase_m
+    return np.array([[hb * phi1, -hb * phi1], [s, s], [hb * phi2, -hb * phi2]])
+
+
+def _between_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a⁻¹ b`` for one pose ``a`` ``(3,)`` and many ``b`` ``(k, 3)``."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    d = b[:, :2] - a[:2]
+    return np.column_stack(
+        (c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], wrap_angle(b[:, 2] - a[2]))
+    )
+
+
+def drive_along(drive: StepDrive, travel_m: np.ndarray) -> np.ndarray:
+    """``(k, 3)`` the pose after ``travel_m`` of wheel travel into a step, in its start frame.
+
+    Travel is counted along the portions in turn, each as long as its larger roll; beyond
+    the step's end the robot stands at it. A portion's arc is ``Exp([Δs, 0, Δθ])``,
+    ``Δs = (d_R + d_L) / 2``, ``Δθ = (d_R − d_L) / b`` (:func:`graphloc.world.motion.wheel_arc`).
+    """
+    rolls = np.asarray(drive.rolls_m, dtype=float).reshape(3, 2)
+    lengths = np.abs(rolls).max(axis=1)
+    cum = np.concatenate(([0.0], np.cumsum(lengths)))
+    total = float(cum[-1])
+    u = np.clip(np.asarray(travel_m, dtype=float), 0.0, total)
+    twists = np.column_stack(
+        (rolls.mean(axis=1), np.zeros(3), (rolls[:, 0] - rolls[:, 1]) / drive.wheelbase_m)
+    )
+    starts = np.zeros((4, 3))
+    for p in range(3):
+        starts[p + 1] = _compose(starts[p], _exp(twists[p : p + 1]))[0]
+    part = np.clip(np.searchsorted(cum, u, side="right") - 1, 0, 2)
+    length = lengths[part]
+    g = np.clip((u - cum[part]) / np.where(length > 0, length, 1.0), 0.0, 1.0)
+    out = _compose_rows(starts[part], _exp(g[:, None] * twists[part]))
+    # The rest of the increment (the skid), spread over the travel.
+    skid = _log(_between_rows(starts[3], np.asarray(drive.delta, dtype=float)[None, :])[0])
+    frac = u / total if total > 0 else np.zeros_like(u)
+    return _compose_rows(out, _exp(frac[:, None] * skid[None, :]))
+
+
 def sweep_motion(
-    delta_before: np.ndarray | None,
-    delta_after: np.ndarray | None,
+    before: StepDrive | None,
+    after: StepDrive | None,
     times_s: np.ndarray,
     speed_mps: float,
 ) -> np.ndarray:
@@ -102,14 +186,14 @@ def sweep_motion(
 
     Parameters
     ----------
-    delta_before
-        ``x_i⁻¹ x_{i−1}``: the previous stop in the middle's frame, or ``None``.
-    delta_after
-        ``x_i⁻¹ x_{i+1}``: the next stop in the middle's frame, or ``None``.
+    before
+        The step from the previous stop to this one, or ``None``.
+    after
+        The step from this stop to the next, or ``None``.
     times_s
         ``(n,)`` ping times from the middle, seconds.
     speed_mps
-        Driving speed, m/s.
+        The wheels' rolling speed, m/s.
 
     Returns
     -------
@@ -117,15 +201,24 @@ def sweep_motion(
         ``(n, 3)`` ``[dx_m, dy_m, dθ_rad]``.
     """
     out = np.zeros((times_s.shape[0], 3))
-    for delta, mask in ((delta_before, times_s < 0), (delta_after, times_s > 0)):
-        if delta is None or not mask.any():
-            continue
-        length = math.hypot(float(delta[0]), float(delta[1]))
-        if length < 1e-9:
-            continue
-        f = np.minimum(speed_mps * np.abs(times_s[mask]) / length, 1.0)
-        out[mask] = _exp(f[:, None] * _log(delta)[None, :])
+    travel = speed_mps * np.abs(times_s)
+    if after is not None:
+        mask = times_s > 0
+        out[mask] = drive_along(after, travel[mask])
+    if before is not None:
+        mask = times_s < 0
+        total = float(np.abs(np.asarray(before.rolls_m, dtype=float)).max(axis=1).sum())
+        poses = drive_along(before, total - travel[mask])
+        out[mask] = _between_rows(np.asarray(before.delta, dtype=float), poses)
     return out
+
+
+def _compose_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a[j] ⊕ b[j]`` row by row, shapes (k, 3)."""
+    c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
+    x = a[:, 0] + c * b[:, 0] - s * b[:, 1]
+    y = a[:, 1] + s * b[:, 0] + c * b[:, 1]
+    return np.column_stack((x, y, a[:, 2] + b[:, 2]))
 
 
 def _compose(pose: np.ndarray, rel: np.ndarray) -> np.ndarray:
@@ -222,8 +315,51 @@ def _ping_geometry(
     return direction, dist
 
 
+def deskew_z(kind: FeatureKind, z: np.ndarray, delta: np.ndarray) -> np.ndarray:
+    """A feature ``z`` seen from a ping at ``delta`` (middle frame), in the middle frame.
+
+    Wall ``[φ, r]`` → ``[α, ρ] = [φ + dθ, r + dx cos α + dy sin α]`` (normalised to
+    ``ρ ≥ 0``); corner ``q`` → ``R(dθ) q + [dx, dy]``.
+    """
+    dx, dy, dth = (float(v) for v in delta)
+    if kind == FeatureKind.WALL:
+        alpha = float(z[0]) + dth
+        rho = float(z[1]) + dx * math.cos(alpha) + dy * math.sin(alpha)
+        if rho < 0:
+            alpha, rho = alpha + math.pi, -rho
+        return np.array([wrap_angle(alpha), rho])
+    c, s = math.cos(dth), math.sin(dth)
+    return np.array([c * z[0] - s * z[1] + dx, s * z[0] + c * z[1] + dy])
+
+
+def deskew_jacobian(kind: FeatureKind, z: np.ndarray, delta: np.ndarray) -> np.ndarray:
+    """``(2, 3)`` derivative of :func:`deskew_z` w.r.t. the ping pose in its Pose2 tangent.
+
+    The ping pose perturbed as ``delta ⊕ Exp(ξ)`` (GTSAM's body tangent): to first order
+    ``[dx, dy]`` moves by ``R(dθ) ξ_xy`` and ``dθ`` by ``ξ_θ``, so
+    ``J = J_δ · blockdiag(R(dθ), 1)`` with, for a wall,
+    ``J_δ = ±[[0, 0, 1], [cos α, sin α, −dx sin α + dy cos α]]`` (the ρ row's sign flips
+    with the normalisation), and for a corner ``J_δ = [[1, 0, −(R q)_y], [0, 1, (R q)_x]]``.
+    """
+    dx, dy, dth = (float(v) for v in delta)
+    c, s = math.cos(dth), math.sin(dth)
+    if kind == FeatureKind.WALL:
+        alpha = float(z[0]) + dth
+        ca, sa = math.cos(alpha), math.sin(alpha)
+        sign = 1.0 if float(z[1]) + dx * ca + dy * sa >= 0 else -1.0
+        J_d = np.array([[0.0, 0.0, 1.0], [sign * ca, sign * sa, sign * (-dx * sa + dy * ca)]])
+    else:
+        rq = np.array([c * z[0] - s * z[1], s * z[0] + c * z[1]])
+        J_d = np.array([[1.0, 0.0, -rq[1]], [0.0, 1.0, rq[0]]])
+    rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return J_d @ rot
+
+
 def deskew_features(
-    features: tuple[Feature, ...], motion: np.ndarray, bearing_step_rad: float
+    features: tuple[Feature, ...],
+    motion: np.ndarray,
+    bearing_step_rad: float,
+    motion_covariance: np.ndarray | None = None,
 ) -> tuple[Feature, ...]:
     """Features moved from their peak ping's frame to the sweep's middle frame.
 
@@ -235,28 +371,32 @@ def deskew_features(
         ``(n, 3)`` each ping's pose in the middle frame (the odometry's).
     bearing_step_rad
         The sweep's bearing step, radians.
+    motion_covariance
+        ``(n, 3, 3)`` the covariance of each ping's pose in its Pose2 body tangent (the
+        odometry's error between the ping and the middle): added to each feature's as
+        ``J Σ Jᵀ`` (:func:`deskew_jacobian`). ``None``: left out.
     """
     n = motion.shape[0]
     out = []
     for f in features:
-        dx, dy, dth = motion[round(f.bearing_rad / bearing_step_rad) % n]
-        c, s = math.cos(dth), math.sin(dth)
+        k = round(f.bearing_rad / bearing_step_rad) % n
+        delta = motion[k]
+        z_ping = np.asarray(f.z, dtype=float)
         if f.kind == FeatureKind.WALL:
-            alpha = float(f.z[0]) + dth
-            rho = float(f.z[1]) + dx * math.cos(alpha) + dy * math.sin(alpha)
-            if rho < 0:
-                alpha, rho = alpha + math.pi, -rho
-            z, cov = np.array([wrap_angle(alpha), rho]), f.covariance
+            cov = f.covariance
         else:
+            c, s = math.cos(delta[2]), math.sin(delta[2])
             rot = np.array([[c, -s], [s, c]])
-            z = rot @ np.asarray(f.z, dtype=float) + np.array([dx, dy])
             cov = rot @ f.covariance @ rot.T
+        if motion_covariance is not None:
+            J = deskew_jacobian(f.kind, z_ping, delta)
+            cov = cov + J @ motion_covariance[k] @ J.T
         out.append(
             Feature(
                 kind=f.kind,
-                z=z,
+                z=deskew_z(f.kind, z_ping, delta),
                 covariance=cov,
-                bearing_rad=wrap_angle(f.bearing_rad + dth),
+                bearing_rad=wrap_angle(f.bearing_rad + float(delta[2])),
                 range_m=f.range_m,
                 amplitude=f.amplitude,
                 n_reflections=f.n_reflections,
@@ -264,6 +404,50 @@ def deskew_features(
             )
         )
     return tuple(out)
+
+
+def motion_covariance(
+    before: tuple[StepDrive, np.ndarray] | None,
+    after: tuple[StepDrive, np.ndarray] | None,
+    motion: np.ndarray,
+    times_s: np.ndarray,
+    speed_mps: float,
+) -> np.ndarray:
+    """``(n, 3, 3)`` each ping pose's covariance from the odometry, Pose2 body tangent.
+
+    A wheel's error variance grows with the distance it rolls, so the part of a step
+    between the middle and a ping carries the fraction ``G`` of the step's travel of its
+    increment's covariance ``Σ``: ``G Σ`` after the middle; before it the ping pose is
+    the inverse of the part still to drive, ``δ = r⁻¹``, so ``Ad(δ)⁻¹ G Σ Ad(δ)⁻ᵀ``.
+
+    Parameters
+    ----------
+    before, after
+        ``(drive, Σ)`` of the step from the previous stop and to the next, or ``None``.
+    motion
+        ``(n, 3)`` the ping poses (:func:`sweep_motion`).
+    times_s, speed_mps
+        Ping times (seconds) and wheel speed (m/s).
+    """
+    out = np.zeros((times_s.shape[0], 3, 3))
+    travel = speed_mps * np.abs(times_s)
+    for side, mask in ((after, times_s > 0), (before, times_s < 0)):
+        if side is None:
+            continue
+        drive, cov = side
+        total = float(np.abs(np.asarray(drive.rolls_m, dtype=float)).max(axis=1).sum())
+        if total <= 0.0:
+            continue
+        g = np.minimum(travel / total, 1.0)
+        for k in np.flatnonzero(mask):
+            sigma = g[k] * np.asarray(cov, dtype=float)
+            if side is before:
+                dx, dy, dth = motion[k]
+                c, s = math.cos(dth), math.sin(dth)
+                ad_inv = np.linalg.inv(np.array([[c, -s, dy], [s, c, -dx], [0.0, 0.0, 1.0]]))
+                sigma = ad_inv @ sigma @ ad_inv.T
+            out[k] = sigma
+    return out
 
 
 def sense_while_moving(
@@ -274,6 +458,7 @@ def sense_while_moving(
     path: PathConfig,
     config: SonarConfig,
     rng: np.random.Generator,
+    robot: OdometryConfig,
 ) -> tuple[Scan, tuple[Feature, ...]]:
     """The sweep around stop ``stop`` taken while driving, and its (corrected) features.
 
@@ -293,23 +478,37 @@ def sense_while_moving(
         Sonar settings.
     rng
         The sonar stream.
+    robot
+        The odometry model: the true wheelbase the robot turns with, the nominal one the
+        correction integrates with.
     """
+    import gtsam
+
     from graphloc.sensing.features import extract_features
-
-    def between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        c, s = math.cos(a[2]), math.sin(a[2])
-        d = b[:2] - a[:2]
-        return np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1], wrap_angle(b[2] - a[2])])
-
-    def inverse(d: np.ndarray) -> np.ndarray:
-        c, s = math.cos(d[2]), math.sin(d[2])
-        return np.array([-(c * d[0] + s * d[1]), s * d[0] - c * d[1], -d[2]])
+    from graphloc.world.motion import DiffDriveOdometry
 
     m = poses_true.shape[0]
     times = ping_times(config.n_bearings, path.sweep_s)
     pose = poses_true[stop]
-    true_before = between(pose, poses_true[stop - 1]) if stop > 0 else None
-    true_after = between(pose, poses_true[stop + 1]) if stop + 1 < m else None
+    b_true = robot.wheelbase_m * (1.0 + robot.wheelbase_error)
+    wheels = DiffDriveOdometry(robot)
+
+    def true_drive(a: int) -> StepDrive:
+        # The same split of the true motion as the simulated wheels rolled.
+        x0, x1 = (gtsam.Pose2(*(float(v) for v in poses_true[j])) for j in (a, a + 1))
+        d = x0.between(x1)
+        delta = np.array([d.x(), d.y(), d.theta()])
+        return StepDrive(wheels.wheel_rolls(delta), b_true, delta)
+
+    def odo_drive(a: int) -> StepDrive:
+        inc = odometry[a]
+        rolls = inc.wheel_rolls_m
+        if rolls is None:
+            rolls = split_step(inc.delta, robot.wheelbase_m)
+        return StepDrive(np.asarray(rolls, dtype=float), robot.wheelbase_m, inc.delta)
+
+    true_before = true_drive(stop - 1) if stop > 0 else None
+    true_after = true_drive(stop) if stop + 1 < m else None
     pings = _compose(pose, sweep_motion(true_before, true_after, times, path.speed_mps))
     scan = simulate_moving_scan(world_map, pings, config.n_bearings // 2, config, rng)
     scan = Scan(
@@ -322,8 +521,15 @@ def sense_while_moving(
     )
     if not path.deskew:
         return scan, tuple(extract_features(scan, config).features)
-    odo_before = inverse(odometry[stop - 1].delta) if stop > 0 else None
-    odo_after = odometry[stop].delta if stop + 1 < m else None
+    odo_before = odo_drive(stop - 1) if stop > 0 else None
+    odo_after = odo_drive(stop) if stop + 1 < m else None
     motion = sweep_motion(odo_before, odo_after, times, path.speed_mps)
     features = tuple(extract_features(scan, config, ping_poses=motion).features)
-    return scan, deskew_features(features, motion, config.bearing_step_rad)
+    cov = motion_covariance(
+        None if odo_before is None else (odo_before, odometry[stop - 1].covariance),
+        None if odo_after is None else (odo_after, odometry[stop].covariance),
+        motion,
+        times,
+        path.speed_mps,
+    )
+    return scan, deskew_features(features, motion, config.bearing_step_rad, cov)

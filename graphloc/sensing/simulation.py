@@ -221,7 +221,9 @@ def _sense_moving(
     """The sweep around a stop taken while driving (``[path] continuous``), of ``world``."""
     from graphloc.sensing.moving import sense_while_moving
 
-    return sense_while_moving(world, poses, odometry, stop, scenario.path, scenario.sonar, rng)
+    return sense_while_moving(
+        world, poses, odometry, stop, scenario.path, scenario.sonar, rng, scenario.odometry
+    )
 
 
 def simulate_run(

@@ -280,6 +280,7 @@ class DiffDriveOdometry:
             calibration_jacobian=J_e,
             calibration_covariance=prior_c,
             random_covariance=random_cov,
+            wheel_rolls_m=rolls,
         )
 
 
