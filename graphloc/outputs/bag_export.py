@@ -8,10 +8,11 @@ world frame (``map`` by default, REP 105), z = 0 and the heading as a rotation a
 The covariance is the 6x6 row-major ``(x, y, z, roll, pitch, yaw)`` of ROS, in the header's
 frame: graphloc's Pose2 body-tangent covariance ``P`` rotated into the world frame,
 ``blockdiag(R(θ), 1) P blockdiag(R(θ), 1)ᵀ``, its ``(x, y, yaw)`` entries placed in the
-6x6; z, roll and pitch are fixed by the planar model and carry zero. A run folder's TUM
-files hold no covariance, so :func:`export_run_folder` writes zeros there (RViz then draws
-no ellipse); :func:`write_estimate_bag` takes the covariances when the caller has them
-(:class:`graphloc.runner.RunResult` does).
+6x6; z, roll and pitch are fixed by the planar model and carry zero.
+:func:`export_run_folder` reads them from the run folder's ``covariances.json``
+(:mod:`graphloc.outputs.covariance_io`); a folder written before that file existed has
+none, and its bag carries zeros (RViz then draws no ellipse). :func:`write_estimate_bag`
+takes the covariances from the caller.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from graphloc.errors import GraphlocError
+from graphloc.outputs.covariance_io import COVARIANCE_FILE, read_covariances
 from graphloc.outputs.trajectory_io import read_tum
 
 __all__ = ["export_run_folder", "world_covariance_6x6", "write_estimate_bag"]
@@ -148,7 +150,14 @@ def export_run_folder(run_dir: str | Path, out: str | Path, *, ros: int = 2) -> 
     """The estimates of a run folder (its estimator's TUM file) as a bag; its path.
 
     The run's estimator is the one ``config.json`` names; stamps are the TUM file's (the
-    step index, in seconds). Covariances are zero (see the module docstring).
+    step index, in seconds). Covariances come from ``covariances.json``, zeros without it
+    or without the estimator in it (see the module docstring).
+
+    Raises
+    ------
+    GraphlocError
+        Naming the file: no ``config.json``, an unreadable TUM or covariance file, or
+        covariances whose stamps are not the TUM file's.
     """
     run_dir = Path(run_dir)
     cfg_path = run_dir / "config.json"
@@ -159,4 +168,25 @@ def export_run_folder(run_dir: str | Path, out: str | Path, *, ros: int = 2) -> 
     except (OSError, ValueError, KeyError, TypeError) as err:
         raise GraphlocError(f"cannot read the run's estimator ({err})", path=cfg_path) from None
     times, poses = read_tum(run_dir / f"{estimator}.tum")
-    return write_estimate_bag(out, times, poses, None, ros=ros)
+    return write_estimate_bag(
+        out, times, poses, _folder_covariances(run_dir, estimator, times), ros=ros
+    )
+
+
+def _folder_covariances(run_dir: Path, estimator: str, times_s: np.ndarray) -> np.ndarray | None:
+    """The estimator's covariances from the run folder, or ``None`` (an older folder)."""
+    path = run_dir / COVARIANCE_FILE
+    if not path.exists():
+        return None
+    doc = read_covariances(path)
+    if estimator not in doc.covariances:
+        return None
+    t = doc.times_s[estimator]
+    if t.shape != times_s.shape or not np.allclose(t, times_s, rtol=0.0, atol=1e-6):
+        raise GraphlocError(
+            f"{t.shape[0]} covariances whose stamps are not the {estimator}.tum rows "
+            f"({times_s.shape[0]})",
+            path=path,
+            field=f"estimators.{estimator}.t",
+        )
+    return doc.covariances[estimator]

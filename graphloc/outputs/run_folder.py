@@ -5,14 +5,16 @@ Outputs in the run folder, each written atomically:
 - ``run.rrd``: the Rerun recording (see :mod:`graphloc.outputs.recording`);
 - ``truth.tum``, ``<estimator>.tum``, ``odometry.tum``: trajectories (final estimates:
   smoothed for the smoothers), TUM format, ``t`` = step index;
+- ``covariances.json``: each estimator's per-step 3x3 pose covariance, row for row with
+  its TUM file, Pose2 body tangent (:mod:`graphloc.outputs.covariance_io`);
 - ``summary.json`` and ``summary.md``: accuracy, consistency and feature statistics;
 - ``timing.json``: per-step wall times;
 - ``config.json``: the resolved scenario and settings the run used.
 
 Timing and determinism: the same scenario and seed give byte-identical TUM files,
-``config.json`` and ``summary.md``. ``summary.json`` also carries each estimator's
-``step_ms`` (median and p99 wall time per step) and ``finish_ms``, which no two runs
-share; with ``timing=False`` (``--no-timing``) it leaves them out and is byte-identical
+``covariances.json``, ``config.json`` and ``summary.md``. ``summary.json`` also carries
+each estimator's ``step_ms`` (median and p99 wall time per step) and ``finish_ms``, which
+no two runs share; with ``timing=False`` (``--no-timing``) it leaves them out and is byte-identical
 too. The timings always go to ``timing.json``.
 
 The figures come from :mod:`graphloc.evaluation.run_summary`, the recording's bytes from
@@ -51,6 +53,7 @@ from graphloc.errors import GraphlocError
 from graphloc.estimators.localization import Localization
 from graphloc.evaluation import metrics
 from graphloc.evaluation.run_summary import RunSummary, round_significant
+from graphloc.outputs.covariance_io import COVARIANCE_FILE, RunCovariances
 from graphloc.outputs.report import format_run_table
 from graphloc.outputs.trajectory_io import write_tum
 from graphloc.sensing.log_steps import LoggedRun
@@ -67,7 +70,9 @@ __all__ = [
 ]
 
 #: The names a run folder holds, besides the ``<name>.tum`` trajectories.
-RUN_FILES = frozenset({"run.rrd", "summary.json", "summary.md", "timing.json", "config.json"})
+RUN_FILES = frozenset(
+    {"run.rrd", "summary.json", "summary.md", "timing.json", "config.json", COVARIANCE_FILE}
+)
 
 
 def _is_run_file(name: str) -> bool:
@@ -257,6 +262,8 @@ def _write_files(
     truth = [] if run.poses_true is None else [("truth", np.asarray(run.poses_true, float))]
     for name, poses in truth + [(n, r.poses) for n, r in localizations.items()]:
         files[f"{name}.tum"] = write_tum(out / f"{name}.tum", poses)
+    covariances = RunCovariances.from_localizations(localizations).to_dict()
+    files[COVARIANCE_FILE] = write_text(out / COVARIANCE_FILE, dumps_json(covariances))
     table = format_run_table(summary)
     files["summary.json"] = write_text(out / "summary.json", dumps_json(summary.to_dict(timing)))
     files["summary.md"] = write_text(out / "summary.md", "```\n" + table + "\n```\n")
