@@ -258,3 +258,27 @@ def test_deskewed_covariance_adds_the_odometry_error_of_the_ping():
     (out,) = deskew_features((wall,), motion, 2 * math.pi / 200, cov)
     J = deskew_jacobian(FeatureKind.WALL, wall.z, motion[k])
     np.testing.assert_allclose(out.covariance, wall.covariance + J @ cov[k] @ J.T)
+
+
+def _misclassified(scenario, seeds) -> int:
+    runs = (graphloc.simulate(scenario, seed=s) for s in seeds)
+    return sum(
+        f.true_kind is not None and f.kind != f.true_kind
+        for run in runs
+        for step in run.steps
+        for f in step.features
+    )
+
+
+def test_sweeping_while_moving_classifies_as_well_as_a_stop():
+    """The default (noisy) sonar: with the drift-aware fit a moving sweep mistakes walls
+    and corners about as rarely as a sweep at a stop; fitted as if standing, it takes
+    many corners whose profile the motion stretched for walls."""
+    base = resolve_scenario(SHORT)
+    moving = {"continuous": True, "speed_mps": 0.3, "sweep_s": 2.0}
+    seeds = range(4)
+    still = _misclassified(base, seeds)
+    drift = _misclassified(base.with_overrides(path=moving), seeds)
+    standing = _misclassified(base.with_overrides(path={**moving, "deskew": False}), seeds)
+    assert drift <= 2 * still + 2
+    assert standing > 5 * drift

@@ -109,7 +109,7 @@ def profile_log_likelihood_ratio(
     log_peak_var: Any,
     range_m: Any,
     config: SonarConfig,
-    corner_fit: tuple[Any, Any] | None = None,
+    corner_fit: tuple[Any, Any, Any] | None = None,
 ) -> np.ndarray:
     """Log-likelihood ratio of corner (N = 2) against wall (N = 1) for fitted echo peaks.
 
@@ -124,9 +124,11 @@ def profile_log_likelihood_ratio(
     config
         Uses ``a0``, ``attenuation_per_m``, ``reflectivity`` and ``reflectivity_jitter``.
     corner_fit
-        ``(ĉ, v)`` of the profile fitted under the corner's geometry when it differs from
-        the wall's (a sweep taken while moving: the two reflectors drift differently
-        across the bearings); ``None``: one fit serves both.
+        ``(ĉ, v, s)`` when the profile is fitted under each class's geometry (a sweep taken
+        while moving: the two reflectors drift differently across the bearings): the
+        corner fit's peak and variance, and ``s = (RSS_wall − RSS_corner) / 2``, the
+        log-likelihood ratio of the profile's shape, added to ``Λ``; ``None``: one fit
+        serves both (the shapes then fit alike).
 
     Returns
     -------
@@ -135,13 +137,16 @@ def profile_log_likelihood_ratio(
     """
     c = np.asarray(log_peak, dtype=float)
     v = np.asarray(log_peak_var, dtype=float)
-    c2, v2 = (c, v) if corner_fit is None else (np.asarray(x, dtype=float) for x in corner_fit)
+    if corner_fit is None:
+        c2, v2, shape = c, v, 0.0
+    else:
+        c2, v2, shape = (np.asarray(x, dtype=float) for x in corner_fit)
     sj2 = config.reflectivity_jitter**2
     ln_cr = math.log(config.reflectivity)
     base = model_log_peak(range_m, 0, config)
     var1, var2 = v + sj2, v2 + 2.0 * sj2
     d1, d2 = c - (base + ln_cr), c2 - (base + 2.0 * ln_cr)
-    return 0.5 * (d1 * d1 / var1 - d2 * d2 / var2) + 0.5 * np.log(var1 / var2)
+    return 0.5 * (d1 * d1 / var1 - d2 * d2 / var2) + 0.5 * np.log(var1 / var2) + shape
 
 
 def profile_is_corner(llr: Any) -> np.ndarray:

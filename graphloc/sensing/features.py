@@ -332,7 +332,7 @@ def _refine_peaks(
     n: int,
     config: SonarConfig,
     drift_rad: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, ...]:
     """Refine each region's peak by the parabola fit of ``ln A`` around it (step 3).
 
     Parameters
@@ -356,7 +356,8 @@ def _refine_peaks(
     -------
     bearing, range_m, log_peak, log_peak_var
         ``(g,)`` each: refined bearing (radians, sensor frame), mean range over the
-        window (metres), peak log-amplitude and its variance.
+        window (metres), peak log-amplitude and its variance; with ``drift_rad`` also
+        the fit's weighted residual sum of squares (:func:`_weighted_rss`).
     """
     # Window around each peak, in bearing steps (circular).
     off_steps = (idx - peak_idx[label] + n // 2) % n - n // 2
@@ -379,7 +380,26 @@ def _refine_peaks(
     shift_rad, log_peak, log_peak_var = _fit_vertex(sums, k2, n)
     range_m = np.bincount(lw, weights=rr[win], minlength=g) / np.bincount(lw, minlength=g)
     bearing = wrap_angle(b_all[peak_idx] + shift_rad)
-    return bearing, range_m, log_peak, log_peak_var
+    if drift_rad is None:
+        return bearing, range_m, log_peak, log_peak_var
+    return bearing, range_m, log_peak, log_peak_var, _weighted_rss(sums, lw, w, y, g)
+
+
+def _weighted_rss(
+    sums: tuple[np.ndarray, ...], lw: np.ndarray, w: np.ndarray, y: np.ndarray, g: int
+) -> np.ndarray:
+    """``(g,)`` each region's weighted residual sum of squares of the line fit of ``y``.
+
+    ``RSS = Σw y² − a Σw y − b Σw Δ y`` for the weighted least-squares line ``a + b Δ``.
+    """
+    s0, s1, s2, sy, s1y = sums
+    det = s0 * s2 - s1 * s1
+    ok = det > 1e-12 * np.maximum(s0 * s0, 1e-300)
+    safe = np.where(ok, det, 1.0)
+    a = np.where(ok, (s2 * sy - s1 * s1y) / safe, sy / s0)
+    b = np.where(ok, (s0 * s1y - s1 * sy) / safe, 0.0)
+    syy = np.bincount(lw, weights=w * y * y, minlength=g)
+    return np.maximum(syy - a * sy - b * s1y, 0.0)
 
 
 def _drifts(
@@ -522,7 +542,9 @@ def extract_features(
         taken while moving: each region's profile is then fitted against the angle
         between the beam and the reflector as it drifts across the pings, once under the
         wall's geometry and once under the corner's, and the classifier compares the two
-        fits. Each feature stays in the frame of its peak ping. ``None``: one pose.
+        fits: their peaks, and how well each geometry explains the profile's shape (half
+        the difference of their weighted residual sums of squares, a log-likelihood
+        ratio). Each feature stays in the frame of its peak ping. ``None``: one pose.
 
     Returns
     -------
@@ -555,9 +577,9 @@ def extract_features(
         corner_fit = None
     else:
         wall_drift, corner_drift = _drifts(idx, rr, label, peak_idx, b_all, ping_poses)
-        bearing, range_m, log_peak, log_peak_var = _refine_peaks(*fit, wall_drift)
-        c_bearing, _, c_peak, c_var = _refine_peaks(*fit, corner_drift)
-        corner_fit = (c_peak, c_var)
+        bearing, range_m, log_peak, log_peak_var, w_rss = _refine_peaks(*fit, wall_drift)
+        c_bearing, _, c_peak, c_var, c_rss = _refine_peaks(*fit, corner_drift)
+        corner_fit = (c_peak, c_var, 0.5 * (w_rss - c_rss))
     amplitude = a_all[peak_idx]
     eq7_n = eq7_reflections(amplitude, range_m, config)
     llr = profile_log_likelihood_ratio(log_peak, log_peak_var, range_m, config, corner_fit)
