@@ -30,13 +30,13 @@ from graphloc.sensing.moving import (
     simulate_moving_scan,
     split_step,
     sweep_motion,
+    true_drive,
 )
 from graphloc.sensing.scan import SOURCE_WALL
-from graphloc.world.motion import DiffDriveOdometry, plan_stops
+from graphloc.world.motion import plan_stops
 
 SHORT = "corridor_short"
 ODOMETRY = resolve_scenario(SHORT).odometry
-TRUE_B = ODOMETRY.wheelbase_m * (1.0 + ODOMETRY.wheelbase_error)
 
 
 def test_ping_times_are_centred_on_the_middle():
@@ -150,13 +150,8 @@ def test_correction_puts_corners_where_the_middle_pose_sees_them():
 
 def _true_motion(poses: np.ndarray, i: int, times: np.ndarray, speed_mps: float) -> np.ndarray:
     """Each ping's true pose in the middle frame around interior stop ``i``."""
-
-    def drive(a: int) -> StepDrive:
-        d = gtsam.Pose2(*poses[a]).between(gtsam.Pose2(*poses[a + 1]))
-        delta = np.array([d.x(), d.y(), d.theta()])
-        return StepDrive(DiffDriveOdometry(ODOMETRY).wheel_rolls(delta), TRUE_B, delta)
-
-    return sweep_motion(drive(i - 1), drive(i), times, speed_mps)
+    before, after = true_drive(poses, i - 1, ODOMETRY), true_drive(poses, i, ODOMETRY)
+    return sweep_motion(before, after, times, speed_mps)
 
 
 def test_moving_profiles_are_classified_with_the_reflector_drift():

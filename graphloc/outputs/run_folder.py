@@ -262,8 +262,6 @@ def _write_files(
     truth = [] if run.poses_true is None else [("truth", np.asarray(run.poses_true, float))]
     for name, poses in truth + [(n, r.poses) for n, r in localizations.items()]:
         files[f"{name}.tum"] = write_tum(out / f"{name}.tum", poses)
-    covariances = RunCovariances.from_localizations(localizations).to_dict()
-    files[COVARIANCE_FILE] = write_text(out / COVARIANCE_FILE, dumps_json(covariances))
     table = format_run_table(summary)
     files["summary.json"] = write_text(out / "summary.json", dumps_json(summary.to_dict(timing)))
     files["summary.md"] = write_text(out / "summary.md", "```\n" + table + "\n```\n")
@@ -274,6 +272,8 @@ def _write_files(
         run.scenario, estimator=estimator, seed=run.scenario.seed, rerun=recording is not None
     )
     files["config.json"] = write_text(out / "config.json", dumps_json(cfg))
+    covariances = RunCovariances.from_localizations(localizations).to_dict()
+    files[COVARIANCE_FILE] = write_text(out / COVARIANCE_FILE, dumps_json(covariances))
     for name, text in (extra_files or {}).items():
         files[name] = write_text(out / name, text)
     return list(files)

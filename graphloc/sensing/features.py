@@ -435,11 +435,10 @@ def _drifts(
     """
     own, peak = ping_poses[idx], ping_poses[peak_idx[label]]
     wall = -(own[:, 2] - peak[:, 2])
+    at_peak = idx == peak_idx[label]
     r_peak = np.zeros(peak_idx.shape[0])
-    r_peak[label] = rr  # any echo's range of the region; the peak's overwrites below
-    r_peak[label[idx == peak_idx[label]]] = rr[idx == peak_idx[label]]
-    b_p = b_all[peak_idx[label]]
-    r_p = r_peak[label]
+    r_peak[label[at_peak]] = rr[at_peak]
+    b_p, r_p = b_all[peak_idx[label]], r_peak[label]
     hp = peak[:, 2] + b_p
     qx = peak[:, 0] + r_p * np.cos(hp)
     qy = peak[:, 1] + r_p * np.sin(hp)

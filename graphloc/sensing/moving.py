@@ -76,11 +76,13 @@ __all__ = [
     "deskew_z",
     "drive_along",
     "motion_covariance",
+    "odometry_drive",
     "ping_times",
     "sense_while_moving",
     "simulate_moving_scan",
     "split_step",
     "sweep_motion",
+    "true_drive",
 ]
 
 _TWO_PI = 2.0 * math.pi
@@ -450,6 +452,33 @@ def motion_covariance(
     return out
 
 
+def true_drive(poses_true: np.ndarray, a: int, robot: OdometryConfig) -> StepDrive:
+    """How the robot truly drove from stop ``a`` to ``a + 1``: the simulated wheels' split.
+
+    The increment is GTSAM's ``between`` of the two stops and the rolls those of
+    :meth:`graphloc.world.motion.DiffDriveOdometry.wheel_rolls`, as the odometry is
+    simulated, so a turn of about π turns the way the wheels did.
+    """
+    import gtsam
+
+    from graphloc.world.motion import DiffDriveOdometry
+
+    x0, x1 = (gtsam.Pose2(*(float(v) for v in poses_true[j])) for j in (a, a + 1))
+    d = x0.between(x1)
+    delta = np.array([d.x(), d.y(), d.theta()])
+    b_true = robot.wheelbase_m * (1.0 + robot.wheelbase_error)
+    return StepDrive(DiffDriveOdometry(robot).wheel_rolls(delta), b_true, delta)
+
+
+def odometry_drive(increment: OdometryIncrement, robot: OdometryConfig) -> StepDrive:
+    """How the odometry says the robot drove a step: its encoder readings, else the split
+    of its increment (:func:`split_step`), with the nominal wheelbase."""
+    rolls = increment.wheel_rolls_m
+    if rolls is None:
+        rolls = split_step(increment.delta, robot.wheelbase_m)
+    return StepDrive(np.asarray(rolls, dtype=float), robot.wheelbase_m, increment.delta)
+
+
 def sense_while_moving(
     world_map: Any,
     poses_true: np.ndarray,
@@ -482,33 +511,13 @@ def sense_while_moving(
         The odometry model: the true wheelbase the robot turns with, the nominal one the
         correction integrates with.
     """
-    import gtsam
-
     from graphloc.sensing.features import extract_features
-    from graphloc.world.motion import DiffDriveOdometry
 
     m = poses_true.shape[0]
     times = ping_times(config.n_bearings, path.sweep_s)
     pose = poses_true[stop]
-    b_true = robot.wheelbase_m * (1.0 + robot.wheelbase_error)
-    wheels = DiffDriveOdometry(robot)
-
-    def true_drive(a: int) -> StepDrive:
-        # The same split of the true motion as the simulated wheels rolled.
-        x0, x1 = (gtsam.Pose2(*(float(v) for v in poses_true[j])) for j in (a, a + 1))
-        d = x0.between(x1)
-        delta = np.array([d.x(), d.y(), d.theta()])
-        return StepDrive(wheels.wheel_rolls(delta), b_true, delta)
-
-    def odo_drive(a: int) -> StepDrive:
-        inc = odometry[a]
-        rolls = inc.wheel_rolls_m
-        if rolls is None:
-            rolls = split_step(inc.delta, robot.wheelbase_m)
-        return StepDrive(np.asarray(rolls, dtype=float), robot.wheelbase_m, inc.delta)
-
-    true_before = true_drive(stop - 1) if stop > 0 else None
-    true_after = true_drive(stop) if stop + 1 < m else None
+    true_before = true_drive(poses_true, stop - 1, robot) if stop > 0 else None
+    true_after = true_drive(poses_true, stop, robot) if stop + 1 < m else None
     pings = _compose(pose, sweep_motion(true_before, true_after, times, path.speed_mps))
     scan = simulate_moving_scan(world_map, pings, config.n_bearings // 2, config, rng)
     scan = Scan(
@@ -521,8 +530,8 @@ def sense_while_moving(
     )
     if not path.deskew:
         return scan, tuple(extract_features(scan, config).features)
-    odo_before = odo_drive(stop - 1) if stop > 0 else None
-    odo_after = odo_drive(stop) if stop + 1 < m else None
+    odo_before = odometry_drive(odometry[stop - 1], robot) if stop > 0 else None
+    odo_after = odometry_drive(odometry[stop], robot) if stop + 1 < m else None
     motion = sweep_motion(odo_before, odo_after, times, path.speed_mps)
     features = tuple(extract_features(scan, config, ping_poses=motion).features)
     cov = motion_covariance(
