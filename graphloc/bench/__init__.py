@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from graphloc.bench.floor import row_floor_batch, row_floor_ekf, row_floor_online
+from graphloc.bench.global_rows import row_global_sweep, row_mcl_step, row_tracker_step
 from graphloc.bench.report import assemble_result, format_markdown, format_table
 from graphloc.bench.result import BenchResult, LoadAverage, MachineInfo, RowMeasurement
 from graphloc.bench.rows import (
@@ -92,6 +93,9 @@ ROWS: dict[str, Callable[[int, int], dict[str, Any]]] = {
     "floor_isam2_one_tree": lambda n, r: _median_of(lambda: row_floor_online("isam2", n, 0), r),
     "floor_fixed_lag": lambda n, r: _median_of(lambda: row_floor_online("fixed_lag", n), r),
     "floor_batch": lambda n, r: _median_of(lambda: row_floor_batch(n), r),
+    "global_sweep": lambda n, r: _median_of(lambda: row_global_sweep(n), r),
+    "tracker_step": lambda n, r: _median_of(lambda: row_tracker_step(n), r),
+    "mcl_step": lambda n, r: _median_of(lambda: row_mcl_step(n), r),
 }
 
 
@@ -103,7 +107,8 @@ def measure_row(row: str, size: int, repeats: int = 1) -> dict[str, Any]:
     row
         A key of :data:`ROWS`.
     size
-        Steps (loop rows), calls (sonar, linearize), ignored by corridor rows and ``run``.
+        Steps (loop rows; office steps of the global rows, 0: all), calls (sonar,
+        linearize), ignored by corridor rows and ``run``.
     repeats
         Independent repetitions; each figure is their median.
     """
@@ -158,6 +163,9 @@ def benchmark_plan(quick: bool = False) -> BenchPlan:
             ("floor_batch", 1000, 1),
             ("breakdown_isam2", 1000, 1),
             ("breakdown_fixed_lag", 1000, 1),
+            ("global_sweep", 30, 1),
+            ("tracker_step", 30, 1),
+            ("mcl_step", 30, 1),
             ("run", 0, 1),
         ]
         return BenchPlan(tuple(entries), ("quick: 1,000-step loop rows only",))
@@ -182,6 +190,7 @@ def benchmark_plan(quick: bool = False) -> BenchPlan:
     for n in (1000, 10_000):
         entries += [("batch", n, 3 if n == 1000 else 1), ("floor_batch", n, 1)]
     entries += [("breakdown_isam2", 1000, 3), ("breakdown_fixed_lag", 1000, 3)]
+    entries += [("global_sweep", 0, 3), ("tracker_step", 0, 3), ("mcl_step", 0, 3)]
     notes = (
         "isam2 keeps its Bayes tree to isam2_segment_steps poses (gtsam 4.3's update walks "
         "the whole tree); isam2_one_tree is the same estimator with one tree, for scale",

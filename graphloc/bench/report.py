@@ -34,8 +34,27 @@ def _large_map_label(raw: tuple[RowMeasurement, ...], r: RowMeasurement) -> str:
     return f"{r.row} (load {r['load_s']:.2f} s, {r['load_rss_mb']:.0f} MB{vs})"
 
 
+#: The global-localization rows: the unit of their median and what their label shows.
+_GLOBAL_ROWS = {
+    "global_sweep": ("ms/sweep", "{hypotheses:.0f} hypotheses of {candidates:,.0f} candidates"),
+    "tracker_step": ("ms/step", "{hypotheses:.0f} hypotheses, {per_hypothesis_ms:.3f} ms each"),
+    "mcl_step": ("ms/step", "{particles:,.0f} particles, {echoes:.0f} of {bearings:.0f} echo"),
+}
+
+
+def _global_line(r: RowMeasurement) -> TableLine:
+    unit, label = _GLOBAL_ROWS[r.row]
+    what = f"{r.row} ({label.format(**r.figures)})"
+    size = int(r.figures.get("steps", r.figures.get("sweeps", r.size)))
+    return TableLine(
+        what, size, "global", unit, r["median_ms"], r["p99_ms"], rss_mb=r.figures.get("rss_mb")
+    )
+
+
 def _table_line(raw: tuple[RowMeasurement, ...], r: RowMeasurement) -> TableLine:
     row = r.row
+    if row in _GLOBAL_ROWS:
+        return _global_line(r)
     size = int(r.figures.get("steps", r.size))
     what = _large_map_label(raw, r) if row == "large_map_isam2" else row
     common: dict[str, Any] = {"what": what, "size": size, "rss_mb": r["rss_mb"]}

@@ -123,6 +123,7 @@ def find_row(
 #: The keys each kind of table line writes to ``bench.json``, after ``what`` and ``size``.
 _KEYS: dict[str, tuple[str, ...]] = {
     "sonar": ("unit", "median", "p99"),
+    "global": ("unit", "median", "p99"),
     "linearize": ("unit", "median", "stacked", "floor"),
     "run": ("unit", "median"),
     "breakdown": ("unit", "median", "parts"),
@@ -151,7 +152,8 @@ class TableLine:
         Row name and size (steps, calls; 0 where a row has none).
     kind
         ``"sonar"``, ``"linearize"``, ``"run"``, ``"breakdown"``, ``"batch"``,
-        ``"online"`` or ``"error"``: which figures the line carries.
+        ``"online"``, ``"global"`` (a global-localization row) or ``"error"``: which
+        figures the line carries.
     unit
         Unit of ``median`` and the per-step figures (``"ms/step"``, ``"s"``, ...).
     median, p99, first10, last10, growth

@@ -9,7 +9,8 @@ compares ours with one of:
 - the run's **own first 10 %** of steps (growth with the run's length);
 - the **yardstick** (:data:`YARDSTICK`: GTSAM's floor over 1,000 iSAM2 loop steps, per
   step), for the stages with no floor of their own (the sonar sweep, ``graphloc run`` end
-  to end): their time in yardstick steps takes the machine's single-core speed out.
+  to end, global localization): their time in yardstick steps takes the machine's
+  single-core speed out.
 
 Peak memory is not a speed and stays in MB. The absolute figures are printed beside each
 ratio, as information.
@@ -26,17 +27,20 @@ __all__ = [
     "BATCH_MAX_VS_FLOOR",
     "FIXED_LAG_MAX_GROWTH",
     "FIXED_LAG_MAX_RSS_MB",
+    "GLOBAL_SWEEP_MAX_YARDSTICKS",
     "ISAM2_MAX_STEPS",
     "LARGE_MAP_LOAD_MAX_RSS_MB",
     "LARGE_MAP_LOAD_MAX_YARDSTICKS",
     "LARGE_MAP_MAX_VS_OFFICE",
     "LINEARIZE_MAX_VS_FLOOR",
+    "MCL_STEP_MAX_YARDSTICKS",
     "ONLINE_MAX_VS_EKF",
     "ONLINE_MEDIAN_MAX_VS_FLOOR",
     "ONLINE_P99_MAX_VS_FLOOR",
     "RUN_MAX_YARDSTICKS",
     "SONAR_MAX_YARDSTICKS",
     "TARGETS",
+    "TRACKER_STEP_MAX_YARDSTICKS",
     "YARDSTICK",
     "check_targets",
     "floor_of",
@@ -72,6 +76,17 @@ LARGE_MAP_MAX_VS_OFFICE = 2.0
 #: Loading the 10,000-wall map: wall time in yardstick steps, and peak resident memory.
 LARGE_MAP_LOAD_MAX_YARDSTICKS = 20_000
 LARGE_MAP_LOAD_MAX_RSS_MB = 500.0
+#: Global localization on the office floor, medians in yardstick steps: the hypotheses of
+#: one sweep (50 ms at the README machine's 0.039 ms yardstick), one step of at most 20
+#: tracked hypotheses (2 ms), one ``mcl`` step of 2,000 particles (20 ms).
+GLOBAL_SWEEP_MAX_YARDSTICKS = 1250
+TRACKER_STEP_MAX_YARDSTICKS = 50
+MCL_STEP_MAX_YARDSTICKS = 500
+#: The absolute medians those limits carry, ms, printed beside the measured figure.
+_GLOBAL_ABSOLUTE_MS = {"global_sweep": 50.0, "tracker_step": 2.0, "mcl_step": 20.0}
+_GLOBAL_SWEEP = "global localization, one office sweep"
+_TRACKER_STEP = "tracked hypotheses step (<= 20), office"
+_MCL_STEP = "mcl step, 2,000 particles, office"
 
 #: The targets, as (name, limit) pairs; :func:`check_targets` evaluates them in this order.
 TARGETS: tuple[tuple[str, str], ...] = (
@@ -95,6 +110,9 @@ TARGETS: tuple[tuple[str, str], ...] = (
         f"median < {LARGE_MAP_MAX_VS_OFFICE:g}x; load < {LARGE_MAP_LOAD_MAX_YARDSTICKS:,} "
         f"yardstick steps and < {LARGE_MAP_LOAD_MAX_RSS_MB:g} MB",
     ),
+    (_GLOBAL_SWEEP, f"median < {GLOBAL_SWEEP_MAX_YARDSTICKS:,} yardstick steps"),
+    (_TRACKER_STEP, f"median < {TRACKER_STEP_MAX_YARDSTICKS:,} yardstick steps"),
+    (_MCL_STEP, f"median < {MCL_STEP_MAX_YARDSTICKS:,} yardstick steps"),
 )
 _LIMITS = dict(TARGETS)
 
@@ -267,6 +285,31 @@ def _large_map(raw: Raw) -> TargetCheck:
     return _check(name, value, _all(oks))
 
 
+def _in_yardsticks(raw: Raw, name: str, row: str, limit: float) -> TargetCheck:
+    """A median in yardstick steps, the absolute median and its absolute target beside."""
+    r, ys = find_row(raw, row), yardstick(raw)
+    if r is None:
+        return _check(name, "-", None)
+    ms, goal = r["median_ms"], _GLOBAL_ABSOLUTE_MS[row]
+    if ys is None:
+        return _check(name, f"no yardstick ({ms:.2f} ms; absolute target {goal:g} ms)", None)
+    steps = ms / ys
+    value = f"{steps:,.0f} yardstick steps ({ms:.2f} ms; absolute target {goal:g} ms)"
+    return _check(name, value, steps < limit)
+
+
+def _global_sweep(raw: Raw) -> TargetCheck:
+    return _in_yardsticks(raw, _GLOBAL_SWEEP, "global_sweep", GLOBAL_SWEEP_MAX_YARDSTICKS)
+
+
+def _tracker_step(raw: Raw) -> TargetCheck:
+    return _in_yardsticks(raw, _TRACKER_STEP, "tracker_step", TRACKER_STEP_MAX_YARDSTICKS)
+
+
+def _mcl_step(raw: Raw) -> TargetCheck:
+    return _in_yardsticks(raw, _MCL_STEP, "mcl_step", MCL_STEP_MAX_YARDSTICKS)
+
+
 #: One function per target, in the order of :data:`TARGETS`.
 _CHECKS: tuple[Callable[[Raw], TargetCheck], ...] = (
     _run,
@@ -278,6 +321,9 @@ _CHECKS: tuple[Callable[[Raw], TargetCheck], ...] = (
     _batch,
     _rss,
     _large_map,
+    _global_sweep,
+    _tracker_step,
+    _mcl_step,
 )
 
 
