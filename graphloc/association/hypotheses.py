@@ -45,7 +45,14 @@ from scipy.spatial import cKDTree
 
 from factors.lines import wrap_angle
 from graphloc.association.candidates import line_representatives
-from graphloc.association.gate import associate, gate_threshold
+from graphloc.association.gate import Association, associate, gate_threshold
+from graphloc.association.sweep_tables import (
+    MapTables,
+    map_tables,
+    near_any,
+    slice_pairs,
+    visible_counts,
+)
 from graphloc.measurements import Feature, FeatureStack, as_stack
 from graphloc.world.linemap import LineMap
 
@@ -145,14 +152,6 @@ class SweepHypotheses:
     weights: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
-def _unique_lines(world_map: LineMap) -> np.ndarray:
-    rep = line_representatives(world_map)
-    lines = np.asarray(world_map.lines, dtype=float).reshape(-1, 2)
-    if rep is None:
-        return lines
-    return lines[np.unique(rep)]
-
-
 def _wall_options(z: np.ndarray, lines: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Heading and right-hand side ``n·t`` of every (feature, line, side): ``(k, L, 2)``."""
     phi, r = z[:, 0][:, None, None], z[:, 1][:, None, None]
@@ -163,10 +162,10 @@ def _wall_options(z: np.ndarray, lines: np.ndarray) -> tuple[np.ndarray, np.ndar
     return np.broadcast_to(theta, rhs.shape), rhs
 
 
-def _wall_wall(zw: np.ndarray, lines: np.ndarray, s: HypothesisSettings) -> list[np.ndarray]:
+def _wall_wall(zw: np.ndarray, tab: MapTables, s: HypothesisSettings) -> list[np.ndarray]:
     out: list[np.ndarray] = []
-    theta, rhs = _wall_options(zw, lines)
-    n = np.stack([np.cos(lines[:, 0]), np.sin(lines[:, 0])], axis=1)
+    theta, rhs = _wall_options(zw, tab.lines)
+    n = tab.normals
     for i in range(zw.shape[0]):
         for k in range(i + 1, zw.shape[0]):
             t1 = theta[i].reshape(-1)  # (L*2,)
@@ -188,13 +187,14 @@ def _wall_wall(zw: np.ndarray, lines: np.ndarray, s: HypothesisSettings) -> list
 
 
 def _wall_corner(
-    zw: np.ndarray, zc: np.ndarray, lines: np.ndarray, corners: np.ndarray, s: HypothesisSettings
+    zw: np.ndarray, zc: np.ndarray, tab: MapTables, s: HypothesisSettings
 ) -> list[np.ndarray]:
     out: list[np.ndarray] = []
+    corners = tab.corners
     if zw.size == 0 or zc.size == 0 or corners.size == 0:
         return out
-    theta, rhs = _wall_options(zw, lines)
-    n_all = np.stack([np.cos(lines[:, 0]), np.sin(lines[:, 0])], axis=1)
+    theta, rhs = _wall_options(zw, tab.lines)
+    n_all = tab.normals
     for i in range(zw.shape[0]):
         th = theta[i].reshape(-1)  # (L*2,)
         c = rhs[i].reshape(-1)
@@ -210,13 +210,12 @@ def _wall_corner(
     return out
 
 
-def _corner_corner(zc: np.ndarray, corners: np.ndarray, s: HypothesisSettings) -> list[np.ndarray]:
+def _corner_corner(zc: np.ndarray, tab: MapTables, s: HypothesisSettings) -> list[np.ndarray]:
     out: list[np.ndarray] = []
+    corners = tab.corners
     if zc.shape[0] < 2 or corners.shape[0] < 2:
         return out
-    dp = corners[None, :, :] - corners[:, None, :]  # (C, C, 2): p2 − p1
-    dist_p = np.hypot(dp[..., 0], dp[..., 1])
-    ang_p = np.arctan2(dp[..., 1], dp[..., 0])
+    dist_p, ang_p = tab.pair_dist_m, tab.pair_angle_rad
     for i in range(zc.shape[0]):
         for k in range(i + 1, zc.shape[0]):
             dq = zc[k] - zc[i]
@@ -234,7 +233,7 @@ def _corner_corner(zc: np.ndarray, corners: np.ndarray, s: HypothesisSettings) -
     return out
 
 
-def _prescore(
+def _prescore_reference(
     cand: np.ndarray,
     zw: np.ndarray,
     zc: np.ndarray,
@@ -242,15 +241,14 @@ def _prescore(
     tree: cKDTree | None,
     s: HypothesisSettings,
 ) -> np.ndarray:
-    """How many features each candidate explains against infinite lines and corners."""
+    """How many features each candidate explains: every candidate against every line.
+
+    The definition :func:`_prescore` computes faster (the tests hold the two equal).
+    """
     score = np.zeros(cand.shape[0], dtype=int)
     x, y, th = cand[:, 0:1], cand[:, 1:2], cand[:, 2:3]
     for phi, r in zw:
-        a_w = wrap_angle(th + phi)  # (N, 1): the wall's normal in the world
-        rho_w = r + x * np.cos(a_w) + y * np.sin(a_w)
-        flip = rho_w < 0.0
-        a_w = np.where(flip, wrap_angle(a_w + np.pi), a_w)
-        rho_w = np.abs(rho_w)
+        a_w, rho_w = _wall_in_world(x, y, th, phi, r)
         da = np.abs(wrap_angle(a_w - lines[None, :, 0]))
         dr = np.abs(rho_w - lines[None, :, 1])
         score += np.any((da < s.explain_tol_rad) & (dr < s.explain_tol_m), axis=1)
@@ -260,6 +258,59 @@ def _prescore(
             p = cand[:, :2] + np.stack([ct * q[0] - st * q[1], st * q[0] + ct * q[1]], axis=1)
             d, _ = tree.query(p, distance_upper_bound=2.0 * s.explain_tol_m)
             score += d < 2.0 * s.explain_tol_m
+    return score
+
+
+def _wall_in_world(
+    x: np.ndarray, y: np.ndarray, th: np.ndarray, phi: float, r: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The wall feature ``[φ, r]`` seen from each candidate as a world line ``(α, ρ ≥ 0)``."""
+    a_w = wrap_angle(th + phi)  # the wall's normal in the world
+    rho_w = r + x * np.cos(a_w) + y * np.sin(a_w)
+    flip = rho_w < 0.0
+    a_w = np.where(flip, wrap_angle(a_w + np.pi), a_w)
+    return a_w, np.abs(rho_w)
+
+
+#: Widening of the window of the search on the lines' ranges, metres: the exact test decides.
+_SEARCH_SLACK_M = 1e-9
+
+
+def _prescore(
+    cand: np.ndarray, zw: np.ndarray, zc: np.ndarray, tab: MapTables, s: HypothesisSettings
+) -> np.ndarray:
+    """How many features each candidate explains against infinite lines and corners.
+
+    A wall feature is explained when some line lies within ``explain_tol_rad`` in heading
+    and ``explain_tol_m`` in range of the feature seen from the candidate. The lines whose
+    range can pass (a window a hair wider than the tolerance, on the sorted ranges) are
+    found by a binary search; only those pairs get the exact test of
+    :func:`_prescore_reference`, with the same expressions. Every corner feature of every
+    candidate is tested at once against the map's concave corners near it
+    (:func:`~graphloc.association.sweep_tables.near_any`).
+    """
+    n = cand.shape[0]
+    score = np.zeros(n, dtype=int)
+    x, y, th = cand[:, 0], cand[:, 1], cand[:, 2]
+    lines, tol = tab.lines, s.explain_tol_m + _SEARCH_SLACK_M
+    for phi, r in zw:
+        a_w, rho_w = _wall_in_world(x, y, th, phi, r)
+        lo = np.searchsorted(tab.rho_sorted, rho_w - tol, side="left")
+        hi = np.searchsorted(tab.rho_sorted, rho_w + tol, side="right")
+        who, slot = slice_pairs(lo, hi - lo)
+        line = tab.rho_line[slot]
+        da = np.abs(wrap_angle(a_w[who] - lines[line, 0]))
+        dr = np.abs(rho_w[who] - lines[line, 1])
+        explained = np.zeros(n, dtype=bool)
+        explained[who[(da < s.explain_tol_rad) & (dr < s.explain_tol_m)]] = True
+        score += explained
+    if tab.corners.shape[0] and zc.shape[0]:
+        ct, st = np.cos(th), np.sin(th)
+        px = x[:, None] + (ct[:, None] * zc[None, :, 0] - st[:, None] * zc[None, :, 1])
+        py = y[:, None] + (st[:, None] * zc[None, :, 0] + ct[:, None] * zc[None, :, 1])
+        p = np.stack([px.ravel(), py.ravel()], axis=1)
+        near = near_any(p, tab.corners, 2.0 * s.explain_tol_m)
+        score += near.reshape(n, -1).sum(axis=1)
     return score
 
 
@@ -305,17 +356,31 @@ def _associate_at(
     )
 
 
-def _match_score(
-    stack: FeatureStack,
-    p: np.ndarray,
-    world_map: LineMap,
-    max_range_m: float,
-    s: HypothesisSettings,
-) -> float:
+def _match_score(stack: FeatureStack, assoc: Association, s: HypothesisSettings) -> float:
     """``ln L`` without the missing-feature term (an upper bound of it)."""
-    assoc = _associate_at(stack, p, world_map, max_range_m, _verify_covariance(s), 0.99)
     n_unexplained = len(stack) - assoc.n_accepted
     return -0.5 * float(np.sum(assoc.d2)) + n_unexplained * s.clutter_log_penalty
+
+
+def _hypothesis(
+    stack: FeatureStack,
+    p: np.ndarray,
+    assoc: Association,
+    n_lines: int,
+    n_corners: int,
+    s: HypothesisSettings,
+) -> PoseHypothesis:
+    """The hypothesis at ``p`` from its association and the lines and corners seen there."""
+    matched_walls = int(np.count_nonzero(assoc.is_wall))
+    matched_corners = int(assoc.n_accepted - matched_walls)
+    n_missing = max(0, n_lines - matched_walls) + max(0, n_corners - matched_corners)
+    n_unexplained = len(stack) - assoc.n_accepted
+    ll = (
+        -0.5 * float(np.sum(assoc.d2))
+        + n_unexplained * s.clutter_log_penalty
+        + n_missing * s.miss_log_penalty
+    )
+    return PoseHypothesis(p.copy(), ll, int(assoc.n_accepted), n_unexplained, n_missing)
 
 
 def pose_log_likelihood(
@@ -363,16 +428,7 @@ def pose_log_likelihood(
     if rep is not None and walls.size:
         walls = np.unique(rep[walls])
     corners = world_map.visible_corners(p[:2], max_range_m)
-    matched_walls = int(np.count_nonzero(assoc.is_wall))
-    matched_corners = int(assoc.n_accepted - matched_walls)
-    n_missing = max(0, walls.size - matched_walls) + max(0, corners.size - matched_corners)
-    n_unexplained = len(stack) - assoc.n_accepted
-    ll = (
-        -0.5 * float(np.sum(assoc.d2))
-        + n_unexplained * s.clutter_log_penalty
-        + n_missing * s.miss_log_penalty
-    )
-    return PoseHypothesis(p.copy(), ll, int(assoc.n_accepted), n_unexplained, n_missing)
+    return _hypothesis(stack, p, assoc, walls.size, corners.size, s)
 
 
 def sweep_hypotheses(
@@ -411,11 +467,8 @@ def sweep_hypotheses(
     is_wall = np.arange(len(stack)) < stack.n_walls
     zw = stack.z[valid & is_wall]
     zc = stack.z[valid & ~is_wall]
-    lines = _unique_lines(world_map)
-    corners = np.asarray(world_map.corner_points, dtype=float).reshape(-1, 2)
-    corners = corners[np.asarray(world_map.corner_concave, dtype=bool)] if corners.size else corners
-    parts = _wall_wall(zw, lines, s) + _wall_corner(zw, zc, lines, corners, s)
-    parts += _corner_corner(zc, corners, s)
+    tab = map_tables(world_map)
+    parts = _wall_wall(zw, tab, s) + _wall_corner(zw, zc, tab, s) + _corner_corner(zc, tab, s)
     parts = [p for p in parts if p.size]
     if not parts:
         return SweepHypotheses(())
@@ -432,18 +485,20 @@ def sweep_hypotheses(
     n_candidates = int(cand.shape[0])
     if n_candidates == 0:
         return SweepHypotheses((), 0)
-    tree = cKDTree(corners) if corners.shape[0] else None
-    score = _prescore(cand, zw, zc, lines, tree, s)
+    score = _prescore(cand, zw, zc, tab, s)
     good = score >= max(2, int(score.max()) - 1)
     cand, score = cand[good], score[good]
-    kept = _merge(cand, score, s, s.max_verified)
+    kept = cand[_merge(cand, score, s, s.max_verified)]
     # The association alone is cheap; the visibility test behind the missing count is not,
-    # so it is computed for the candidates the matches alone leave in contention.
-    quick = [_match_score(stack, cand[j], world_map, max_range_m, s) for j in kept.tolist()]
+    # so it is computed for the candidates the matches alone leave in contention (at once).
+    cov = _verify_covariance(s)
+    assoc = [_associate_at(stack, p, world_map, max_range_m, cov, 0.99) for p in kept]
+    quick = [_match_score(stack, a, s) for a in assoc]
     top = np.argsort(-np.asarray(quick), kind="stable")[: s.max_hypotheses]
+    n_lines, n_corners = visible_counts(world_map, kept[top, :2], max_range_m)
     verified = [
-        pose_log_likelihood(stack, cand[kept[j]], world_map, max_range_m=max_range_m, settings=s)
-        for j in top.tolist()
+        _hypothesis(stack, kept[j], assoc[j], int(nl), int(nc), s)
+        for j, nl, nc in zip(top.tolist(), n_lines, n_corners, strict=True)
     ]
     verified.sort(key=lambda h: -h.log_likelihood)
     best = verified[0].log_likelihood
