@@ -48,6 +48,7 @@ from graphloc.association.hypotheses import HypothesisSettings, sweep_hypotheses
 from graphloc.config import EstimatorsConfig, SonarConfig, StartConfig
 from graphloc.estimators.base import Estimator, StepEstimate, Trajectory
 from graphloc.estimators.ekf import EkfEstimator
+from graphloc.estimators.filter_bank import FilterBank, bank_supported
 from graphloc.estimators.localization import GlobalStart
 from graphloc.measurements import StepData
 from graphloc.world.linemap import LineMap
@@ -99,17 +100,18 @@ class TrackerStep:
 
 
 class _Hypothesis:
+    """One tracked hypothesis: its filter's state (``ekf`` when it has its own estimator)."""
+
     __slots__ = ("age", "cov", "ekf", "log_w", "pose")
 
-    def __init__(self, ekf: EkfEstimator, log_w: float, pose: np.ndarray, cov: np.ndarray):
+    def __init__(self, ekf: EkfEstimator | None, log_w: float, pose: np.ndarray, cov: np.ndarray):
         self.ekf, self.log_w, self.pose, self.cov, self.age = ekf, log_w, pose, cov, 0
 
 
-def _step_log_likelihood(s: StepEstimate, n_features: int, gate: float, clutter: float) -> float:
-    d2 = np.minimum(np.asarray(s.nis, dtype=float), gate)
+def _step_log_likelihood(nis: np.ndarray, n_gated: int, gate: float, clutter: float) -> float:
+    d2 = np.minimum(np.asarray(nis, dtype=float), gate)
     # An ambiguous feature is explained (by two lines alike), so only gated ones count.
-    del n_features
-    return -0.5 * _TEMPER * float(d2.sum()) + s.n_gated * clutter
+    return -0.5 * _TEMPER * float(d2.sum()) + n_gated * clutter
 
 
 def _mixture_covariance(poses: np.ndarray, weights: np.ndarray, covs: np.ndarray) -> np.ndarray:
@@ -149,6 +151,8 @@ class HypothesisTracker:
         self.world_map, self.config, self.sonar, self.start = world_map, config, sonar, start
         self.settings = settings or HypothesisSettings(max_hypotheses=MAX_HYPOTHESES)
         self.gate = gate_threshold(config.gate_probability)
+        # One batched step of all the filters where the settings allow, else one EKF each.
+        self.bank = FilterBank(world_map, config, sonar) if bank_supported(config) else None
         self.hyps: list[_Hypothesis] = []
         self.prior: np.ndarray | None = None
         self.prior_cov: np.ndarray | None = None
@@ -193,34 +197,69 @@ class HypothesisTracker:
         cov0 = np.diag(
             [s.verify_sigma_xy_m**2, s.verify_sigma_xy_m**2, s.verify_sigma_theta_rad**2]
         )
+        new = [h for h in found.hypotheses if not self._near(h.pose_world)]
         born: list[tuple[_Hypothesis, float]] = []
-        for h in found.hypotheses:
-            if self._near(h.pose_world):
-                continue
-            ekf = EkfEstimator(self.world_map, self.config, self.sonar)
-            ekf.initialize(h.pose_world, cov0)
-            est = ekf.step(first)
+        for h, (hyp, nis) in zip(new, self._first_steps(first, new, cov0), strict=True):
             # The counts from the verification, the d² from the filter's own update: two
             # candidates of one place drawn from different pairs of features score alike.
-            d2 = np.minimum(np.asarray(est.nis, dtype=float), self.gate)
+            d2 = np.minimum(np.asarray(nis, dtype=float), self.gate)
             ll = (
                 -0.5 * _TEMPER * float(d2.sum())
                 + h.n_unexplained * s.clutter_log_penalty
                 + h.n_missing * s.miss_log_penalty
             )
             if region is not None:  # the start's own prior
-                dev = est.pose - self.prior
+                dev = hyp.pose - self.prior
                 dev[2] = wrap_angle(dev[2])
                 ll -= 0.5 * float(dev @ np.linalg.solve(self.prior_cov, dev))
             elif self.prior is not None:  # carried away from the dead-reckoned pose, not far
-                ll -= 0.5 * float(np.sum((est.pose[:2] - self.prior[:2]) ** 2)) / _CARRY_M**2
-            born.append((_Hypothesis(ekf, 0.0, est.pose, est.covariance), ll))
+                ll -= 0.5 * float(np.sum((hyp.pose[:2] - self.prior[:2]) ** 2)) / _CARRY_M**2
+            born.append((hyp, ll))
         if not born:
             return
         best_ll = max(ll for _, ll in born)
         for h, ll in born:
             h.log_w = ll - best_ll if top is None else top + ll - best_ll - _BIRTH_LOG_PENALTY
             self.hyps.append(h)
+
+    def _first_steps(
+        self, first: StepData, found: list, cov0: np.ndarray
+    ) -> list[tuple[_Hypothesis, np.ndarray]]:
+        """Each new hypothesis's filter after its first step (no odometry), with its ``d²``."""
+        if not found:
+            return []
+        if self.bank is not None:
+            poses = np.array([h.pose_world for h in found], dtype=float)
+            out = self.bank.step(first, poses, np.broadcast_to(cov0, (len(found), 3, 3)))
+            return [
+                (_Hypothesis(None, 0.0, out.poses[i], out.covariances[i]), a.nis)
+                for i, a in enumerate(out.associations)
+            ]
+        made = []
+        for h in found:
+            ekf = EkfEstimator(self.world_map, self.config, self.sonar)
+            ekf.initialize(h.pose_world, cov0)
+            est = ekf.step(first)
+            made.append((_Hypothesis(ekf, 0.0, est.pose, est.covariance), est.nis))
+        return made
+
+    def _advance(self, data: StepData) -> np.ndarray:
+        """Every tracked filter through one step; returns each step's log-likelihood."""
+        gate, clutter = self.gate, self.settings.clutter_log_penalty
+        if self.bank is not None:
+            poses = np.array([h.pose for h in self.hyps])
+            out = self.bank.step(data, poses, np.array([h.cov for h in self.hyps]))
+            lls = np.empty(len(self.hyps))
+            for i, (h, a) in enumerate(zip(self.hyps, out.associations, strict=True)):
+                h.pose, h.cov, h.age = out.poses[i], out.covariances[i], h.age + 1
+                lls[i] = _step_log_likelihood(a.nis, a.n_gated, gate, clutter)
+            return lls
+        lls = np.empty(len(self.hyps))
+        for i, h in enumerate(self.hyps):
+            est = h.ekf.step(data)
+            h.pose, h.cov, h.age = est.pose, est.covariance, h.age + 1
+            lls[i] = _step_log_likelihood(est.nis, est.n_gated, gate, clutter)
+        return lls
 
     def _near(self, pose: np.ndarray) -> bool:
         s = self.settings
@@ -250,16 +289,9 @@ class HypothesisTracker:
 
     def step(self, data: StepData) -> TrackerStep | None:
         """Track the hypotheses through one step; ``None`` while there are none."""
-        n_features = len(data.features)
         self._dead_reckon(data)
         if data.odometry is not None and self.hyps:
-            lls = np.empty(len(self.hyps))
-            for i, h in enumerate(self.hyps):
-                est = h.ekf.step(data)
-                h.pose, h.cov, h.age = est.pose, est.covariance, h.age + 1
-                lls[i] = _step_log_likelihood(
-                    est, n_features, self.gate, self.settings.clutter_log_penalty
-                )
+            lls = self._advance(data)
             # One step can cost a hypothesis at most _STEP_LOG_FLOOR against the step's best:
             # a filter that drifted once, or two features gated by chance, do not decide.
             lls = np.maximum(lls, lls.max() - _STEP_LOG_FLOOR)
