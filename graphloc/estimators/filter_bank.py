@@ -161,40 +161,36 @@ class FilterBank:
         assoc = self._associate_all(data, poses, P, recover)
         e, H, owner = self._measurements(data, poses, assoc)
         poses, P = self._update(poses, P, e, H, owner)
-        for k in range(poses.shape[0]):
-            check_state(poses[k], P[k], data.index, self.name)
+        if not _all_sound(poses, P):  # name the first broken filter's step as a filter would
+            for k in range(poses.shape[0]):
+                check_state(poses[k], P[k], data.index, self.name)
         return BankStep(poses, P, tuple(assoc))
 
     def _measurements(
         self, data: StepData, poses: np.ndarray, assoc: list[Association]
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Whitened errors ``(n, 2)``, Jacobians ``(n, 2, 3)`` and filter of each match."""
+        """Whitened errors ``(n, 2)``, Jacobians ``(n, 2, 3)`` and filter of each match.
+
+        Per filter its lines first, then its corners, each in the association's order: the
+        rows of the stacked factor.
+        """
         stack, wm = data.feature_stack, self.world_map
-        lw, lz, lc, lk, cw, cz, cc, ck = ([] for _ in range(8))
-        for k, a in enumerate(assoc):
-            if not a.n_accepted:
-                continue
-            w = a.is_wall
-            rows_w, rows_c = a.stack_rows[w], a.stack_rows[~w]
-            lw.append(wm.lines[a.map_index[w]].reshape(-1, 2))
-            lz.append(stack.z[rows_w])
-            lc.append(stack.covariance[rows_w])
-            lk.append(np.full(rows_w.size, k))
-            cw.append(wm.corner_points[a.map_index[~w]].reshape(-1, 2))
-            cz.append(stack.z[rows_c])
-            cc.append(stack.covariance[rows_c])
-            ck.append(np.full(rows_c.size, k))
-        if not lk:
+        matched = [(k, a) for k, a in enumerate(assoc) if a.n_accepted]
+        if not matched:
             return np.zeros((0, 2)), np.zeros((0, 2, 3)), np.zeros(0, dtype=int)
-        lk_a, ck_a = np.concatenate(lk), np.concatenate(ck)
-        r_l, J_l = _line_rows(poses[lk_a], np.concatenate(lw), np.concatenate(lz))
-        r_c, J_c = _corner_rows(poses[ck_a], np.concatenate(cw), np.concatenate(cz))
-        # Per filter, lines first then corners: the order of the stacked factor's rows.
-        owner = np.concatenate([lk_a, ck_a])
-        order = np.argsort(owner, kind="stable")
-        r = np.concatenate([r_l, r_c])[order]
-        J = np.concatenate([J_l, J_c])[order]
-        S = sqrt_information(np.concatenate([*lc, *cc])[order])
+        owner = np.concatenate([np.full(a.n_accepted, k) for k, a in matched])
+        rows = np.concatenate([a.stack_rows for _, a in matched])
+        index = np.concatenate([a.map_index for _, a in matched])
+        corner = ~np.concatenate([a.is_wall for _, a in matched])
+        order = np.lexsort((corner, owner))
+        owner, rows, index, corner = owner[order], rows[order], index[order], corner[order]
+        z, pose = stack.z[rows], poses[owner]
+        r, J = np.empty((owner.size, 2)), np.empty((owner.size, 2, 3))
+        wall = ~corner
+        r[wall], J[wall] = _line_rows(pose[wall], wm.lines[index[wall]], z[wall])
+        pts = wm.corner_points[index[corner]].reshape(-1, 2)
+        r[corner], J[corner] = _corner_rows(pose[corner], pts, z[corner])
+        S = sqrt_information(stack.covariance[rows])
         e = np.matmul(S, r[:, :, None])[:, :, 0]
         H = np.matmul(S, J)
         if self.config.robust_kernel != "none":
@@ -202,7 +198,7 @@ class FilterBank:
             kernel, param = self.config.robust_kernel, self.config.robust_kernel_param
             sw = np.sqrt(_weights_from_squared(sq, kernel, param))
             e, H = e * sw[:, None], H * sw[:, None, None]
-        return e, H, owner[order]
+        return e, H, owner
 
     @staticmethod
     def _update(
@@ -211,10 +207,9 @@ class FilterBank:
         """The Joseph-form update of every filter with matches, zero rows padding the rest."""
         if owner.size == 0:
             return poses, P
-        ks, count = np.unique(owner, return_counts=True)
+        ks, row, count = np.unique(owner, return_inverse=True, return_counts=True)
         m = 2 * int(count.max())
-        slot = np.arange(owner.size) - np.repeat(np.cumsum(count) - count, count)
-        row = np.searchsorted(ks, owner)
+        slot = np.arange(owner.size) - (np.cumsum(count) - count)[row]
         Hp = np.zeros((ks.size, m // 2, 2, 3))
         ep = np.zeros((ks.size, m // 2, 2))
         Hp[row, slot], ep[row, slot] = H, e
@@ -230,6 +225,17 @@ class FilterBank:
         poses[ks] = retract(poses[ks], delta)
         P[ks] = 0.5 * (P_new + np.swapaxes(P_new, 1, 2))
         return poses, P
+
+
+def _all_sound(poses: np.ndarray, P: np.ndarray) -> bool:
+    """Whether every state is finite with a positive-definite covariance (``check_state``)."""
+    if not (np.isfinite(poses).all() and np.isfinite(P).all()):
+        return False
+    S = 0.5 * (P + np.swapaxes(P, 1, 2))
+    a, b, c = S[:, 0, 0], S[:, 0, 1], S[:, 0, 2]
+    d, e, f = S[:, 1, 1], S[:, 1, 2], S[:, 2, 2]
+    det = a * (d * f - e * e) - b * (b * f - e * c) + c * (b * e - d * c)
+    return bool(((a > 0.0) & (a * d - b * b > 0.0) & (det > 0.0)).all())
 
 
 def _line_rows(
