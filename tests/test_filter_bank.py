@@ -12,6 +12,7 @@ from graphloc.config import EstimatorsConfig
 from graphloc.errors import GraphlocError
 from graphloc.estimators.ekf import EkfEstimator
 from graphloc.estimators.filter_bank import FilterBank, bank_supported, compose, retract
+from graphloc.estimators.kidnap import KidnapMonitor
 from graphloc.runner import simulate
 
 
@@ -87,6 +88,22 @@ def test_widened_associations_are_the_ekfs_too(office) -> None:
             np.testing.assert_allclose(got.poses[i], r.pose, rtol=0, atol=1e-9)
             np.testing.assert_allclose(got.covariances[i], r.covariance, rtol=1e-9, atol=1e-15)
     assert n > 0
+
+
+def test_the_suspicion_statistics_are_the_kidnap_monitors(office) -> None:
+    config = EstimatorsConfig()
+    bank = FilterBank(office.scenario.world_map, config, office.scenario.sonar)
+    monitor = KidnapMonitor(config.kidnap_nis_threshold, config.kidnap_steps)
+    stats = []
+    for k in range(1, 60, 3):
+        data = office.steps[k]
+        poses, covs = _hypotheses(office, k, 12, k)
+        assoc = [bank._associate(data, p, c) for p, c in zip(poses, covs, strict=True)]
+        ref = [monitor.statistic(a, data.feature_stack) for a in assoc]
+        np.testing.assert_array_equal(bank._statistics(assoc, data.feature_stack), ref)
+        stats += ref
+    stats = np.asarray(stats)
+    assert (stats > monitor.threshold).any() and (stats < monitor.threshold).any()
 
 
 def test_compose_and_retract_are_gtsams() -> None:

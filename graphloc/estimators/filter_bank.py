@@ -35,7 +35,7 @@ from factors.line_factors import _weights_from_squared, sqrt_information
 from factors.lines import wrap_angle
 from graphloc.association.gate import Association, associate, gate_threshold
 from graphloc.config import EstimatorsConfig, SonarConfig
-from graphloc.estimators.kidnap import KidnapMonitor
+from graphloc.estimators.kidnap import KidnapMonitor, multipath_candidates
 from graphloc.estimators.prediction import check_state, odometry_covariance
 from graphloc.measurements import FeatureKind, StepData
 from graphloc.world.linemap import LineMap
@@ -125,16 +125,34 @@ class FilterBank:
         self, data: StepData, poses: np.ndarray, P: np.ndarray, recover: bool
     ) -> list[Association]:
         """Each filter's association; ``P`` is widened in place where recovery is taken."""
-        stack, out = data.feature_stack, []
-        for k in range(poses.shape[0]):
-            assoc = self._associate(data, poses[k], P[k])
-            if recover and self.monitor.suspicious(assoc, stack):
-                P_wide = P[k] + self.recovery_boost
-                wide = self._associate(data, poses[k], P_wide)
-                if wide.n_accepted and not self.monitor.suspicious(wide, stack):
-                    assoc, P[k] = wide, P_wide
-            out.append(assoc)
+        stack = data.feature_stack
+        out = [self._associate(data, poses[k], P[k]) for k in range(poses.shape[0])]
+        if not recover:
+            return out
+        for k in np.flatnonzero(self._statistics(out, stack) > self.monitor.threshold):
+            P_wide = P[k] + self.recovery_boost
+            wide = self._associate(data, poses[k], P_wide)
+            if wide.n_accepted and not self.monitor.suspicious(wide, stack):
+                out[k], P[k] = wide, P_wide
         return out
+
+    @staticmethod
+    def _statistics(assoc: list[Association], stack) -> np.ndarray:
+        """:meth:`KidnapMonitor.statistic` of each association (``nan``: fewer than two)."""
+        values = np.array([a.nearest_d2 for a in assoc], dtype=float).reshape(len(assoc), -1)
+        if values.shape[1] == len(stack) and values.shape[1] > 1:
+            values = values[:, ~multipath_candidates(stack)]
+        if values.shape[1] == 0:
+            return np.full(len(assoc), np.nan)
+        finite = np.isfinite(values)
+        n = np.count_nonzero(finite, axis=1)
+        v = np.sort(np.where(finite, values, np.inf), axis=1)  # the finite ones first
+        rows, half = np.arange(v.shape[0]), n // 2
+        hi = v[rows, np.minimum(half, v.shape[1] - 1)]
+        lo = v[rows, np.maximum(half - 1, 0)]
+        # statistics.median: the middle one, or the mean of the two middle ones.
+        med = np.where(n % 2 == 1, hi, (lo + hi) / 2)
+        return np.where(n >= 2, med, np.nan)
 
     def step(self, data: StepData, poses: np.ndarray, covariances: np.ndarray) -> BankStep:
         """One step of every filter from ``(K, 3)`` poses and ``(K, 3, 3)`` covariances.
@@ -207,7 +225,10 @@ class FilterBank:
         """The Joseph-form update of every filter with matches, zero rows padding the rest."""
         if owner.size == 0:
             return poses, P
-        ks, row, count = np.unique(owner, return_inverse=True, return_counts=True)
+        count = np.bincount(owner)  # owner is sorted: each filter's rows are one run
+        ks = np.flatnonzero(count)
+        count = count[ks]
+        row = np.repeat(np.arange(ks.size), count)
         m = 2 * int(count.max())
         slot = np.arange(owner.size) - (np.cumsum(count) - count)[row]
         Hp = np.zeros((ks.size, m // 2, 2, 3))
