@@ -356,10 +356,10 @@ def _associate_at(
     )
 
 
-def _match_score(stack: FeatureStack, assoc: Association, s: HypothesisSettings) -> float:
+def _match_score(n_features: int, assoc: Association, s: HypothesisSettings) -> float:
     """``ln L`` without the missing-feature term (an upper bound of it)."""
-    n_unexplained = len(stack) - assoc.n_accepted
-    return -0.5 * float(np.sum(assoc.d2)) + n_unexplained * s.clutter_log_penalty
+    n_unexplained = n_features - assoc.n_accepted
+    return -0.5 * float(assoc.d2.sum()) + n_unexplained * s.clutter_log_penalty
 
 
 def _hypothesis(
@@ -493,7 +493,7 @@ def sweep_hypotheses(
     # so it is computed for the candidates the matches alone leave in contention (at once).
     cov = _verify_covariance(s)
     assoc = [_associate_at(stack, p, world_map, max_range_m, cov, 0.99) for p in kept]
-    quick = [_match_score(stack, a, s) for a in assoc]
+    quick = [_match_score(len(stack), a, s) for a in assoc]
     top = np.argsort(-np.asarray(quick), kind="stable")[: s.max_hypotheses]
     n_lines, n_corners = visible_counts(world_map, kept[top, :2], max_range_m)
     verified = [

@@ -202,8 +202,11 @@ def visible_counts(
     seen[k, j] = ~_blocked(xy[k], foot[k, j], starts, e, j[:, None])
     if rep is None:
         n_lines = seen.sum(axis=1)
-    else:
-        n_lines = np.array([np.unique(rep[row]).size for row in seen])
+    else:  # collinear walls are one line: mark each seen wall's representative
+        k, j = np.nonzero(seen)
+        lines_seen = np.zeros(seen.shape, dtype=bool)
+        lines_seen[k, rep[j]] = True
+        n_lines = lines_seen.sum(axis=1)
     if len(world_map.corners) == 0:
         return n_lines, np.zeros(xy.shape[0], dtype=int)
     points, dirs = world_map.corner_points, world_map.corner_dirs
