@@ -131,3 +131,31 @@ def test_the_settings_the_bank_covers() -> None:
     assert bank_supported(EstimatorsConfig())
     assert not bank_supported(EstimatorsConfig(ekf_frame="world"))
     assert not bank_supported(EstimatorsConfig(calibrate_odometry=True))
+
+
+def _by_pose(poses: np.ndarray) -> np.ndarray:
+    return np.lexsort(np.round(poses, 6).T[::-1])
+
+
+def test_the_tracker_with_the_bank_tracks_as_with_one_ekf_each() -> None:
+    from graphloc.config import StartConfig
+    from graphloc.estimators.multi_hypothesis import HypothesisTracker
+    from graphloc.runner import resolve_scenario
+
+    sc = resolve_scenario("office").with_overrides(start=StartConfig(known=False))
+    run = simulate(sc, 4)
+    banked = HypothesisTracker(sc.world_map, sc.estimators, sc.sonar, sc.start)
+    single = HypothesisTracker(sc.world_map, sc.estimators, sc.sonar, sc.start)
+    single.bank = None  # one EkfEstimator per hypothesis
+    for data in run.steps[:8]:
+        a, b = banked.step(data), single.step(data)
+        assert (a is None) == (b is None)
+        if a is None:
+            continue
+        # Places alike in the map may swap places in the order: compare as sets.
+        ia, ib = _by_pose(a.poses), _by_pose(b.poses)
+        np.testing.assert_allclose(a.poses[ia], b.poses[ib], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(a.weights[ia], b.weights[ib], rtol=0, atol=1e-9)
+        assert a.declared == b.declared
+    assert len(banked.hyps) > 1 and all(h.ekf is None for h in banked.hyps)
+    assert all(h.ekf is not None for h in single.hyps)

@@ -18,9 +18,12 @@ heading and one linear constraint on the position ``t``. With the measurement mo
   ``q₂ − q₁`` and ``p₂ − p₁``, ``t = p₁ − R(θ) q₁``.
 
 The pairwise constraints (equal headings, a corner on the wall's line, equal distances)
-prune the interpretation tree at its second level. Every surviving candidate is scored by
-how many of the sweep's features it explains against the infinite lines and the corners
-(vectorised over all candidates), near duplicates are merged, and the best are verified
+prune the interpretation tree at its second level; the map's lines, concave corners and
+corner-pair distances are tabled once per map (:mod:`graphloc.association.sweep_tables`).
+Every surviving candidate is scored by how many of the sweep's features it explains against
+the infinite lines and the corners (vectorised over all candidates: each feature meets
+only the lines whose range is within the tolerance, and the corners in its grid cell and
+the cells around), near duplicates are merged, and the best are verified
 against the whole sweep: the features are associated from the candidate pose with a small
 covariance (the χ² gate, visibility and occlusion of :mod:`graphloc.association.gate`) and
 the candidate's log-likelihood is
@@ -30,7 +33,10 @@ the candidate's log-likelihood is
     \ln L = −½ Σ_{matched} d² + n_{unexplained} \ln p_c + n_{missing} \ln p_m,
 
 ``n_missing`` the walls and concave corners visible from the pose that no feature matched,
-``p_c`` and ``p_m`` the clutter and miss penalties of :class:`HypothesisSettings`.
+``p_c`` and ``p_m`` the clutter and miss penalties of :class:`HypothesisSettings`. The
+candidates are ranked by the first two terms (one association each, kept for the third);
+the visible walls and corners behind ``n_missing`` are counted for the best of them at once
+(:func:`~graphloc.association.sweep_tables.visible_counts`).
 """
 
 from __future__ import annotations

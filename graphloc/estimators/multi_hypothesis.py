@@ -1,9 +1,11 @@
 r"""Global localization: track pose hypotheses until one holds the weight, then run as usual.
 
-Each hypothesis is an EKF of its own (:class:`~graphloc.estimators.ekf.EkfEstimator`)
-started at a pose from :func:`~graphloc.association.hypotheses.sweep_hypotheses`. At every
-step each filter predicts, associates and updates, and its log-weight grows by the step's
-log-likelihood
+Each hypothesis is an EKF of its own (:class:`~graphloc.estimators.ekf.EkfEstimator`'s
+equations) started at a pose from :func:`~graphloc.association.hypotheses.sweep_hypotheses`;
+the filters are stepped together, one stacked prediction and update for all of them
+(:class:`~graphloc.estimators.filter_bank.FilterBank`; one ``EkfEstimator`` each for the
+settings the bank does not cover). At every step each filter predicts, associates and
+updates, and its log-weight grows by the step's log-likelihood
 
 .. math::
 
