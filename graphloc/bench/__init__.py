@@ -32,6 +32,7 @@ import numpy as np
 
 from graphloc.bench.floor import row_floor_batch, row_floor_ekf, row_floor_online
 from graphloc.bench.floor_refine import row_floor_batch_refine, row_floor_office_isam2_refine
+from graphloc.bench.global_rows import row_global_sweep, row_mcl_step, row_tracker_step
 from graphloc.bench.report import assemble_result, format_markdown, format_table
 from graphloc.bench.result import BenchResult, LoadAverage, MachineInfo, RowMeasurement
 from graphloc.bench.rows import (
@@ -103,6 +104,9 @@ ROWS: dict[str, Callable[[int, int], dict[str, Any]]] = {
     "fixed_lag_refine": lambda n, r: _median_of(lambda: row_online("fixed_lag_refine", n), r),
     "batch_refine": lambda n, r: _median_of(lambda: row_batch(n, estimator="batch_refine"), r),
     "floor_batch_refine": lambda n, r: _median_of(lambda: row_floor_batch_refine(n), r),
+    "global_sweep": lambda n, r: _median_of(lambda: row_global_sweep(n), r),
+    "tracker_step": lambda n, r: _median_of(lambda: row_tracker_step(n), r),
+    "mcl_step": lambda n, r: _median_of(lambda: row_mcl_step(n), r),
 }
 
 
@@ -114,7 +118,8 @@ def measure_row(row: str, size: int, repeats: int = 1) -> dict[str, Any]:
     row
         A key of :data:`ROWS`.
     size
-        Steps (loop rows), calls (sonar, linearize), ignored by corridor rows and ``run``.
+        Steps (loop rows; office steps of the global rows, 0: all), calls (sonar,
+        linearize), ignored by corridor rows and ``run``.
     repeats
         Independent repetitions; each figure is their median.
     """
@@ -175,6 +180,9 @@ def benchmark_plan(quick: bool = False) -> BenchPlan:
             ("fixed_lag_refine", 1000, 1),
             ("batch_refine", 1000, 1),
             ("floor_batch_refine", 1000, 1),
+            ("global_sweep", 30, 1),
+            ("tracker_step", 30, 1),
+            ("mcl_step", 30, 1),
             ("run", 0, 1),
         ]
         return BenchPlan(tuple(entries), ("quick: 1,000-step loop rows only",))
@@ -206,6 +214,8 @@ def benchmark_plan(quick: bool = False) -> BenchPlan:
     entries += [("office_fixed_lag_refine", 0, 5)]
     entries += [("isam2_refine", 10_000, 1), ("fixed_lag_refine", 1000, 1)]
     entries += [("batch_refine", 10_000, 1), ("floor_batch_refine", 10_000, 1)]
+
+    entries += [("global_sweep", 0, 3), ("tracker_step", 0, 3), ("mcl_step", 0, 3)]
     notes = (
         "isam2 keeps its Bayes tree to isam2_segment_steps poses (gtsam 4.3's update walks "
         "the whole tree); isam2_one_tree is the same estimator with one tree, for scale",
