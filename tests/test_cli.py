@@ -41,7 +41,7 @@ def lib_run(tmp_path_factory):
 def test_run_writes_every_file(cli_run):
     names = {p.name for p in cli_run.iterdir()}
     expected = {"run.rrd", "truth.tum", "isam2.tum", "odometry.tum", "summary.json",
-                "summary.md", "timing.json", "config.json"}  # fmt: skip
+                "summary.md", "timing.json", "steps.jsonl", "config.json"}  # fmt: skip
     assert names == expected  # and no temporary file left behind
 
 

@@ -71,7 +71,7 @@ def test_a_rerun_that_fails_part_way_leaves_the_earlier_run_whole(
 @pytest.mark.parametrize(("nth", "name"), [(1, "run.rrd"), (2, "truth.tum"), (6, "summary.md")])
 def test_a_failing_write_names_the_file_asked_for(nth, name, tmp_path, capsys, monkeypatch):
     # The files are written in this order: run.rrd, truth.tum, odometry.tum, isam2.tum,
-    # summary.json, summary.md, timing.json, config.json.
+    # summary.json, summary.md, timing.json, steps.jsonl, config.json.
     out = tmp_path / "out"
     full_disk_at(monkeypatch, nth)
     code = main(["run", str(SHORT), "--out", str(out), "-q"])
@@ -114,7 +114,7 @@ def test_a_reused_folder_holds_exactly_the_new_runs_files(tmp_path, capsys):
     assert main(["run", str(SHORT), "--estimator", "batch", "--no-rerun", "--out", str(out)]) == 0
     assert sorted(contents(out)) == sorted(
         ["batch.tum", "odometry.tum", "truth.tum", "summary.json", "summary.md", "timing.json",
-         "config.json"]
+         "steps.jsonl", "config.json"]
     )  # fmt: skip
     written = capsys.readouterr().out.splitlines()[-1]
     assert written == f"wrote {out}/: {', '.join(sorted(contents(out)))}"

@@ -7,10 +7,12 @@ Outputs in the run folder, each written atomically:
   smoothed for the smoothers), TUM format, ``t`` = step index;
 - ``summary.json`` and ``summary.md``: accuracy, consistency and feature statistics;
 - ``timing.json``: per-step wall times;
+- ``steps.jsonl``: per step and estimator, the lost score, the innovation test, the
+  hypotheses tracked, the status and the error (see :mod:`graphloc.outputs.steps_file`);
 - ``config.json``: the resolved scenario and settings the run used.
 
 Timing and determinism: the same scenario and seed give byte-identical TUM files,
-``config.json`` and ``summary.md``. ``summary.json`` also carries each estimator's
+``config.json``, ``steps.jsonl`` and ``summary.md``. ``summary.json`` also carries each estimator's
 ``step_ms`` (median and p99 wall time per step) and ``finish_ms``, which no two runs
 share; with ``timing=False`` (``--no-timing``) it leaves them out and is byte-identical
 too. The timings always go to ``timing.json``.
@@ -51,7 +53,9 @@ from graphloc.errors import GraphlocError
 from graphloc.estimators.localization import Localization
 from graphloc.evaluation import metrics
 from graphloc.evaluation.run_summary import RunSummary, round_significant
+from graphloc.evaluation.step_scores import step_scores
 from graphloc.outputs.report import format_run_table
+from graphloc.outputs.steps_file import steps_jsonl
 from graphloc.outputs.trajectory_io import write_tum
 from graphloc.sensing.log_steps import LoggedRun
 from graphloc.sensing.simulation import SimulatedRun
@@ -67,7 +71,9 @@ __all__ = [
 ]
 
 #: The names a run folder holds, besides the ``<name>.tum`` trajectories.
-RUN_FILES = frozenset({"run.rrd", "summary.json", "summary.md", "timing.json", "config.json"})
+RUN_FILES = frozenset(
+    {"run.rrd", "summary.json", "summary.md", "timing.json", "steps.jsonl", "config.json"}
+)
 
 
 def _is_run_file(name: str) -> bool:
@@ -263,6 +269,9 @@ def _write_files(
     files["timing.json"] = write_text(
         out / "timing.json", dumps_json(timing_document(localizations))
     )
+    indices = [s.index for s in run.steps]
+    scores = step_scores(indices, localizations, run.poses_true)
+    files["steps.jsonl"] = write_text(out / "steps.jsonl", steps_jsonl(list(localizations), scores))
     cfg = scenario_config(
         run.scenario, estimator=estimator, seed=run.scenario.seed, rerun=recording is not None
     )
