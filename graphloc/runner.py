@@ -29,9 +29,9 @@ from graphloc.config import EstimatorsConfig
 from graphloc.errors import FieldError, GraphlocError
 from graphloc.estimators.base import Estimator, StepEstimate
 from graphloc.estimators.localization import Localization
-from graphloc.estimators.mcl import MclEstimator
 from graphloc.estimators.multi_hypothesis import GlobalLocalizer
 from graphloc.estimators.refine import midpoint_sigmas
+from graphloc.estimators.start_search import create_run_estimators
 from graphloc.evaluation import metrics
 from graphloc.evaluation.run_summary import RunSummary, summarize_run
 from graphloc.measurements import StepData
@@ -294,7 +294,9 @@ def localize_many(
     log = logger if logger is not None else NullLogger()
     sc, file = run.scenario, run.scenario.file
     cfg = _estimator_config(run, config)
-    ests = _create_estimators(sc, names, cfg)
+    ests = create_run_estimators(
+        sc.world_map, sc.start, cfg, sc.sonar, names, run.initial_pose, run.initial_covariance
+    )
     suspects = suspect_settings(dataclasses.replace(sc, estimators=cfg))
     for name, e in ests.items():
         _solver_guard(
@@ -324,25 +326,6 @@ def localize_many(
             loc = dataclasses.replace(loc, global_start=est.record())
         out[name] = loc
     return out
-
-
-def _create_estimators(sc: Scenario, names: Sequence[str], cfg: EstimatorsConfig) -> dict[str, Any]:
-    """One estimator per name; behind a :class:`GlobalLocalizer` to find or re-find the pose."""
-
-    def make(name: str) -> Estimator:
-        est = estimators.create(name, sc.world_map, cfg, sonar=sc.sonar)
-        if isinstance(est, MclEstimator):  # it localizes globally on its own
-            est.uniform_start = not sc.start.known
-        return est
-
-    if sc.start.known and not sc.start.relocalize:
-        return {n: make(n) for n in names}
-    return {
-        n: make(n)
-        if n == MclEstimator.name
-        else GlobalLocalizer(n, sc.world_map, cfg, sc.sonar, sc.start, make)
-        for n in names
-    }
 
 
 def localize(

@@ -340,9 +340,15 @@ class GlobalLocalizer:
         As for :class:`HypothesisTracker`.
     factory
         ``factory(name)`` builds a fresh ``inner`` estimator.
+    wide
+        ``wide(pose_world, covariance)``: whether a known start's prior (body tangent) is
+        searched within (default: σ over ``_WIDE_XY_M`` or ``_WIDE_THETA_RAD``).
     """
 
-    def __init__(self, inner, world_map, config, sonar, start, factory):
+    def __init__(self, inner, world_map, config, sonar, start, factory, wide=None):
+        self.wide = wide or (lambda _pose, cov: _wide(cov))
+        # A known start finds its pose again after a kidnapping only when asked to.
+        self.relocalize = start.relocalize or not start.known
         self.name = inner
         self.tracker = HypothesisTracker(world_map, config, sonar, start)
         self.factory = factory
@@ -366,12 +372,12 @@ class GlobalLocalizer:
     def initialize(self, pose_world: np.ndarray, covariance: np.ndarray) -> None:
         """Start a run: from the pose when the start is known, else from the sweeps alone.
 
-        A known start whose prior is wider than ``_WIDE_XY_M`` or ``_WIDE_THETA_RAD`` is
-        searched for hypotheses within the prior instead.
+        A known start whose prior is wide (``wide``) is searched for hypotheses within the
+        prior instead.
         """
         self._reset()
         cov = np.asarray(covariance, dtype=float)
-        if self.known and _wide(cov):  # nearest-neighbour association cannot bear it
+        if self.known and self.wide(pose_world, cov):  # nearest neighbour cannot bear it
             c, s = math.cos(float(pose_world[2])), math.sin(float(pose_world[2]))
             rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])  # body → world
             self.tracker.reset(np.asarray(pose_world, dtype=float), rot @ cov @ rot.T)
@@ -418,7 +424,9 @@ class GlobalLocalizer:
             # has locked onto a look-alike place matches again at once, and is still wrong.
             prev = self.lost_scores[-1] if self.lost_scores else 0.0
             self.lost_scores.append(max(now, _DOUBT_DECAY * prev))
-            if s.kidnap_detected:
+            if s.kidnap_detected and not self.relocalize:  # the estimator recovers alone
+                self.kidnaps.append(Kidnap(data.index))
+            elif s.kidnap_detected:
                 self.kidnaps.append(Kidnap(data.index))
                 self.active = None
                 # The last pose before the kidnap test's run of suspicious steps.
