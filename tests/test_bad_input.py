@@ -238,9 +238,11 @@ CASES = [
         "estimators.robust_kernel", 'did you mean "huber"'),
     Case("unknown-estimator", ("--estimator", "did you mean 'isam2'"),
          argv=("run", "{dir}/scenario.toml", "--estimator", "isam", "--out", "{out}")),
-    # A start prior of metres against odometry of millimetres: GTSAM cannot solve the graph.
-    scn("prior-of-metres", "fixed_lag_steps = 20",
-        "fixed_lag_steps = 20\ninitial_sigma_xy_m = 10.0\ninitial_sigma_theta_deg = 90.0",
+    # Odometry of 1e-7 m against a prior of centimetres: GTSAM cannot solve the graph. (A
+    # prior of metres is no longer a way there: the start is searched within it instead.)
+    scn("odometry-of-nothing", "wheelbase_m = 0.40",
+        "wheelbase_m = 0.40\nk_right_m2_per_m = 1e-14\nk_left_m2_per_m = 1e-14\n"
+        "k_slip_m2_per_m = 1e-14",
         "estimators", "isam2 could not solve the graph at step 1", "indeterminate"),
     # ---- faults
     scn("misclassification-above-one", "dropout_steps = 0", "misclassification_rate = 1.5",

@@ -238,13 +238,13 @@ def test_overflowing_settings_are_refused_naming_the_field(old, new, field, tmp_
 
 
 def test_a_failed_solve_names_the_setting_far_from_its_usual_size(tmp_path, capsys):
-    scenario = sub(SCENARIO, "fixed_lag_steps = 20",
-                   "fixed_lag_steps = 20\ninitial_sigma_xy_m = 10.0\n"
-                   "initial_sigma_theta_deg = 90.0")  # fmt: skip
+    scenario = sub(SCENARIO, "wheelbase_m = 0.40",
+                   "wheelbase_m = 0.40\nk_right_m2_per_m = 1e-14\nk_left_m2_per_m = 1e-14\n"
+                   "k_slip_m2_per_m = 1e-3")  # fmt: skip
     (tmp_path / "out").mkdir()
     line = cli_error(tmp_path, scenario, capsys, out=tmp_path / "out")
     assert "could not solve the graph" in line
-    assert "the likely cause: estimators.initial_sigma_xy_m = 10.0" in line
+    assert "the likely cause: odometry.k_right_m2_per_m = 1e-14" in line
 
 
 def test_suspects_are_the_settings_far_from_their_usual_size():
