@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
@@ -216,32 +215,3 @@ def test_a_wide_prior_is_searched_within() -> None:
     assert not wrong_steps(
         loc.online_poses[g.localized_step :], sim.poses_true[g.localized_step :]
     ).any()
-
-
-def _tracker_with(ages_and_log_w):
-    from graphloc.estimators.multi_hypothesis import HypothesisTracker, _Hypothesis
-
-    sc = resolve_scenario("corridor_short")
-    tracker = HypothesisTracker(sc.world_map, sc.estimators, sc.sonar, sc.start)
-    for age, log_w in ages_and_log_w:
-        h = _Hypothesis(None, log_w, np.zeros(3), np.eye(3))
-        h.age = age
-        tracker.hyps.append(h)
-    log_w = np.array([lw for _, lw in ages_and_log_w])
-    w = np.exp(log_w - log_w.max())
-    return tracker, w / w.sum()
-
-
-@pytest.mark.parametrize(
-    ("ages", "declared"),
-    [
-        ((5, 5), False),  # an old rival holding 2 % of the weight blocks the declaration
-        ((5, 0), True),  # a newborn one does not
-        ((2, 5), False),  # the heaviest must itself be tracked MIN_STEPS steps
-    ],
-)
-def test_newborn_hypotheses_do_not_hold_back_the_declaration(ages, declared) -> None:
-    # The heaviest holds 0.98 of the weight: below 0.99 of all, above 0.99 of itself alone.
-    tracker, w = _tracker_with([(ages[0], 0.0), (ages[1], math.log(0.02 / 0.98))])
-    assert w[0] == pytest.approx(0.98)
-    assert tracker._declared(w) is declared

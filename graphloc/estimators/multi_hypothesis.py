@@ -20,10 +20,8 @@ a birth penalty. Of hypotheses within the merge radius of each other the heavies
 (one place found twice counts once), those more than the prune ratio below the best are
 dropped, and at most :data:`MAX_HYPOTHESES` are kept.
 
-A hypothesis tracked for at least :data:`MIN_STEPS` steps and holding at least
-``declare_weight`` of the weight of the hypotheses tracked that long is declared the pose
-(the newer ones, born at a fixed penalty every step while the sweeps fit look-alike places,
-do not hold it back): the chosen estimator starts from it and runs as
+A hypothesis holding at least ``declare_weight`` of the weight, tracked for at least
+:data:`MIN_STEPS` steps, is declared the pose: the chosen estimator starts from it and runs as
 it does with a known start. When that estimator declares a kidnapping, tracking starts
 again from the sweeps (relocalization), each new hypothesis weighed also by a Gaussian
 prior of scale ``_CARRY_M`` about the dead-reckoned pose: the last pose before the kidnap
@@ -279,17 +277,8 @@ class HypothesisTracker:
         poses = np.array([h.pose for h in self.hyps])
         covs = np.array([h.cov for h in self.hyps])
         cov = _mixture_covariance(poses, w, covs)
-        return TrackerStep(data.index, poses, w, poses[0].copy(), cov, self._declared(w))
-
-    def _declared(self, w: np.ndarray) -> bool:
-        """The heaviest, tracked ``MIN_STEPS`` steps, holds ``declare_weight`` of the tracked.
-
-        Hypotheses born in the last ``MIN_STEPS`` steps do not count: a place the earlier
-        sweeps supported is tracked already, and twins born at a fixed penalty every step
-        would otherwise hold the heaviest below the threshold while it is right.
-        """
-        old = np.array([h.age >= MIN_STEPS for h in self.hyps])
-        return bool(old[0] and w[0] >= self.start.declare_weight * float(w[old].sum()))
+        declared = bool(w[0] >= self.start.declare_weight and self.hyps[0].age >= MIN_STEPS)
+        return TrackerStep(data.index, poses, w, poses[0].copy(), cov, declared)
 
 
 def _wide(cov: np.ndarray) -> bool:
