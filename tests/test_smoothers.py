@@ -9,8 +9,9 @@ import pytest
 from factors.lines import wrap_angle
 from graphloc import estimators
 from graphloc.config import EstimatorsConfig
-from graphloc.estimators.graph import StepGraphBuilder
+from graphloc.estimators.graph import StepGraphBuilder, X
 from graphloc.sensing.synthetic import room_map, synthetic_run
+from graphloc.world.linemap import LineMap
 
 
 def run(name, steps, pose0, cov0, cfg, world=None):
@@ -63,6 +64,40 @@ def test_isam2_final_trajectory_equals_batch(cfg, pose_atol, cov_atol):
     scale = np.max(np.abs(tr_b.covariances))
     np.testing.assert_allclose(tr_i.covariances, tr_b.covariances, rtol=0, atol=cov_atol * scale)
     assert tr_i.poses.shape == (60, 3) and tr_i.indices.tolist() == list(range(60))
+
+
+def _room_as_built() -> LineMap:
+    """The room with its walls a few centimetres off and two unmapped boxes echoing inside."""
+    c = [(1.0, 1.06), (13.05, 0.97), (12.96, 9.0), (1.0, 9.04)]
+    walls = [[c[i], c[(i + 1) % 4]] for i in range(4)]
+    walls += [[(4.0, 3.0), (6.0, 3.2)], [(9.0, 6.5), (10.5, 7.5)]]
+    return LineMap.from_segments("room_as_built", walls)
+
+
+@pytest.mark.parametrize("seed", [5, 7])
+def test_batch_with_cauchy_reaches_the_minimum_of_the_robust_loss(seed):
+    # Walls as variables and clutter echoes reweighted by the kernel: the reweighted
+    # Gauss-Newton steps must be judged by the robust loss, which Levenberg-Marquardt on
+    # the same graph minimizes (GTSAM's Robust noise models report that loss).
+    steps, _, pose0, cov0 = synthetic_run(
+        60, np.random.default_rng(seed), _room_as_built(), corners=True
+    )
+    cfg = EstimatorsConfig(map_sigma_alpha_deg=1.0, map_sigma_rho_m=0.05, robust_kernel="cauchy")
+    batch, _, tr = run("batch_refine", steps, pose0, cov0, cfg)
+    params = gtsam.LevenbergMarquardtParams()
+    params.setRelativeErrorTol(1e-15)
+    params.setAbsoluteErrorTol(1e-15)
+    params.setMaxIterations(300)
+    ref = gtsam.LevenbergMarquardtOptimizer(batch.graph, batch.values, params).optimize()
+    poses_ref = np.array(
+        [
+            [ref.atPose2(X(k)).x(), ref.atPose2(X(k)).y(), ref.atPose2(X(k)).theta()]
+            for k in range(len(steps))
+        ]
+    )
+    assert batch.graph.error(batch.values) <= batch.graph.error(ref) * (1.0 + 1e-12)
+    # Cauchy's reweighting converges linearly: batch stops within 1e-7 (measured) of it.
+    assert pose_diff(tr.poses, poses_ref) < 1e-6
 
 
 @pytest.mark.parametrize(

@@ -13,8 +13,18 @@ solution is not used.
 :meth:`BatchEstimator.finish` runs Gauss–Newton on a Python-held ``Values``: linearize
 ``A δ = b`` at ``θ``, solve by sparse elimination (one COLAMD ordering computed once), set
 ``θ ← θ ⊕ δ``, until ``max |δ| < tolerance`` or the error stops decreasing. If a step
-raises the error, it is halved (backtracking), so the loop never climbs. The error is read
-from each linearization (``½‖b‖²``), so no extra pass over the Python factors is needed.
+raises the error, it is halved (backtracking), so the loop never climbs. Without a robust
+kernel the error is read from each linearization (``½‖b‖²``), so no extra pass over the
+Python factors is needed. With one, ``½‖b‖²`` is the reweighted ``½ Σ wᵢ‖eᵢ‖²`` at each
+point's own weights, which the reweighted steps need not decrease: an outlier's
+``½ w n² = ½ n² / (1 + n²/k²)`` (Cauchy) grows as the inliers pull the estimate away from
+it, and judged by it a step of the refining smoother on the as-built office was halved ten
+times, iteration after iteration, until the cap, centimetres from the optimum. The steps
+are then judged by the graph's nonlinear error: for GTSAM's ``Robust`` noise models (the
+pose–line and corner-on-lines factors) the kernels' loss ``Σ ρ(nᵢ)``, which each
+reweighted step decreases (for Huber and Cauchy ``ρ(√s)`` is concave in ``s``, so the
+weighted quadratic majorizes the loss); a stacked factor (the known map's, and a corner
+not put on two walls) reports its own reweighted sum either way (:mod:`factors.line_factors`).
 Then ``gtsam.Marginals`` at the optimum gives each pose's covariance in the body tangent.
 
 Why not ``LevenbergMarquardtOptimizer``: GTSAM hands a Python factor a fresh copy of the
@@ -55,6 +65,7 @@ def gauss_newton(
     values: gtsam.Values,
     max_iterations: int = MAX_ITERATIONS,
     tolerance: float = TOLERANCE,
+    robust: bool = False,
 ) -> tuple[gtsam.Values, int]:
     """Gauss–Newton with backtracking on a Python-held ``Values``.
 
@@ -69,6 +80,9 @@ def gauss_newton(
     tolerance
         Stop when the largest tangent update component is below this, or when the error
         stops decreasing (relative ``1e-12``) with updates below ``FLOOR`` (rounding).
+    robust
+        The graph has robust kernels: judge the steps by ``graph.error`` (the kernels'
+        loss) instead of the linearization's reweighted ``½‖b‖²`` (see the module notes).
 
     Returns
     -------
@@ -81,7 +95,12 @@ def gauss_newton(
     lin = graph.linearize(values)
     delta = lin.optimize(ordering)
     zero = delta.scale(0.0)
-    err = lin.error(zero)  # ½‖b‖², the nonlinear error at ``values``, without a callback
+
+    def error(v: gtsam.Values, v_lin: gtsam.GaussianFactorGraph) -> float:
+        # ½‖b‖² is the nonlinear error without a callback, unless kernels reweight b.
+        return graph.error(v) if robust else v_lin.error(zero)
+
+    err = error(values, lin)
     for it in range(1, max_iterations + 1):
         dv = delta.vector()
         step = float(np.max(np.abs(dv))) if dv.size else 0.0
@@ -89,7 +108,7 @@ def gauss_newton(
         while True:
             trial = values.retract(delta if scale == 1.0 else delta.scale(scale))
             trial_lin = graph.linearize(trial)
-            trial_err = trial_lin.error(zero)
+            trial_err = error(trial, trial_lin)
             if trial_err <= err * (1.0 + 1e-12) or scale < 1e-3:
                 break
             scale *= 0.5  # backtrack: a Gauss–Newton step that raises the error is halved
@@ -145,7 +164,8 @@ class BatchEstimator(Isam2Estimator):
         return with_deep_stack(self._smooth)
 
     def _smooth(self) -> Trajectory:
-        self.values, self.iterations = gauss_newton(self.graph, self.values)
+        robust = self.config.robust_kernel != "none"
+        self.values, self.iterations = gauss_newton(self.graph, self.values, robust=robust)
         calibration = None
         try:
             marginals = gtsam.Marginals(self.graph, self.values)
