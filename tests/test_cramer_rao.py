@@ -6,6 +6,7 @@ import math
 
 import gtsam
 import numpy as np
+import pytest
 
 from factors.corners import predict_corner
 from factors.lines import predict_line
@@ -95,3 +96,54 @@ def test_compare_reports_the_bound_beside_batch():
     assert 0.0 < crb.median < 0.05
     assert 0.3 * crb.median < batch.median < 3.0 * crb.median
     assert "| Cramér–Rao bound (batch) |" in markdown_report(results)
+
+
+def _trial_record(trial: int, ate_m: dict[str, float], bound_refine_m: float) -> dict:
+    """A trial's record with the figures aggregation reads, the given ATE per estimator."""
+
+    def block(ate: float) -> dict:
+        return {
+            "end_error": {"x_m": ate, "y_m": 0.0, "theta_rad": 0.0},
+            "ate_rmse_m": ate,
+            "nees": [3.0, 3.0],
+            "step_ms": {"median": 1.0, "p99": 2.0},
+            "finish_ms": 1.0,
+        }
+
+    classification = {"true_walls": 1, "true_corners": 1, "wall_rate": 1.0, "corner_rate": 1.0}
+    return {
+        "trial": trial,
+        "seed": trial,
+        "steps": 2,
+        "distance_m": 1.0,
+        "estimators": {name: block(a) for name, a in ate_m.items()},
+        "cramer_rao_batch_refine": {"ate_rmse_m": bound_refine_m, "end_m": bound_refine_m},
+        "features": {
+            "extracted": 2,
+            "associated": 2,
+            "gated_out": 0,
+            "classification": classification,
+        },
+    }
+
+
+def test_compare_reports_the_floor_the_bound_sets_on_the_gain_of_refining_the_map(tmp_path):
+    # Three runs: batch's ATE median 0.020 m, batch_refine's 0.015 m, its bound's 0.012 m.
+    ates = [(0.018, 0.014, 0.011), (0.020, 0.015, 0.012), (0.025, 0.017, 0.013)]
+    trials = [
+        _trial_record(i, {"batch": b, "batch_refine": r}, crb) for i, (b, r, crb) in enumerate(ates)
+    ]
+    results = aggregate(trials, "synthetic", 3)
+    g = results.refine_gain
+    assert g.ate_ratio == pytest.approx(0.015 / 0.020, rel=1e-7)
+    assert g.bound_ratio == pytest.approx(0.012 / 0.020, rel=1e-7)
+    assert g.ate_over_bound == pytest.approx(0.015 / 0.012, rel=1e-7)
+    doc = results.to_dict()
+    assert doc["refine_gain"] == g.to_dict()
+    assert type(results).from_dict(doc).refine_gain == g
+    report = markdown_report(results)
+    assert "batch_refine's ATE median is 0.75 × known-map batch's" in report
+    assert "is 0.60 × batch's ATE median, the floor of that ratio" in report
+    # Without the known-map smoother there is no ratio to state.
+    alone = aggregate([_trial_record(0, {"batch_refine": 0.015}, 0.012)], "synthetic", 1)
+    assert alone.refine_gain is None and "refine_gain" not in alone.to_dict()

@@ -16,7 +16,11 @@ Over the ``N`` finished trials, per estimator:
   fraction of trials whose ``estimate ± 2σ`` holds the truth (``coverage_2sigma``).
 
 Over all trials: the Cramér–Rao bound of batch smoothing (median, mean and 95th percentile
-of each trial's predicted position RMSE, over all poses and at the end, m); features per run
+of each trial's predicted position RMSE, over all poses and at the end, m), and of
+``batch_refine`` (the map prior included) with, when both smoothers ran, the ratio of its
+ATE median to known-map ``batch``'s and the floor its bound sets on that ratio, bound median
+/ ``batch``'s ATE median (:class:`~graphloc.evaluation.comparison_results.RefineGain`);
+features per run
 on average, and classification rates pooled over the trials (correct / true count); the
 accuracy claims against the source paper's Table 1 (:data:`PAPER_TABLE1`) and its abstract
 (:func:`judge_claims`). Every figure keeps 8 significant digits (the per-step means 6).
@@ -45,6 +49,7 @@ from graphloc.evaluation.comparison_results import (
     EstimatorStats,
     FeatureStats,
     NeesStats,
+    RefineGain,
     StepTimeStats,
     TrialStats,
 )
@@ -228,6 +233,24 @@ def _cramer_rao_stats(
     )
 
 
+def _refine_gain(
+    estimators: Mapping[str, EstimatorStats], bound: CramerRaoStats | None
+) -> RefineGain | None:
+    """``batch_refine``'s ATE median over ``batch``'s, and the floor of that ratio its
+    Cramér–Rao bound sets (``None`` unless both smoothers and the bound are there)."""
+    batch, refine = estimators.get("batch"), estimators.get("batch_refine")
+    if batch is None or refine is None or bound is None:
+        return None
+    b, r, crb = batch.ate_rmse_m.median, refine.ate_rmse_m.median, bound.ate_rmse_m.median
+
+    def ratio(num: float | None, den: float | None) -> float | None:
+        return None if num is None or not den else _r(num / den)
+
+    return RefineGain(
+        ate_ratio=ratio(r, b), bound_ratio=ratio(crb, b), ate_over_bound=ratio(r, crb)
+    )
+
+
 def _feature_stats(trials: Sequence[Mapping[str, Any]]) -> FeatureStats:
     feats = [t["features"] for t in trials]
     cls = [f["classification"] for f in feats]
@@ -331,14 +354,16 @@ def aggregate(
         return ComparisonSummary(**head, steps=0, distance_m=0.0, estimators={})
     band = metrics.chi2_band(3, n)
     estimators = {name: _estimator_stats(trials, name, band) for name in trials[0]["estimators"]}
+    crb_refine = _cramer_rao_stats(trials, "cramer_rao_batch_refine")
     return ComparisonSummary(
         **head,
         steps=trials[0]["steps"],
         distance_m=_r(float(np.mean(_finite([t["distance_m"] for t in trials], "distance_m")))),
         estimators=estimators,
         cramer_rao_batch=_cramer_rao_stats(trials),
-        cramer_rao_batch_refine=_cramer_rao_stats(trials, "cramer_rao_batch_refine"),
+        cramer_rao_batch_refine=crb_refine,
         map=_map_stats(trials),
+        refine_gain=_refine_gain(estimators, crb_refine),
         features=_feature_stats(trials),
         faults=_first_faults(trials),
         paper={name: dict(row) for name, row in PAPER_TABLE1.items()},

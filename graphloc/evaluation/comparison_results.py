@@ -11,7 +11,9 @@ Layout: ``schema_version`` (1, the first typed layout; the keys are those writte
 it), the scenario, the trials requested and completed, their seeds, the steps and distance of
 a run; per estimator (:class:`EstimatorStats`) the end errors, the ATE, the pose NEES and
 its verdict, the wall times and the kidnapping alarms; the Cramér–Rao bound of batch
-smoothing (:class:`CramerRaoStats`); feature statistics (:class:`FeatureStats`); the faults
+smoothing (:class:`CramerRaoStats`); with the map refined, the ATE of ``batch_refine``
+against known-map ``batch`` and the floor its Cramér–Rao bound sets on that ratio
+(:class:`RefineGain`); feature statistics (:class:`FeatureStats`); the faults
 injected; the paper's Table 1 and the accuracy claims judged against it (:class:`Checks`);
 whether an interrupt stopped the trials.
 """
@@ -36,6 +38,7 @@ __all__ = [
     "EstimatorStats",
     "FeatureStats",
     "NeesStats",
+    "RefineGain",
     "StepTimeStats",
     "TrialStats",
 ]
@@ -254,6 +257,39 @@ class CramerRaoStats:
 
 
 @dataclass(frozen=True)
+class RefineGain:
+    r"""What refining the map gains in ATE over known-map batch smoothing, and its floor.
+
+    Medians over the trials of each run's ATE (position RMSE over all poses, m) and of
+    each run's Cramér–Rao bound of ``batch_refine`` (map prior included). Per run no
+    unbiased smoother beats the bound, ``E[ATE²] ≥ tr P̄`` with ``P̄`` the bound's mean
+    position covariance, so ``bound_ratio`` is the floor of ``ate_ratio``: a target ratio
+    below it cannot be met by refining the map with this prior and these measurements
+    (the medians compare the two distributions approximately, not as an inequality).
+    """
+
+    ate_ratio: float | None
+    """``batch_refine``'s ATE median / ``batch``'s ATE median."""
+    bound_ratio: float | None
+    """``batch_refine``'s Cramér–Rao bound median / ``batch``'s ATE median."""
+    ate_over_bound: float | None
+    """``batch_refine``'s ATE median / its bound's median (1: as good as the bound)."""
+
+    def to_dict(self) -> dict[str, float | None]:
+        """``{"ate_ratio", "bound_ratio", "ate_over_bound"}``."""
+        return {
+            "ate_ratio": self.ate_ratio,
+            "bound_ratio": self.bound_ratio,
+            "ate_over_bound": self.ate_over_bound,
+        }
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> RefineGain:
+        """The inverse of :meth:`to_dict`."""
+        return cls(d["ate_ratio"], d["bound_ratio"], d["ate_over_bound"])
+
+
+@dataclass(frozen=True)
 class FeatureStats:
     """Features per run on average; classification rates pooled over the trials."""
 
@@ -319,7 +355,8 @@ class ComparisonSummary:
     smoothers' online estimates appear as ``isam2_online`` and ``fixed_lag_online``.
     ``features``, ``paper`` and ``checks`` are ``None`` when no trial finished;
     ``cramer_rao_batch`` when batch smoothing did not run, ``cramer_rao_batch_refine``
-    when ``batch_refine`` did not; ``map`` when the world was the map (its figures are
+    and ``refine_gain`` when ``batch_refine`` did not (or ``batch`` did not, for the
+    latter); ``map`` when the world was the map (its figures are
     the medians over the trials of each run's, see
     :mod:`graphloc.evaluation.map_accuracy`).
     """
@@ -343,6 +380,7 @@ class ComparisonSummary:
     """True when an interrupt stopped the trials before all of them finished."""
     cramer_rao_batch_refine: CramerRaoStats | None = None
     map: MapSummary | None = None
+    refine_gain: RefineGain | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """The content of ``results.json`` (``schema_version`` first)."""
@@ -360,6 +398,8 @@ class ComparisonSummary:
             out["cramer_rao_batch"] = self.cramer_rao_batch.to_dict()
         if self.cramer_rao_batch_refine is not None:
             out["cramer_rao_batch_refine"] = self.cramer_rao_batch_refine.to_dict()
+        if self.refine_gain is not None:
+            out["refine_gain"] = self.refine_gain.to_dict()
         if self.map is not None:
             out["map"] = self.map.to_dict()
         if self.features is not None:
@@ -399,6 +439,7 @@ class ComparisonSummary:
             cramer_rao_batch=_crb_from_dict(crb),
             cramer_rao_batch_refine=_crb_from_dict(d.get("cramer_rao_batch_refine")),
             map=MapSummary.from_dict(d["map"]) if "map" in d else None,
+            refine_gain=RefineGain.from_dict(d["refine_gain"]) if "refine_gain" in d else None,
             features=None if feats is None else FeatureStats(**feats),
             faults=tuple(FaultEvent(**ev) for ev in d.get("faults", ())),
             paper=d.get("paper"),

@@ -254,6 +254,15 @@ def _accuracy_section(s: ComparisonSummary) -> list[str]:
             "from batch smoothing's information matrix at the true poses (per run, then over "
             "runs).",
         ]
+    g = s.refine_gain
+    if g is not None and g.ate_ratio is not None and g.bound_ratio is not None:
+        lines += [
+            "",
+            f"Refining the map: batch_refine's ATE median is {g.ate_ratio:.2f} × known-map "
+            f"batch's; its Cramér–Rao bound (map prior included) is {g.bound_ratio:.2f} × "
+            "batch's ATE median, the floor of that ratio (no unbiased smoother beats the "
+            f"bound), and its ATE median is {_num(g.ate_over_bound, 2)} × the bound.",
+        ]
     return lines
 
 
