@@ -23,9 +23,11 @@ returns ``√w_i e_i`` and the Jacobian ``√w_i R_i J_i``, the weight held fixe
 
 - the linearized system (A, b) equals that of separate factors with
   ``Robust(kernel, Gaussian(Σ_i))`` noise models, so Gauss–Newton / iSAM2 steps are the same;
-- ``error()`` is ``½ Σ w_i ‖e_i‖²``, not the robust loss ``Σ ρ(n_i)`` that a Robust noise model
-  reports, so Levenberg–Marquardt's accept/reject test and any reported cost use this
-  surrogate;
+- ``error()`` is the robust loss ``Σ ρ(n_i)`` (Huber: ``n²/2`` up to ``k``, then
+  ``k n − k²/2``; Cauchy: ``(k²/2) log(1 + n²/k²)``), as ``Robust`` noise models report it: when
+  GTSAM asks for the error alone (no Jacobian), each block is returned scaled to
+  ``√(2ρ(n_i)) / n_i · e_i``. The linearization's ``½‖b‖² = ½ Σ w_i n_i²`` is a surrogate
+  that the reweighted steps need not decrease, so a step must be judged by ``error()``;
 - the Jacobian is not the derivative of the returned error (``∂w/∂x`` is dropped on purpose).
 
 :func:`stacked_error_and_jacobian` is the pure function behind the stacked factor; a filter
@@ -89,6 +91,18 @@ def _weights_from_squared(sq_norms: np.ndarray, kernel: str, param: float | None
     raise ValueError(
         f"unknown robust kernel {kernel!r}; expected one of {sorted(ROBUST_KERNEL_THRESHOLDS)}"
     )
+
+
+def _loss_scales(sq_norms: np.ndarray, kernel: str, param: float | None) -> np.ndarray:
+    """``√(2ρ(n)) / n`` per block, from squared norms: the block scaled by it has ``½‖·‖² = ρ``."""
+    k = ROBUST_KERNEL_THRESHOLDS[kernel] if param is None else float(param)
+    n = np.sqrt(sq_norms)
+    if kernel == "huber":
+        two_rho = np.where(n <= k, sq_norms, 2.0 * k * n - k * k)
+    else:  # cauchy
+        two_rho = k * k * np.log1p(sq_norms / (k * k))
+    # ρ(n) / (n²/2) → 1 as n → 0 for both kernels: a zero block stays zero.
+    return np.sqrt(np.divide(two_rho, sq_norms, out=np.ones_like(sq_norms), where=sq_norms > 0))
 
 
 def sqrt_information(covariances: np.ndarray) -> np.ndarray:
@@ -260,9 +274,14 @@ def stacked_line_factor(
     key = int(pose_key)
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list | None) -> np.ndarray:
-        e, J = stacked_error_and_jacobian(
-            values.atPose2(key), lines, z, S, corners, zc, Sc, kernel, kernel_param
-        )
+        pose = values.atPose2(key)
+        if H is None and kernel != "none":
+            # The error alone: the robust loss, as a Robust noise model reports it.
+            e, _ = stacked_error_and_jacobian(pose, lines, z, S, corners, zc, Sc)
+            blocks = e.reshape(-1, 2)
+            sq = np.einsum("ij,ij->i", blocks, blocks)
+            return (blocks * _loss_scales(sq, kernel, kernel_param)[:, None]).reshape(-1)
+        e, J = stacked_error_and_jacobian(pose, lines, z, S, corners, zc, Sc, kernel, kernel_param)
         if H is not None:
             H[0] = J
         return e

@@ -124,7 +124,18 @@ def test_stacked_factor_linearizes_to_pure_function(pose: gtsam.Pose2, kernel: s
     )
     np.testing.assert_allclose(jf.getA(), H, atol=1e-12)
     np.testing.assert_allclose(jf.getb(), -e, atol=1e-12)
-    np.testing.assert_allclose(f.error(_values(pose)), 0.5 * e @ e, rtol=1e-12)
+    # error() is the kernel's loss of each whitened block's norm (½ n² without a kernel).
+    e0, _ = stacked_error_and_jacobian(
+        pose, LINES, z, sqrt_information(COVS), CORNERS, zc, sqrt_information(CCOVS)
+    )
+    n = np.linalg.norm(e0.reshape(-1, 2), axis=1)
+    est = {
+        "none": None,
+        "huber": gtsam.noiseModel.mEstimator.Huber.Create(1.0),
+        "cauchy": gtsam.noiseModel.mEstimator.Cauchy.Create(1.0),
+    }[kernel]
+    loss = 0.5 * n @ n if est is None else sum(est.loss(float(x)) for x in n)
+    np.testing.assert_allclose(f.error(_values(pose)), loss, rtol=1e-12)
 
 
 @pytest.mark.parametrize("pose", POSES)
@@ -193,11 +204,14 @@ def test_stacked_kernel_linearizes_like_gtsam_robust_noise_per_measurement(kerne
     jfs = [f.linearize(v) for f in unary]
     np.testing.assert_allclose(jf.getA(), np.vstack([j.getA() for j in jfs]), atol=1e-12)
     np.testing.assert_allclose(jf.getb(), np.concatenate([j.getb() for j in jfs]), atol=1e-12)
-    # error() is the IRLS surrogate ½ Σ w_i ‖e_i‖², not the robust loss a Robust model reports.
+    # error() is the robust loss Σ ρ(n_i) a Robust model reports, not the linearization's
+    # reweighted ½ Σ w_i ‖e_i‖² (which the outlier makes differ from it).
+    assert stacked.error(v) == pytest.approx(sum(f.error(v) for f in unary), rel=1e-12)
     e0, _ = stacked_error_and_jacobian(pose, LINES, z, sqrt_information(COVS), kernel="none")
     n = np.linalg.norm(e0.reshape(-1, 2), axis=1)
     w = kernel_weights(n, kernel, 1.0)
-    assert stacked.error(v) == pytest.approx(0.5 * np.sum(w * n**2), rel=1e-12)
+    assert stacked.error(v) > 0.5 * np.sum(w * n**2) * 1.01
+    np.testing.assert_allclose(0.5 * jf.getb() @ jf.getb(), 0.5 * np.sum(w * n**2), rtol=1e-12)
     assert w[2] < 0.5
 
 

@@ -35,32 +35,39 @@ def same_matches(a, b):
     )
 
 
+_CAUCHY = EstimatorsConfig(robust_kernel="cauchy", relinearize_threshold=0.1, relinearize_skip=10)
+
+
 @pytest.mark.parametrize(
-    ("cfg", "pose_atol", "cov_atol"),
+    ("cfg", "seed", "pose_atol", "cov_atol"),
     [
-        (EstimatorsConfig(), 1e-6, 1e-7),
-        (
-            EstimatorsConfig(
-                robust_kernel="cauchy", relinearize_threshold=0.1, relinearize_skip=10
-            ),
-            1e-5,
-            1e-4,
-        ),
-        (EstimatorsConfig(map_sigma_alpha_deg=1.0, map_sigma_rho_m=0.05), 1e-6, 1e-7),
+        (EstimatorsConfig(), 21, 1e-6, 1e-7),
+        (_CAUCHY, 21, 1e-5, 1e-4),
+        (_CAUCHY, 3, 1e-5, 1e-4),
+        (_CAUCHY, 8, 1e-5, 1e-4),
+        (EstimatorsConfig(map_sigma_alpha_deg=1.0, map_sigma_rho_m=0.05), 21, 1e-6, 1e-7),
     ],
-    ids=["default", "cauchy-loose-relinearization", "map-lines-as-variables"],
+    ids=[
+        "default",
+        "cauchy-loose-relinearization",
+        "cauchy-seed-3",
+        "cauchy-seed-8",
+        "map-lines-as-variables",
+    ],
 )
-def test_isam2_final_trajectory_equals_batch(cfg, pose_atol, cov_atol):
-    steps, _, pose0, cov0 = synthetic_run(60, np.random.default_rng(21), corners=True)
+def test_isam2_final_trajectory_equals_batch(cfg, seed, pose_atol, cov_atol):
+    steps, _, pose0, cov0 = synthetic_run(60, np.random.default_rng(seed), corners=True)
     _, on_i, tr_i = run("isam2", steps, pose0, cov0, cfg)
     _, on_b, tr_b = run("batch", steps, pose0, cov0, cfg)
     assert same_matches(on_i, on_b)  # same factors: batch reuses the causal associations
-    # With Cauchy both iterate reweighted least squares (the weights move with the point),
-    # which converges linearly: the two stop some 1e-6 apart (2e-6 measured).
+    # With Cauchy batch iterates reweighted least squares to the minimum of the robust loss
+    # (within 1e-7); iSAM2 relinearizes only variables that moved more than 0.1, so its
+    # weights stay where they were computed: 3e-6 to 8e-6 apart (seeds 21, 3, 8 measured).
+    # Judged by the reweighted ½‖b‖² instead of the loss, batch stopped 4 mm off on 3 and 8.
     assert pose_diff(tr_i.poses, tr_b.poses) < pose_atol
     # Covariances: both at the optimum; iSAM2's come from its last linearization point
     # (within 1e-6 of batch's): a few 1e-8 of the largest entry apart without a robust
-    # kernel (2e-8 measured), 1e-5 with Cauchy, whose weights move with that point.
+    # kernel (2e-8 measured), up to 5e-5 with Cauchy, whose weights move with that point.
     scale = np.max(np.abs(tr_b.covariances))
     np.testing.assert_allclose(tr_i.covariances, tr_b.covariances, rtol=0, atol=cov_atol * scale)
     assert tr_i.poses.shape == (60, 3) and tr_i.indices.tolist() == list(range(60))

@@ -20,11 +20,10 @@ point's own weights, which the reweighted steps need not decrease: an outlier's
 ``½ w n² = ½ n² / (1 + n²/k²)`` (Cauchy) grows as the inliers pull the estimate away from
 it, and judged by it a step of the refining smoother on the as-built office was halved ten
 times, iteration after iteration, until the cap, centimetres from the optimum. The steps
-are then judged by the graph's nonlinear error: for GTSAM's ``Robust`` noise models (the
-pose–line and corner-on-lines factors) the kernels' loss ``Σ ρ(nᵢ)``, which each
-reweighted step decreases (for Huber and Cauchy ``ρ(√s)`` is concave in ``s``, so the
-weighted quadratic majorizes the loss); a stacked factor (the known map's, and a corner
-not put on two walls) reports its own reweighted sum either way (:mod:`factors.line_factors`).
+are then judged by the graph's nonlinear error, the kernels' loss ``Σ ρ(nᵢ)`` (GTSAM's
+``Robust`` noise models report it, and so does the stacked factor,
+:mod:`factors.line_factors`), which each reweighted step decreases (for Huber and Cauchy
+``ρ(√s)`` is concave in ``s``, so the weighted quadratic majorizes the loss).
 Then ``gtsam.Marginals`` at the optimum gives each pose's covariance in the body tangent.
 
 Why not ``LevenbergMarquardtOptimizer``: GTSAM hands a Python factor a fresh copy of the
