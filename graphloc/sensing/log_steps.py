@@ -19,12 +19,21 @@ pair of consecutive rows, ``Δs = (d_R + d_L)/2``, ``Δθ = (d_R − d_L)/b``
 ``J diag(k_R |d_R|, k_L |d_L|) Jᵀ + k_slip (|d_R| + |d_L|)/2 · diag(1, 1, 0)``, the model
 of :mod:`graphloc.world.motion`, composed as above.
 
+**Sweeps taken while driving.** With ``[sweep] continuous`` in the manifest
+(:mod:`graphloc.sensing.log_sweep`), step ``k``'s features are corrected as the simulator
+corrects them (:func:`graphloc.sensing.moving.correct_sweep`): each ping's pose in the
+frame of the sweep's middle is the odometry driven ``speed_mps · |t|`` of wheel travel
+into the increment to the next step (``t > 0``) or short of the end of the one from the
+previous step (``t < 0``), ``t`` the ping's time from the middle (``offset_s``), along the
+row's wheel rolls (turn, straight, turn) if it has them, else its increment split so.
+
 **Truth.** A sweep's true pose is the truth row nearest its time, which must lie within
 :data:`TRUTH_MAX_GAP_S`.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,7 +43,9 @@ import numpy as np
 
 from graphloc.config import EstimatorsConfig, OdometryConfig, SonarConfig, StartConfig
 from graphloc.errors import GraphlocError
-from graphloc.measurements import OdometryIncrement, StepData
+from graphloc.measurements import Feature, OdometryIncrement, StepData
+from graphloc.sensing.log_sweep import SweepMotion
+from graphloc.sensing.moving import correct_sweep
 from graphloc.sensing.run_log import OdometryRows, Pings, RunLog
 from graphloc.sensing.scan import Scan
 from graphloc.sensing.simulation import SimulatedRun
@@ -50,6 +61,7 @@ __all__ = [
     "compose_increments_cov",
     "log_of_simulated",
     "motion_times",
+    "ping_offsets",
     "sweep_bounds",
     "truth_at",
     "wheel_increment",
@@ -289,8 +301,14 @@ def _increments(log: RunLog, sweep_time_s: np.ndarray) -> list[OdometryIncrement
             )
         assert o.delta is not None and o.covariance is not None and o.distance_m is not None
         if b - a == 1:  # one row: as it is, bit for bit
+            rolls = None if o.rolls_m is None else o.rolls_m[a].copy()
             out.append(
-                OdometryIncrement(o.delta[a].copy(), o.covariance[a].copy(), float(o.distance_m[a]))
+                OdometryIncrement(
+                    o.delta[a].copy(),
+                    o.covariance[a].copy(),
+                    float(o.distance_m[a]),
+                    wheel_rolls_m=rolls,
+                )
             )
             continue
         acc = (o.delta[a].copy(), o.covariance[a].copy())
@@ -312,6 +330,38 @@ def _check_increments(increments: list[OdometryIncrement], path: Path) -> None:
                 f"the increment of step {k} has a covariance that is not positive definite",
                 path=path,
             )
+
+
+def ping_offsets(pings: Pings, bounds: np.ndarray) -> np.ndarray:
+    """``(n,)`` each ping's time from its sweep's middle, seconds: the ``offset_s``
+    column, else from halfway between the sweep's first and last ping."""
+    if pings.offset_s is not None:
+        return pings.offset_s
+    t = pings.time_s
+    middle = 0.5 * (t[bounds[:-1]] + t[bounds[1:] - 1])
+    return t - np.repeat(middle, np.diff(bounds))
+
+
+def _moving_sweep(
+    log: RunLog, scan: Scan, bounds: np.ndarray, k: int, increments: list[OdometryIncrement]
+) -> tuple[Scan, tuple[Feature, ...]]:
+    """Sweep ``k`` taken while driving, with its ping times, and its corrected features."""
+    assert log.moving is not None
+    a, b = int(bounds[k]), int(bounds[k + 1])
+    times = np.array(ping_offsets(log.pings, bounds)[a:b], dtype=float)
+    scan = dataclasses.replace(scan, time_s=times)
+    before = increments[k - 1] if k > 0 else None
+    after = increments[k] if k < len(increments) else None
+    features = correct_sweep(
+        scan,
+        log.sonar,
+        times,
+        before,
+        after,
+        log.moving.speed_mps,
+        log.moving.wheelbase_m,
+    )
+    return scan, features
 
 
 def build_run(
@@ -345,8 +395,12 @@ def build_run(
         )
         truth.setflags(write=False)
     steps = []
-    for k, scan in enumerate(scans_of(bounds, p.bearing_rad, p.range_m, p.amplitude, p.source)):
-        features = tuple(extract_features(scan, log.sonar).features)
+    scans = scans_of(bounds, p.bearing_rad, p.range_m, p.amplitude, p.source)
+    for k, scan in enumerate(scans):
+        if log.moving is None:
+            features = tuple(extract_features(scan, log.sonar).features)
+        else:
+            scan, features = _moving_sweep(log, scan, bounds, k, increments)
         steps.append(
             StepData(
                 index=k,
@@ -398,7 +452,8 @@ def log_of_simulated(run: SimulatedRun) -> RunLog:
             path=sc.file,
             field="faults.dropout_steps",
         )
-    t, b, r, a, sw, src = [], [], [], [], [], []
+    moving = sc.path.continuous and sc.path.deskew
+    t, b, r, a, sw, src, offset = [], [], [], [], [], [], []
     for s in run.steps:
         scan = s.scan
         n = scan.n_bearings
@@ -408,14 +463,22 @@ def log_of_simulated(run: SimulatedRun) -> RunLog:
         a.append(scan.amplitude)
         sw.append(np.full(n, s.index, dtype=np.int64))
         src.append(np.asarray(scan.source_kind, dtype=np.int8))
+        if moving:
+            offset.append(np.asarray(scan.time_s, dtype=float))
     pings = Pings(*(np.concatenate(x) for x in (t, b, r, a, sw, src)))
     incs = [s.odometry for s in run.steps[1:]]
+    rolls = None
+    if moving:
+        pings = dataclasses.replace(pings, offset_s=np.concatenate(offset))
+        if incs and all(i.wheel_rolls_m is not None for i in incs):
+            rolls = np.array([i.wheel_rolls_m for i in incs], dtype=float).reshape(-1, 3, 2)
     odometry = OdometryRows(
         "increments",
         np.arange(1, len(run.steps), dtype=float) - SWEEP_DURATION_S,
         delta=np.array([i.delta for i in incs], dtype=float).reshape(-1, 3),
         covariance=np.array([i.covariance for i in incs], dtype=float).reshape(-1, 3, 3),
         distance_m=np.array([float(i.distance_m) for i in incs], dtype=float),
+        rolls_m=rolls,
     )
     return RunLog(
         name=sc.name,
@@ -430,4 +493,5 @@ def log_of_simulated(run: SimulatedRun) -> RunLog:
         map_file=sc.map_path,
         truth_time_s=np.arange(len(run.steps), dtype=float),
         truth_poses=np.asarray(run.poses_true, dtype=float),
+        moving=SweepMotion(sc.path.speed_mps, sc.odometry.wheelbase_m) if moving else None,
     )

@@ -71,6 +71,7 @@ from graphloc.sensing.sonar import (
 
 __all__ = [
     "StepDrive",
+    "correct_sweep",
     "deskew_features",
     "deskew_jacobian",
     "deskew_z",
@@ -473,10 +474,61 @@ def true_drive(poses_true: np.ndarray, a: int, robot: OdometryConfig) -> StepDri
 def odometry_drive(increment: OdometryIncrement, robot: OdometryConfig) -> StepDrive:
     """How the odometry says the robot drove a step: its encoder readings, else the split
     of its increment (:func:`split_step`), with the nominal wheelbase."""
+    return _odometry_drive(increment, robot.wheelbase_m)
+
+
+def _odometry_drive(increment: OdometryIncrement, wheelbase_m: float) -> StepDrive:
     rolls = increment.wheel_rolls_m
     if rolls is None:
-        rolls = split_step(increment.delta, robot.wheelbase_m)
-    return StepDrive(np.asarray(rolls, dtype=float), robot.wheelbase_m, increment.delta)
+        rolls = split_step(increment.delta, wheelbase_m)
+    return StepDrive(np.asarray(rolls, dtype=float), wheelbase_m, increment.delta)
+
+
+def correct_sweep(
+    scan: Scan,
+    config: SonarConfig,
+    times_s: np.ndarray,
+    before: OdometryIncrement | None,
+    after: OdometryIncrement | None,
+    speed_mps: float,
+    wheelbase_m: float,
+) -> tuple[Feature, ...]:
+    """The features of a sweep taken while driving, corrected from the odometry.
+
+    Parameters
+    ----------
+    scan
+        The sweep, each ping at its own pose.
+    config
+        Sonar settings (extraction).
+    times_s
+        ``(n,)`` each ping's time from the sweep's middle, seconds.
+    before, after
+        The measured increments from the previous stop and to the next, or ``None``.
+    speed_mps
+        The wheels' rolling speed, m/s.
+    wheelbase_m
+        The nominal wheelbase the rolls are integrated with, metres.
+
+    Returns
+    -------
+    tuple of Feature
+        In the frame of the sweep's middle, the odometry's error in their covariances.
+    """
+    from graphloc.sensing.features import extract_features
+
+    odo_before = None if before is None else _odometry_drive(before, wheelbase_m)
+    odo_after = None if after is None else _odometry_drive(after, wheelbase_m)
+    motion = sweep_motion(odo_before, odo_after, times_s, speed_mps)
+    features = tuple(extract_features(scan, config, ping_poses=motion).features)
+    cov = motion_covariance(
+        None if before is None else (odo_before, before.covariance),
+        None if after is None else (odo_after, after.covariance),
+        motion,
+        times_s,
+        speed_mps,
+    )
+    return deskew_features(features, motion, config.bearing_step_rad, cov)
 
 
 def sense_while_moving(
@@ -530,15 +582,8 @@ def sense_while_moving(
     )
     if not path.deskew:
         return scan, tuple(extract_features(scan, config).features)
-    odo_before = odometry_drive(odometry[stop - 1], robot) if stop > 0 else None
-    odo_after = odometry_drive(odometry[stop], robot) if stop + 1 < m else None
-    motion = sweep_motion(odo_before, odo_after, times, path.speed_mps)
-    features = tuple(extract_features(scan, config, ping_poses=motion).features)
-    cov = motion_covariance(
-        None if odo_before is None else (odo_before, odometry[stop - 1].covariance),
-        None if odo_after is None else (odo_after, odometry[stop].covariance),
-        motion,
-        times,
-        path.speed_mps,
+    before = odometry[stop - 1] if stop > 0 else None
+    after = odometry[stop] if stop + 1 < m else None
+    return scan, correct_sweep(
+        scan, config, times, before, after, path.speed_mps, robot.wheelbase_m
     )
-    return scan, deskew_features(features, motion, config.bearing_step_rad, cov)

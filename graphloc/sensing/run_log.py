@@ -11,14 +11,20 @@ robot's own CSV files) and the estimators. The folder holds
   ``"wheels"``, and for wheels the wheelbase and noise rates), ``[initial]`` (the start
   pose the estimators are given and its covariance), ``[sonar]`` (bearings per sweep,
   range limits, noise and extraction settings: :class:`graphloc.config.SonarConfig`) and
-  optionally ``[estimators]``;
+  optionally ``[estimators]``; from ``format_version = 2`` optionally ``[sweep]``
+  (``continuous = true`` with ``speed_mps`` and ``wheelbase_m``: the sweeps were taken
+  while driving and their features are corrected for the motion, :mod:`graphloc.sensing.moving`);
 - ``pings.csv``: one row per ping: ``time_s, bearing_rad, range_m, amplitude`` and
   optionally ``sweep`` (explicit sweep index) and ``source`` (a simulation's truth:
-  ``none``, ``wall``, ``corner``, ``spurious``). No echo is a range of ``inf`` (REP 117)
+  ``none``, ``wall``, ``corner``, ``spurious``) and ``offset_s`` (the ping's time from its
+  sweep's middle, the instant its step refers to; without it, the middle is halfway
+  between the sweep's first and last ping). No echo is a range of ``inf`` (REP 117)
   with amplitude 0; a range beyond ``sonar.max_range_m`` is no echo too;
 - ``odometry.csv``: increments ``time_s, dx_m, dy_m, dtheta_rad, cov_xx, cov_xy, cov_xt,
   cov_yy, cov_yt, cov_tt[, distance_m]`` (the Pose2 between consecutive poses and its
-  covariance in GTSAM's Pose2 tangent, always in m², m·rad, rad²), or cumulative wheel
+  covariance in GTSAM's Pose2 tangent, always in m², m·rad, rad²) and optionally the
+  wheel rolls of the step driven as turn, straight, turn (``turn1_right_m, turn1_left_m,
+  straight_right_m, straight_left_m, turn2_right_m, turn2_left_m``), or cumulative wheel
   distances ``time_s, right_m, left_m``;
 - ``truth.tum`` (optional): the true poses, TUM format (``t x y z qx qy qz qw``), world
   frame, at full precision;
@@ -45,11 +51,13 @@ from graphloc.config import EstimatorsConfig, OdometryConfig, SonarConfig
 from graphloc.config_loader import config_to_dict, section_from_table
 from graphloc.errors import GraphlocError
 from graphloc.sensing import log_tables as tables
+from graphloc.sensing.log_sweep import ROLL_COLUMNS, SweepMotion, read_sweep
 from graphloc.world.map_io import read_toml
 
 __all__ = [
     "FORMAT",
     "FORMAT_VERSION",
+    "READ_VERSIONS",
     "SOURCE_NAMES",
     "OdometryRows",
     "Pings",
@@ -58,8 +66,10 @@ __all__ = [
 ]
 
 FORMAT = "graphloc-run-log"
-#: Version of the folder's layout; a reader refuses others.
-FORMAT_VERSION = 1
+#: Version of the folder's layout with ``[sweep]``; a log without it is written as 1.
+FORMAT_VERSION = 2
+#: The versions this reader takes (1: no ``[sweep]``).
+READ_VERSIONS = (1, 2)
 #: ``source`` column words, by the code of :attr:`graphloc.sensing.scan.Scan.source_kind`.
 SOURCE_NAMES = ("none", "wall", "corner", "spurious")
 _SOURCE_CODES = {name: code for code, name in enumerate(SOURCE_NAMES)}
@@ -76,6 +86,7 @@ _TOP_KEYS = (
     "initial",
     "sonar",
     "estimators",
+    "sweep",
 )
 _INCREMENT_COLUMNS = ("dx", "dy", "dtheta")
 _COV_COLUMNS = ("cov_xx", "cov_xy", "cov_xt", "cov_yy", "cov_yt", "cov_tt")
@@ -94,6 +105,8 @@ class Pings:
         ``(n,)`` int64 explicit sweep index, or ``None`` (sweeps between stops).
     source
         ``(n,)`` int8 truth code (``SOURCE_NAMES``), or ``None``.
+    offset_s
+        ``(n,)`` each ping's time from its sweep's middle, seconds, or ``None``.
     """
 
     time_s: np.ndarray
@@ -102,6 +115,7 @@ class Pings:
     amplitude: np.ndarray
     sweep: np.ndarray | None = None
     source: np.ndarray | None = None
+    offset_s: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.time_s.shape[0])
@@ -123,6 +137,9 @@ class OdometryRows:
         Wheels: ``(m,)`` cumulative distances, metres.
     wheels
         Wheels: the wheelbase and the noise rates (:class:`graphloc.config.OdometryConfig`).
+    rolls_m
+        Increments, optionally: ``(m, 3, 2)`` the wheel rolls ``[d_R, d_L]`` of each row's
+        turn, straight and turn, metres (as :attr:`OdometryIncrement.wheel_rolls_m`).
     """
 
     form: str
@@ -133,6 +150,7 @@ class OdometryRows:
     right_m: np.ndarray | None = None
     left_m: np.ndarray | None = None
     wheels: OdometryConfig | None = None
+    rolls_m: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -162,6 +180,8 @@ class RunLog:
         Frame names (``world``, ``robot``), for the reader's information.
     file
         The manifest the log was read from (``None`` if built in code).
+    moving
+        How the sweeps were taken while driving, or ``None``: at standstill.
     """
 
     name: str
@@ -180,6 +200,7 @@ class RunLog:
         default_factory=lambda: {"world": "map", "robot": "base_link"}
     )
     file: Path | None = None
+    moving: SweepMotion | None = None
 
     @property
     def has_truth(self) -> bool:
@@ -188,7 +209,8 @@ class RunLog:
 
     def manifest(self) -> dict[str, Any]:
         """The ``log.toml`` document (units: seconds, metres, radians)."""
-        doc: dict[str, Any] = {"format": FORMAT, "format_version": FORMAT_VERSION}
+        version = 1 if self.moving is None else FORMAT_VERSION
+        doc: dict[str, Any] = {"format": FORMAT, "format_version": version}
         doc["name"] = self.name
         if self.description:
             doc["description"] = self.description
@@ -211,6 +233,8 @@ class RunLog:
         doc["sonar"] = config_to_dict(self.sonar)
         if self.estimators is not None:
             doc["estimators"] = config_to_dict(self.estimators)
+        if self.moving is not None:
+            doc["sweep"] = {"continuous": True, **dataclasses.asdict(self.moving)}
         return doc
 
     def write(self, folder: str | Path) -> dict[str, Path]:
@@ -250,6 +274,9 @@ def _pings_text(p: Pings) -> str:
     if p.source is not None:
         header.append("source")
         cols.append([SOURCE_NAMES[c] for c in p.source.tolist()])
+    if p.offset_s is not None:
+        header.append("offset_s")
+        cols.append(p.offset_s.tolist())
     return tables.format_csv(header, cols)
 
 
@@ -265,6 +292,10 @@ def _odometry_text(o: OdometryRows) -> str:
     cols += [o.covariance[:, i, j].tolist() for i, j in _COV_INDEX]
     cols.append(o.distance_m.tolist())
     header = ["time_s", "dx_m", "dy_m", "dtheta_rad", *_COV_COLUMNS, "distance_m"]
+    if o.rolls_m is not None:
+        rolls = np.asarray(o.rolls_m, dtype=float).reshape(-1, 6)
+        cols += [rolls[:, i].tolist() for i in range(6)]
+        header += [f"{name}_m" for name in ROLL_COLUMNS]
     return tables.format_csv(header, cols)
 
 
@@ -348,13 +379,16 @@ def _read_manifest(path: Path) -> dict[str, Any]:
             field="format",
         )
     version = doc.get("format_version")
-    if version != FORMAT_VERSION:
+    if isinstance(version, bool) or version not in READ_VERSIONS:
         raise GraphlocError(
-            f"format_version {version!r}; this graphloc reads {FORMAT_VERSION}",
+            f"format_version {version!r}; this graphloc reads "
+            f"{' or '.join(map(str, READ_VERSIONS))}",
             path=path,
             field="format_version",
         )
     for key in doc:
+        if key == "sweep" and version < 2:
+            raise GraphlocError("needs format_version = 2", path=path, field="sweep")
         if key not in _TOP_KEYS:
             raise GraphlocError(
                 f"unknown key (known: {', '.join(_TOP_KEYS)})", path=path, field=key
@@ -377,6 +411,7 @@ def _read_pings(path: Path, units: dict[str, str], sonar: SonarConfig) -> Pings:
             "range": ("length", tables.LENGTH_UNITS, units["length"]),
             "amplitude": None,
             "sweep": None,
+            "offset": time,
         },
         text=("source",),
         required=("time", "bearing", "range", "amplitude"),
@@ -421,7 +456,7 @@ def _read_pings(path: Path, units: dict[str, str], sonar: SonarConfig) -> Pings:
         except KeyError as err:
             k = t.text["source"].index(err.args[0])
             raise t.fail(k, "source", f"must be one of {', '.join(SOURCE_NAMES)}") from None
-    return Pings(c["time"], c["bearing"], rng, amp, sweep, source)
+    return Pings(c["time"], c["bearing"], rng, amp, sweep, source, c.get("offset"))
 
 
 def _read_odometry(path: Path, units: dict[str, str], doc: dict[str, Any], mpath: Path):
@@ -456,8 +491,20 @@ def _read_odometry(path: Path, units: dict[str, str], doc: dict[str, Any], mpath
     angle = ("angle", tables.ANGLE_UNITS, units["angle"])
     spec: dict[str, Any] = {"time": time, "dx": length, "dy": length, "dtheta": angle}
     spec |= {name: None for name in _COV_COLUMNS} | {"distance": length}
+    spec |= {name: length for name in ROLL_COLUMNS}
     t = tables.read_csv_table(path, spec, required=("time", *_INCREMENT_COLUMNS, *_COV_COLUMNS))
     c = t.columns
+    rolls = None
+    present = [name for name in ROLL_COLUMNS if name in c]
+    if present:
+        missing = next((name for name in ROLL_COLUMNS if name not in c), None)
+        if missing is not None:
+            raise GraphlocError(
+                "missing column: the wheel rolls come as all six columns or none",
+                path=path,
+                field=f"{missing}_{units['length']}",
+            )
+        rolls = np.stack([c[name] for name in ROLL_COLUMNS], axis=1).reshape(-1, 3, 2)
     _check_non_decreasing(t, "time", c["time"])
     delta = np.stack([c[k] for k in _INCREMENT_COLUMNS], axis=1)
     cov = np.empty((len(t), 3, 3))
@@ -465,7 +512,9 @@ def _read_odometry(path: Path, units: dict[str, str], doc: dict[str, Any], mpath
         cov[:, i, j] = cov[:, j, i] = c[name]
     dist = c.get("distance")
     dist = np.hypot(delta[:, 0], delta[:, 1]) if dist is None else dist
-    return OdometryRows("increments", c["time"], delta=delta, covariance=cov, distance_m=dist)
+    return OdometryRows(
+        "increments", c["time"], delta=delta, covariance=cov, distance_m=dist, rolls_m=rolls
+    )
 
 
 def read_run_log(folder: str | Path) -> RunLog:
@@ -497,6 +546,7 @@ def read_run_log(folder: str | Path) -> RunLog:
     truth_t = truth_p = None
     if (folder / "truth.tum").exists():
         truth_t, truth_p = tables.read_truth(folder / "truth.tum", tables.TIME_UNITS[units["time"]])
+    odometry = _read_odometry(folder / "odometry.csv", units, doc, mpath)
     frames = doc.get("frames", {"world": "map", "robot": "base_link"})
     if not isinstance(frames, dict) or not all(isinstance(v, str) for v in frames.values()):
         raise GraphlocError("must be a table of frame names", path=mpath, field="frames")
@@ -509,10 +559,11 @@ def read_run_log(folder: str | Path) -> RunLog:
         initial_pose=pose,
         initial_covariance=cov,
         pings=_read_pings(folder / "pings.csv", units, sonar),
-        odometry=_read_odometry(folder / "odometry.csv", units, doc, mpath),
+        odometry=odometry,
         map_file=map_file,
         truth_time_s=truth_t,
         truth_poses=truth_p,
         frames=dict(frames),
         file=mpath,
+        moving=read_sweep(doc, odometry.wheels, mpath),
     )
