@@ -343,12 +343,11 @@ def ping_offsets(pings: Pings, bounds: np.ndarray) -> np.ndarray:
 
 
 def _moving_sweep(
-    log: RunLog, scan: Scan, bounds: np.ndarray, k: int, increments: list[OdometryIncrement]
+    log: RunLog, scan: Scan, times: np.ndarray, k: int, increments: list[OdometryIncrement]
 ) -> tuple[Scan, tuple[Feature, ...]]:
-    """Sweep ``k`` taken while driving, with its ping times, and its corrected features."""
+    """Sweep ``k`` taken while driving, with its ping times (from the middle, seconds),
+    and its corrected features."""
     assert log.moving is not None
-    a, b = int(bounds[k]), int(bounds[k + 1])
-    times = np.array(ping_offsets(log.pings, bounds)[a:b], dtype=float)
     scan = dataclasses.replace(scan, time_s=times)
     before = increments[k - 1] if k > 0 else None
     after = increments[k] if k < len(increments) else None
@@ -396,11 +395,13 @@ def build_run(
         truth.setflags(write=False)
     steps = []
     scans = scans_of(bounds, p.bearing_rad, p.range_m, p.amplitude, p.source)
+    offsets = None if log.moving is None else np.asarray(ping_offsets(p, bounds), dtype=float)
     for k, scan in enumerate(scans):
-        if log.moving is None:
+        if offsets is None:
             features = tuple(extract_features(scan, log.sonar).features)
         else:
-            scan, features = _moving_sweep(log, scan, bounds, k, increments)
+            times = offsets[bounds[k] : bounds[k + 1]].copy()
+            scan, features = _moving_sweep(log, scan, times, k, increments)
         steps.append(
             StepData(
                 index=k,

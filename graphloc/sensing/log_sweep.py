@@ -6,7 +6,7 @@ says so in ``log.toml``, from ``format_version = 2``::
     [sweep]
     continuous = true
     speed_mps = 0.3      # the wheels' rolling speed during a sweep
-    wheelbase_m = 0.35   # the nominal wheelbase (the wheels form's own by default)
+    wheelbase_m = 0.4    # the nominal wheelbase (the wheels form's own by default)
 
 and its pings' ``offset_s`` column (optional) gives each ping's time from its sweep's
 middle, the instant the step refers to. A replay then corrects every feature for the
