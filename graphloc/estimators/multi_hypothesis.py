@@ -73,6 +73,8 @@ _WIDE_XY_M, _WIDE_THETA_RAD = 0.25, math.radians(5.0)
 MAX_HYPOTHESES = 50
 #: Steps a hypothesis is tracked before it may be declared.
 MIN_STEPS = 3
+#: Steps a pruned hypothesis's pose keeps the same place from being born again.
+BURIED_STEPS = 20
 
 
 @dataclass(frozen=True)
@@ -99,6 +101,23 @@ class TrackerStep:
     pose: np.ndarray
     covariance: np.ndarray
     declared: bool = False
+
+
+@dataclass
+class _Buried:
+    """A hypothesis pruned for its weight: its pose, moved on by the odometry since."""
+
+    pose: np.ndarray
+    age: int = 0
+
+
+def _compose(pose: np.ndarray, delta: np.ndarray) -> np.ndarray:
+    """``pose ⊕ delta``: a body-frame motion ``[dx_m, dy_m, dθ_rad]`` applied to a pose."""
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    x, y, th = pose
+    return np.array(
+        [x + c * delta[0] - s * delta[1], y + s * delta[0] + c * delta[1], th + delta[2]]
+    )
 
 
 class _Hypothesis:
@@ -156,6 +175,8 @@ class HypothesisTracker:
         # One batched step of all the filters where the settings allow, else one EKF each.
         self.bank = FilterBank(world_map, config, sonar) if bank_supported(config) else None
         self.hyps: list[_Hypothesis] = []
+        # Poses of hypotheses pruned for their weight, moved on by the odometry since.
+        self.buried: list[_Buried] = []
         self.prior: np.ndarray | None = None
         self.prior_cov: np.ndarray | None = None
 
@@ -169,16 +190,20 @@ class HypothesisTracker:
         0.999 region and weighed by it; without, by the isotropic carry prior.
         """
         self.hyps = []
+        self.buried = []
         self.prior = None if prior_pose is None else np.asarray(prior_pose, dtype=float).copy()
         self.prior_cov = prior_cov
 
     def _dead_reckon(self, data: StepData) -> None:
-        if self.prior is None or data.odometry is None:
+        if data.odometry is None:
+            self.buried = []
             return
         d = np.asarray(data.odometry.delta, dtype=float)
-        c, s = math.cos(self.prior[2]), math.sin(self.prior[2])
-        x, y, th = self.prior
-        self.prior = np.array([x + c * d[0] - s * d[1], y + s * d[0] + c * d[1], th + d[2]])
+        if self.prior is not None:
+            self.prior = _compose(self.prior, d)
+        for b in self.buried:
+            b.pose, b.age = _compose(b.pose, d), b.age + 1
+        self.buried = [b for b in self.buried if b.age <= BURIED_STEPS]
 
     def _births(self, data: StepData) -> None:
         s = self.settings
@@ -199,9 +224,11 @@ class HypothesisTracker:
         cov0 = np.diag(
             [s.verify_sigma_xy_m**2, s.verify_sigma_xy_m**2, s.verify_sigma_theta_rad**2]
         )
-        new = [h for h in found.hypotheses if not self._near(h.pose_world)]
+        new = [h for h in found.hypotheses if self._untracked(h.pose_world)]
         born: list[tuple[_Hypothesis, float]] = []
         for h, (hyp, nis) in zip(new, self._first_steps(first, new, cov0), strict=True):
+            if not self._untracked(hyp.pose):  # its first update moved it onto a tracked place
+                continue
             # The counts from the verification, the d² from the filter's own update: two
             # candidates of one place drawn from different pairs of features score alike.
             d2 = np.minimum(np.asarray(nis, dtype=float), self.gate)
@@ -263,13 +290,17 @@ class HypothesisTracker:
             lls[i] = _step_log_likelihood(est.nis, est.n_gated, gate, clutter)
         return lls
 
-    def _near(self, pose: np.ndarray) -> bool:
+    def _near(self, pose: np.ndarray, others: list) -> bool:
         s = self.settings
         return any(
             math.hypot(h.pose[0] - pose[0], h.pose[1] - pose[1]) < s.merge_xy_m
             and abs(wrap_angle(h.pose[2] - pose[2])) < s.merge_theta_rad
-            for h in self.hyps
+            for h in others
         )
+
+    def _untracked(self, pose: np.ndarray) -> bool:
+        """Whether a proposed pose is neither tracked nor a pruned pose moved on."""
+        return not self._near(pose, self.hyps) and not self._near(pose, self.buried)
 
     def _merge_and_prune(self) -> None:
         s = self.settings
@@ -285,8 +316,12 @@ class HypothesisTracker:
                 ),
                 None,
             )
-            if twin is None and (not kept or h.log_w > kept[0].log_w - _PRUNE_LOG_RATIO):
+            if twin is not None:
+                continue
+            if not kept or h.log_w > kept[0].log_w - _PRUNE_LOG_RATIO:
                 kept.append(h)
+            else:  # found wanting: the same place proposed again later is not born again
+                self.buried.append(_Buried(h.pose.copy()))
         self.hyps = kept[:MAX_HYPOTHESES]
 
     def step(self, data: StepData) -> TrackerStep | None:
