@@ -224,32 +224,45 @@ class HypothesisTracker:
         cov0 = np.diag(
             [s.verify_sigma_xy_m**2, s.verify_sigma_xy_m**2, s.verify_sigma_theta_rad**2]
         )
-        new = [h for h in found.hypotheses if self._untracked(h.pose_world)]
-        born: list[tuple[_Hypothesis, float]] = []
-        for h, (hyp, nis) in zip(new, self._first_steps(first, new, cov0), strict=True):
-            if not self._untracked(hyp.pose):  # its first update moved it onto a tracked place
-                continue
-            # The counts from the verification, the d² from the filter's own update: two
-            # candidates of one place drawn from different pairs of features score alike.
-            d2 = np.minimum(np.asarray(nis, dtype=float), self.gate)
-            ll = (
-                -0.5 * _TEMPER * float(d2.sum())
-                + h.n_unexplained * s.clutter_log_penalty
-                + h.n_missing * s.miss_log_penalty
+        # Every proposed pose is scored, those on tracked places too: the heaviest
+        # hypothesis's own score on this sweep is what a newborn is weighed against.
+        scored = [
+            (hyp, self._sweep_log_likelihood(h, hyp, nis, region))
+            for h, (hyp, nis) in zip(
+                found.hypotheses, self._first_steps(first, found.hypotheses, cov0), strict=True
             )
-            if region is not None:  # the start's own prior
-                dev = hyp.pose - self.prior
-                dev[2] = wrap_angle(dev[2])
-                ll -= 0.5 * float(dev @ np.linalg.solve(self.prior_cov, dev))
-            elif self.prior is not None:  # carried away from the dead-reckoned pose, not far
-                ll -= 0.5 * float(np.sum((hyp.pose[:2] - self.prior[:2]) ** 2)) / _CARRY_M**2
-            born.append((hyp, ll))
+        ]
+        lead = max(self.hyps, key=lambda h: h.log_w, default=None)
+        lead_ll = max(
+            (ll for hyp, ll in scored if lead is not None and self._near(hyp.pose, [lead])),
+            default=-math.inf,
+        )
+        born = [(hyp, ll) for hyp, ll in scored if self._untracked(hyp.pose)]
         if not born:
             return
-        best_ll = max(ll for _, ll in born)
+        best_ll = max(max(ll for _, ll in born), lead_ll)
         for h, ll in born:
             h.log_w = ll - best_ll if top is None else top + ll - best_ll - _BIRTH_LOG_PENALTY
             self.hyps.append(h)
+
+    def _sweep_log_likelihood(self, h, hyp: _Hypothesis, nis: np.ndarray, region) -> float:
+        """A proposed pose's score on its sweep, with the prior it is searched within."""
+        s = self.settings
+        # The counts from the verification, the d² from the filter's own update: two
+        # candidates of one place drawn from different pairs of features score alike.
+        d2 = np.minimum(np.asarray(nis, dtype=float), self.gate)
+        ll = (
+            -0.5 * _TEMPER * float(d2.sum())
+            + h.n_unexplained * s.clutter_log_penalty
+            + h.n_missing * s.miss_log_penalty
+        )
+        if region is not None:  # the start's own prior
+            dev = hyp.pose - self.prior
+            dev[2] = wrap_angle(dev[2])
+            ll -= 0.5 * float(dev @ np.linalg.solve(self.prior_cov, dev))
+        elif self.prior is not None:  # carried away from the dead-reckoned pose, not far
+            ll -= 0.5 * float(np.sum((hyp.pose[:2] - self.prior[:2]) ** 2)) / _CARRY_M**2
+        return ll
 
     def _first_steps(
         self, first: StepData, found: list, cov0: np.ndarray
