@@ -215,3 +215,59 @@ def test_a_wide_prior_is_searched_within() -> None:
     assert not wrong_steps(
         loc.online_poses[g.localized_step :], sim.poses_true[g.localized_step :]
     ).any()
+
+
+BOX_KIDNAP = """name = "box_kidnap"
+map = "box.toml"
+seed = 5
+[path]
+waypoints = [[2.0, 1.5], [8.0, 1.5], [8.0, 4.5], [2.0, 4.5], [2.0, 1.5]]
+step_m = 1.0
+laps = 3
+[faults]
+kidnap_step = 12
+kidnap_skip_steps = 4
+[start]
+relocalize = true
+"""
+
+
+def test_symmetric_room_is_not_relocalized_while_both_twins_fit(tmp_path: Path) -> None:
+    (tmp_path / "box.toml").write_text(ROOM)
+    (tmp_path / "run.toml").write_text(BOX_KIDNAP)
+    sim = simulate(load_scenario(tmp_path / "run.toml"))
+    g = localize_many(sim, ["ekf"])["ekf"].global_start
+    assert g.kidnaps, "the carried robot is noticed"
+    assert all(again is None for _, again in g.kidnaps)
+
+
+def test_a_newborn_on_a_tracked_place_merges_into_it(tmp_path: Path) -> None:
+    from graphloc.estimators.multi_hypothesis import HypothesisTracker
+
+    (tmp_path / "box.toml").write_text(ROOM)
+    (tmp_path / "run.toml").write_text(BOX_RUN)
+    sim = simulate(load_scenario(tmp_path / "run.toml"))
+    sc = sim.scenario
+    tracker = HypothesisTracker(sc.world_map, sc.estimators, sc.sonar, sc.start)
+    merge_m = tracker.settings.merge_xy_m
+    for i, data in enumerate(sim.steps[:5]):
+        tracker.step(data)
+        truth = sim.poses_true[i]
+        at_truth = [h for h in tracker.hyps if np.hypot(*(h.pose[:2] - truth[:2])) < merge_m]
+        # Every sweep proposes the true place again; it stays the one filter from the first.
+        assert len(at_truth) == 1
+        assert at_truth[0].age == i
+        for b in tracker.buried:  # a place found wanting is not born again
+            newborn = [h for h in tracker.hyps if h.age == 0]
+            assert all(np.hypot(*(h.pose[:2] - b.pose[:2])) >= merge_m for h in newborn)
+
+
+def test_corridor_kidnap_is_relocalized_once_its_look_alikes_are_outweighed() -> None:
+    # The door recesses repeat every 6 m: each sweep proposes the look-alike places again,
+    # and only their scores against the tracked place's own keep them from taking weight.
+    sim = simulate("faults_kidnap_relocalize", 2008)
+    loc = localize_many(sim, ["ekf"])["ekf"]
+    g = GlobalSummary.of(loc.global_start, loc.online_poses, sim.poses_true)
+    declared, again = g.kidnaps[0]
+    assert again is not None and again - declared <= 10
+    assert not g.false_lock
