@@ -16,11 +16,26 @@ two places the map makes alike differ by chance in their ``d²``; the tempered s
 that chance from deciding) and ``ln p_c`` the clutter penalty; a step costs a hypothesis at
 most a fixed floor against the step's best, so that only evidence repeated over steps
 separates two places. The weights are the normalized ``exp`` of the log-weights. While no
-hypothesis is declared, every sweep also proposes hypotheses; one that no tracked
-hypothesis is near joins with the best log-weight less its sweep log-likelihood deficit and
-a birth penalty. Of hypotheses within the merge radius of each other the heaviest is kept
-(one place found twice counts once), those more than the prune ratio below the best are
-dropped, and at most :data:`MAX_HYPOTHESES` are kept.
+hypothesis is declared, every sweep also proposes hypotheses, each scored on the sweep
+(``ln ℓ_s``: its tempered ``d²``, unexplained features, visible map features nothing
+measured, and the prior it is searched within). A proposed pose within the merge radius of
+a tracked hypothesis (before or after its first update) is that hypothesis, already
+weighed, and is not born again; nor is one within the merge radius of a hypothesis pruned
+in the last :data:`BURIED_STEPS` steps, its pose moved on by the odometry since (that place
+was tried and found wanting, and the evidence against it outlives its filter). The others
+join at
+
+.. math::
+
+    \ln w_{new} = \ln w_{lead} + \ln ℓ_s(new) − \max(\ln ℓ_s(lead), \max_{born} \ln ℓ_s)
+    − \ln β,
+
+``lead`` the heaviest tracked hypothesis, ``ln ℓ_s(lead)`` the score of its own pose
+proposed on the same sweep and ``ln β`` the birth penalty: a newborn is weighed against how
+well the leader explains the sweep, so a look-alike place that fits worse than the leader
+takes little weight however often it is proposed. Of hypotheses within the merge radius of
+each other the heaviest is kept (one place found twice counts once), those more than the
+prune ratio below the best are dropped, and at most :data:`MAX_HYPOTHESES` are kept.
 
 A hypothesis holding at least ``declare_weight`` of the weight, tracked for at least
 :data:`MIN_STEPS` steps, is declared the pose: the chosen estimator starts from it and runs as
@@ -46,7 +61,7 @@ import numpy as np
 
 from factors.lines import wrap_angle
 from graphloc.association.gate import gate_threshold
-from graphloc.association.hypotheses import HypothesisSettings, sweep_hypotheses
+from graphloc.association.hypotheses import HypothesisSettings, PoseHypothesis, sweep_hypotheses
 from graphloc.config import EstimatorsConfig, SonarConfig, StartConfig
 from graphloc.estimators.base import Estimator, StepEstimate, Trajectory
 from graphloc.estimators.ekf import EkfEstimator
@@ -245,8 +260,15 @@ class HypothesisTracker:
             h.log_w = ll - best_ll if top is None else top + ll - best_ll - _BIRTH_LOG_PENALTY
             self.hyps.append(h)
 
-    def _sweep_log_likelihood(self, h, hyp: _Hypothesis, nis: np.ndarray, region) -> float:
-        """A proposed pose's score on its sweep, with the prior it is searched within."""
+    def _sweep_log_likelihood(
+        self, h: PoseHypothesis, hyp: _Hypothesis, nis: np.ndarray, region: object
+    ) -> float:
+        """A proposed pose's log-likelihood on its sweep, with the prior it is weighed by.
+
+        ``h`` is the verified candidate (its unexplained and missing feature counts),
+        ``hyp`` its filter after the first update (its pose), ``nis`` that update's ``d²``;
+        ``region`` is not ``None`` when a start prior is searched within.
+        """
         s = self.settings
         # The counts from the verification, the d² from the filter's own update: two
         # candidates of one place drawn from different pairs of features score alike.
