@@ -16,11 +16,26 @@ two places the map makes alike differ by chance in their ``d²``; the tempered s
 that chance from deciding) and ``ln p_c`` the clutter penalty; a step costs a hypothesis at
 most a fixed floor against the step's best, so that only evidence repeated over steps
 separates two places. The weights are the normalized ``exp`` of the log-weights. While no
-hypothesis is declared, every sweep also proposes hypotheses; one that no tracked
-hypothesis is near joins with the best log-weight less its sweep log-likelihood deficit and
-a birth penalty. Of hypotheses within the merge radius of each other the heaviest is kept
-(one place found twice counts once), those more than the prune ratio below the best are
-dropped, and at most :data:`MAX_HYPOTHESES` are kept.
+hypothesis is declared, every sweep also proposes hypotheses, each scored on the sweep
+(``ln ℓ_s``: its tempered ``d²``, unexplained features, visible map features nothing
+measured, and the prior it is searched within). A proposed pose within the merge radius of
+a tracked hypothesis (before or after its first update) is that hypothesis, already
+weighed, and is not born again; nor is one within the merge radius of a hypothesis pruned
+in the last :data:`BURIED_STEPS` steps, its pose moved on by the odometry since (that place
+was tried and found wanting, and the evidence against it outlives its filter). The others
+join at
+
+.. math::
+
+    \ln w_{new} = \ln w_{lead} + \ln ℓ_s(new) − \max(\ln ℓ_s(lead), \max_{born} \ln ℓ_s)
+    − \ln β,
+
+``lead`` the heaviest tracked hypothesis, ``ln ℓ_s(lead)`` the score of its own pose
+proposed on the same sweep and ``ln β`` the birth penalty: a newborn is weighed against how
+well the leader explains the sweep, so a look-alike place that fits worse than the leader
+takes little weight however often it is proposed. Of hypotheses within the merge radius of
+each other the heaviest is kept (one place found twice counts once), those more than the
+prune ratio below the best are dropped, and at most :data:`MAX_HYPOTHESES` are kept.
 
 A hypothesis holding at least ``declare_weight`` of the weight, tracked for at least
 :data:`MIN_STEPS` steps, is declared the pose: the chosen estimator starts from it and runs as
@@ -46,7 +61,7 @@ import numpy as np
 
 from factors.lines import wrap_angle
 from graphloc.association.gate import gate_threshold
-from graphloc.association.hypotheses import HypothesisSettings, sweep_hypotheses
+from graphloc.association.hypotheses import HypothesisSettings, PoseHypothesis, sweep_hypotheses
 from graphloc.config import EstimatorsConfig, SonarConfig, StartConfig
 from graphloc.estimators.base import Estimator, StepEstimate, Trajectory
 from graphloc.estimators.ekf import EkfEstimator
@@ -73,6 +88,8 @@ _WIDE_XY_M, _WIDE_THETA_RAD = 0.25, math.radians(5.0)
 MAX_HYPOTHESES = 50
 #: Steps a hypothesis is tracked before it may be declared.
 MIN_STEPS = 3
+#: Steps a pruned hypothesis's pose keeps the same place from being born again.
+BURIED_STEPS = 20
 
 
 @dataclass(frozen=True)
@@ -99,6 +116,23 @@ class TrackerStep:
     pose: np.ndarray
     covariance: np.ndarray
     declared: bool = False
+
+
+@dataclass
+class _Buried:
+    """A hypothesis pruned for its weight: its pose, moved on by the odometry since."""
+
+    pose: np.ndarray
+    age: int = 0
+
+
+def _compose(pose: np.ndarray, delta: np.ndarray) -> np.ndarray:
+    """``pose ⊕ delta``: a body-frame motion ``[dx_m, dy_m, dθ_rad]`` applied to a pose."""
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    x, y, th = pose
+    return np.array(
+        [x + c * delta[0] - s * delta[1], y + s * delta[0] + c * delta[1], th + delta[2]]
+    )
 
 
 class _Hypothesis:
@@ -156,6 +190,8 @@ class HypothesisTracker:
         # One batched step of all the filters where the settings allow, else one EKF each.
         self.bank = FilterBank(world_map, config, sonar) if bank_supported(config) else None
         self.hyps: list[_Hypothesis] = []
+        # Poses of hypotheses pruned for their weight, moved on by the odometry since.
+        self.buried: list[_Buried] = []
         self.prior: np.ndarray | None = None
         self.prior_cov: np.ndarray | None = None
 
@@ -169,16 +205,20 @@ class HypothesisTracker:
         0.999 region and weighed by it; without, by the isotropic carry prior.
         """
         self.hyps = []
+        self.buried = []
         self.prior = None if prior_pose is None else np.asarray(prior_pose, dtype=float).copy()
         self.prior_cov = prior_cov
 
     def _dead_reckon(self, data: StepData) -> None:
-        if self.prior is None or data.odometry is None:
+        if data.odometry is None:
+            self.buried = []
             return
         d = np.asarray(data.odometry.delta, dtype=float)
-        c, s = math.cos(self.prior[2]), math.sin(self.prior[2])
-        x, y, th = self.prior
-        self.prior = np.array([x + c * d[0] - s * d[1], y + s * d[0] + c * d[1], th + d[2]])
+        if self.prior is not None:
+            self.prior = _compose(self.prior, d)
+        for b in self.buried:
+            b.pose, b.age = _compose(b.pose, d), b.age + 1
+        self.buried = [b for b in self.buried if b.age <= BURIED_STEPS]
 
     def _births(self, data: StepData) -> None:
         s = self.settings
@@ -199,30 +239,52 @@ class HypothesisTracker:
         cov0 = np.diag(
             [s.verify_sigma_xy_m**2, s.verify_sigma_xy_m**2, s.verify_sigma_theta_rad**2]
         )
-        new = [h for h in found.hypotheses if not self._near(h.pose_world)]
-        born: list[tuple[_Hypothesis, float]] = []
-        for h, (hyp, nis) in zip(new, self._first_steps(first, new, cov0), strict=True):
-            # The counts from the verification, the d² from the filter's own update: two
-            # candidates of one place drawn from different pairs of features score alike.
-            d2 = np.minimum(np.asarray(nis, dtype=float), self.gate)
-            ll = (
-                -0.5 * _TEMPER * float(d2.sum())
-                + h.n_unexplained * s.clutter_log_penalty
-                + h.n_missing * s.miss_log_penalty
+        # Every proposed pose is scored, those on tracked places too: the heaviest
+        # hypothesis's own score on this sweep is what a newborn is weighed against.
+        scored = [
+            (hyp, self._sweep_log_likelihood(h, hyp, nis, region))
+            for h, (hyp, nis) in zip(
+                found.hypotheses, self._first_steps(first, found.hypotheses, cov0), strict=True
             )
-            if region is not None:  # the start's own prior
-                dev = hyp.pose - self.prior
-                dev[2] = wrap_angle(dev[2])
-                ll -= 0.5 * float(dev @ np.linalg.solve(self.prior_cov, dev))
-            elif self.prior is not None:  # carried away from the dead-reckoned pose, not far
-                ll -= 0.5 * float(np.sum((hyp.pose[:2] - self.prior[:2]) ** 2)) / _CARRY_M**2
-            born.append((hyp, ll))
+        ]
+        lead = max(self.hyps, key=lambda h: h.log_w, default=None)
+        lead_ll = max(
+            (ll for hyp, ll in scored if lead is not None and self._near(hyp.pose, [lead])),
+            default=-math.inf,
+        )
+        born = [(hyp, ll) for hyp, ll in scored if self._untracked(hyp.pose)]
         if not born:
             return
-        best_ll = max(ll for _, ll in born)
+        best_ll = max(max(ll for _, ll in born), lead_ll)
         for h, ll in born:
             h.log_w = ll - best_ll if top is None else top + ll - best_ll - _BIRTH_LOG_PENALTY
             self.hyps.append(h)
+
+    def _sweep_log_likelihood(
+        self, h: PoseHypothesis, hyp: _Hypothesis, nis: np.ndarray, region: object
+    ) -> float:
+        """A proposed pose's log-likelihood on its sweep, with the prior it is weighed by.
+
+        ``h`` is the verified candidate (its unexplained and missing feature counts),
+        ``hyp`` its filter after the first update (its pose), ``nis`` that update's ``d²``;
+        ``region`` is not ``None`` when a start prior is searched within.
+        """
+        s = self.settings
+        # The counts from the verification, the d² from the filter's own update: two
+        # candidates of one place drawn from different pairs of features score alike.
+        d2 = np.minimum(np.asarray(nis, dtype=float), self.gate)
+        ll = (
+            -0.5 * _TEMPER * float(d2.sum())
+            + h.n_unexplained * s.clutter_log_penalty
+            + h.n_missing * s.miss_log_penalty
+        )
+        if region is not None:  # the start's own prior
+            dev = hyp.pose - self.prior
+            dev[2] = wrap_angle(dev[2])
+            ll -= 0.5 * float(dev @ np.linalg.solve(self.prior_cov, dev))
+        elif self.prior is not None:  # carried away from the dead-reckoned pose, not far
+            ll -= 0.5 * float(np.sum((hyp.pose[:2] - self.prior[:2]) ** 2)) / _CARRY_M**2
+        return ll
 
     def _first_steps(
         self, first: StepData, found: list, cov0: np.ndarray
@@ -263,13 +325,17 @@ class HypothesisTracker:
             lls[i] = _step_log_likelihood(est.nis, est.n_gated, gate, clutter)
         return lls
 
-    def _near(self, pose: np.ndarray) -> bool:
+    def _near(self, pose: np.ndarray, others: list) -> bool:
         s = self.settings
         return any(
             math.hypot(h.pose[0] - pose[0], h.pose[1] - pose[1]) < s.merge_xy_m
             and abs(wrap_angle(h.pose[2] - pose[2])) < s.merge_theta_rad
-            for h in self.hyps
+            for h in others
         )
+
+    def _untracked(self, pose: np.ndarray) -> bool:
+        """Whether a proposed pose is neither tracked nor a pruned pose moved on."""
+        return not self._near(pose, self.hyps) and not self._near(pose, self.buried)
 
     def _merge_and_prune(self) -> None:
         s = self.settings
@@ -285,8 +351,12 @@ class HypothesisTracker:
                 ),
                 None,
             )
-            if twin is None and (not kept or h.log_w > kept[0].log_w - _PRUNE_LOG_RATIO):
+            if twin is not None:
+                continue
+            if not kept or h.log_w > kept[0].log_w - _PRUNE_LOG_RATIO:
                 kept.append(h)
+            else:  # found wanting: the same place proposed again later is not born again
+                self.buried.append(_Buried(h.pose.copy()))
         self.hyps = kept[:MAX_HYPOTHESES]
 
     def step(self, data: StepData) -> TrackerStep | None:
