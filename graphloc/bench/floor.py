@@ -21,7 +21,7 @@ from graphloc.bench.measure import loop_config, pose_key, step_stats
 from graphloc.measurements import StepData
 from graphloc.sensing.synthetic import octagon_loop_poses, octagon_loop_steps, octagon_map
 
-__all__ = ["row_floor_batch", "row_floor_ekf", "row_floor_online"]
+__all__ = ["row_floor_batch", "row_floor_ekf", "row_floor_online", "solve_loop_graph"]
 
 
 def _collapsed_step_graph(
@@ -131,6 +131,21 @@ def row_floor_batch(n_steps: int) -> dict[str, Any]:
     for n, data in enumerate(octagon_loop_steps(n_steps)):
         graph.push_back(_collapsed_step_graph(n, data, lines, data.pose_true, pose_key))
         values.insert(pose_key(n), gtsam.Pose2(*data.pose_true))
+    return {"solve_s": solve_loop_graph(graph, values, config, n_steps)}
+
+
+def solve_loop_graph(
+    graph: gtsam.NonlinearFactorGraph,
+    values: gtsam.Values,
+    config: Any,
+    n_steps: int,
+    extra_keys: tuple[int, ...] = (),
+) -> float:
+    """Seconds GTSAM takes to solve a loop graph and read its marginals.
+
+    The first pose's prior is added, then the timed part: C++ Gauss–Newton to convergence
+    and the marginal of every pose (and of ``extra_keys``).
+    """
     graph.add(
         gtsam.PriorFactorPose2(
             pose_key(0),
@@ -146,4 +161,6 @@ def row_floor_batch(n_steps: int) -> dict[str, Any]:
     marginals = gtsam.Marginals(graph, result)
     for i in range(n_steps):
         marginals.marginalCovariance(pose_key(i))
-    return {"solve_s": time.perf_counter() - t0}
+    for key in extra_keys:
+        marginals.marginalCovariance(key)
+    return time.perf_counter() - t0

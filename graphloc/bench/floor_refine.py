@@ -26,8 +26,9 @@ from typing import Any
 import gtsam
 import numpy as np
 
+from graphloc.bench.floor import solve_loop_graph
 from graphloc.bench.measure import loop_config, pose_key, step_stats
-from graphloc.sensing.synthetic import octagon_loop_poses, octagon_loop_steps, octagon_map
+from graphloc.sensing.synthetic import octagon_loop_steps, octagon_map
 
 __all__ = ["row_floor_batch_refine", "row_floor_office_isam2_refine"]
 
@@ -150,21 +151,5 @@ def row_floor_batch_refine(n_steps: int) -> dict[str, Any]:
         graph.push_back(g)
         values.insert(v)
         values.insert(pose_key(n), gtsam.Pose2(*data.pose_true))
-    graph.add(
-        gtsam.PriorFactorPose2(
-            pose_key(0),
-            gtsam.Pose2(*octagon_loop_poses(0)),
-            gtsam.noiseModel.Gaussian.Covariance(config.initial_covariance),
-        )
-    )
-    t0 = time.perf_counter()
-    params = gtsam.GaussNewtonParams()
-    params.setRelativeErrorTol(1e-12)
-    params.setAbsoluteErrorTol(1e-12)
-    result = gtsam.GaussNewtonOptimizer(graph, values, params).optimize()
-    marginals = gtsam.Marginals(graph, result)
-    for i in range(n_steps):
-        marginals.marginalCovariance(pose_key(i))
-    for j in walls:
-        marginals.marginalCovariance(_line_key(j))
-    return {"solve_s": time.perf_counter() - t0}
+    lines = tuple(_line_key(j) for j in walls)
+    return {"solve_s": solve_loop_graph(graph, values, config, n_steps, lines)}

@@ -228,9 +228,8 @@ def _corridor():
     return sc, run
 
 
-def row_corridor(estimator: str, repeats: int) -> dict[str, Any]:
-    """Per-step time of an estimator on the corridor (full pipeline's features)."""
-    sc, run = _corridor()
+def _scenario_steps(estimator: str, sc: Any, run: Any, repeats: int) -> dict[str, Any]:
+    """Per-step time figures of ``estimator`` on a simulated run, median over ``repeats``."""
     stats = []
     for _ in range(repeats):
         t, _ = _time_estimator(
@@ -240,6 +239,12 @@ def row_corridor(estimator: str, repeats: int) -> dict[str, Any]:
     out = {k: statistics.median(s[k] for s in stats) for k in stats[0]}
     out["steps"] = len(run.steps)
     return out
+
+
+def row_corridor(estimator: str, repeats: int) -> dict[str, Any]:
+    """Per-step time of an estimator on the corridor (full pipeline's features)."""
+    sc, run = _corridor()
+    return _scenario_steps(estimator, sc, run, repeats)
 
 
 #: The calibration prior of the calibrating corridor rows: wheel radius, wheelbase
@@ -254,8 +259,8 @@ def row_corridor_laps(
 
     ``calibrate``: ``estimators.calibrate_odometry`` on, with :data:`CALIBRATION_SIGMAS`
     as the prior of ``c``. The calibration links every odometry factor to one variable, so
-    the graph is not a chain: iSAM2 keeps one Bayes tree (``isam2_segment_steps`` does
-    not apply) and the fixed-lag smoother keeps ``c`` in its window.
+    the graph is not a chain: each iSAM2 segment starts from the joint marginal of the
+    last pose and ``c``, and the fixed-lag smoother keeps ``c`` in its window.
     """
     from graphloc.sensing.simulation import simulate_run
     from graphloc.world.scenario import default_scenario_path, load_scenario
@@ -269,15 +274,7 @@ def row_corridor_laps(
             estimators={"calibrate_odometry": True},
         )
     run = simulate_run(sc)
-    stats = []
-    for _ in range(repeats):
-        t, _ = _time_estimator(
-            estimator, sc.world_map, run.steps, sc.estimators, sc.sonar, run.poses_true[0]
-        )
-        stats.append(step_stats(t))
-    out = {k: statistics.median(s[k] for s in stats) for k in stats[0]}
-    out["steps"] = len(run.steps)
-    return out
+    return _scenario_steps(estimator, sc, run, repeats)
 
 
 def row_run(repeats: int) -> dict[str, Any]:
