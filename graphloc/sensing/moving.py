@@ -68,6 +68,7 @@ from graphloc.sensing.sonar import (
     _lose_and_add_spurious,
     _reflectors,
 )
+from graphloc.world.motion import turn_straight_turn
 
 __all__ = [
     "StepDrive",
@@ -131,13 +132,7 @@ class StepDrive(NamedTuple):
 
 def split_step(delta: np.ndarray, wheelbase_m: float) -> np.ndarray:
     """``(3, 2)`` the wheel rolls of ``delta`` driven as turn, straight, turn (no errors)."""
-    dx, dy, dth = (float(v) for v in delta)
-    s = math.hypot(dx, dy)
-    if s > 1e-12:
-        phi1 = math.atan2(dy, dx)
-        phi2 = wrap_angle(dth - phi1)
-    else:
-        s, phi1, phi2 = 0.0, wrap_angle(dth), 0.0
+    phi1, s, phi2 = turn_straight_turn(delta)
     hb = 0.5 * wheelbase_m
     return np.array([[hb * phi1, -hb * phi1], [s, s], [hb * phi2, -hb * phi2]])
 

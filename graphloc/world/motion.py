@@ -76,6 +76,7 @@ __all__ = [
     "path_legs",
     "plan_stops",
     "simulate_odometry",
+    "turn_straight_turn",
     "wheel_arc",
 ]
 
@@ -190,6 +191,20 @@ def calibration_jacobian(readings: np.ndarray, wheelbase_m: float) -> np.ndarray
     return _calibration_jacobian(readings, jacobians)
 
 
+def turn_straight_turn(delta: np.ndarray) -> tuple[float, float, float]:
+    """The step ``delta = [dx_m, dy_m, dθ_rad]`` driven as turn, straight, turn.
+
+    Returns ``(φ₁_rad, s_m, φ₂_rad)``: turn on the spot towards the goal, drive the straight
+    line, turn to the goal's heading (at a standstill the whole turn is ``φ₁``).
+    """
+    dx, dy, dth = (float(v) for v in delta)
+    s = math.hypot(dx, dy)
+    if s > 1e-12:
+        phi1 = math.atan2(dy, dx)
+        return phi1, s, wrap_angle(dth - phi1)
+    return wrap_angle(dth), 0.0, 0.0
+
+
 @dataclass(frozen=True)
 class DiffDriveOdometry:
     """A differential-drive robot's wheel odometry with systematic and random errors.
@@ -215,13 +230,7 @@ class DiffDriveOdometry:
         numpy.ndarray
             Shape (3, 2), metres, the real robot's geometry (with ``e_b``).
         """
-        dx, dy, dth = (float(v) for v in delta_true)
-        s = math.hypot(dx, dy)
-        if s > 1e-12:
-            phi1 = math.atan2(dy, dx)
-            phi2 = wrap_angle(dth - phi1)
-        else:
-            s, phi1, phi2 = 0.0, wrap_angle(dth), 0.0
+        phi1, s, phi2 = turn_straight_turn(delta_true)
         half_b = 0.5 * self.config.wheelbase_m * (1.0 + self.config.wheelbase_error)
         return np.array([[half_b * phi1, -half_b * phi1], [s, s], [half_b * phi2, -half_b * phi2]])
 
