@@ -80,3 +80,15 @@ def test_a_wide_prior_is_searched_without_being_asked():
     assert not g.false_lock
     k = g.localized_step
     assert not wrong_steps(loc.online_poses[k:], sim.poses_true[k:]).any()
+
+
+def test_a_sweep_whose_candidates_each_explain_one_feature_gives_no_hypothesis():
+    # The paper's model (walls only, eq. 7) on this seed of the wide-prior office meets a
+    # sweep whose candidate poses, within the prior, each explain fewer than two of its
+    # features: the search must find nothing there and go on, not fail.
+    from graphloc.runner import localize
+    from graphloc.world.scenario import paper_model
+
+    sc = paper_model(resolve_scenario("office_wide_prior"))
+    loc = localize(simulate(sc, 65), "ekf")
+    assert np.isfinite(loc.poses).all()

@@ -493,6 +493,8 @@ def sweep_hypotheses(
         return SweepHypotheses((), 0)
     score = _prescore(cand, zw, zc, tab, s)
     good = score >= max(2, int(score.max()) - 1)
+    if not good.any():  # no candidate explains two of the sweep's features
+        return SweepHypotheses((), n_candidates)
     cand, score = cand[good], score[good]
     kept = cand[_merge(cand, score, s, s.max_verified)]
     # The association alone is cheap; the visibility test behind the missing count is not,
