@@ -271,3 +271,16 @@ def test_corridor_kidnap_is_relocalized_once_its_look_alikes_are_outweighed() ->
     declared, again = g.kidnaps[0]
     assert again is not None and again - declared <= 10
     assert not g.false_lock
+
+
+def test_office_kidnap_is_not_locked_onto_the_rings_twin() -> None:
+    # The office ring is point-symmetric: the first sweep after this kidnapping proposes only
+    # the twin 28 m away and the true place a sweep later, fitting it alike; only the carry
+    # prior tells them apart, and it must count in full against the twin tracked first.
+    sim = simulate("faults_kidnap_office", 109)
+    loc = localize_many(sim, ["ekf"])["ekf"]
+    g = GlobalSummary.of(loc.global_start, loc.online_poses, sim.poses_true)
+    again = g.kidnaps[0][1]
+    assert again is not None
+    assert not g.false_lock
+    assert not wrong_steps(loc.online_poses[again:], sim.poses_true[again:]).any()

@@ -27,13 +27,19 @@ join at
 
 .. math::
 
-    \ln w_{new} = \ln w_{lead} + \ln ℓ_s(new) − \max(\ln ℓ_s(lead), \max_{born} \ln ℓ_s)
-    − \ln β,
+    \ln w_{new} = \ln w_{lead} + \ln f_s(new) − \max(\ln f_s(lead), \max_{born} \ln f_s)
+    + \ln π(new) − \ln π(lead) − \ln β,
 
-``lead`` the heaviest tracked hypothesis, ``ln ℓ_s(lead)`` the score of its own pose
-proposed on the same sweep and ``ln β`` the birth penalty: a newborn is weighed against how
-well the leader explains the sweep, so a look-alike place that fits worse than the leader
-takes little weight however often it is proposed. Of hypotheses within the merge radius of
+``lead`` the heaviest tracked hypothesis, ``ln f_s(lead)`` the fit of its own pose proposed
+on the same sweep (``ln ℓ_s`` without the carry prior below), ``π`` the carry prior at a
+hypothesis's pose (1 without one) and ``ln β`` the birth penalty: a newborn is weighed
+against how well the leader explains the sweep, so a look-alike place that fits worse than
+the leader takes little weight however often it is proposed, and one that fits better by
+chance does not overtake it. The carry prior's ratio is not capped: it is known, not drawn
+by chance, and in a point-symmetric map it is all that tells a place from its twin (a twin
+tracked first would otherwise keep the true place, proposed a sweep later, below itself).
+A start prior searched within is part of the fit: its mean, dead-reckoned from a guess,
+drifts off the places it was first weighed at. Of hypotheses within the merge radius of
 each other the heaviest is kept (one place found twice counts once), those more than the
 prune ratio below the best are dropped, and at most :data:`MAX_HYPOTHESES` are kept.
 
@@ -240,51 +246,74 @@ class HypothesisTracker:
             [s.verify_sigma_xy_m**2, s.verify_sigma_xy_m**2, s.verify_sigma_theta_rad**2]
         )
         # Every proposed pose is scored, those on tracked places too: the heaviest
-        # hypothesis's own score on this sweep is what a newborn is weighed against.
+        # hypothesis's own fit to this sweep is what a newborn is weighed against.
         scored = [
-            (hyp, self._sweep_log_likelihood(h, hyp, nis, region))
+            (hyp, self._sweep_fit(h, nis) + self._start_log(hyp.pose))
             for h, (hyp, nis) in zip(
                 found.hypotheses, self._first_steps(first, found.hypotheses, cov0), strict=True
             )
         ]
         lead = max(self.hyps, key=lambda h: h.log_w, default=None)
-        lead_ll = max(
-            (ll for hyp, ll in scored if lead is not None and self._near(hyp.pose, [lead])),
+        lead_fit = max(
+            (f for hyp, f in scored if lead is not None and self._near(hyp.pose, [lead])),
             default=-math.inf,
         )
-        born = [(hyp, ll) for hyp, ll in scored if self._untracked(hyp.pose)]
+        born = [(hyp, f, self._carry_log(hyp.pose)) for hyp, f in scored]
+        born = [b for b in born if self._untracked(b[0].pose)]
         if not born:
             return
-        best_ll = max(max(ll for _, ll in born), lead_ll)
-        for h, ll in born:
-            h.log_w = ll - best_ll if top is None else top + ll - best_ll - _BIRTH_LOG_PENALTY
+        if top is None or lead is None:
+            best_ll = max(f + p for _, f, p in born)
+            for h, f, p in born:
+                h.log_w = f + p - best_ll
+                self.hyps.append(h)
+            return
+        # The fit is capped at the best (a look-alike that fits better by chance does not
+        # overtake the leader); the carry prior's ratio is not: it is known, not by chance.
+        best_fit = max(max(f for _, f, _ in born), lead_fit)
+        lead_prior = self._carry_log(lead.pose)
+        for h, f, p in born:
+            h.log_w = top + f - best_fit + p - lead_prior - _BIRTH_LOG_PENALTY
             self.hyps.append(h)
 
-    def _sweep_log_likelihood(
-        self, h: PoseHypothesis, hyp: _Hypothesis, nis: np.ndarray, region: object
-    ) -> float:
-        """A proposed pose's log-likelihood on its sweep, with the prior it is weighed by.
+    def _sweep_fit(self, h: PoseHypothesis, nis: np.ndarray) -> float:
+        """A proposed pose's log-likelihood on its sweep, without the prior (``ln f_s``).
 
-        ``h`` is the verified candidate (its unexplained and missing feature counts),
-        ``hyp`` its filter after the first update (its pose), ``nis`` that update's ``d²``;
-        ``region`` is not ``None`` when a start prior is searched within.
+        ``h`` is the verified candidate (its unexplained and missing feature counts), ``nis``
+        the ``d²`` of its filter's first update.
         """
         s = self.settings
         # The counts from the verification, the d² from the filter's own update: two
         # candidates of one place drawn from different pairs of features score alike.
         d2 = np.minimum(np.asarray(nis, dtype=float), self.gate)
-        ll = (
+        return (
             -0.5 * _TEMPER * float(d2.sum())
             + h.n_unexplained * s.clutter_log_penalty
             + h.n_missing * s.miss_log_penalty
         )
-        if region is not None:  # the start's own prior
-            dev = hyp.pose - self.prior
-            dev[2] = wrap_angle(dev[2])
-            ll -= 0.5 * float(dev @ np.linalg.solve(self.prior_cov, dev))
-        elif self.prior is not None:  # carried away from the dead-reckoned pose, not far
-            ll -= 0.5 * float(np.sum((hyp.pose[:2] - self.prior[:2]) ** 2)) / _CARRY_M**2
-        return ll
+
+    def _start_log(self, pose_world: np.ndarray) -> float:
+        """The log of the start prior searched within at a pose ``[x_m, y_m, θ_rad]`` (0: none).
+
+        Part of a sweep's fit: its mean, dead-reckoned from a guess up to the prior's width
+        off, drifts from the place a hypothesis was born at, so the ratio at two poses later
+        is not the one they started with.
+        """
+        if self.prior is None or self.prior_cov is None:
+            return 0.0
+        dev = pose_world - self.prior
+        dev[2] = wrap_angle(dev[2])
+        return -0.5 * float(dev @ np.linalg.solve(self.prior_cov, dev))
+
+    def _carry_log(self, pose_world: np.ndarray) -> float:
+        """The log of the carry prior at a pose ``[x_m, y_m, θ_rad]`` (0: none, or searched).
+
+        Its ``_CARRY_M`` scale is far above what the dead reckoning drifts over the steps of
+        a relocalization, so its ratio at two tracked poses holds from their births on.
+        """
+        if self.prior is None or self.prior_cov is not None:
+            return 0.0
+        return -0.5 * float(np.sum((pose_world[:2] - self.prior[:2]) ** 2)) / _CARRY_M**2
 
     def _first_steps(
         self, first: StepData, found: list, cov0: np.ndarray
