@@ -28,26 +28,19 @@ from factors.corner_factors import MIN_CORNER_DET, corner_from_lines
 from factors.corners import predict_corner
 from factors.line_factors import kernel_weights, sqrt_information
 from factors.lines import line_residual, predict_line
-from graphloc.config import EstimatorsConfig, SonarConfig
 from graphloc.estimators.base import StepUpdate, Trajectory
 from graphloc.estimators.ekf import EkfEstimator
 from graphloc.estimators.matched import measurement_arrays
-from graphloc.estimators.refine import _refining_config, map_prior_sigmas, prior_covariances
+from graphloc.estimators.refine import MapPrior
 from graphloc.measurements import StepData
 
 __all__ = ["EkfRefineEstimator"]
 
 
-class EkfRefineEstimator(EkfEstimator):
+class EkfRefineEstimator(MapPrior, EkfEstimator):
     """EKF-SLAM over the walls seen, the map as their prior."""
 
     name = "ekf_refine"
-    refines_map = True
-
-    def __init__(self, world_map, config: EstimatorsConfig, sonar: SonarConfig | None = None):
-        self.prior_sigmas = map_prior_sigmas(world_map, config)
-        self.prior_covariances = prior_covariances(world_map, self.prior_sigmas)
-        super().__init__(world_map, _refining_config(config, self.prior_sigmas), sonar)
 
     def _reset(self) -> None:
         super()._reset()

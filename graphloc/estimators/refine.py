@@ -40,6 +40,7 @@ __all__ = [
     "BatchRefineEstimator",
     "FixedLagRefineEstimator",
     "Isam2RefineEstimator",
+    "MapPrior",
     "cramer_rao_bound_refine",
     "map_prior_sigmas",
     "midpoint_sigmas",
@@ -76,16 +77,25 @@ def _refining_config(config: EstimatorsConfig, sigmas: np.ndarray) -> Estimators
     )
 
 
-class _RefinesMap:
-    """What the three refining estimators add to their known-map parents."""
+class MapPrior:
+    """The walls' prior every refining estimator starts from (a mixin before its parent).
+
+    ``prior_sigmas`` and ``prior_covariances`` as :func:`map_prior_sigmas` and
+    :func:`prior_covariances` give them; the parent is built with the refining settings.
+    """
 
     refines_map = True
-    builder: StepGraphBuilder
 
     def __init__(self, world_map, config: EstimatorsConfig, sonar: SonarConfig | None = None):
         self.prior_sigmas = map_prior_sigmas(world_map, config)
         self.prior_covariances = prior_covariances(world_map, self.prior_sigmas)
         super().__init__(world_map, _refining_config(config, self.prior_sigmas), sonar)
+
+
+class _RefinesMap(MapPrior):
+    """What the three refining smoothers add to their known-map parents."""
+
+    builder: StepGraphBuilder
 
     def _reset(self) -> None:
         super()._reset()
