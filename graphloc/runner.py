@@ -38,7 +38,7 @@ from graphloc.measurements import StepData
 from graphloc.outputs.recording import NullLogger, RerunLogger
 from graphloc.outputs.report import format_run_table
 from graphloc.outputs.run_folder import write_run_folder
-from graphloc.sensing.log_steps import LoggedRun, build_run
+from graphloc.sensing.log_steps import LoggedRun, build_run, log_map
 from graphloc.sensing.run_log import RunLog, read_run_log
 from graphloc.sensing.simulation import SimulatedRun, simulate_run
 from graphloc.world.as_built import refined_line_map
@@ -513,20 +513,6 @@ def run(
     return RunResult(sim, estimator, ordered, summary, logger.close())
 
 
-def _log_map(log: RunLog, map_file: str | Path | None) -> tuple[Any, Path]:
-    """The map a log is localized in: the one given, else the log's own."""
-    from graphloc.world.map_io import load_map
-
-    if map_file is None and log.map_file is None:
-        raise GraphlocError(
-            "the log names no map (no 'map' in log.toml): give one (--map MAP)",
-            path=log.file,
-            field="map",
-        )
-    path = Path(map_file if map_file is not None else log.map_file)
-    return load_map(path), path
-
-
 def run_from_log(
     log: RunLog | str | Path,
     estimator: str = "isam2",
@@ -564,7 +550,7 @@ def run_from_log(
     estimators.check_name(estimator, field="estimator")
     if not isinstance(log, RunLog):
         log = read_run_log(log)
-    world_map, map_path = _log_map(log, map_file)
+    world_map, map_path = log_map(log, map_file)
     logged = build_run(log, world_map, map_path)
     names = [estimator] + ([BASELINE] if estimator != BASELINE else [])
     logger = _start_recording(logged, estimator, record)

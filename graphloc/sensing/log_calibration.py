@@ -21,9 +21,8 @@ from pathlib import Path
 
 from graphloc.errors import GraphlocError
 from graphloc.sensing.calibration import SonarCalibration, fit_runs
-from graphloc.sensing.log_steps import LoggedRun, build_run
+from graphloc.sensing.log_steps import LoggedRun, build_run, log_map
 from graphloc.sensing.run_log import RunLog, read_run_log
-from graphloc.world.map_io import load_map
 
 __all__ = ["calibrate_logs", "logged_run_with_truth"]
 
@@ -54,14 +53,7 @@ def logged_run_with_truth(
             "missing: the calibration fits the features against the true poses",
             path=None if folder is None else folder / "truth.tum",
         )
-    if map_file is None and log.map_file is None:
-        raise GraphlocError(
-            "the log names no map (no 'map' in log.toml): give one (--map MAP)",
-            path=log.file,
-            field="map",
-        )
-    map_path = Path(map_file if map_file is not None else log.map_file)
-    return build_run(log, load_map(map_path), map_path)
+    return build_run(log, *log_map(log, map_file))
 
 
 def calibrate_logs(

@@ -59,6 +59,7 @@ __all__ = [
     "LoggedRun",
     "build_run",
     "compose_increments_cov",
+    "log_map",
     "log_of_simulated",
     "motion_times",
     "ping_offsets",
@@ -361,6 +362,27 @@ def _moving_sweep(
         log.moving.wheelbase_m,
     )
     return scan, features
+
+
+def log_map(log: RunLog, map_file: str | Path | None = None) -> tuple[LineMap, Path]:
+    """The map a log is localized in, and its file: the one given, else the log's own.
+
+    Raises
+    ------
+    GraphlocError
+        When none is given and the log names none (``log.toml``, field ``map``), or the
+        map file is bad.
+    """
+    from graphloc.world.map_io import load_map
+
+    if map_file is None and log.map_file is None:
+        raise GraphlocError(
+            "the log names no map (no 'map' in log.toml): give one (--map MAP)",
+            path=log.file,
+            field="map",
+        )
+    path = Path(map_file if map_file is not None else log.map_file)
+    return load_map(path), path
 
 
 def build_run(
