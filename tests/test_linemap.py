@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from graphloc.world.linemap import LineMap
+from graphloc.world.linemap import LineMap, per_map
 from graphloc.world.map_io import load_map, map_to_toml
 from graphloc.world.scenario import bundled_datasets_dir
 
@@ -195,3 +195,25 @@ def test_first_crossing():
     assert m.first_crossing([2.5, 1.0], [2.5, -0.2]) == -1  # into the recess
     assert m.first_crossing([2.5, 1.0], [2.5, -0.5]) == 2  # ends on the recess back
     assert m.first_crossing([-1.0, 0.0], [0.5, 0.0]) == 0  # along the wall's line
+
+
+def test_per_map_builds_once_per_map_object_and_lets_the_map_go():
+    import gc
+    import weakref
+
+    built = []
+
+    @per_map
+    def walls_of(world_map):
+        built.append(world_map)
+        return len(world_map.walls)
+
+    path = bundled_datasets_dir() / "maps" / "corridor.toml"
+    a, b = load_map(path), load_map(path)
+    assert (walls_of(a), walls_of(a), walls_of(b)) == (len(a.walls),) * 3
+    assert built == [a, b] and built[0] is a and built[1] is b  # once each, by identity
+    gone = weakref.ref(a)
+    built.clear()
+    del a
+    gc.collect()
+    assert gone() is None  # the cache does not keep a map alive

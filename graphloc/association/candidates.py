@@ -19,7 +19,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from factors.lines import wrap_angle
-from graphloc.world.linemap import LineMap
+from graphloc.world.linemap import LineMap, per_map
 
 __all__ = [
     "LocalMap",
@@ -30,26 +30,18 @@ __all__ = [
 ]
 
 
-_GEOMETRY: dict[int, tuple[object, np.ndarray, np.ndarray, np.ndarray | None]] = {}
-
-
+@per_map
 def _wall_geometry(world_map: LineMap) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """Per-map constants, computed once: wall vectors, lengths, and line representatives.
 
     ``rep[i]`` is the lowest wall index on the same infinite line as wall ``i`` (``None``
     when no two walls share a line).
     """
-    hit = _GEOMETRY.get(id(world_map))
-    if hit is not None and hit[0] is world_map:
-        return hit[1], hit[2], hit[3]
     e = np.asarray(world_map.ends, dtype=float) - np.asarray(world_map.starts, dtype=float)
     length = np.hypot(e[:, 0], e[:, 1])
     lines = np.asarray(world_map.lines, dtype=float).reshape(-1, 2)
     rep = _line_representatives(lines)
-    if len(_GEOMETRY) > 16:  # a few maps per process; keep the cache small
-        _GEOMETRY.clear()
     rep = None if np.array_equal(rep, np.arange(len(rep))) else rep  # no collinear walls
-    _GEOMETRY[id(world_map)] = (world_map, e, length, rep)
     return e, length, rep
 
 

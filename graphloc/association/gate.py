@@ -50,7 +50,7 @@ from graphloc.association.candidates import (
 )
 from graphloc.measurements import Feature, FeatureKind, FeatureStack, as_stack
 from graphloc.native import COMPILED
-from graphloc.world.linemap import LineMap
+from graphloc.world.linemap import LineMap, per_map
 
 __all__ = [
     "Association",
@@ -351,13 +351,8 @@ class _KernelMap(NamedTuple):
     corner_walls: np.ndarray
 
 
-_KERNEL_MAPS: dict[int, tuple[object, _KernelMap]] = {}
-
-
+@per_map
 def _kernel_map(world_map: LineMap) -> _KernelMap:
-    hit = _KERNEL_MAPS.get(id(world_map))
-    if hit is not None and hit[0] is world_map:
-        return hit[1]
     starts = np.ascontiguousarray(world_map.starts, dtype=float).reshape(-1, 2)
     edges = np.ascontiguousarray(np.asarray(world_map.ends, dtype=float) - starts)
     rep = line_representatives(world_map)
@@ -371,9 +366,6 @@ def _kernel_map(world_map: LineMap) -> _KernelMap:
         np.ascontiguousarray(world_map.corner_dirs, dtype=float).reshape(-1, 2, 2),
         np.ascontiguousarray(world_map.corner_walls, dtype=np.int64).reshape(-1, 2),
     )
-    if len(_KERNEL_MAPS) > 16:  # a few maps per process; keep the cache small
-        _KERNEL_MAPS.clear()
-    _KERNEL_MAPS[id(world_map)] = (world_map, km)
     return km
 
 

@@ -21,7 +21,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from graphloc.association.candidates import line_representatives
-from graphloc.world.linemap import _PARALLEL_EPS, _T_EPS, LineMap
+from graphloc.world.linemap import _PARALLEL_EPS, _T_EPS, LineMap, per_map
 
 __all__ = ["MapTables", "map_tables", "near_any", "slice_pairs", "visible_counts"]
 
@@ -57,14 +57,9 @@ class MapTables(NamedTuple):
     pair_angle_rad: np.ndarray
 
 
-_TABLES: dict[int, tuple[LineMap, MapTables]] = {}
-
-
+@per_map
 def map_tables(world_map: LineMap) -> MapTables:
     """The map's :class:`MapTables`, computed on the first call for that map object."""
-    hit = _TABLES.get(id(world_map))
-    if hit is not None and hit[0] is world_map:
-        return hit[1]
     rep = line_representatives(world_map)
     lines = np.asarray(world_map.lines, dtype=float).reshape(-1, 2)
     if rep is not None:
@@ -85,9 +80,6 @@ def map_tables(world_map: LineMap) -> MapTables:
         np.hypot(dp[..., 0], dp[..., 1]),
         np.arctan2(dp[..., 1], dp[..., 0]),
     )
-    if len(_TABLES) > 16:  # a few maps per process; keep the cache small
-        _TABLES.clear()
-    _TABLES[id(world_map)] = (world_map, tables)
     return tables
 
 

@@ -41,8 +41,9 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-from collections.abc import Iterable, Sequence
-from typing import Any
+import weakref
+from collections.abc import Callable, Iterable, Sequence
+from typing import Any, TypeVar
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -55,6 +56,7 @@ __all__ = [
     "Corner",
     "LineMap",
     "Wall",
+    "per_map",
 ]
 
 DEFAULT_REFLECTIVITY: float | None = None
@@ -65,6 +67,27 @@ _PARALLEL_EPS = 1e-12  # |d × e| below this: ray parallel to the wall
 _T_EPS = 1e-9  # intersections this close to a sight line's end belong to the target
 #: Maps with at least this many walls answer their local queries from a grid of the walls.
 INDEX_MIN_WALLS = 256
+
+_T = TypeVar("_T")
+
+
+def per_map(build: Callable[[LineMap], _T]) -> Callable[[LineMap], _T]:
+    """``build(world_map)`` computed once per map object, for as long as the map lives.
+
+    A map is immutable and compared by identity, so what is derived from it alone (arrays
+    laid out for a kernel, lookup tables) can be kept beside it; the cache holds the maps
+    weakly, so it never outlives them.
+    """
+    cache: weakref.WeakKeyDictionary[LineMap, _T] = weakref.WeakKeyDictionary()
+
+    @functools.wraps(build)
+    def cached(world_map: LineMap) -> _T:
+        hit = cache.get(world_map)
+        if hit is None:
+            hit = cache[world_map] = build(world_map)
+        return hit
+
+    return cached
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
