@@ -11,7 +11,7 @@ and change the graph. iSAM2's online estimates are the initial values; its smoot
 solution is not used.
 
 :meth:`BatchEstimator.finish` runs Gauss–Newton on a Python-held ``Values``: linearize
-``A δ = b`` at ``θ``, solve by sparse elimination (one COLAMD ordering computed once), set
+``A δ = b`` at ``θ``, solve by sparse elimination (one ordering computed once), set
 ``θ ← θ ⊕ δ``, until ``max |δ| < tolerance`` or the error stops decreasing. If a step
 raises the error, it is halved (backtracking), so the loop never climbs. Without a robust
 kernel the error is read from each linearization (``½‖b‖²``), so no extra pass over the
@@ -25,6 +25,13 @@ are then judged by the graph's nonlinear error, the kernels' loss ``Σ ρ(nᵢ)`
 :mod:`factors.line_factors`), which each reweighted step decreases (for Huber and Cauchy
 ``ρ(√s)`` is concave in ``s``, so the weighted quadratic majorizes the loss).
 Then ``gtsam.Marginals`` at the optimum gives each pose's covariance in the body tangent.
+
+The ordering is COLAMD's on the known map's chain. With variables shared by many poses
+(the walls' lines of the refining smoother, the odometry's calibration ``c``) it is the
+poses in order, then the shared variables, and the marginals come from one elimination of
+the last linearization (at the optimum) in that ordering
+(:mod:`graphloc.estimators.shared_last`): COLAMD's ordering of such a graph, and
+``gtsam.Marginals``' own linearization and ordering, would cost more than the solve.
 
 Why not ``LevenbergMarquardtOptimizer``: GTSAM hands a Python factor a fresh copy of the
 whole ``Values`` on every callback unless Python holds it; the optimizer's internal values
@@ -47,6 +54,7 @@ from graphloc.estimators.deep_stack import with_deep_stack
 from graphloc.estimators.graph import CALIBRATION_KEY, StepGraphBuilder, X
 from graphloc.estimators.isam2 import Isam2Estimator
 from graphloc.estimators.prediction import pose_to_array
+from graphloc.estimators.shared_last import GraphMarginals, poses_first_ordering, shared_keys
 from graphloc.measurements import StepData
 
 __all__ = ["BatchEstimator", "cramer_rao_bound", "gauss_newton"]
@@ -66,6 +74,7 @@ def gauss_newton(
     tolerance: float = TOLERANCE,
     floor: float = FLOOR,
     robust: bool = False,
+    ordering: gtsam.Ordering | None = None,
 ) -> tuple[gtsam.Values, int]:
     """Gauss–Newton with backtracking on a Python-held ``Values``.
 
@@ -85,6 +94,8 @@ def gauss_newton(
     robust
         The graph has robust kernels: judge the steps by ``graph.error`` (the kernels'
         loss) instead of the linearization's reweighted ``½‖b‖²`` (see the module notes).
+    ordering
+        The elimination ordering; default COLAMD's, computed once.
 
     Returns
     -------
@@ -93,7 +104,24 @@ def gauss_newton(
     iterations : int
         Iterations taken.
     """
-    ordering = gtsam.Ordering.ColamdNonlinearFactorGraph(graph)
+    values, iterations, _ = _gauss_newton(
+        graph, values, max_iterations, tolerance, floor, robust, ordering
+    )
+    return values, iterations
+
+
+def _gauss_newton(
+    graph: gtsam.NonlinearFactorGraph,
+    values: gtsam.Values,
+    max_iterations: int,
+    tolerance: float,
+    floor: float,
+    robust: bool,
+    ordering: gtsam.Ordering | None,
+) -> tuple[gtsam.Values, int, gtsam.GaussianFactorGraph]:
+    """:func:`gauss_newton`, and the graph linearized at the optimum it returns."""
+    if ordering is None:
+        ordering = gtsam.Ordering.ColamdNonlinearFactorGraph(graph)
     lin = graph.linearize(values)
     delta = lin.optimize(ordering)
     zero = delta.scale(0.0)
@@ -118,9 +146,9 @@ def gauss_newton(
         values, lin, err = trial, trial_lin, trial_err
         moved = step * scale
         if moved < tolerance or (moved < floor and decrease <= 1e-12 * max(err, 1.0)):
-            return values, it
+            return values, it, lin
         delta = lin.optimize(ordering)
-    return values, max_iterations
+    return values, max_iterations, lin
 
 
 class BatchEstimator(Isam2Estimator):
@@ -136,7 +164,10 @@ class BatchEstimator(Isam2Estimator):
     iterations
         Gauss–Newton iterations of the last :meth:`finish`.
     marginals
-        ``gtsam.Marginals`` at the optimum of the last :meth:`finish` (``None`` before).
+        The marginals at the optimum of the last :meth:`finish` (``None`` before):
+        ``gtsam.Marginals``, or with shared variables (lines, ``c``) a
+        :class:`~graphloc.estimators.shared_last.GraphMarginals`; both answer
+        ``marginalCovariance(key)``.
     """
 
     name = "batch"
@@ -146,7 +177,7 @@ class BatchEstimator(Isam2Estimator):
     def __init__(self, world_map, config: EstimatorsConfig, sonar: SonarConfig | None = None):
         super().__init__(world_map, config, sonar)
         self.iterations = 0
-        self.marginals: gtsam.Marginals | None = None
+        self.marginals: gtsam.Marginals | GraphMarginals | None = None
 
     def _reset(self) -> None:
         super()._reset()
@@ -172,19 +203,29 @@ class BatchEstimator(Isam2Estimator):
 
     def _smooth(self) -> Trajectory:
         robust = self.config.robust_kernel != "none"
-        self.values, self.iterations = gauss_newton(
-            self.graph, self.values, floor=self.floor, robust=robust
+        pose_keys = [X(i) for i in range(self._n)]
+        shared = shared_keys(self.values, set(pose_keys))
+        # Lines or c link every pose: poses first, them last (graphloc.estimators.shared_last);
+        # the known map's chain keeps COLAMD's ordering and GTSAM's marginals.
+        ordering = poses_first_ordering(pose_keys, shared) if shared else None
+        self.values, self.iterations, linear = _gauss_newton(
+            self.graph, self.values, MAX_ITERATIONS, TOLERANCE, self.floor, robust, ordering
         )
         calibration = None
         try:
-            marginals = self.marginals = gtsam.Marginals(self.graph, self.values)
-            covs = np.array([marginals.marginalCovariance(X(i)) for i in range(self._n)])
+            if ordering is None:
+                marginals = gtsam.Marginals(self.graph, self.values)
+            else:
+                # The last linearization is at the optimum: the marginals' own.
+                marginals = GraphMarginals.from_linear(linear, ordering)
+            self.marginals = marginals
+            covs = np.array([marginals.marginalCovariance(key) for key in pose_keys])
             if self.values.exists(CALIBRATION_KEY):
                 calibration = (
                     self.values.atVector(CALIBRATION_KEY),
                     marginals.marginalCovariance(CALIBRATION_KEY),
                 )
-        except RuntimeError as exc:
+        except (RuntimeError, np.linalg.LinAlgError) as exc:
             raise GraphlocError(
                 f"batch marginals failed in the final solve: {exc}", field="estimators.batch"
             ) from None
@@ -268,10 +309,17 @@ def cramer_rao_bound(
     graph, values = _bound_graph(
         probe, builder, steps, truth, cov0, bool(config.calibrate_odometry), c_true
     )
+    pose_keys = [X(i) for i in range(len(truth))]
+    shared = shared_keys(values, set(pose_keys))
     try:
-        marginals = gtsam.Marginals(graph, values)
-        return np.array([marginals.marginalCovariance(X(i)) for i in range(len(truth))])
-    except RuntimeError as exc:
+        if shared:  # as the solve: poses first, the shared variables last
+            ordering = poses_first_ordering(pose_keys, shared)
+            linear = graph.linearize(values)
+            marginals = with_deep_stack(lambda: GraphMarginals.from_linear(linear, ordering))
+        else:
+            marginals = gtsam.Marginals(graph, values)
+        return np.array([marginals.marginalCovariance(key) for key in pose_keys])
+    except (RuntimeError, np.linalg.LinAlgError) as exc:
         raise GraphlocError(
             f"Cramér–Rao bound: information matrix singular ({exc})", field="estimators"
         ) from None
