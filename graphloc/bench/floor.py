@@ -18,6 +18,7 @@ import gtsam
 import numpy as np
 
 from graphloc.bench.measure import loop_config, pose_key, step_stats
+from graphloc.estimators.deep_stack import with_deep_stack
 from graphloc.measurements import StepData
 from graphloc.sensing.synthetic import octagon_loop_poses, octagon_loop_steps, octagon_map
 
@@ -144,7 +145,15 @@ def solve_loop_graph(
     """Seconds GTSAM takes to solve a loop graph and read its marginals.
 
     The first pose's prior is added, then the timed part: C++ Gauss–Newton to convergence
-    and the marginal of every pose (and of ``extra_keys``).
+    and the marginal of every pose (and of ``extra_keys``). Without ``extra_keys`` (a
+    chain) GTSAM's defaults: COLAMD and ``gtsam.Marginals``. With them (variables every
+    pose is linked to) the ordering ours uses, the poses in order and ``extra_keys`` last
+    (:mod:`graphloc.estimators.shared_last`): COLAMD's ordering of that graph alone costs
+    more than its elimination. The marginals are then read from one multifrontal
+    elimination, in that ordering, of the graph linearized at the optimum
+    (``GaussianBayesTree.marginalCovariance``, as ``gtsam.Marginals`` does on its own tree),
+    in a thread with a deep stack (:mod:`graphloc.estimators.deep_stack`: the chain's tree
+    is one clique deep per pose).
     """
     graph.add(
         gtsam.PriorFactorPose2(
@@ -153,6 +162,8 @@ def solve_loop_graph(
             gtsam.noiseModel.Gaussian.Covariance(config.initial_covariance),
         )
     )
+    if extra_keys:
+        return with_deep_stack(lambda: _solve_shared_last(graph, values, n_steps, extra_keys))
     t0 = time.perf_counter()
     params = gtsam.GaussNewtonParams()
     params.setRelativeErrorTol(1e-12)
@@ -161,6 +172,30 @@ def solve_loop_graph(
     marginals = gtsam.Marginals(graph, result)
     for i in range(n_steps):
         marginals.marginalCovariance(pose_key(i))
-    for key in extra_keys:
-        marginals.marginalCovariance(key)
     return time.perf_counter() - t0
+
+
+def _solve_shared_last(
+    graph: gtsam.NonlinearFactorGraph,
+    values: gtsam.Values,
+    n_steps: int,
+    extra_keys: tuple[int, ...],
+) -> float:
+    """:func:`solve_loop_graph`'s timed part with the poses first, ``extra_keys`` last."""
+    t0 = time.perf_counter()
+    ordering = gtsam.Ordering()
+    for key in (*(pose_key(i) for i in range(n_steps)), *extra_keys):
+        ordering.push_back(key)
+    params = gtsam.GaussNewtonParams()
+    params.setRelativeErrorTol(1e-12)
+    params.setAbsoluteErrorTol(1e-12)
+    params.setOrdering(ordering)
+    result = gtsam.GaussNewtonOptimizer(graph, values, params).optimize()
+    tree = graph.linearize(result).eliminateMultifrontal(ordering)
+    for i in range(n_steps):
+        tree.marginalCovariance(pose_key(i))
+    for key in extra_keys:
+        tree.marginalCovariance(key)
+    seconds = time.perf_counter() - t0
+    del tree  # freed here, in the deep stack, untimed
+    return seconds
