@@ -50,7 +50,11 @@ def test_the_shared_variables_are_the_lines_and_come_last(refining_graph):
     _, _, pose_keys, shared = refining_graph
     assert [gtsam.Symbol(k).chr() for k in shared] == [ord("l")] * 8
     ordering = poses_first_ordering(pose_keys, shared)
-    assert [ordering.at(i) for i in range(ordering.size())] == [*pose_keys, *shared]
+    order = [ordering.at(i) for i in range(ordering.size())]
+    assert sorted(order[:N_STEPS]) == sorted(pose_keys) and order[N_STEPS:] == shared
+    # Cyclic reduction: every other pose first (X(0), X(2), …), then every other left.
+    assert order[: N_STEPS // 2] == pose_keys[::2]
+    assert order[N_STEPS // 2 : N_STEPS // 2 + N_STEPS // 4] == pose_keys[1::4]
 
 
 def test_a_gauss_newton_step_in_the_poses_first_ordering_is_colamds(refining_graph):

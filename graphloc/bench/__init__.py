@@ -222,8 +222,9 @@ def benchmark_plan(quick: bool = False) -> BenchPlan:
         "corridor_isam2_calibrating: the corridor (size: laps) with calibrate_odometry on; c "
         "links every odometry factor, so each segment starts from the joint marginal of the "
         "last pose and c; corridor_isam2_laps: the same laps without it",
-        "batch_refine and its floor eliminate the poses in order and the 8 walls last (the "
-        "walls link every pose); the floor is GTSAM's Gauss-Newton in that ordering, then "
+        "batch_refine and its floor eliminate the poses first (cyclic reduction) and the 8 "
+        "walls last (they link every pose); the floor is GTSAM's Gauss-Newton in that order, "
+        "then "
         "every marginal from one multifrontal elimination of the graph at the optimum",
     )
     return BenchPlan(tuple(entries), notes)

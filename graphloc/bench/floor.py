@@ -19,6 +19,7 @@ import numpy as np
 
 from graphloc.bench.measure import loop_config, pose_key, step_stats
 from graphloc.estimators.deep_stack import with_deep_stack
+from graphloc.estimators.shared_last import poses_first_ordering
 from graphloc.measurements import StepData
 from graphloc.sensing.synthetic import octagon_loop_poses, octagon_loop_steps, octagon_map
 
@@ -147,13 +148,13 @@ def solve_loop_graph(
     The first pose's prior is added, then the timed part: C++ Gauss–Newton to convergence
     and the marginal of every pose (and of ``extra_keys``). Without ``extra_keys`` (a
     chain) GTSAM's defaults: COLAMD and ``gtsam.Marginals``. With them (variables every
-    pose is linked to) the ordering ours uses, the poses in order and ``extra_keys`` last
-    (:mod:`graphloc.estimators.shared_last`): COLAMD's ordering of that graph alone costs
-    more than its elimination. The marginals are then read from one multifrontal
-    elimination, in that ordering, of the graph linearized at the optimum
-    (``GaussianBayesTree.marginalCovariance``, as ``gtsam.Marginals`` does on its own tree),
-    in a thread with a deep stack (:mod:`graphloc.estimators.deep_stack`: the chain's tree
-    is one clique deep per pose).
+    pose is linked to) the ordering ours uses, the poses first (cyclic reduction) and
+    ``extra_keys`` last (:mod:`graphloc.estimators.shared_last`): COLAMD's ordering of
+    that graph alone costs more than its elimination. The marginals are then read from
+    one multifrontal elimination, in that ordering, of the graph linearized at the
+    optimum (``GaussianBayesTree.marginalCovariance``, as ``gtsam.Marginals`` does on its
+    own tree), in a thread with a deep stack (:mod:`graphloc.estimators.deep_stack`), as
+    ours.
     """
     graph.add(
         gtsam.PriorFactorPose2(
@@ -183,9 +184,7 @@ def _solve_shared_last(
 ) -> float:
     """:func:`solve_loop_graph`'s timed part with the poses first, ``extra_keys`` last."""
     t0 = time.perf_counter()
-    ordering = gtsam.Ordering()
-    for key in (*(pose_key(i) for i in range(n_steps)), *extra_keys):
-        ordering.push_back(key)
+    ordering = poses_first_ordering([pose_key(i) for i in range(n_steps)], list(extra_keys))
     params = gtsam.GaussNewtonParams()
     params.setRelativeErrorTol(1e-12)
     params.setAbsoluteErrorTol(1e-12)

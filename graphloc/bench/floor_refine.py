@@ -14,8 +14,8 @@ second wall. The associations are ours (the office: those of one untimed run of
 ``isam2_refine``; the loop: every wall from every stop, as the workload is built).
 The timed region is what GTSAM does: ``update``, the newest pose's estimate and marginal
 (online; one tree: the office run is shorter than one segment), or Gauss–Newton to
-convergence and every pose's marginal (batch; the poses eliminated in order and the walls
-last, as ours).
+convergence and every pose's marginal (batch; the poses eliminated first and the walls last,
+as ours).
 """
 
 from __future__ import annotations
@@ -137,8 +137,8 @@ def row_floor_office_isam2_refine(repeats: int) -> dict[str, Any]:
 
 def row_floor_batch_refine(n_steps: int) -> dict[str, Any]:
     """The loop's refining graph (8 walls from every stop) solved by GTSAM's C++
-    Gauss–Newton, then every pose's and every wall's marginal (the poses eliminated in
-    order, the walls last: :func:`graphloc.bench.floor.solve_loop_graph`)."""
+    Gauss–Newton, then every pose's and every wall's marginal (the poses eliminated
+    first, the walls last: :func:`graphloc.bench.floor.solve_loop_graph`)."""
     from graphloc.estimators.refine import map_prior_sigmas, prior_covariances
 
     config, _ = loop_config()

@@ -28,15 +28,10 @@ Then ``gtsam.Marginals`` at the optimum gives each pose's covariance in the body
 
 The ordering is COLAMD's on the known map's chain. With variables shared by many poses
 (the walls' lines of the refining smoother, the odometry's calibration ``c``) it is the
-poses in order, then the shared variables, and the marginals come from one elimination of
-the last linearization (at the optimum) in that ordering
+poses first (in cyclic-reduction order), then the shared variables, and the marginals
+come from one elimination of the last linearization (at the optimum) in that ordering
 (:mod:`graphloc.estimators.shared_last`): COLAMD's ordering of such a graph, and
 ``gtsam.Marginals``' own linearization and ordering, would cost more than the solve.
-
-Why not ``LevenbergMarquardtOptimizer``: GTSAM hands a Python factor a fresh copy of the
-whole ``Values`` on every callback unless Python holds it; the optimizer's internal values
-cannot be held, so its cost grows with the graph per callback. ``graph.linearize(values)``
-on values held here avoids that.
 """
 
 from __future__ import annotations

@@ -2,25 +2,33 @@ r"""Poses first, shared variables last: the elimination of a graph with lines or
 
 A graph whose poses form a chain (odometry links ``X(n−1)`` and ``X(n)`` only) and whose
 other variables — the walls' lines ``L(j)``, the odometry's calibration ``c`` — are each
-linked to many poses is eliminated in the order ``X(0), X(1), …, X(N−1)``, then the shared
-variables. Eliminating ``X(i)`` leaves a factor on ``X(i+1)`` and the shared variables seen
-so far, so every conditional has at most ``3 + Σ dim`` parents and the elimination is
-linear in ``N``; COLAMD reaches about the same fill, but computing its ordering costs as
-much as several eliminations here (the shared variables are dense columns), and eliminating
-a shared variable early would join every pose it touches into one clique.
+linked to many poses is eliminated poses first, the shared variables last: eliminating a
+shared variable early would join every pose it touches into one clique. COLAMD finds
+about the same, but computing its ordering of such a graph (the shared variables are dense
+columns) costs as much as several eliminations.
 
-The marginals come from that one elimination, a Bayes net
+The poses go in cyclic-reduction order: pose ``i`` at level ``t(i)``, the number of
+trailing zero bits of ``i + 1``, by level and then by index. Level 0 (every other pose)
+goes first, each leaving a factor on its two neighbours and the shared variables; the poses
+left form a chain again, and so on. Each conditional has at most two poses and the shared
+variables as parents, the elimination tree is ``log₂ N`` levels deep, and the shared
+variables' information is summed along that tree. In chain order instead (``X(0), X(1),
+…``) it is summed over ``N`` poses one after the other: on the 10,000-step loop the
+rounding left its Gauss–Newton steps a few ``1e-6`` off, and the smoother took 7 iterations
+where COLAMD's ordering took 4.
+
+The marginals come from one elimination, a Bayes net
 ``p(x_i | π_i) = N(R_i⁻¹(d_i − S_i π_i), R_i⁻¹R_i⁻ᵀ)``, walked from its last variable to its
-first: with ``Σ_F`` the joint covariance of the variables ``F`` already visited that a later
-step still needs, and ``G_i = R_i⁻¹ S_i``,
+first. The parents ``π_i`` are among the variables of the conditional of the first of them
+eliminated (its parent in the elimination tree), whose joint covariance is known by then;
+with ``G_i = R_i⁻¹ S_i``,
 
-    Cov(x_i, F) = −G_i Σ_{π_i F},      Cov(x_i) = R_i⁻¹R_i⁻ᵀ + G_i Σ_{π_i π_i} G_iᵀ,
+    Cov(x_i, π_i) = −G_i Σ_{π_i},      Cov(x_i) = R_i⁻¹R_i⁻ᵀ + G_i Σ_{π_i} G_iᵀ,
 
-then ``x_i`` joins ``F`` and each variable no earlier conditional has as a parent leaves it.
-On the chain ``F`` holds one pose and the shared variables, so each step is a few small
-products. This is the marginal ``gtsam.Marginals`` reads from its Bayes tree, from the same
-information matrix in another ordering: the two agree to the rounding that matrix's
-condition number allows.
+which is the joint covariance of ``x_i`` and ``π_i`` that its own children need. This is
+the marginal ``gtsam.Marginals`` reads from its Bayes tree, from the same information
+matrix in another ordering: the two agree to the rounding that matrix's condition number
+allows.
 """
 
 from __future__ import annotations
@@ -53,7 +61,8 @@ def shared_keys(values: gtsam.Values, pose_keys: set[int]) -> list[int]:
 
 
 def poses_first_ordering(pose_keys: list[int], shared: list[int]) -> gtsam.Ordering:
-    """The elimination ordering of the module notes: the poses in order, then ``shared``.
+    """The elimination ordering of the module notes: the poses in cyclic-reduction order,
+    then ``shared``.
 
     Parameters
     ----------
@@ -68,9 +77,16 @@ def poses_first_ordering(pose_keys: list[int], shared: list[int]) -> gtsam.Order
         Every key once.
     """
     ordering = gtsam.Ordering()
-    for key in (*pose_keys, *shared):
+    for i in sorted(range(len(pose_keys)), key=lambda i: (_level(i + 1), i)):
+        ordering.push_back(pose_keys[i])
+    for key in shared:
         ordering.push_back(key)
     return ordering
+
+
+def _level(m: int) -> int:
+    """Number of trailing zero bits of ``m > 0``."""
+    return (m & -m).bit_length() - 1
 
 
 @dataclass(frozen=True)
@@ -119,56 +135,52 @@ def _walk_back(conditionals: list[gtsam.GaussianConditional]) -> dict[int, np.nd
     """Each variable's marginal covariance, from the last conditional to the first (one
     frontal variable each: a sequential elimination's Bayes net)."""
     keys = [[int(k) for k in cond.keys()] for cond in conditionals]
-    # The first conditional that has a variable as a parent: the walk needs it until there.
-    needed_until: dict[int, int] = {}
-    for i, ks in enumerate(keys):
-        for key in ks[1:]:
-            needed_until.setdefault(key, i)
+    row = {ks[0]: i for i, ks in enumerate(keys)}
     R_inv = _inverses([cond.R() for cond in conditionals])
-    # Σ_F lives in slots: a variable's rows and columns stay put while F needs it, and a
-    # leaving variable's slot goes to the next variable of its size (on the chain: pose
-    # i+1's to pose i), so Σ_F is updated in place and the index arrays repeat.
-    slot: dict[int, int] = {}  # key → first row of its block in Σ_F
-    free: dict[int, list[int]] = {}  # dim → free slots
-    sigma = np.zeros((0, 0))
+    dim = {ks[0]: len(R_inv[i]) for i, ks in enumerate(keys)}
+    # Each conditional's parent in the elimination tree (its first-eliminated parent
+    # variable): its parents are among that conditional's variables.
+    up = [min((row[k] for k in ks[1:]), default=-1) for ks in keys]
+    waiting = [0] * len(keys)  # children whose walk still needs this conditional's joint
+    for j in up:
+        if j >= 0:
+            waiting[j] += 1
+    joint: dict[int, tuple[dict[int, int], np.ndarray]] = {}  # C_j's offsets and Σ
     index_of: dict[tuple[int, ...], np.ndarray] = {}
     out: dict[int, np.ndarray] = {}
-    for i in range(len(conditionals) - 1, -1, -1):
+    for i in range(len(keys) - 1, -1, -1):
         frontal, parents = keys[i][0], keys[i][1:]
         Ri = R_inv[i]
         d = len(Ri)
         own = Ri @ Ri.T
-        cross = None
+        offsets = {frontal: 0}
         if parents:
-            starts = tuple(slot[k] for k in parents)
-            idx = index_of.get(starts)
+            j = up[i]
+            at, sigma_j = joint[j]
+            blocks = tuple((at[k], dim[k]) for k in parents)
+            idx = index_of.get(blocks)
             if idx is None:
-                dims = [len(out[k]) for k in parents]
-                blocks = zip(starts, dims, strict=True)
-                idx = np.concatenate([np.arange(a, a + n) for a, n in blocks])
-                index_of[starts] = idx
+                idx = index_of[blocks] = np.concatenate([np.arange(a, a + n) for a, n in blocks])
+            P = sigma_j[idx][:, idx]  # joint covariance of the parents
             G = Ri @ conditionals[i].S()
-            cross = -G @ sigma[idx, :]  # Cov(x_i, F)
-            own -= cross[:, idx] @ G.T
-        own = 0.5 * (own + own.T)
-        out[frontal] = own
-        for k in parents:
-            if needed_until[k] == i:  # no earlier conditional needs it
-                free.setdefault(len(out[k]), []).append(slot.pop(k))
-        if needed_until.get(frontal, i) >= i:
-            continue  # not a parent of any earlier conditional
-        if free.get(d):
-            s = free[d].pop()
+            cross = -G @ P  # Cov(x_i, parents)
+            own -= cross @ G.T
+            own = 0.5 * (own + own.T)
+            sigma = np.empty((d + len(P), d + len(P)))
+            sigma[:d, :d], sigma[:d, d:], sigma[d:, :d], sigma[d:, d:] = own, cross, cross.T, P
+            offset = d
+            for k in parents:
+                offsets[k] = offset
+                offset += dim[k]
+            waiting[j] -= 1
+            if not waiting[j]:
+                del joint[j]
         else:
-            s = len(sigma)
-            sigma = np.pad(sigma, ((0, d), (0, d)))
-            if cross is not None:
-                cross = np.pad(cross, ((0, 0), (0, d)))
-        if cross is not None:
-            sigma[s : s + d, :] = cross
-            sigma[:, s : s + d] = cross.T
-        sigma[s : s + d, s : s + d] = own
-        slot[frontal] = s
+            own = 0.5 * (own + own.T)
+            sigma = own
+        out[frontal] = own
+        if waiting[i]:
+            joint[i] = (offsets, sigma)
     return out
 
 
