@@ -304,20 +304,29 @@ def cramer_rao_bound(
     graph, values = _bound_graph(
         probe, builder, steps, truth, cov0, bool(config.calibrate_odometry), c_true
     )
-    pose_keys = [X(i) for i in range(len(truth))]
-    shared = shared_keys(values, set(pose_keys))
     try:
-        if shared:  # as the solve: poses first, the shared variables last
-            ordering = poses_first_ordering(pose_keys, shared)
-            linear = graph.linearize(values)
-            marginals = with_deep_stack(lambda: GraphMarginals.from_linear(linear, ordering))
-        else:
-            marginals = gtsam.Marginals(graph, values)
-        return np.array([marginals.marginalCovariance(key) for key in pose_keys])
+        return _pose_covariances(graph, values, len(truth))
     except (RuntimeError, np.linalg.LinAlgError) as exc:
         raise GraphlocError(
             f"Cramér–Rao bound: information matrix singular ({exc})", field="estimators"
         ) from None
+
+
+def _pose_covariances(
+    graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, n: int
+) -> np.ndarray:
+    """``(n, 3, 3)`` the marginal covariances of ``X(0)`` … ``X(n−1)`` at ``values``, as the
+    solve reads them: with shared variables, poses first and them last; else
+    ``gtsam.Marginals``."""
+    pose_keys = [X(i) for i in range(n)]
+    shared = shared_keys(values, set(pose_keys))
+    if shared:
+        ordering = poses_first_ordering(pose_keys, shared)
+        linear = graph.linearize(values)
+        marginals = with_deep_stack(lambda: GraphMarginals.from_linear(linear, ordering))
+    else:
+        marginals = gtsam.Marginals(graph, values)
+    return np.array([marginals.marginalCovariance(key) for key in pose_keys])
 
 
 def _bound_graph(
