@@ -103,7 +103,9 @@ class GraphMarginals:
     covariances: Mapping[int, np.ndarray]
 
     @classmethod
-    def from_linear(cls, linear: gtsam.GaussianFactorGraph, ordering: gtsam.Ordering):
+    def from_linear(
+        cls, linear: gtsam.GaussianFactorGraph, ordering: gtsam.Ordering
+    ) -> GraphMarginals:
         """Eliminate ``linear`` in ``ordering`` and walk its Bayes net back.
 
         Parameters
