@@ -199,3 +199,22 @@ def test_the_refining_rows_are_judged_against_their_floors():
     assert lines["batch_refine"].kind == "batch" and lines["batch_refine"].floor == 0.5
     assert lines["office_isam2_refine"].floor == 0.2
     assert [t.ok for t in targets.check_targets(_slower(raw, 3.0))] == [t.ok for t in checks]
+
+
+@pytest.mark.parametrize(
+    ("argv", "expected"),
+    [
+        (["nosuch", "10"], "argument ROW: invalid choice: 'nosuch'"),
+        (["sonar", "0"], "size and repeats must be at least 1"),
+        (["sonar"], "the following arguments are required: size"),
+    ],
+)
+def test_one_row_command_refuses_bad_arguments_with_one_line(argv, expected, capsys):
+    from graphloc.bench.__main__ import _child_main
+
+    with pytest.raises(SystemExit) as exit_info:
+        _child_main(argv)
+    assert exit_info.value.code == 2
+    last_line = capsys.readouterr().err.strip().splitlines()[-1]
+    assert last_line.startswith("python -m graphloc.bench: error: ")
+    assert expected in last_line
