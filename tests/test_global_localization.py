@@ -284,3 +284,51 @@ def test_office_kidnap_is_not_locked_onto_the_rings_twin() -> None:
     assert again is not None
     assert not g.false_lock
     assert not wrong_steps(loc.online_poses[again:], sim.poses_true[again:]).any()
+
+
+def test_a_hypothesis_the_sweep_does_not_fit_is_weighed_where_it_predicts(tmp_path: Path) -> None:
+    # A hypothesis 0.4 m off the true place: its features fall outside its gates. It keeps
+    # its place and loses the step's floor against the true one; refitted from a widened
+    # covariance it would jump onto the true place and score as if it had been there.
+    from graphloc.estimators.multi_hypothesis import (
+        _STEP_LOG_FLOOR,
+        HypothesisTracker,
+        _Hypothesis,
+    )
+
+    (tmp_path / "box.toml").write_text(ROOM)
+    (tmp_path / "run.toml").write_text(BOX_RUN)
+    sim = simulate(load_scenario(tmp_path / "run.toml"))
+    sc = sim.scenario
+    tracker = HypothesisTracker(sc.world_map, sc.estimators, sc.sonar, sc.start)
+    for data in sim.steps[:3]:
+        tracker.step(data)
+    truth = sim.poses_true[2]
+    at = min(tracker.hyps, key=lambda h: np.hypot(*(h.pose[:2] - truth[:2])))
+    off_pose = at.pose + np.array([0.4, 0.0, 0.0])
+    tracker.hyps = [
+        _Hypothesis(None, 0.0, at.pose.copy(), at.cov.copy()),
+        _Hypothesis(None, 0.0, off_pose, at.cov.copy()),
+    ]
+    tracker.buried = []
+    tracker.step(sim.steps[3])
+    merge_m = tracker.settings.merge_xy_m
+    truth = sim.poses_true[3]
+    near = [h for h in tracker.hyps if np.hypot(*(h.pose[:2] - truth[:2])) < merge_m]
+    off = [h for h in tracker.hyps if h.age == 1 and h not in near]
+    assert len(near) == 1 and len(off) == 1
+    assert np.hypot(*(off[0].pose[:2] - truth[:2])) > merge_m
+    assert near[0].log_w - off[0].log_w == pytest.approx(_STEP_LOG_FLOOR)
+
+
+@pytest.mark.parametrize("seed", [2079, 2102])
+def test_corridor_unknown_start_is_not_locked_onto_a_look_alike(seed: int) -> None:
+    # 2079: the corridor turned end for end (its recesses 0.5 m off) fitted the first sweeps
+    # only by being refitted from a widened covariance. 2102: the right place was declared,
+    # but the filter started from the mixture's covariance, the spread of a rival 65 m away.
+    sim = simulate("corridor_unknown_start", seed)
+    loc = localize_many(sim, ["ekf"])["ekf"]
+    g = GlobalSummary.of(loc.global_start, loc.online_poses, sim.poses_true)
+    assert g.localized_step is not None
+    assert g.error_at_localized_m < 0.5
+    assert not g.false_lock

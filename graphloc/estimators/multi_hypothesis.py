@@ -5,7 +5,9 @@ equations) started at a pose from :func:`~graphloc.association.hypotheses.sweep_
 the filters are stepped together, one stacked prediction and update for all of them
 (:class:`~graphloc.estimators.filter_bank.FilterBank`; one ``EkfEstimator`` each for the
 settings the bank does not cover). At every step each filter predicts, associates and
-updates, and its log-weight grows by the step's log-likelihood
+updates (never refitted from a widened covariance, the recovery of a declared estimator: a
+step its prediction cannot explain is evidence against it), and its log-weight grows by the
+step's log-likelihood
 
 .. math::
 
@@ -44,8 +46,9 @@ each other the heaviest is kept (one place found twice counts once), those more 
 prune ratio below the best are dropped, and at most :data:`MAX_HYPOTHESES` are kept.
 
 A hypothesis holding at least ``declare_weight`` of the weight, tracked for at least
-:data:`MIN_STEPS` steps, is declared the pose: the chosen estimator starts from it and runs as
-it does with a known start. When that estimator declares a kidnapping, tracking starts
+:data:`MIN_STEPS` steps, is declared the pose: the chosen estimator starts from it, with its
+own filter's covariance (the mixture's spread is the rivals' places, not an uncertainty
+about this one), and runs as it does with a known start. When that estimator declares a kidnapping, tracking starts
 again from the sweeps (relocalization), each new hypothesis weighed also by a Gaussian
 prior of scale ``_CARRY_M`` about the dead-reckoned pose: the last pose before the kidnap
 test's run of suspicious steps, moved by the odometry since (a carried robot is more likely
@@ -112,6 +115,9 @@ class TrackerStep:
         ``(k,)`` their normalized weights.
     pose, covariance
         The heaviest hypothesis and the mixture's covariance about it (Pose2 body tangent).
+    own_covariance
+        The heaviest hypothesis's own filter covariance (Pose2 body tangent): what a
+        declared estimator starts from (the mixture's spread is the rivals', not its own).
     declared
         Whether the heaviest hypothesis is declared the pose at this step.
     """
@@ -121,6 +127,7 @@ class TrackerStep:
     weights: np.ndarray
     pose: np.ndarray
     covariance: np.ndarray
+    own_covariance: np.ndarray
     declared: bool = False
 
 
@@ -190,6 +197,10 @@ class HypothesisTracker:
         start: StartConfig,
         settings: HypothesisSettings | None = None,
     ):
+        # A step a hypothesis's prediction cannot explain weighs against it: it is not fitted
+        # again from a widened covariance (the declared estimator's recovery), whose d² would
+        # count as evidence a fit reached only by letting the pose jump.
+        config = dataclasses.replace(config, recovery_sigma_xy_m=0.0, recovery_sigma_theta_deg=0.0)
         self.world_map, self.config, self.sonar, self.start = world_map, config, sonar, start
         self.settings = settings or HypothesisSettings(max_hypotheses=MAX_HYPOTHESES)
         self.gate = gate_threshold(config.gate_probability)
@@ -367,20 +378,10 @@ class HypothesisTracker:
         return not self._near(pose, self.hyps) and not self._near(pose, self.buried)
 
     def _merge_and_prune(self) -> None:
-        s = self.settings
         self.hyps.sort(key=lambda h: -h.log_w)
         kept: list[_Hypothesis] = []
         for h in self.hyps:
-            twin = next(
-                (
-                    k
-                    for k in kept
-                    if math.hypot(k.pose[0] - h.pose[0], k.pose[1] - h.pose[1]) < s.merge_xy_m
-                    and abs(wrap_angle(k.pose[2] - h.pose[2])) < s.merge_theta_rad
-                ),
-                None,
-            )
-            if twin is not None:
+            if self._near(h.pose, kept):  # the same place found twice counts once
                 continue
             if not kept or h.log_w > kept[0].log_w - _PRUNE_LOG_RATIO:
                 kept.append(h)
@@ -411,7 +412,7 @@ class HypothesisTracker:
         covs = np.array([h.cov for h in self.hyps])
         cov = _mixture_covariance(poses, w, covs)
         declared = bool(w[0] >= self.start.declare_weight and self.hyps[0].age >= MIN_STEPS)
-        return TrackerStep(data.index, poses, w, poses[0].copy(), cov, declared)
+        return TrackerStep(data.index, poses, w, poses[0].copy(), cov, covs[0].copy(), declared)
 
 
 def _wide(cov: np.ndarray) -> bool:
@@ -533,7 +534,7 @@ class GlobalLocalizer:
             self.lost_scores.append(float(1.0 - ts.weights[0]))
             return StepEstimate(data.index, ts.pose, ts.covariance)
         est = self.factory(self.name)
-        est.initialize(ts.pose, ts.covariance)
+        est.initialize(ts.pose, ts.own_covariance)
         self.active = est
         self._segments.append(_Segment(est, len(self._indices)))
         if self.localized_step is None:
