@@ -48,11 +48,11 @@ prune ratio below the best are dropped, and at most :data:`MAX_HYPOTHESES` are k
 A hypothesis holding at least ``declare_weight`` of the weight, tracked for at least
 :data:`MIN_STEPS` steps, is declared the pose: the chosen estimator starts from it, with its
 own filter's covariance (the mixture's spread is the rivals' places, not an uncertainty
-about this one), and runs as it does with a known start. When that estimator declares a kidnapping, tracking starts
-again from the sweeps (relocalization), each new hypothesis weighed also by a Gaussian
-prior of scale ``_CARRY_M`` about the dead-reckoned pose: the last pose before the kidnap
-test's run of suspicious steps, moved by the odometry since (a carried robot is more likely
-near where it would have been than across the map).
+about this one), and runs as it does with a known start. When that estimator declares a
+kidnapping, tracking starts again from the sweeps (relocalization), each new hypothesis
+weighed also by a Gaussian prior of scale ``_CARRY_M`` about the dead-reckoned pose: the
+last pose before the kidnap test's run of suspicious steps, moved by the odometry since (a
+carried robot is more likely near where it would have been than across the map).
 
 The lost score of a step is the probability that the estimate is wrong: ``1 − w_best``
 while hypotheses are tracked; once declared, the probability that the step's nearest
