@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -332,3 +333,42 @@ def test_corridor_unknown_start_is_not_locked_onto_a_look_alike(seed: int) -> No
     assert g.localized_step is not None
     assert g.error_at_localized_m < 0.5
     assert not g.false_lock
+
+
+def test_the_declaring_sweep_is_fused_once() -> None:
+    # The declared EKF starts from the leader's prediction to the declaring step and fuses
+    # that step's sweep itself: its estimate is the leader filter's own update (the bank's
+    # equations), not a second update on the same features from the leader's posterior.
+    from graphloc.estimators import create
+    from graphloc.estimators.multi_hypothesis import GlobalLocalizer
+
+    sim = simulate("office_unknown_start", 42)
+    sc = sim.scenario
+
+    def factory(name: str):
+        return create(name, sc.world_map, sc.estimators, sc.sonar)
+
+    glob = GlobalLocalizer("ekf", sc.world_map, sc.estimators, sc.sonar, sc.start, factory)
+    leaders = []
+    track = glob.tracker.step
+
+    def step_and_keep_the_leader(data):
+        ts = track(data)
+        leaders.append((ts, glob.tracker.hyps[0].pose.copy(), glob.tracker.hyps[0].cov.copy()))
+        return ts
+
+    glob.tracker.step = step_and_keep_the_leader
+    glob.initialize(sim.initial_pose, sim.initial_covariance)
+    for data in sim.steps:
+        est = glob.step(data)
+        if glob.active is not None:
+            break
+    ts, pose, cov = leaders[-1]
+    assert ts.declared and glob.active is not None
+    np.testing.assert_allclose(est.pose, pose, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(est.covariance, cov, rtol=1e-7, atol=1e-12)
+    # Fused a second time, the same sweep would shrink the covariance again.
+    twice = factory("ekf")
+    twice.initialize(pose, cov)
+    again = twice.step(dataclasses.replace(data, odometry=None))
+    assert np.linalg.det(again.covariance) < 0.9 * np.linalg.det(cov)

@@ -46,13 +46,12 @@ each other the heaviest is kept (one place found twice counts once), those more 
 prune ratio below the best are dropped, and at most :data:`MAX_HYPOTHESES` are kept.
 
 A hypothesis holding at least ``declare_weight`` of the weight, tracked for at least
-:data:`MIN_STEPS` steps, is declared the pose: the chosen estimator starts from it, with its
-own filter's covariance (the mixture's spread is the rivals' places, not an uncertainty
-about this one), and runs as it does with a known start. When that estimator declares a
-kidnapping, tracking starts again from the sweeps (relocalization), each new hypothesis
-weighed also by a Gaussian prior of scale ``_CARRY_M`` about the dead-reckoned pose: the
-last pose before the kidnap test's run of suspicious steps, moved by the odometry since (a
-carried robot is more likely near where it would have been than across the map).
+:data:`MIN_STEPS` steps, is declared the pose: the chosen estimator starts from its filter's
+prediction to that step (not the mixture, whose spread is the rivals' places) and fuses the
+step's sweep itself, so that sweep counts once. When it declares a kidnapping, tracking
+starts again from the sweeps, each new hypothesis weighed also by a Gaussian prior of scale
+``_CARRY_M`` about the last pose before the kidnap test's run of suspicious steps, moved by
+the odometry since (a carried robot is more likely near where it would have been).
 
 The lost score of a step is the probability that the estimate is wrong: ``1 − w_best``
 while hypotheses are tracked; once declared, the probability that the step's nearest
@@ -66,6 +65,7 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 
+import gtsam
 import numpy as np
 
 from factors.lines import wrap_angle
@@ -76,10 +76,12 @@ from graphloc.estimators.base import Estimator, StepEstimate, Trajectory
 from graphloc.estimators.ekf import EkfEstimator
 from graphloc.estimators.filter_bank import FilterBank, bank_supported
 from graphloc.estimators.localization import GlobalStart
+from graphloc.estimators.lost_score import lost_score
+from graphloc.estimators.prediction import pose_to_array, predict_pose
 from graphloc.measurements import StepData
 from graphloc.world.linemap import LineMap
 
-__all__ = ["GlobalLocalizer", "HypothesisTracker", "Kidnap", "TrackerStep", "lost_score"]
+__all__ = ["GlobalLocalizer", "HypothesisTracker", "Kidnap", "TrackerStep"]
 
 _TEMPER = 0.25
 _BIRTH_LOG_PENALTY = 4.0
@@ -115,11 +117,13 @@ class TrackerStep:
         ``(k,)`` their normalized weights.
     pose, covariance
         The heaviest hypothesis and the mixture's covariance about it (Pose2 body tangent).
-    own_covariance
-        The heaviest hypothesis's own filter covariance (Pose2 body tangent): what a
-        declared estimator starts from (the mixture's spread is the rivals', not its own).
     declared
         Whether the heaviest hypothesis is declared the pose at this step.
+    start
+        When declared: the heaviest hypothesis's own filter predicted to this step, before
+        its sweep (pose world frame, covariance Pose2 body tangent). A declared estimator
+        starts there and fuses the sweep itself, so the sweep counts once; the mixture's
+        spread is the rivals', not its own.
     """
 
     index: int
@@ -127,8 +131,8 @@ class TrackerStep:
     weights: np.ndarray
     pose: np.ndarray
     covariance: np.ndarray
-    own_covariance: np.ndarray
     declared: bool = False
+    start: tuple[np.ndarray, np.ndarray] | None = None
 
 
 @dataclass
@@ -149,12 +153,14 @@ def _compose(pose: np.ndarray, delta: np.ndarray) -> np.ndarray:
 
 
 class _Hypothesis:
-    """One tracked hypothesis: its filter's state (``ekf`` when it has its own estimator)."""
+    """One tracked hypothesis: its filter's state (``ekf`` when it has its own estimator),
+    and ``before``, its ``(pose, cov)`` at the last step."""
 
-    __slots__ = ("age", "cov", "ekf", "log_w", "pose")
+    __slots__ = ("age", "before", "cov", "ekf", "log_w", "pose")
 
     def __init__(self, ekf: EkfEstimator | None, log_w: float, pose: np.ndarray, cov: np.ndarray):
         self.ekf, self.log_w, self.pose, self.cov, self.age = ekf, log_w, pose, cov, 0
+        self.before: tuple[np.ndarray, np.ndarray] | None = None
 
 
 def _step_log_likelihood(nis: np.ndarray, n_gated: int, gate: float, clutter: float) -> float:
@@ -355,12 +361,14 @@ class HypothesisTracker:
             out = self.bank.step(data, poses, np.array([h.cov for h in self.hyps]))
             lls = np.empty(len(self.hyps))
             for i, (h, a) in enumerate(zip(self.hyps, out.associations, strict=True)):
+                h.before = (h.pose, h.cov)
                 h.pose, h.cov, h.age = out.poses[i], out.covariances[i], h.age + 1
                 lls[i] = _step_log_likelihood(a.nis, a.n_gated, gate, clutter)
             return lls
         lls = np.empty(len(self.hyps))
         for i, h in enumerate(self.hyps):
             est = h.ekf.step(data)
+            h.before = (h.pose, h.cov)
             h.pose, h.cov, h.age = est.pose, est.covariance, h.age + 1
             lls[i] = _step_log_likelihood(est.nis, est.n_gated, gate, clutter)
         return lls
@@ -411,8 +419,12 @@ class HypothesisTracker:
         poses = np.array([h.pose for h in self.hyps])
         covs = np.array([h.cov for h in self.hyps])
         cov = _mixture_covariance(poses, w, covs)
-        declared = bool(w[0] >= self.start.declare_weight and self.hyps[0].age >= MIN_STEPS)
-        return TrackerStep(data.index, poses, w, poses[0].copy(), cov, covs[0].copy(), declared)
+        lead = self.hyps[0]
+        if not (w[0] >= self.start.declare_weight and lead.age >= MIN_STEPS):
+            return TrackerStep(data.index, poses, w, poses[0].copy(), cov)
+        pose, P = predict_pose(gtsam.Pose2(*lead.before[0].tolist()), lead.before[1], data.odometry)
+        start = (pose_to_array(pose), P)
+        return TrackerStep(data.index, poses, w, poses[0].copy(), cov, True, start)
 
 
 def _wide(cov: np.ndarray) -> bool:
@@ -426,30 +438,6 @@ class Kidnap:
 
     declared_step: int
     relocalized_step: int | None = None
-
-
-def lost_score(weight_best: float, innovation_stat: float, threshold: float) -> float:
-    """The probability that a step's estimate is wrong.
-
-    Parameters
-    ----------
-    weight_best
-        The declared hypothesis's weight (1 once an estimator runs from it).
-    innovation_stat
-        The step's median nearest-candidate ``d²`` (``nan`` with too few features).
-    threshold
-        The kidnap test's threshold on that statistic.
-
-    Returns
-    -------
-    float
-        ``1 − weight_best`` raised to ``min(1, stat / (2 threshold))`` once the statistic
-        exceeds the threshold: a step the χ² test finds far off is likely wrong.
-    """
-    score = 1.0 - weight_best
-    if math.isfinite(innovation_stat) and innovation_stat > threshold:
-        score = max(score, min(1.0, innovation_stat / (2.0 * threshold)))
-    return float(min(1.0, max(0.0, score)))
 
 
 @dataclass
@@ -534,7 +522,7 @@ class GlobalLocalizer:
             self.lost_scores.append(float(1.0 - ts.weights[0]))
             return StepEstimate(data.index, ts.pose, ts.covariance)
         est = self.factory(self.name)
-        est.initialize(ts.pose, ts.own_covariance)
+        est.initialize(*ts.start)
         self.active = est
         self._segments.append(_Segment(est, len(self._indices)))
         if self.localized_step is None:
