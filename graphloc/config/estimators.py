@@ -8,6 +8,7 @@ from typing import Literal
 
 import numpy as np
 
+from factors.line_factors import ROBUST_KERNEL_THRESHOLDS
 from graphloc.config.odometry import OdometryConfig
 from graphloc.config.ranges import (
     MAX_STOPS,
@@ -16,7 +17,15 @@ from graphloc.config.ranges import (
 )
 from graphloc.errors import FieldError, shown, toml_type
 
-__all__ = ["EstimatorsConfig", "check_calibration_prior"]
+__all__ = ["DEFAULT_KERNEL_PARAM", "EstimatorsConfig", "check_calibration_prior"]
+
+#: ``robust_kernel_param`` when a setting leaves it out: each kernel's threshold of 95 %
+#: efficiency under Gaussian noise (Huber 1.345, Cauchy 2.3849). Without a kernel the value
+#: is unused; it reads as Huber's.
+DEFAULT_KERNEL_PARAM: dict[str, float] = {
+    **ROBUST_KERNEL_THRESHOLDS,
+    "none": ROBUST_KERNEL_THRESHOLDS["huber"],
+}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -38,8 +47,9 @@ class EstimatorsConfig:
     robust_kernel
         ``"none"``, ``"huber"`` or ``"cauchy"`` on the sonar factors.
     robust_kernel_param
-        The kernel's threshold in whitened units (standard deviations).
-        ``robust_kernel_param`` in ``[0.001, 1000]``.
+        The kernel's threshold in whitened units (standard deviations); left out
+        (``None``): the kernel's own, :data:`DEFAULT_KERNEL_PARAM` (the object then holds
+        that number). ``robust_kernel_param`` in ``[0.001, 1000]``.
     line_factor_form
         ``"auto"``: a step's wall measurements become built-in pose priors with the same
         linearization where that is exact (no kernel, diagonal covariances, known map),
@@ -101,7 +111,7 @@ class EstimatorsConfig:
     ambiguity_margin: float = 1.0
     visibility_margin_m: float = 0.3
     robust_kernel: Literal["none", "huber", "cauchy"] = "none"
-    robust_kernel_param: float = 1.345
+    robust_kernel_param: float | None = None
     line_factor_form: Literal["auto", "stacked"] = "auto"
     map_sigma_alpha_deg: float = 0.0
     map_sigma_rho_m: float = 0.0
@@ -143,6 +153,11 @@ class EstimatorsConfig:
             raise FieldError(
                 "robust_kernel",
                 f'must be one of "none", "huber", "cauchy", got {shown(self.robust_kernel)}',
+            )
+        if self.robust_kernel_param is None:
+            # Set once here: the frozen object and its config.json hold the value used.
+            object.__setattr__(
+                self, "robust_kernel_param", DEFAULT_KERNEL_PARAM[self.robust_kernel]
             )
         check_in("robust_kernel_param", self.robust_kernel_param, 1e-3, 1e3)
         if self.line_factor_form not in ("auto", "stacked"):
