@@ -14,14 +14,22 @@ leave, poses ``k₀ … k₀ + b − 1`` are read from that update, so pose ``k`
 ``lag − (k − k₀)`` later steps of smoothing, between ``lag − b + 1`` and ``lag``. Why: a
 marginal deep in the window costs a pass over the whole window's Bayes tree after each
 update, and the first of a block's marginals pays it for all of them (the cached
-shortcuts serve the rest). With an
-uncertain map each line variable carries the timestamp of its latest sighting; a line
-that leaves the window is marginalized with its information, and a later sighting
-starts a fresh variable from the map's prior (conservative: that sighting ignores the
-refinement the old variable had). The odometry's calibration ``c`` (``calibrate_odometry``)
-is constant over the run and linked to every odometry factor: its timestamp is renewed at
+shortcuts serve the rest). The odometry's calibration ``c`` (``calibrate_odometry``) is
+constant over the run and linked to every odometry factor: its timestamp is renewed at
 every step, so it never leaves the window, and the online state is the joint marginal of
 the newest pose and ``c``.
+
+With an uncertain map the line variables are constant too and are treated alike: from
+its first sighting a wall's ``L(j)`` has its timestamp renewed at every step, so the
+departing poses are marginalized onto the lines they saw and a wall seen again later (a
+second lap) is the same variable, with all it learned. The window then holds the newest
+poses and every wall seen so far (memory bounded by the map, not by the run). Why not
+marginalize a wall once unseen for a lag: its next sighting would need a fresh variable
+with the map's prior ``N(ℓ_j, C_j)``, although the wall's error ``ℓ_true − ℓ_j`` is the
+same one the marginalized poses (and through them the window) already carry; the prior
+is then counted twice, and the poses that see the wall again get a covariance smaller than
+their error (office_asbuilt, Cauchy, 75 trials: NEES 3.5 against ``isam2_refine``'s 3.3 on
+the second lap).
 
 With line variables each measurement is its own factor
 (``StepGraphBuilder(one_factor_per_step=False)``), not one stacked factor per step as in
@@ -62,15 +70,12 @@ class FixedLagEstimator(Estimator):
     def _reset(self) -> None:
         self.smoother = gtsam.IncrementalFixedLagSmoother(self.lag, isam2_params(self.config))
         self.builder = StepGraphBuilder(self.world_map, self.config, one_factor_per_step=False)
-        self._line_stamp: dict[int, int] = {}
         self._smoothed = RowBuffer(12)  # pose (3) and covariance (9) of each departed pose
         self.pose = self.pose0
         self.P = self.cov0.copy()
 
     def _step(self, data: StepData) -> StepUpdate:
         n = self._n
-        if not self.builder.known_map:
-            self._forget_old_lines(n)
         prior_c = self._calibration_prior(data)
         if prior_c is not None:  # c becomes a state, uncorrelated with the pose
             self.calibration = np.zeros(3)
@@ -89,9 +94,8 @@ class FixedLagEstimator(Estimator):
             calibration_prior=prior_c,
         )
         stamps = {X(n): float(n)}
-        for lk in sf.line_keys:
-            stamps[lk] = float(n)
-            self._line_stamp[lk] = n
+        for lk in self.builder.line_key_of.values():
+            stamps[lk] = float(n)  # renewed: a wall never leaves the window
         if self.calibration is not None:
             stamps[CALIBRATION_KEY] = float(n)  # renewed: c never leaves the window
         self.smoother.update(sf.graph, sf.values, stamps)
@@ -121,11 +125,3 @@ class FixedLagEstimator(Estimator):
         ]
         rows = np.concatenate([self._smoothed.array(), np.array(window).reshape(-1, 12)])
         return self._trajectory(rows[:, :3].copy(), rows[:, 3:])
-
-    def _forget_old_lines(self, n: int) -> None:
-        # The smoother marginalizes keys stamped before n − lag at the coming update; a line
-        # seen then must not be referenced again, so its next sighting makes a new variable.
-        for lk, t in list(self._line_stamp.items()):
-            if t < n - self.lag:
-                self.builder.forget_line(lk)
-                del self._line_stamp[lk]

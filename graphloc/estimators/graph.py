@@ -59,13 +59,10 @@ from graphloc.estimators.prediction import odometry_covariance
 from graphloc.measurements import StepData
 from graphloc.native import COMPILED
 
-__all__ = ["CALIBRATION_KEY", "LINE_KEY_STRIDE", "L", "StepFactors", "StepGraphBuilder", "X"]
+__all__ = ["CALIBRATION_KEY", "L", "StepFactors", "StepGraphBuilder", "X"]
 
 #: Key of the odometry's calibration ``c = [e_R, e_L, e_b]`` (one variable per run).
 CALIBRATION_KEY = gtsam.symbol("c", 0)
-
-#: Line variables re-created after marginalization get index ``j + generation · stride``.
-LINE_KEY_STRIDE = 1_000_000
 
 
 def X(n: int) -> int:
@@ -169,7 +166,6 @@ class StepGraphBuilder:
             None if self.known_map else gtsam.noiseModel.Gaussian.Covariance(self.C_line)
         )
         self.line_key_of: dict[int, int] = {}  # wall index → key of its live variable
-        self.generation: dict[int, int] = {}
         self.line_covariances = line_covariances
         self.corners_on_lines = corners_on_lines
         self.one_factor_per_step = one_factor_per_step
@@ -187,20 +183,13 @@ class StepGraphBuilder:
                 lines[j] = values.atPoint2(key)
         return lines
 
-    def forget_line(self, key: int) -> None:
-        """The line variable ``key`` was marginalized: a later sighting re-creates it."""
-        for j, k in list(self.line_key_of.items()):
-            if k == key:
-                del self.line_key_of[j]
-                self.generation[j] = self.generation.get(j, 0) + 1
-
     def _line_key(
         self, j: int, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, new_keys: list
     ) -> int:
         """Key of wall ``j``'s live variable, created (value and prior) on first sight."""
         lk = self.line_key_of.get(j)
         if lk is None:
-            lk = L(j + self.generation.get(j, 0) * LINE_KEY_STRIDE)
+            lk = L(j)
             self.line_key_of[j] = lk
             line0 = np.asarray(self.world_map.lines[j], dtype=float)
             values.insert(lk, line0)

@@ -17,7 +17,8 @@ prior covariances to every innovation (conservative where the walls differ).
 
 After ``finish`` the trajectory carries every wall's refined line, its marginal covariance
 (the prior for a wall never seen) and the number of steps that measured it. The fixed-lag
-smoother keeps, for a line that left its window, the estimate and marginal it had then.
+smoother keeps every wall seen in its window to the end (see
+``graphloc.estimators.fixed_lag``).
 """
 
 from __future__ import annotations
@@ -106,14 +107,11 @@ class _RefinesMap(MapPrior):
             corners_on_lines=True,
             one_factor_per_step=not isinstance(self, FixedLagEstimator),
         )
-        self._departed: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     def finish(self) -> Trajectory:
         traj = super().finish()
         lines = np.array(self.world_map.lines, dtype=float).reshape(-1, 2)
         covs = self.prior_covariances.copy()
-        for j, (line, cov) in self._departed.items():
-            lines[j], covs[j] = line, cov
         for j, key in self.builder.line_key_of.items():
             est = self._line_estimate(key)
             if est is not None:
@@ -171,21 +169,9 @@ class FixedLagRefineEstimator(_RefinesMap, FixedLagEstimator):
     name = "fixed_lag_refine"
 
     def _line_estimate(self, key: int) -> tuple[np.ndarray, np.ndarray] | None:
-        try:
-            line = np.asarray(self.smoother.calculateEstimatePoint2(key))
-            return line, np.asarray(self.smoother.marginalCovariance(key))
-        except RuntimeError:
-            return None
-
-    def _forget_old_lines(self, n: int) -> None:
-        # Keep what the window knew of a line before the smoother marginalizes it.
-        for lk, t in self._line_stamp.items():
-            if t < n - self.lag:
-                j = next((j for j, k in self.builder.line_key_of.items() if k == lk), None)
-                est = self._line_estimate(lk)
-                if j is not None and est is not None:
-                    self._departed[j] = est
-        super()._forget_old_lines(n)
+        # Every wall seen stays in the window (graphloc.estimators.fixed_lag).
+        line = np.asarray(self.smoother.calculateEstimatePoint2(key))
+        return line, np.asarray(self.smoother.marginalCovariance(key))
 
 
 def _lever_m(world_map) -> np.ndarray:
