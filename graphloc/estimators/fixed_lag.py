@@ -28,8 +28,8 @@ marginalize a wall once unseen for a lag: its next sighting would need a fresh v
 with the map's prior ``N(ℓ_j, C_j)``, although the wall's error ``ℓ_true − ℓ_j`` is the
 same one the marginalized poses (and through them the window) already carry; the prior
 is then counted twice, and the poses that see the wall again get a covariance smaller than
-their error (office_asbuilt, Cauchy, 75 trials: NEES 3.5 against ``isam2_refine``'s 3.3 on
-the second lap).
+their error (office_asbuilt, Cauchy, 75 trials: NEES 3.42 on the second lap against
+``isam2_refine``'s 3.29, and 3.27 with every wall kept).
 
 With line variables each measurement is its own factor
 (``StepGraphBuilder(one_factor_per_step=False)``), not one stacked factor per step as in
