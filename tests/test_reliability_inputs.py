@@ -176,7 +176,8 @@ def documented_ranges(cls):
 
 
 def numeric_fields(cls):
-    return [f.name for f in dataclasses.fields(cls) if f.type in ("float", "int")]
+    # A float left out (None) takes a default: its range is documented all the same.
+    return [f.name for f in dataclasses.fields(cls) if f.type in ("float", "int", "float | None")]
 
 
 @pytest.mark.parametrize("cls", SECTIONS, ids=lambda c: c.__name__)
