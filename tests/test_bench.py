@@ -205,7 +205,8 @@ def test_the_refining_rows_are_judged_against_their_floors():
     ("argv", "expected"),
     [
         (["nosuch", "10"], "argument ROW: invalid choice: 'nosuch'"),
-        (["sonar", "0"], "size and repeats must be at least 1"),
+        (["sonar", "-1"], "size must be at least 0 and repeats at least 1"),
+        (["sonar", "10", "0"], "size must be at least 0 and repeats at least 1"),
         (["sonar"], "the following arguments are required: size"),
     ],
 )

@@ -24,7 +24,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "row", choices=sorted(ROWS), metavar="ROW", help="one of: " + ", ".join(sorted(ROWS))
     )
-    parser.add_argument("size", type=int, help="the row's size (steps, sweeps or particles)")
+    parser.add_argument(
+        "size", type=int, help="the row's size (steps, sweeps or particles; 0: the row's own)"
+    )
     parser.add_argument("repeats", type=int, nargs="?", default=1, help="repetitions (default 1)")
     return parser
 
@@ -32,8 +34,8 @@ def _parser() -> argparse.ArgumentParser:
 def _child_main(argv: list[str]) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
-    if args.size < 1 or args.repeats < 1:
-        parser.error("size and repeats must be at least 1")
+    if args.size < 0 or args.repeats < 1:
+        parser.error("size must be at least 0 and repeats at least 1")
     print(json.dumps(measure_row(args.row, args.size, args.repeats)))
     return 0
 
