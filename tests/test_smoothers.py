@@ -102,8 +102,11 @@ def test_batch_with_cauchy_reaches_the_minimum_of_the_robust_loss(seed):
             for k in range(len(steps))
         ]
     )
-    assert batch.graph.error(batch.values) <= batch.graph.error(ref) * (1.0 + 1e-12)
-    # Cauchy's reweighting converges linearly: batch stops within 1e-7 (measured) of it.
+    # Cauchy's reweighted steps converge linearly, and batch stops once a step's decrease
+    # is rounding-sized: short of the minimum by far less than the millimetres that steps
+    # judged by the reweighted ½‖b‖² instead of the loss had stopped short. Measured at
+    # seed 7 with Cauchy's own threshold: 2.3e-10 of the loss, 2.3e-9 in pose.
+    assert batch.graph.error(batch.values) <= batch.graph.error(ref) * (1.0 + 1e-8)
     assert pose_diff(tr.poses, poses_ref) < 1e-6
 
 
