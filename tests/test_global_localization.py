@@ -74,14 +74,19 @@ def test_symmetric_room_is_never_declared(tmp_path: Path) -> None:
     assert np.all(np.isfinite(loc.online_poses))
 
 
-def test_tracked_hypotheses_hold_both_twins(tmp_path: Path) -> None:
+def _box_tracker(tmp_path: Path):
+    """The symmetric room's run and a hypothesis tracker on its settings."""
     from graphloc.estimators.multi_hypothesis import HypothesisTracker
 
     (tmp_path / "box.toml").write_text(ROOM)
     (tmp_path / "run.toml").write_text(BOX_RUN)
     sim = simulate(load_scenario(tmp_path / "run.toml"))
     sc = sim.scenario
-    tracker = HypothesisTracker(sc.world_map, sc.estimators, sc.sonar, sc.start)
+    return sim, HypothesisTracker(sc.world_map, sc.estimators, sc.sonar, sc.start)
+
+
+def test_tracked_hypotheses_hold_both_twins(tmp_path: Path) -> None:
+    sim, tracker = _box_tracker(tmp_path)
     for data in sim.steps[:4]:
         ts = tracker.step(data)
     truth = sim.poses_true[3]
@@ -243,13 +248,7 @@ def test_symmetric_room_is_not_relocalized_while_both_twins_fit(tmp_path: Path) 
 
 
 def test_a_newborn_on_a_tracked_place_merges_into_it(tmp_path: Path) -> None:
-    from graphloc.estimators.multi_hypothesis import HypothesisTracker
-
-    (tmp_path / "box.toml").write_text(ROOM)
-    (tmp_path / "run.toml").write_text(BOX_RUN)
-    sim = simulate(load_scenario(tmp_path / "run.toml"))
-    sc = sim.scenario
-    tracker = HypothesisTracker(sc.world_map, sc.estimators, sc.sonar, sc.start)
+    sim, tracker = _box_tracker(tmp_path)
     merge_m = tracker.settings.merge_xy_m
     for i, data in enumerate(sim.steps[:5]):
         tracker.step(data)
@@ -291,17 +290,9 @@ def test_a_hypothesis_the_sweep_does_not_fit_is_weighed_where_it_predicts(tmp_pa
     # A hypothesis 0.4 m off the true place: its features fall outside its gates. It keeps
     # its place and loses the step's floor against the true one; refitted from a widened
     # covariance it would jump onto the true place and score as if it had been there.
-    from graphloc.estimators.multi_hypothesis import (
-        _STEP_LOG_FLOOR,
-        HypothesisTracker,
-        _Hypothesis,
-    )
+    from graphloc.estimators.multi_hypothesis import _STEP_LOG_FLOOR, _Hypothesis
 
-    (tmp_path / "box.toml").write_text(ROOM)
-    (tmp_path / "run.toml").write_text(BOX_RUN)
-    sim = simulate(load_scenario(tmp_path / "run.toml"))
-    sc = sim.scenario
-    tracker = HypothesisTracker(sc.world_map, sc.estimators, sc.sonar, sc.start)
+    sim, tracker = _box_tracker(tmp_path)
     for data in sim.steps[:3]:
         tracker.step(data)
     truth = sim.poses_true[2]
