@@ -130,11 +130,8 @@ def _estimator_config(
         return run.scenario.estimators
     if isinstance(config, EstimatorsConfig):
         return config
-    changes = dict(config)
-    if "robust_kernel" in changes:  # a kernel set without its threshold takes its own
-        changes.setdefault("robust_kernel_param", None)
     try:
-        return dataclasses.replace(run.scenario.estimators, **changes)
+        return run.scenario.estimators.with_changes(**dict(config))
     except FieldError as err:
         raise GraphlocError(err.message, field=f"estimators.{err.field}") from None
     except TypeError as err:

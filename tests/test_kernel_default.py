@@ -62,3 +62,15 @@ def test_an_api_override_of_the_kernel_takes_that_kernels_threshold():
     assert kept.robust_kernel_param == 1.0
     # Replacing another field keeps the threshold the object holds.
     assert dataclasses.replace(cfg, fixed_lag_steps=5).robust_kernel_param == 2.3849
+
+
+def test_a_scenario_override_of_the_kernel_takes_that_kernels_threshold():
+    scenario = load_scenario("datasets/scenarios/faults_slip.toml")  # Huber, no param
+    cauchy = scenario.with_overrides(estimators={"robust_kernel": "cauchy"})
+    assert cauchy.estimators.robust_kernel_param == 2.3849
+    kept = scenario.with_overrides(
+        estimators={"robust_kernel": "cauchy", "robust_kernel_param": 1.0}
+    )
+    assert kept.estimators.robust_kernel_param == 1.0
+    other = scenario.with_overrides(estimators={"fixed_lag_steps": 5})
+    assert other.estimators.robust_kernel_param == scenario.estimators.robust_kernel_param

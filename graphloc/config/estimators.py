@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -130,6 +130,16 @@ class EstimatorsConfig:
     use_corners: bool = True
     ekf_frame: Literal["body", "world"] = "body"
     preset: Literal["none", "paper"] = "none"
+
+    def with_changes(self, **changes: Any) -> EstimatorsConfig:
+        """A copy with some fields replaced (``dataclasses.replace``, checked the same way).
+
+        A kernel set without its threshold takes that kernel's own
+        (:data:`DEFAULT_KERNEL_PARAM`), not the threshold this object holds for its kernel.
+        """
+        if "robust_kernel" in changes:
+            changes.setdefault("robust_kernel_param", None)
+        return dataclasses.replace(self, **changes)
 
     def __post_init__(self) -> None:
         for name, allowed in (("ekf_frame", ("body", "world")), ("preset", ("none", "paper"))):

@@ -149,7 +149,10 @@ class Scenario:
             if key in _SECTIONS and isinstance(value, Mapping):
                 section = getattr(self, key)
                 try:
-                    value = dataclasses.replace(section, **value)
+                    if isinstance(section, EstimatorsConfig):  # its kernel's own threshold
+                        value = section.with_changes(**value)
+                    else:
+                        value = dataclasses.replace(section, **value)
                 except FieldError as err:
                     raise GraphlocError(
                         err.message, path=self.file, field=f"{key}.{err.field}"
