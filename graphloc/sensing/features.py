@@ -47,11 +47,10 @@ from graphloc.sensing.classify import (
     profile_is_corner,
     profile_log_likelihood_ratio,
 )
+from graphloc.sensing.peak_fit import fit_vertex, weighted_rss
 from graphloc.sensing.scan import SOURCE_CORNER, SOURCE_WALL, Scan
 
 __all__ = ["Extraction", "extract_features"]
-
-_TWO_PI = 2.0 * math.pi
 
 
 @dataclass(frozen=True)
@@ -280,47 +279,6 @@ def _region_peaks(
     return peak_pos, (sizes >= min_group_bearings) & ~edge
 
 
-def _fit_vertex(
-    sums: tuple[np.ndarray, ...], k2: float, n: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Solve each region's weighted line fit of ``ln A + kΔ²`` for the parabola's vertex.
-
-    Parameters
-    ----------
-    sums
-        ``(g,)`` each: the weighted sums ``Σw, ΣwΔ, ΣwΔ², Σwy, ΣwΔy`` over the fit window.
-    k2
-        The beam's curvature ``k = (4/θ0)²``, per radian squared.
-    n
-        Bearings per sweep (the clip is three steps).
-
-    Returns
-    -------
-    shift_rad, log_peak, log_peak_var
-        ``(g,)`` each: bearing offset of the vertex from the peak sample (clipped), peak
-        log-amplitude ``c`` and its first-order variance.
-    """
-    s0, s1, s2, sy, s1y = sums
-    det = s0 * s2 - s1 * s1
-    ok = det > 1e-12 * np.maximum(s0 * s0, 1e-300)
-    safe = np.where(ok, det, 1.0)
-    intercept = np.where(ok, (s2 * sy - s1 * s1y) / safe, sy / s0)
-    slope = np.where(ok, (s0 * s1y - s1 * sy) / safe, 0.0)
-    vertex = slope / (2.0 * k2)
-    log_peak = intercept + k2 * vertex * vertex
-    # The peak sample is within a step or two of the true peak (noise on a flat top);
-    # a vertex further out is a poor fit, not information.
-    max_shift = 3.0 * _TWO_PI / n
-    shift_rad = np.minimum(np.maximum(vertex, -max_shift), max_shift)
-    # Variance of c = a + s²/(4k) by first-order propagation of the fit's covariance.
-    gs = np.where(ok, slope / (2.0 * k2), 0.0)
-    var_a = np.where(ok, s2 / safe, 1.0 / s0)
-    var_s = np.where(ok, s0 / safe, 0.0)
-    cov_as = np.where(ok, -s1 / safe, 0.0)
-    log_peak_var = var_a + gs * gs * var_s + 2.0 * gs * cov_as
-    return shift_rad, log_peak, log_peak_var
-
-
 def _refine_peaks(
     idx: np.ndarray,
     rr: np.ndarray,
@@ -357,7 +315,8 @@ def _refine_peaks(
     bearing, range_m, log_peak, log_peak_var
         ``(g,)`` each: refined bearing (radians, sensor frame), mean range over the
         window (metres), peak log-amplitude and its variance; with ``drift_rad`` also
-        the fit's weighted residual sum of squares (:func:`_weighted_rss`).
+        the fit's weighted residual sum of squares
+        (:func:`~graphloc.sensing.peak_fit.weighted_rss`).
     """
     # Window around each peak, in bearing steps (circular).
     off_steps = (idx - peak_idx[label] + n // 2) % n - n // 2
@@ -377,29 +336,12 @@ def _refine_peaks(
         np.bincount(lw, weights=wx, minlength=g)
         for wx in (w, w * delta, w * delta * delta, w * y, w * delta * y)
     )
-    shift_rad, log_peak, log_peak_var = _fit_vertex(sums, k2, n)
+    shift_rad, log_peak, log_peak_var = fit_vertex(sums, k2, n)
     range_m = np.bincount(lw, weights=rr[win], minlength=g) / np.bincount(lw, minlength=g)
     bearing = wrap_angle(b_all[peak_idx] + shift_rad)
     if drift_rad is None:
         return bearing, range_m, log_peak, log_peak_var
-    return bearing, range_m, log_peak, log_peak_var, _weighted_rss(sums, lw, w, y, g)
-
-
-def _weighted_rss(
-    sums: tuple[np.ndarray, ...], lw: np.ndarray, w: np.ndarray, y: np.ndarray, g: int
-) -> np.ndarray:
-    """``(g,)`` each region's weighted residual sum of squares of the line fit of ``y``.
-
-    ``RSS = Σw y² − a Σw y − b Σw Δ y`` for the weighted least-squares line ``a + b Δ``.
-    """
-    s0, s1, s2, sy, s1y = sums
-    det = s0 * s2 - s1 * s1
-    ok = det > 1e-12 * np.maximum(s0 * s0, 1e-300)
-    safe = np.where(ok, det, 1.0)
-    a = np.where(ok, (s2 * sy - s1 * s1y) / safe, sy / s0)
-    b = np.where(ok, (s0 * s1y - s1 * sy) / safe, 0.0)
-    syy = np.bincount(lw, weights=w * y * y, minlength=g)
-    return np.maximum(syy - a * sy - b * s1y, 0.0)
+    return bearing, range_m, log_peak, log_peak_var, weighted_rss(sums, lw, w, y, g)
 
 
 def _drifts(
